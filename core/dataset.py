@@ -1,0 +1,370 @@
+"""Rollout datasets (METHOD.md Stage 1): latents, head outputs, actions, labels and frames.
+
+On disk a dataset is a directory of ``.npy`` arrays, a ``frames.zip`` of JPEGs (one per
+step, ``0000042.jpg`` for index 42) and a versioned ``manifest.json`` that records every
+array's shape and dtype. Everything opens in standard tools. Rows are ordered by
+(episode, step). Collection is deterministic: the same policy, env and seed give a
+byte-identical directory.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from tqdm.auto import tqdm
+
+from .discretize import Discretizer
+from .errors import DatasetError, PPAError
+from .io import atomic_dir
+
+SCHEMA = "ppa-dataset"
+SCHEMA_VERSION = 1
+MAX_OBS_SIZE = 1024  # observations with more elements (pixels) are not stored
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+# name -> (dtype, trailing shape key); the leading dimension is always n
+ARRAYS: dict[str, str] = {
+    "latents": "float32",
+    "outputs": "float32",
+    "actions": "float32",
+    "labels": "int64",
+    "rewards": "float32",
+    "dones": "bool",
+    "episode": "int32",
+    "step": "int32",
+}
+
+
+@dataclass
+class CollectConfig:
+    """Roll a policy out and record the dataset of METHOD.md Stage 1."""
+
+    policy: Path
+    """Policy: a `ppa train` directory, an SB3 .zip, a zoo agent folder or a torch .pt."""
+    out: Path
+    """Run directory; the dataset goes to OUT/dataset."""
+    env: str | None = None
+    """Env id to play (default: the env the policy was trained on)."""
+    steps: int = 10_000
+    """Number of steps to record."""
+    seed: int = 0
+    """Seed; env copy i is reset with seed + i, and further episodes follow deterministically."""
+    n_envs: int = 8
+    """Envs stepped side by side (batched policy forward)."""
+    frames: bool = True
+    """Record a rendered JPEG frame per step."""
+    frame_size: int = 160
+    """Longest side of stored frames, in pixels."""
+    jpeg_quality: int = 80
+    """JPEG quality of stored frames (1-100)."""
+    overwrite: bool = False
+    """Replace an existing dataset in OUT/dataset."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+@dataclass
+class Dataset:
+    """A loaded rollout dataset. Arrays share their first dimension ``n``."""
+
+    path: Path
+    manifest: dict[str, Any]
+    latents: np.ndarray  # float32 [n, d]
+    outputs: np.ndarray  # float32 [n, a]   raw head output W z + b
+    actions: np.ndarray  # float32 [n, A]   env action taken (index for discrete)
+    labels: np.ndarray  # int64 [n]        action class
+    rewards: np.ndarray  # float32 [n]
+    dones: np.ndarray  # bool [n]         episode ended after this step
+    episode: np.ndarray  # int32 [n]
+    step: np.ndarray  # int32 [n]
+    obs: np.ndarray | None = None  # float32 [n, ...] for small (non-pixel) observations
+    head_W: np.ndarray | None = None  # float32 [a, d]
+    head_b: np.ndarray | None = None  # float32 [a]
+    _zip: zipfile.ZipFile | None = field(default=None, repr=False)
+
+    def __len__(self) -> int:
+        return int(self.latents.shape[0])
+
+    @property
+    def env_id(self) -> str:
+        return self.manifest["env_id"]
+
+    @property
+    def n_classes(self) -> int:
+        return int(self.manifest["discretizer"]["n_classes"])
+
+    @property
+    def class_names(self) -> list[str]:
+        return list(self.manifest["discretizer"]["class_names"])
+
+    @property
+    def discretizer(self) -> Discretizer:
+        d = self.manifest["discretizer"]
+        return Discretizer(d["kind"], d["n_classes"], tuple(d["class_names"]), tuple(d["control"]),
+                           tuple(d["sign"]))
+
+    @property
+    def has_frames(self) -> bool:
+        return bool(self.manifest.get("frames", {}).get("count", 0))
+
+    def frame_jpeg(self, i: int) -> bytes:
+        """The JPEG bytes of step ``i``'s frame."""
+        if not self.has_frames:
+            raise DatasetError(f"dataset {self.path} was collected without frames")
+        if self._zip is None:
+            self._zip = zipfile.ZipFile(self.path / "frames.zip")
+        return self._zip.read(f"{int(i):07d}.jpg")
+
+    def frame(self, i: int) -> np.ndarray:
+        """Step ``i``'s frame as an RGB uint8 array ``[H, W, 3]``."""
+        buf = np.frombuffer(self.frame_jpeg(i), dtype=np.uint8)
+        return cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def encode_jpeg(rgb: np.ndarray, max_side: int, quality: int) -> bytes:
+    """Downscale an RGB frame so its longest side is ``max_side`` and JPEG-encode it."""
+    h, w = rgb.shape[:2]
+    scale = max_side / max(h, w)
+    if scale < 1:
+        rgb = cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))),
+                         interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:  # pragma: no cover
+        raise RuntimeError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def _validate(cfg: CollectConfig) -> None:
+    if cfg.steps <= 0:
+        raise PPAError(f"--steps must be a positive integer, got {cfg.steps}")
+    if cfg.n_envs <= 0:
+        raise PPAError(f"--n-envs must be a positive integer, got {cfg.n_envs}")
+    if not 1 <= cfg.jpeg_quality <= 100:
+        raise PPAError(f"--jpeg-quality must be in 1..100, got {cfg.jpeg_quality}")
+    if cfg.frame_size < 8:
+        raise PPAError(f"--frame-size must be at least 8 pixels, got {cfg.frame_size}")
+
+
+def collect(adapter, steps: int, seed: int = 0, n_envs: int = 8, frames: bool = True,
+            frame_size: int = 160, jpeg_quality: int = 80, progress: bool = True
+            ) -> tuple[dict[str, np.ndarray], list[bytes]]:
+    """Roll ``adapter`` out (deterministic actions) and return ``(arrays, jpeg_frames)``.
+
+    Env copy ``i`` is seeded with ``seed + i``; episode ids are given in the order episodes
+    start (copy order within a step), so the result depends only on the arguments.
+    """
+    venv = adapter.make_vec_env(n_envs, seed=seed, render_mode="rgb_array" if frames else None)
+    disc = Discretizer.for_space(adapter.action_space, adapter.env_id)
+    store_obs = int(np.prod(venv.observation_space.shape)) <= MAX_OBS_SIZE
+    rec: dict[str, list] = {k: [] for k in ("latents", "outputs", "actions", "rewards", "dones",
+                                             "episode", "step", "obs")}
+    jpegs: list[bytes] = []
+    ep_id = np.arange(n_envs, dtype=np.int32)
+    next_ep = n_envs
+    step_idx = np.zeros(n_envs, dtype=np.int32)
+    obs = venv.reset()
+    n_done = 0
+    bar = tqdm(total=steps, desc="collect", unit="step", disable=not progress)
+    try:
+        while n_done < steps:
+            z, out = adapter.forward(obs)
+            act = adapter.output_to_action(out)
+            if frames:
+                images = venv.get_images()
+                jpegs.extend(encode_jpeg(im, frame_size, jpeg_quality) for im in images)
+            rec["latents"].append(z)
+            rec["outputs"].append(out)
+            rec["actions"].append(np.asarray(act, np.float32).reshape(n_envs, -1))
+            rec["episode"].append(ep_id.copy())
+            rec["step"].append(step_idx.copy())
+            if store_obs:
+                rec["obs"].append(np.asarray(obs, np.float32).copy())
+            obs, rewards, dones, _ = venv.step(act)
+            rec["rewards"].append(np.asarray(rewards, np.float32))
+            rec["dones"].append(np.asarray(dones, bool))
+            step_idx += 1
+            for i in np.flatnonzero(dones):
+                ep_id[i] = next_ep
+                next_ep += 1
+                step_idx[i] = 0
+            n_done += n_envs
+            bar.update(min(n_envs, steps - bar.n))
+    finally:
+        bar.close()
+        venv.close()
+    arrays = {k: np.concatenate(v)[:steps] for k, v in rec.items() if v}
+    jpegs = jpegs[:steps]
+    order = np.lexsort((arrays["step"], arrays["episode"]))
+    arrays = {k: v[order] for k, v in arrays.items()}
+    jpegs = [jpegs[i] for i in order] if frames else []
+    # renumber episodes 0..E-1 in order of appearance
+    _, arrays["episode"] = np.unique(arrays["episode"], return_inverse=True)
+    arrays["episode"] = arrays["episode"].astype(np.int32)
+    arrays["labels"] = disc.labels(arrays["actions"] if disc.kind == "box" else arrays["actions"][:, 0])
+    return arrays, jpegs
+
+
+def write_dataset(out: Path, arrays: dict[str, np.ndarray], jpegs: list[bytes], meta: dict[str, Any],
+                  overwrite: bool = False) -> Path:
+    """Write a dataset directory atomically (a temp dir renamed into place)."""
+    if out.exists() and not overwrite:
+        raise PPAError(f"{out} already exists; pass --overwrite to replace it")
+    manifest = dict(meta)
+    manifest.update(schema=SCHEMA, schema_version=SCHEMA_VERSION, n_steps=int(len(arrays["labels"])))
+    manifest["arrays"] = {}
+    with atomic_dir(out) as tmp:
+        for name, arr in arrays.items():
+            np.save(tmp / f"{name}.npy", arr, allow_pickle=False)
+            manifest["arrays"][name] = {"file": f"{name}.npy", "dtype": str(arr.dtype),
+                                        "shape": list(arr.shape)}
+        if jpegs:
+            with zipfile.ZipFile(tmp / "frames.zip", "w", compression=zipfile.ZIP_STORED) as zf:
+                for i, jpg in enumerate(jpegs):
+                    zf.writestr(zipfile.ZipInfo(f"{i:07d}.jpg", date_time=ZIP_DATE), jpg)
+        manifest["frames"] = {"file": "frames.zip" if jpegs else None, "count": len(jpegs)}
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    return out
+
+
+def collect_run(cfg: CollectConfig) -> str:
+    """``ppa collect``: load the policy, roll it out, write ``OUT/dataset``, return a summary."""
+    from .policy import load_policy
+
+    _validate(cfg)
+    adapter = load_policy(cfg.policy, cfg.env)
+    target = Path(cfg.out) / "dataset"
+    if target.exists() and not cfg.overwrite:
+        raise PPAError(f"{target} already exists; pass --overwrite to replace it")
+    t0 = time.time()
+    arrays, jpegs = collect(adapter, cfg.steps, cfg.seed, cfg.n_envs, cfg.frames, cfg.frame_size,
+                            cfg.jpeg_quality, cfg.progress)
+    wall = time.time() - t0
+    disc = Discretizer.for_space(adapter.action_space, adapter.env_id)
+    W, b = adapter.head()
+    arrays["head_W"] = W
+    arrays["head_b"] = b
+    meta = dataset_meta(adapter, disc, arrays, cfg)
+    write_dataset(target, arrays, jpegs, meta, overwrite=cfg.overwrite)
+    return summarize(load_dataset(target)) + f"\ncollected in {wall:.1f} s ({cfg.steps / wall:,.0f} steps/s)"
+
+
+def dataset_meta(adapter, disc: Discretizer, arrays: dict[str, np.ndarray], cfg: CollectConfig) -> dict:
+    counts = np.bincount(arrays["labels"], minlength=disc.n_classes)
+    return {
+        "env_id": adapter.env_id,
+        "policy": {"source": str(cfg.policy), "algo": adapter.algo,
+                   "wrappers": adapter.wrappers.to_dict(),
+                   "normalized_obs": adapter.normalizer is not None},
+        "seed": cfg.seed,
+        "n_envs": cfg.n_envs,
+        "latent_dim": int(adapter.latent_dim),
+        "n_outputs": int(adapter.n_outputs),
+        "action_space": str(adapter.action_space),
+        "discretizer": {"kind": disc.kind, "n_classes": disc.n_classes,
+                        "class_names": list(disc.class_names), "control": list(disc.control),
+                        "sign": list(disc.sign)},
+        "class_counts": [int(c) for c in counts],
+        "missing_classes": [disc.class_names[c] for c in np.flatnonzero(counts == 0)],
+        "frame_size": cfg.frame_size if cfg.frames else 0,
+    }
+
+
+def _load_array(path: Path, name: str, spec: dict) -> np.ndarray:
+    f = path / spec["file"]
+    if not f.exists():
+        raise DatasetError(f"dataset {path}: array file {spec['file']} is missing")
+    try:
+        arr = np.load(f, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise DatasetError(f"dataset {path}: {spec['file']} is unreadable or truncated ({e})") from e
+    if list(arr.shape) != list(spec["shape"]):
+        raise DatasetError(f"dataset {path}: {spec['file']} has shape {list(arr.shape)}, the manifest "
+                           f"says {spec['shape']}")
+    if str(arr.dtype) != spec["dtype"]:
+        raise DatasetError(f"dataset {path}: {spec['file']} has dtype {arr.dtype}, the manifest says "
+                           f"{spec['dtype']}")
+    return arr
+
+
+def load_dataset(path: str | Path) -> Dataset:
+    """Load and validate a dataset directory (or a run directory holding ``dataset/``)."""
+    path = Path(path)
+    if (path / "dataset" / "manifest.json").exists():
+        path = path / "dataset"
+    mpath = path / "manifest.json"
+    if not mpath.exists():
+        raise DatasetError(f"no dataset at {path}: {mpath} does not exist")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except json.JSONDecodeError as e:
+        raise DatasetError(f"{mpath} is not valid JSON ({e})") from e
+    if manifest.get("schema") != SCHEMA:
+        raise DatasetError(f"{mpath}: schema is {manifest.get('schema')!r}, expected {SCHEMA!r}")
+    if manifest.get("schema_version") != SCHEMA_VERSION:
+        raise DatasetError(f"{mpath}: schema version {manifest.get('schema_version')!r} is not "
+                           f"supported (this ppa reads version {SCHEMA_VERSION}); re-run ppa collect")
+    specs = manifest.get("arrays", {})
+    missing = [k for k in ARRAYS if k not in specs]
+    if missing:
+        raise DatasetError(f"{mpath}: arrays {missing} are not listed")
+    arrays = {k: _load_array(path, k, s) for k, s in specs.items()}
+    n = manifest["n_steps"]
+    for k in list(ARRAYS) + (["obs"] if "obs" in arrays else []):
+        if arrays[k].shape[0] != n:
+            raise DatasetError(f"dataset {path}: {k}.npy has {arrays[k].shape[0]} rows, expected {n}")
+    for k, dtype in ARRAYS.items():
+        if str(arrays[k].dtype) != dtype:
+            raise DatasetError(f"dataset {path}: {k}.npy has dtype {arrays[k].dtype}, expected {dtype}")
+    if manifest.get("frames", {}).get("count", 0):
+        zpath = path / "frames.zip"
+        if not zpath.exists():
+            raise DatasetError(f"dataset {path}: frames.zip is missing")
+        try:
+            with zipfile.ZipFile(zpath) as zf:
+                count = len(zf.namelist())
+        except zipfile.BadZipFile as e:
+            raise DatasetError(f"dataset {path}: frames.zip is corrupt ({e})") from e
+        if count != manifest["frames"]["count"]:
+            raise DatasetError(f"dataset {path}: frames.zip holds {count} frames, expected "
+                               f"{manifest['frames']['count']}")
+    return Dataset(path=path, manifest=manifest, **{k: arrays[k] for k in ARRAYS},
+                   obs=arrays.get("obs"), head_W=arrays.get("head_W"), head_b=arrays.get("head_b"))
+
+
+def episode_returns(ds: Dataset) -> np.ndarray:
+    """Returns of the episodes that ended inside the dataset."""
+    ended = np.unique(ds.episode[ds.dones])
+    sums = np.bincount(ds.episode, weights=ds.rewards)
+    return sums[ended]
+
+
+def summarize(ds: Dataset) -> str:
+    """A human-readable summary of a dataset."""
+    m = ds.manifest
+    out = io.StringIO()
+    rets = episode_returns(ds)
+    print(f"dataset  {ds.path}", file=out)
+    print(f"env      {m['env_id']}   policy {m['policy']['source']} ({m['policy']['algo']})", file=out)
+    print(f"steps    {len(ds):,} in {int(ds.episode.max()) + 1} episodes "
+          f"({len(rets)} complete; return {rets.mean():.2f} ± {rets.std():.2f})" if len(rets) else
+          f"steps    {len(ds):,} in {int(ds.episode.max()) + 1} episodes (none complete)", file=out)
+    print(f"latent   {m['latent_dim']}-d   head outputs {m['n_outputs']}   seed {m['seed']}", file=out)
+    print(f"frames   {m['frames']['count']:,}" + (f" (longest side {m['frame_size']} px)" if m['frame_size'] else ""),
+          file=out)
+    print(f"classes  {m['discretizer']['n_classes']} ({m['discretizer']['kind']} actions)", file=out)
+    total = max(1, len(ds))
+    for name, c in zip(m["discretizer"]["class_names"], m["class_counts"], strict=True):
+        print(f"  {name:<12} {c:>8,}  {100 * c / total:5.1f} %", file=out)
+    if m["missing_classes"]:
+        print(f"never seen: {', '.join(m['missing_classes'])}", file=out)
+    return out.getvalue().rstrip()
+

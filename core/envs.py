@@ -1,0 +1,162 @@
+"""Building environments with the wrappers a policy was trained with."""
+
+from __future__ import annotations
+
+import difflib
+import os
+import re
+import warnings
+from collections.abc import Callable
+
+import cv2
+import gymnasium as gym
+import numpy as np
+
+from .errors import EnvError
+from .types import WrapperSpec
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
+
+_EXTRA_NAMESPACES_LOADED = False
+
+
+def _load_namespaces() -> None:
+    """Register optional env families (Atari) if their packages are installed."""
+    global _EXTRA_NAMESPACES_LOADED
+    if _EXTRA_NAMESPACES_LOADED:
+        return
+    _EXTRA_NAMESPACES_LOADED = True
+    try:  # pragma: no cover - depends on ale-py being installed
+        import ale_py
+
+        gym.register_envs(ale_py)
+    except ImportError:
+        pass
+
+
+def resolve_env_id(env_id: str) -> str:
+    """Return a registered env id for ``env_id``.
+
+    An id whose version is not registered but another version of the same env is (say
+    ``LunarLander-v2`` where gymnasium ships ``LunarLander-v3``) resolves to the newest
+    registered version, with a warning. Anything else unknown is an :class:`EnvError`.
+    """
+    _load_namespaces()
+    registry = gym.envs.registry
+    if env_id in registry:
+        return env_id
+    m = re.fullmatch(r"(.+)-v(\d+)", env_id)
+    if m:
+        base = m.group(1)
+        versions = sorted(
+            (int(k.rsplit("-v", 1)[1]), k)
+            for k in registry
+            if re.fullmatch(re.escape(base) + r"-v\d+", k)
+        )
+        if versions:
+            newest = versions[-1][1]
+            warnings.warn(
+                f"env {env_id!r} is not registered in this gymnasium; playing it on {newest!r} "
+                "instead (dynamics may differ slightly)",
+                UserWarning,
+                stacklevel=2,
+            )
+            return newest
+    close = difflib.get_close_matches(env_id, list(registry), n=3)
+    hint = f"; did you mean {', '.join(close)}?" if close else ""
+    raise EnvError(f"unknown env id {env_id!r}{hint}")
+
+
+class ActionRepeat(gym.Wrapper):
+    """Repeat each action ``k`` times, summing rewards; stops early at episode end."""
+
+    def __init__(self, env: gym.Env, k: int):
+        super().__init__(env)
+        self.k = k
+
+    def step(self, action):
+        total = 0.0
+        for _ in range(self.k):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total += float(reward)
+            if terminated or truncated:
+                break
+        return obs, total, terminated, truncated, info
+
+
+class GreyResize(gym.ObservationWrapper):
+    """RGB ``(H, W, 3)`` uint8 → grey ``(size, size, 1)`` uint8 (INTER_AREA)."""
+
+    def __init__(self, env: gym.Env, size: int):
+        super().__init__(env)
+        self.size = size
+        self.observation_space = gym.spaces.Box(0, 255, (size, size, 1), np.uint8)
+
+    def observation(self, obs: np.ndarray) -> np.ndarray:
+        grey = cv2.cvtColor(obs, cv2.COLOR_RGB2GRAY)
+        return cv2.resize(grey, (self.size, self.size), interpolation=cv2.INTER_AREA)[..., None]
+
+
+def make_env(
+    env_id: str,
+    wrappers: WrapperSpec = WrapperSpec(),
+    render_mode: str | None = None,
+    **make_kwargs,
+) -> gym.Env:
+    """One env with the policy's wrappers (frame stacking is done on the VecEnv)."""
+    env_id = resolve_env_id(env_id)
+    try:
+        env = gym.make(env_id, render_mode=render_mode, **make_kwargs)
+    except gym.error.Error as e:  # pragma: no cover - depends on optional packages
+        raise EnvError(f"cannot build env {env_id!r}: {e}") from e
+    except ImportError as e:  # pragma: no cover
+        raise EnvError(f"env {env_id!r} needs an optional package: {e}") from e
+    if wrappers.atari:
+        from stable_baselines3.common.atari_wrappers import AtariWrapper
+
+        env = AtariWrapper(env, terminal_on_life_loss=False)
+    if wrappers.action_repeat > 1:
+        env = ActionRepeat(env, wrappers.action_repeat)
+    if wrappers.grey_resize > 0:
+        env = GreyResize(env, wrappers.grey_resize)
+    return env
+
+
+def env_fns(
+    env_id: str, n_envs: int, wrappers: WrapperSpec, render_mode: str | None = None
+) -> list[Callable[[], gym.Env]]:
+    """Factories for ``n_envs`` copies of the env, each wrapped in SB3's ``Monitor``."""
+    from stable_baselines3.common.monitor import Monitor
+
+    def factory() -> gym.Env:
+        return Monitor(make_env(env_id, wrappers, render_mode=render_mode))
+
+    return [factory for _ in range(n_envs)]
+
+
+def make_vec_env(
+    env_id: str,
+    n_envs: int = 1,
+    wrappers: WrapperSpec = WrapperSpec(),
+    seed: int | None = None,
+    render_mode: str | None = None,
+):
+    """A ``DummyVecEnv`` (plus ``VecFrameStack``) as the policy saw it in training.
+
+    Observation normalisation (VecNormalize) is *not* applied here: the policy adapter owns
+    it, so that datasets record what the encoder really received.
+    """
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
+
+    venv = DummyVecEnv(env_fns(env_id, n_envs, wrappers, render_mode))
+    if seed is not None:
+        venv.seed(seed)
+    if wrappers.frame_stack > 1:
+        venv = VecFrameStack(venv, wrappers.frame_stack)
+    return venv
+
+
+def env_slug(env_id: str) -> str:
+    """A file-system friendly name: ``ALE/Pong-v5`` → ``ALE-Pong-v5``."""
+    return env_id.replace("/", "-")

@@ -1,0 +1,483 @@
+"""Policy adapters: split any supported black box into ``pi(s) = W f_enc(s) + b``.
+
+The adapter owns observation preprocessing (VecNormalize statistics, image transposition and
+the env wrappers the policy was trained with), so a caller hands it the observations of the
+env that :meth:`PolicyAdapter.make_vec_env` builds and gets latents, head outputs and actions.
+
+Supported black boxes (see :func:`load_policy`):
+
+=====================  ========================================  =======================
+SB3 class              encoder ``f_enc(s)``                      head ``(W, b)``
+=====================  ========================================  =======================
+PPO / A2C              features, ``mlp_extractor.forward_actor``  ``action_net``
+DQN                    ``q_net`` features, all but last Linear    last Linear of q_net
+SAC                    features, ``actor.latent_pi``              ``actor.mu`` (then tanh)
+TD3                    features, ``actor.mu`` but last Linear     last Linear (then tanh)
+torch ``nn.Module``    everything before the last ``nn.Linear``   that Linear
+=====================  ========================================  =======================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pickle
+import sys
+import warnings
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from .envs import make_vec_env, resolve_env_id
+from .errors import PolicyError
+from .types import WrapperSpec
+
+ALGOS = ("ppo", "a2c", "dqn", "sac", "td3")
+
+
+@dataclasses.dataclass(frozen=True)
+class ObsNormalizer:
+    """VecNormalize's observation transform: ``clip((x - mean) / sqrt(var + eps), -c, c)``."""
+
+    mean: np.ndarray
+    var: np.ndarray
+    clip_obs: float
+    epsilon: float
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        out = np.clip((obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip_obs, self.clip_obs)
+        return out.astype(np.float32)
+
+    @classmethod
+    def from_vecnormalize(cls, vn) -> ObsNormalizer | None:
+        if not getattr(vn, "norm_obs", True):
+            return None
+        rms = vn.obs_rms
+        return cls(np.asarray(rms.mean, np.float64), np.asarray(rms.var, np.float64),
+                   float(vn.clip_obs), float(vn.epsilon))
+
+    @classmethod
+    def load(cls, path: str | Path) -> ObsNormalizer | None:
+        path = Path(path)
+        try:
+            with open(path, "rb") as f:
+                vn = pickle.load(f)
+        except Exception as e:
+            raise PolicyError(f"cannot read VecNormalize statistics {path}: {e}") from e
+        if not hasattr(vn, "obs_rms"):
+            raise PolicyError(f"{path} is not a VecNormalize statistics file (no obs_rms)")
+        return cls.from_vecnormalize(vn)
+
+
+@dataclasses.dataclass
+class Split:
+    """The encoder and linear head of a black box, plus how its output becomes an action."""
+
+    encoder: Callable[[torch.Tensor], torch.Tensor]  # obs tensor [B, ...] -> z [B, d]
+    head: nn.Linear  # z [B, d] -> pi(s) [B, a]
+    squash: bool  # tanh the head output before rescaling to the action bounds (SAC/TD3)
+    reference: Callable[[torch.Tensor], torch.Tensor]  # the policy's own output, for tests
+
+
+def _last_linear_index(seq: nn.Sequential) -> int:
+    idx = [i for i, m in enumerate(seq) if isinstance(m, nn.Linear)]
+    if not idx:
+        raise PolicyError("policy network has no nn.Linear layer to use as its head")
+    return idx[-1]
+
+
+def split_sb3(model) -> Split:
+    """Split an SB3 model into encoder and head (see the module docstring)."""
+    from stable_baselines3 import A2C, DQN, PPO, SAC, TD3
+
+    policy = model.policy
+    if isinstance(model, PPO | A2C):
+
+        def encoder(obs: torch.Tensor) -> torch.Tensor:
+            features = policy.extract_features(obs, policy.pi_features_extractor)
+            return policy.mlp_extractor.forward_actor(features)
+
+        def reference(obs: torch.Tensor) -> torch.Tensor:
+            dist = policy.get_distribution(obs).distribution
+            if isinstance(dist, torch.distributions.Categorical):
+                return dist.logits  # log-softmax of the head output
+            return dist.mean
+
+        return Split(encoder, policy.action_net, False, reference)
+    if isinstance(model, DQN):
+        q_net = policy.q_net
+        last = _last_linear_index(q_net.q_net)
+        body = q_net.q_net[:last]
+
+        def encoder(obs: torch.Tensor) -> torch.Tensor:
+            return body(q_net.extract_features(obs, q_net.features_extractor))
+
+        return Split(encoder, q_net.q_net[last], False, q_net)
+    if isinstance(model, SAC):
+        actor = policy.actor
+        mu = actor.mu
+        if not isinstance(mu, nn.Linear):
+            raise PolicyError("SAC actor with a clipped mean (gSDE) has no linear head; "
+                              "train without use_sde or full_std=False")
+
+        def encoder(obs: torch.Tensor) -> torch.Tensor:
+            return actor.latent_pi(actor.extract_features(obs, actor.features_extractor))
+
+        return Split(encoder, mu, True, lambda obs: actor(obs, deterministic=True))
+    if isinstance(model, TD3):
+        actor = policy.actor
+        last = _last_linear_index(actor.mu)
+        body = actor.mu[:last]
+
+        def encoder(obs: torch.Tensor) -> torch.Tensor:
+            return body(actor.extract_features(obs, actor.features_extractor))
+
+        return Split(encoder, actor.mu[last], True, actor)
+    raise PolicyError(f"unsupported SB3 algorithm {type(model).__name__}; supported: {ALGOS}")
+
+
+def split_module(module: nn.Module) -> Split:
+    """Split a plain module at its last ``nn.Linear`` (in registration order).
+
+    The latent is whatever that Linear receives, captured by a forward hook, so any
+    architecture works as long as its output is that Linear's output.
+    """
+    linears = [m for m in module.modules() if isinstance(m, nn.Linear)]
+    if not linears:
+        raise PolicyError(f"{type(module).__name__} has no nn.Linear layer to use as its head")
+    head = linears[-1]
+    captured: dict[str, torch.Tensor] = {}
+
+    def hook(_m, inputs, _out):
+        captured["z"] = inputs[0]
+
+    head.register_forward_hook(hook)
+
+    def encoder(obs: torch.Tensor) -> torch.Tensor:
+        module(obs)
+        return captured.pop("z")
+
+    return Split(encoder, head, False, module)
+
+
+class PolicyAdapter:
+    """A black-box policy seen as ``pi(s) = W f_enc(s) + b`` on its own environment.
+
+    Parameters
+    ----------
+    split:
+        Encoder and head (from :func:`split_sb3` or :func:`split_module`).
+    env_id, wrappers:
+        The environment the policy acts in and the wrappers it was trained with.
+    observation_space, action_space:
+        The spaces the policy network expects (image spaces channel-first for SB3 CNNs).
+    normalizer:
+        VecNormalize observation statistics, or ``None``.
+    algo:
+        ``ppo``, ``a2c``, ``dqn``, ``sac``, ``td3`` or ``torch``.
+    """
+
+    def __init__(
+        self,
+        split: Split,
+        env_id: str,
+        wrappers: WrapperSpec,
+        observation_space: gym.Space,
+        action_space: gym.Space,
+        normalizer: ObsNormalizer | None = None,
+        algo: str = "torch",
+        source: str = "",
+        preprocess: Callable[[np.ndarray], torch.Tensor] | None = None,
+    ):
+        self.split = split
+        self.env_id = env_id
+        self.wrappers = wrappers
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.normalizer = normalizer
+        self.algo = algo
+        self.source = source
+        self._preprocess = preprocess
+        self.transpose_images = False
+        W, _ = self.head()
+        self.n_outputs, self.latent_dim = W.shape
+
+    # -- the split --------------------------------------------------------------------------
+    def head(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(W [a, d], b [a])`` of the final linear layer, as float32 arrays."""
+        lin = self.split.head
+        W = lin.weight.detach().cpu().numpy().astype(np.float32)
+        b = (lin.bias.detach().cpu().numpy() if lin.bias is not None else np.zeros(W.shape[0]))
+        return W, b.astype(np.float32)
+
+    def obs_tensor(self, obs: np.ndarray) -> torch.Tensor:
+        """Batch of env observations ``[B, ...]`` → the tensor the network takes."""
+        obs = np.asarray(obs)
+        if self.transpose_images and self._preprocess is None:  # SB3 transposes by itself
+            obs = np.moveaxis(obs, -1, 1)
+        if self.normalizer is not None:
+            obs = self.normalizer(obs)
+        if self._preprocess is not None:
+            return self._preprocess(obs)
+        return torch.as_tensor(obs, dtype=torch.float32)
+
+    @torch.inference_mode()
+    def forward(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(z [B, d], pi(s) [B, a])`` for a batch of env observations."""
+        z = self.split.encoder(self.obs_tensor(obs))
+        out = self.split.head(z)
+        return z.float().numpy(), out.float().numpy()
+
+    def encode(self, obs: np.ndarray) -> np.ndarray:
+        """Latents ``z = f_enc(s)``, shape ``[B, d]``."""
+        return self.forward(obs)[0]
+
+    @torch.inference_mode()
+    def reference_output(self, obs: np.ndarray) -> np.ndarray:
+        """The policy's own output through its own forward path (for verification)."""
+        return self.split.reference(self.obs_tensor(obs)).float().numpy()
+
+    # -- acting -----------------------------------------------------------------------------
+    def output_to_action(self, out: np.ndarray) -> np.ndarray:
+        """Head outputs ``[B, a]`` → env actions (deterministic)."""
+        space = self.action_space
+        if isinstance(space, gym.spaces.Discrete):
+            return out.argmax(axis=1)
+        if isinstance(space, gym.spaces.Box):
+            low, high = space.low, space.high
+            if self.split.squash:
+                return (low + 0.5 * (np.tanh(out) + 1.0) * (high - low)).astype(np.float32)
+            return np.clip(out, low, high).astype(np.float32)
+        raise PolicyError(f"unsupported action space {space}")
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic env actions for a batch of observations."""
+        return self.output_to_action(self.forward(obs)[1])
+
+    def make_vec_env(self, n_envs: int = 1, seed: int | None = None, render_mode: str | None = None):
+        """The env this policy acts in, with its training wrappers; checks the spaces fit."""
+        venv = make_vec_env(self.env_id, n_envs, self.wrappers, seed=seed, render_mode=render_mode)
+        self.check_spaces(venv.observation_space, venv.action_space)
+        return venv
+
+    def check_spaces(self, obs_space: gym.Space, act_space: gym.Space) -> None:
+        """Raise :class:`PolicyError` unless the env's spaces are the policy's."""
+        want = self.observation_space.shape
+        got = obs_space.shape
+        if want != got:
+            if len(got) == 3 and want == (got[2], got[0], got[1]):
+                self.transpose_images = True
+            else:
+                raise PolicyError(
+                    f"policy {self.source or ''} expects observations of shape {want} but env "
+                    f"{self.env_id!r} gives {got}"
+                )
+        if type(act_space) is not type(self.action_space) or getattr(act_space, "shape", None) != getattr(
+            self.action_space, "shape", None
+        ) or getattr(act_space, "n", None) != getattr(self.action_space, "n", None):
+            raise PolicyError(
+                f"policy {self.source or ''} acts in {self.action_space} but env {self.env_id!r} "
+                f"expects {act_space}"
+            )
+
+    def describe(self) -> dict:
+        """A JSON-friendly summary for ``ppa info``."""
+        return {
+            "source": self.source,
+            "algo": self.algo,
+            "env_id": self.env_id,
+            "wrappers": self.wrappers.to_dict(),
+            "normalized_obs": self.normalizer is not None,
+            "observation_shape": list(self.observation_space.shape or ()),
+            "action_space": str(self.action_space),
+            "latent_dim": int(self.latent_dim),
+            "head_outputs": int(self.n_outputs),
+        }
+
+
+# -- loading ---------------------------------------------------------------------------------
+
+def sb3_algo_of_zip(path: Path) -> str:
+    """Which SB3 algorithm saved ``path`` (read from the zip's ``data`` JSON)."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            data = json.loads(zf.read("data"))
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, OSError) as e:
+        raise PolicyError(f"{path} is not a Stable-Baselines3 zip ({e})") from e
+    module = str(data.get("policy_class", {}).get("__module__", ""))
+    for algo in ALGOS:
+        if f".{algo}." in module:
+            return algo
+    if module.endswith("common.policies"):  # ActorCriticPolicy: PPO or A2C
+        return "ppo" if "n_epochs" in data or "clip_range" in data else "a2c"
+    raise PolicyError(f"{path}: cannot tell the SB3 algorithm from policy module {module!r}")
+
+
+class _GymAlias:
+    """Make ``import gym`` resolve to gymnasium while unpickling old zoo agents."""
+
+    def __enter__(self):
+        self._had = {k: sys.modules[k] for k in list(sys.modules) if k == "gym" or k.startswith("gym.")}
+        if "gym" not in sys.modules:
+            import gymnasium.spaces
+
+            sys.modules["gym"] = gym
+            sys.modules["gym.spaces"] = gymnasium.spaces
+            for name in ("box", "discrete", "multi_discrete", "multi_binary", "dict", "tuple"):
+                mod = getattr(gymnasium.spaces, name, None)
+                if mod is not None:
+                    sys.modules[f"gym.spaces.{name}"] = mod
+        return self
+
+    def __exit__(self, *exc):
+        for k in [k for k in sys.modules if k == "gym" or k.startswith("gym.")]:
+            if k not in self._had:
+                del sys.modules[k]
+        return False
+
+
+def load_sb3(path: Path):
+    """Load an SB3 zip on CPU, tolerating agents saved by older zoo releases."""
+    import stable_baselines3 as sb3
+
+    algo = sb3_algo_of_zip(path)
+    cls = getattr(sb3, algo.upper())
+    custom = {"learning_rate": 0.0, "lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.0,
+              "exploration_schedule": lambda _: 0.0}
+    with _GymAlias(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            model = cls.load(path, device="cpu", custom_objects=custom)
+        except Exception as e:
+            raise PolicyError(f"cannot load SB3 {algo.upper()} from {path}: {e}") from e
+    return algo, model
+
+
+def _zoo_config(cfg_path: Path) -> dict:
+    import yaml
+
+    try:
+        raw = yaml.load(cfg_path.read_text(), Loader=yaml.UnsafeLoader)
+    except Exception as e:
+        raise PolicyError(f"cannot read zoo config {cfg_path}: {e}") from e
+    if isinstance(raw, list):  # OrderedDict dumped as a list of pairs
+        raw = dict(raw)
+    return dict(raw or {})
+
+
+def _wrappers_from_zoo(cfg: dict, env_id: str) -> WrapperSpec:
+    wrapper = str(cfg.get("env_wrapper", ""))
+    atari = "AtariWrapper" in wrapper or "NoFrameskip" in env_id or env_id.startswith("ALE/")
+    frame_stack = int(cfg.get("frame_stack", 4 if atari else 1) or 1)
+    return WrapperSpec(atari=atari, frame_stack=frame_stack)
+
+
+def _find_files(path: Path) -> tuple[Path, Path | None, dict, dict]:
+    """Locate ``(zip, vecnormalize, model_card, zoo_config)`` for a file or directory."""
+    if path.is_dir():
+        zips = sorted(path.glob("*.zip"))
+        if (path / "model.zip").exists():
+            zips = [path / "model.zip"]
+        if not zips:
+            raise PolicyError(f"no SB3 .zip policy in directory {path}")
+        if len(zips) > 1:
+            raise PolicyError(f"several .zip files in {path}: {[z.name for z in zips]}; name one")
+        zpath = zips[0]
+    else:
+        zpath = path
+    card_path = zpath.with_name("model_card.json")
+    card = json.loads(card_path.read_text()) if card_path.exists() else {}
+    stem_dir = zpath.with_suffix("")  # zoo: <Env>.zip beside <Env>/
+    vn = None
+    for cand in (zpath.with_name("vecnormalize.pkl"), stem_dir / "vecnormalize.pkl"):
+        if cand.exists():
+            vn = cand
+            break
+    cfg = _zoo_config(stem_dir / "config.yml") if (stem_dir / "config.yml").exists() else {}
+    return zpath, vn, card, cfg
+
+
+def load_policy(path: str | Path, env_id: str | None = None) -> PolicyAdapter:
+    """Load a black box as a :class:`PolicyAdapter`.
+
+    ``path`` may be: a directory with ``model.zip`` (and ``model_card.json``,
+    ``vecnormalize.pkl``) as ``ppa train`` writes it; an SB3 ``.zip``; an rl-baselines3-zoo
+    agent (``<algo>/<Env>_1/<Env>.zip`` or its folder, with ``<Env>/vecnormalize.pkl`` and
+    ``config.yml``); or a ``.pt`` file holding a pickled ``torch.nn.Module`` whose last layer
+    is Linear (``env_id`` is then required). ``env_id`` overrides the env the policy was
+    trained on.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise PolicyError(f"policy file {path} does not exist")
+    if path.suffix in (".pt", ".pth"):
+        return _load_torch(path, env_id)
+    zpath, vn_path, card, cfg = _find_files(path)
+    if not zpath.exists():
+        raise PolicyError(f"policy file {zpath} does not exist")
+    algo, model = load_sb3(zpath)
+    trained_env = card.get("env_id") or cfg.get("env") or zpath.stem
+    target = env_id or trained_env
+    try:
+        resolved = resolve_env_id(target)
+    except Exception as e:
+        raise PolicyError(f"{zpath}: {e}") from e
+    if "wrappers" in card:
+        wrappers = WrapperSpec.from_dict(card["wrappers"])
+    else:
+        wrappers = _wrappers_from_zoo(cfg, trained_env)
+    normalizer = ObsNormalizer.load(vn_path) if vn_path is not None else None
+    split = split_sb3(model)
+    policy = model.policy
+    policy.set_training_mode(False)
+
+    def preprocess(obs: np.ndarray) -> torch.Tensor:
+        return policy.obs_to_tensor(obs)[0]
+
+    adapter = PolicyAdapter(split, resolved, wrappers, model.observation_space, model.action_space,
+                            normalizer, algo, str(zpath), preprocess)
+    adapter.model = model
+    adapter.card = card
+    return adapter
+
+
+def _load_torch(path: Path, env_id: str | None) -> PolicyAdapter:
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:
+        raise PolicyError(f"cannot load torch module from {path}: {e}") from e
+    meta: dict = {}
+    if isinstance(obj, dict) and "module" in obj:
+        meta = {k: v for k, v in obj.items() if k != "module"}
+        obj = obj["module"]
+    if not isinstance(obj, nn.Module):
+        raise PolicyError(f"{path} holds a {type(obj).__name__}, expected a torch.nn.Module")
+    env = env_id or meta.get("env_id")
+    if env is None:
+        raise PolicyError(f"{path} is a plain torch module: pass --env to say which env it plays")
+    resolved = resolve_env_id(env)
+    wrappers = WrapperSpec.from_dict(meta.get("wrappers"))
+    probe = make_vec_env(resolved, 1, wrappers)
+    obs_space, act_space = probe.observation_space, probe.action_space
+    probe.close()
+    obj.eval()
+    return PolicyAdapter(split_module(obj), resolved, wrappers, obs_space, act_space, None,
+                         "torch", str(path))
+
+
+def adapter_from_model(model, env_id: str, wrappers: WrapperSpec, normalizer: ObsNormalizer | None,
+                       algo: str, source: str = "") -> PolicyAdapter:
+    """Wrap an in-memory SB3 model (used during training and in tests)."""
+    policy = model.policy
+    policy.set_training_mode(False)
+    adapter = PolicyAdapter(split_sb3(model), env_id, wrappers, model.observation_space,
+                            model.action_space, normalizer, algo, source,
+                            lambda obs: policy.obs_to_tensor(obs)[0])
+    adapter.model = model
+    adapter.card = {}
+    return adapter

@@ -1,0 +1,63 @@
+"""Per-environment training recipes, in one table (as rl-baselines3-zoo's ``hyperparams/``).
+
+Values are SB3 keyword arguments. A string ``"lin_<x>"`` is a learning-rate or clip-range
+schedule decaying linearly from ``x`` to 0. Recipes for the cheap envs follow the zoo's
+tuned settings; the pixel envs use action repeat to make the most of ~60 render steps/s.
+"""
+
+from __future__ import annotations
+
+from .errors import EnvError
+from .types import AlgoSpec, WrapperSpec
+
+REGISTRY: dict[str, AlgoSpec] = {
+    "CartPole-v1": AlgoSpec(
+        algo="ppo", policy="MlpPolicy", timesteps=100_000, n_envs=8,
+        hyperparams=dict(n_steps=32, batch_size=256, gae_lambda=0.8, gamma=0.98, n_epochs=20,
+                         ent_coef=0.0, learning_rate="lin_0.001", clip_range="lin_0.2"),
+    ),
+    "Acrobot-v1": AlgoSpec(
+        algo="ppo", policy="MlpPolicy", timesteps=500_000, n_envs=16, normalize=True,
+        hyperparams=dict(n_steps=256, gae_lambda=0.94, gamma=0.99, n_epochs=4, ent_coef=0.0),
+    ),
+    "LunarLander-v3": AlgoSpec(
+        algo="ppo", policy="MlpPolicy", timesteps=1_200_000, n_envs=16,
+        hyperparams=dict(n_steps=1024, batch_size=64, gae_lambda=0.98, gamma=0.999, n_epochs=4,
+                         ent_coef=0.01),
+    ),
+    "BipedalWalker-v3": AlgoSpec(
+        algo="ppo", policy="MlpPolicy", timesteps=5_000_000, n_envs=32, normalize=True,
+        hyperparams=dict(n_steps=2048, batch_size=64, gae_lambda=0.95, gamma=0.999, n_epochs=10,
+                         ent_coef=0.0, learning_rate=3e-4, clip_range=0.18),
+    ),
+    "HumanoidStandup-v5": AlgoSpec(
+        algo="ppo", policy="MlpPolicy", timesteps=2_000_000, n_envs=4, normalize=True,
+        hyperparams=dict(n_steps=512, batch_size=256, n_epochs=5, gamma=0.99, gae_lambda=0.95,
+                         learning_rate=3e-4, policy_kwargs=dict(net_arch=[256, 256])),
+    ),
+    "CarRacing-v3": AlgoSpec(
+        algo="ppo", policy="CnnPolicy", timesteps=1_000_000, n_envs=8,
+        wrappers=WrapperSpec(frame_stack=4, action_repeat=4, grey_resize=64),
+        hyperparams=dict(n_steps=256, batch_size=128, gae_lambda=0.95, gamma=0.99, n_epochs=10,
+                         ent_coef=0.0, learning_rate="lin_3e-4", clip_range=0.2,
+                         use_sde=True, sde_sample_freq=4,
+                         policy_kwargs=dict(log_std_init=-2, ortho_init=False)),
+    ),
+    "ALE/Pong-v5": AlgoSpec(
+        algo="ppo", policy="CnnPolicy", timesteps=10_000_000, n_envs=8,
+        wrappers=WrapperSpec(atari=True, frame_stack=4),
+        hyperparams=dict(n_steps=128, n_epochs=4, batch_size=256, learning_rate="lin_2.5e-4",
+                         clip_range="lin_0.1", vf_coef=0.5, ent_coef=0.01),
+    ),
+}
+
+
+def get_spec(env_id: str) -> AlgoSpec:
+    """The registry recipe for ``env_id``, or a :class:`EnvError` listing the known ids."""
+    try:
+        return REGISTRY[env_id]
+    except KeyError:
+        known = ", ".join(sorted(REGISTRY))
+        raise EnvError(
+            f"no training recipe for env {env_id!r}; known envs: {known}"
+        ) from None

@@ -1,0 +1,249 @@
+"""``ppa train``: SB3 training from the registry, resumable, with a model card."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import torch
+import tyro
+
+from .envs import env_fns, env_slug, resolve_env_id
+from .errors import PPAError
+from .io import atomic_write_json
+from .policy import ObsNormalizer, adapter_from_model
+from .registry import get_spec
+from .rollout import evaluate_episodes
+from .types import AlgoSpec, EvalStats
+
+CHECKPOINT = "checkpoints/latest.zip"
+CHECKPOINT_VN = "checkpoints/vecnormalize.pkl"
+CHECKPOINT_STATE = "checkpoints/state.json"
+TRAIN_LOG = "train_log.csv"
+
+
+@dataclass
+class TrainConfig:
+    """Train a black-box policy with the registry's recipe for an env."""
+
+    env: Annotated[str, tyro.conf.Positional]
+    """Gymnasium env id, e.g. CartPole-v1 (see core/registry.py for the recipes)."""
+    out: Path | None = None
+    """Output directory (default: runs/policies/<env>)."""
+    timesteps: int | None = None
+    """Total training steps (default: the registry's). With --resume, the total to reach."""
+    seed: int = 0
+    """Seed for the algorithm and the training envs."""
+    resume: bool = False
+    """Continue from the last checkpoint in --out."""
+    checkpoint_every: int = 50_000
+    """Save a resumable checkpoint every this many steps."""
+    eval_episodes: int = 30
+    """Seeded evaluation episodes for the model card."""
+    eval_seed: int = 1000
+    """Episode i of the evaluation is reset with seed eval_seed + i."""
+    threads: int = 1
+    """torch CPU threads."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+def _schedule(value: Any) -> Any:
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+        return lambda progress_remaining: progress_remaining * start
+    return value
+
+
+def _hyperparams(spec: AlgoSpec) -> dict[str, Any]:
+    return {k: _schedule(v) for k, v in spec.hyperparams.items()}
+
+
+def package_versions() -> dict[str, str]:
+    import gymnasium
+    import stable_baselines3
+
+    return {"python": platform.python_version(), "torch": torch.__version__,
+            "gymnasium": gymnasium.__version__, "stable_baselines3": stable_baselines3.__version__,
+            "numpy": np.__version__}
+
+
+def _make_train_env(env_id: str, spec: AlgoSpec, seed: int):
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize
+
+    venv = DummyVecEnv(env_fns(env_id, spec.n_envs, spec.wrappers))
+    venv.seed(seed)
+    if spec.wrappers.frame_stack > 1:
+        venv = VecFrameStack(venv, spec.wrappers.frame_stack)
+    if spec.normalize:
+        venv = VecNormalize(venv, gamma=float(spec.hyperparams.get("gamma", 0.99)))
+    return venv
+
+
+def _callbacks(out: Path, every: int, start_wall: float, prev_wall: float):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class LogAndCheckpoint(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.next_ckpt = 0
+
+        def _on_training_start(self) -> None:
+            self.next_ckpt = self.num_timesteps + every
+            self.log_path = out / TRAIN_LOG
+            new = not self.log_path.exists()
+            self.log_file = open(self.log_path, "a", newline="")
+            self.writer = csv.writer(self.log_file)
+            if new:
+                self.writer.writerow(["timesteps", "return", "length", "wall_s"])
+
+        def _on_step(self) -> bool:
+            for info in self.locals.get("infos", []):
+                ep = info.get("episode")
+                if ep is not None:
+                    wall = prev_wall + time.time() - start_wall
+                    self.writer.writerow([self.num_timesteps, f"{ep['r']:.4f}", ep["l"], f"{wall:.1f}"])
+            if self.num_timesteps >= self.next_ckpt:
+                self.next_ckpt += every
+                self.log_file.flush()
+                save_checkpoint(self.model, out, prev_wall + time.time() - start_wall)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.log_file.close()
+
+    return LogAndCheckpoint()
+
+
+def save_checkpoint(model, out: Path, wall_s: float) -> None:
+    """Write model, VecNormalize statistics and progress atomically."""
+    ckpt = out / CHECKPOINT
+    ckpt.parent.mkdir(parents=True, exist_ok=True)
+    tmp = ckpt.with_name(".latest.tmp.zip")
+    model.save(tmp)
+    os.replace(tmp, ckpt)
+    venv = model.get_env()
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if isinstance(venv, VecNormalize):
+        tmpvn = out / "checkpoints" / ".vn.tmp"
+        venv.save(str(tmpvn))
+        os.replace(tmpvn, out / CHECKPOINT_VN)
+    atomic_write_json(out / CHECKPOINT_STATE, {"num_timesteps": int(model.num_timesteps),
+                                               "wall_s": wall_s})
+
+
+def plot_training_curve(log_path: Path, png: Path, title: str) -> None:
+    """PNG of episode return against training steps (raw and a moving average)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(open(log_path)))
+    if not rows:
+        return
+    t = np.array([float(r["timesteps"]) for r in rows])
+    r = np.array([float(r["return"]) for r in rows])
+    w = max(1, len(r) // 50)
+    smooth = np.convolve(r, np.ones(w) / w, mode="valid")
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    ax.plot(t, r, ".", ms=2, alpha=0.3, label="episode return")
+    ax.plot(t[w - 1:], smooth, lw=2, label=f"moving mean ({w} episodes)")
+    ax.set_xlabel("training steps")
+    ax.set_ylabel("return")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    tmp = png.with_name(f".{png.stem}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, png)
+
+
+def train(cfg: TrainConfig) -> dict[str, Any]:
+    """Train (or resume), save ``model.zip`` and ``model_card.json`` in ``cfg.out``."""
+    import stable_baselines3 as sb3
+
+    env_id = resolve_env_id(cfg.env)
+    spec = get_spec(env_id)
+    out = Path(cfg.out) if cfg.out is not None else Path("runs/policies") / env_slug(env_id)
+    out.mkdir(parents=True, exist_ok=True)
+    total = int(cfg.timesteps or spec.timesteps)
+    torch.set_num_threads(cfg.threads)
+    cls = getattr(sb3, spec.algo.upper())
+    venv = _make_train_env(env_id, spec, cfg.seed)
+    prev_wall = 0.0
+    if cfg.resume:
+        if not (out / CHECKPOINT).exists():
+            raise PPAError(f"--resume: no checkpoint at {out / CHECKPOINT}")
+        if spec.normalize:
+            from stable_baselines3.common.vec_env import VecNormalize
+
+            venv = VecNormalize.load(str(out / CHECKPOINT_VN), venv.venv)
+        model = cls.load(out / CHECKPOINT, env=venv, device="cpu")
+        prev_wall = json.loads((out / CHECKPOINT_STATE).read_text()).get("wall_s", 0.0)
+    else:
+        if (out / CHECKPOINT).exists():
+            raise PPAError(f"{out} already holds a training checkpoint: pass --resume to continue "
+                           "it, or choose another --out")
+        (out / TRAIN_LOG).unlink(missing_ok=True)
+        model = cls(spec.policy, venv, seed=cfg.seed, device="cpu", verbose=0, **_hyperparams(spec))
+    start = time.time()
+    remaining = total - int(model.num_timesteps)
+    if remaining > 0:
+        model.learn(remaining, callback=_callbacks(out, cfg.checkpoint_every, start, prev_wall),
+                    reset_num_timesteps=False, progress_bar=cfg.progress)
+    wall = prev_wall + time.time() - start
+    save_checkpoint(model, out, wall)
+    return finalize(model, out, env_id, spec, cfg.seed, wall, cfg.eval_episodes, cfg.eval_seed,
+                    cfg.progress)
+
+
+def finalize(model, out: Path, env_id: str, spec: AlgoSpec, seed: int, wall: float,
+             eval_episodes: int, eval_seed: int, progress: bool = True) -> dict[str, Any]:
+    """Save the final policy, evaluate it and write its model card and training curve."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    tmp = out / ".model.tmp.zip"
+    model.save(tmp)
+    os.replace(tmp, out / "model.zip")
+    venv = model.get_env()
+    normalizer = None
+    if isinstance(venv, VecNormalize):
+        tmpvn = out / ".vn.tmp"
+        venv.save(str(tmpvn))
+        os.replace(tmpvn, out / "vecnormalize.pkl")
+        normalizer = ObsNormalizer.from_vecnormalize(venv)
+    adapter = adapter_from_model(model, env_id, spec.wrappers, normalizer, spec.algo, str(out))
+    stats: EvalStats = evaluate_episodes(adapter.act, lambda: adapter.make_vec_env(1),
+                                         eval_episodes, eval_seed, progress=progress)
+    card = {
+        "env_id": env_id,
+        "algo": spec.algo,
+        "policy": spec.policy,
+        "timesteps": int(model.num_timesteps),
+        "seed": seed,
+        "wall_time_s": round(wall, 1),
+        "normalize": spec.normalize,
+        "wrappers": spec.wrappers.to_dict(),
+        "hyperparams": spec.hyperparams,
+        "latent_dim": int(adapter.latent_dim),
+        "evaluation": {"episodes": stats.n_episodes, "seed": eval_seed,
+                       "mean_return": round(stats.mean, 3), "std_return": round(stats.std, 3),
+                       "deterministic": True, "returns": [round(r, 3) for r in stats.returns]},
+        "machine": {"cpu_threads": torch.get_num_threads(), "platform": platform.platform()},
+        "versions": package_versions(),
+    }
+    atomic_write_json(out / "model_card.json", card)
+    if (out / TRAIN_LOG).exists():
+        plot_training_curve(out / TRAIN_LOG, out / "training_curve.png",
+                            f"{env_id} — {spec.algo.upper()} ({card['timesteps']:,} steps)")
+    return card

@@ -1,0 +1,1 @@
+"""PPA Viewer: the ``ppa`` command line and the viser app."""

@@ -19,6 +19,7 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
 _EXTRA_NAMESPACES_LOADED = False
+NO_WRAPPERS = WrapperSpec()
 
 
 def _load_namespaces() -> None:
@@ -100,7 +101,7 @@ class GreyResize(gym.ObservationWrapper):
 
 def make_env(
     env_id: str,
-    wrappers: WrapperSpec = WrapperSpec(),
+    wrappers: WrapperSpec = NO_WRAPPERS,
     render_mode: str | None = None,
     **make_kwargs,
 ) -> gym.Env:
@@ -138,7 +139,7 @@ def env_fns(
 def make_vec_env(
     env_id: str,
     n_envs: int = 1,
-    wrappers: WrapperSpec = WrapperSpec(),
+    wrappers: WrapperSpec = NO_WRAPPERS,
     seed: int | None = None,
     render_mode: str | None = None,
 ):

@@ -162,7 +162,8 @@ def collect(adapter, steps: int, seed: int = 0, n_envs: int = 8, frames: bool = 
     Env copy ``i`` is seeded with ``seed + i``; episode ids are given in the order episodes
     start (copy order within a step), so the result depends only on the arguments.
     """
-    venv = adapter.make_vec_env(n_envs, seed=seed, render_mode="rgb_array" if frames else None)
+    venv = adapter.make_vec_env(n_envs, seed=seed, render_mode="rgb_array" if frames else None,
+                                lean=True)
     disc = Discretizer.for_space(adapter.action_space, adapter.env_id)
     store_obs = int(np.prod(venv.observation_space.shape)) <= MAX_OBS_SIZE
     rec: dict[str, list] = {k: [] for k in ("latents", "outputs", "actions", "rewards", "dones",
@@ -187,7 +188,7 @@ def collect(adapter, steps: int, seed: int = 0, n_envs: int = 8, frames: bool = 
             rec["episode"].append(ep_id.copy())
             rec["step"].append(step_idx.copy())
             if store_obs:
-                rec["obs"].append(np.asarray(obs, np.float32).copy())
+                rec["obs"].append(np.asarray(obs, np.float32))  # venv returns a fresh array
             obs, rewards, dones, _ = venv.step(act)
             rec["rewards"].append(np.asarray(rewards, np.float32))
             rec["dones"].append(np.asarray(dones, bool))

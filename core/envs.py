@@ -161,3 +161,84 @@ def make_vec_env(
 def env_slug(env_id: str) -> str:
     """A file-system friendly name: ``ALE/Pong-v5`` → ``ALE-Pong-v5``."""
     return env_id.replace("/", "-")
+
+
+class LeanVecEnv:
+    """``n`` envs stepped in a loop with auto-reset: the subset of SB3's ``VecEnv`` that
+    rollouts need, without Monitor bookkeeping or per-step deep copies of ``infos``.
+
+    Semantics match ``DummyVecEnv`` (+ ``VecFrameStack`` when ``frame_stack > 1``, channels
+    last): env ``i`` is reset with seed ``seed + i`` after :meth:`seed`, a finished episode
+    is reset at once and its last observation stored in ``info["terminal_observation"]``.
+    """
+
+    def __init__(self, fns: list[Callable[[], gym.Env]], frame_stack: int = 1):
+        self.envs = [f() for f in fns]
+        self.num_envs = len(self.envs)
+        self.frame_stack = frame_stack
+        space = self.envs[0].observation_space
+        self.action_space = self.envs[0].action_space
+        if frame_stack > 1:
+            low = np.repeat(space.low, frame_stack, axis=-1)
+            high = np.repeat(space.high, frame_stack, axis=-1)
+            space = gym.spaces.Box(low, high, dtype=space.dtype)
+        self.observation_space = space
+        self._single_shape = self.envs[0].observation_space.shape
+        self._seeds: list[int | None] = [None] * self.num_envs
+        self._stack = np.zeros((self.num_envs, *space.shape), dtype=space.dtype)
+
+    def seed(self, seed: int | None = None) -> None:
+        self._seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
+
+    def _put(self, i: int, obs: np.ndarray, reset: bool) -> None:
+        if self.frame_stack == 1:
+            self._stack[i] = obs
+            return
+        c = self._single_shape[-1]
+        if reset:
+            self._stack[i] = 0
+        else:
+            self._stack[i] = np.roll(self._stack[i], -c, axis=-1)
+        self._stack[i, ..., -c:] = obs
+
+    def reset(self) -> np.ndarray:
+        for i, env in enumerate(self.envs):
+            obs, _ = env.reset(seed=self._seeds[i])
+            self._put(i, obs, reset=True)
+        self._seeds = [None] * self.num_envs
+        return self._stack.copy()
+
+    def step(self, actions: np.ndarray):
+        rewards = np.zeros(self.num_envs, dtype=np.float32)
+        dones = np.zeros(self.num_envs, dtype=bool)
+        infos: list[dict] = []
+        if isinstance(self.action_space, gym.spaces.Discrete):
+            actions = np.asarray(actions).reshape(-1).tolist()  # python ints: cheap contains()
+        for i, env in enumerate(self.envs):
+            obs, r, term, trunc, info = env.step(actions[i])
+            rewards[i] = r
+            if term or trunc:
+                dones[i] = True
+                info = dict(info, terminal_observation=obs, TimeLimit_truncated=trunc and not term)
+                obs, _ = env.reset()
+                self._put(i, obs, reset=True)
+            else:
+                self._put(i, obs, reset=False)
+            infos.append(info)
+        return self._stack.copy(), rewards, dones, infos
+
+    def get_images(self) -> list[np.ndarray]:
+        return [env.render() for env in self.envs]
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def make_lean_vec_env(env_id: str, n_envs: int = 1, wrappers: WrapperSpec = NO_WRAPPERS,
+                      seed: int | None = None, render_mode: str | None = None) -> LeanVecEnv:
+    """A :class:`LeanVecEnv` with the policy's wrappers (for fast rollouts)."""
+    fns = [lambda: make_env(env_id, wrappers, render_mode=render_mode) for _ in range(n_envs)]
+    venv = LeanVecEnv(fns, wrappers.frame_stack)
+    venv.seed(seed)
+    return venv

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .envs import make_vec_env, resolve_env_id
+from .envs import make_lean_vec_env, make_vec_env, resolve_env_id
 from .errors import PolicyError
 from .types import WrapperSpec
 
@@ -259,9 +259,14 @@ class PolicyAdapter:
         """Deterministic env actions for a batch of observations."""
         return self.output_to_action(self.forward(obs)[1])
 
-    def make_vec_env(self, n_envs: int = 1, seed: int | None = None, render_mode: str | None = None):
-        """The env this policy acts in, with its training wrappers; checks the spaces fit."""
-        venv = make_vec_env(self.env_id, n_envs, self.wrappers, seed=seed, render_mode=render_mode)
+    def make_vec_env(self, n_envs: int = 1, seed: int | None = None, render_mode: str | None = None,
+                     lean: bool = False):
+        """The env this policy acts in, with its training wrappers; checks the spaces fit.
+
+        ``lean=True`` gives a :class:`core.envs.LeanVecEnv` (no Monitor, faster rollouts).
+        """
+        make = make_lean_vec_env if lean else make_vec_env
+        venv = make(self.env_id, n_envs, self.wrappers, seed=seed, render_mode=render_mode)
         self.check_spaces(venv.observation_space, venv.action_space)
         return venv
 

@@ -31,7 +31,7 @@ REGISTRY: dict[str, AlgoSpec] = {
                          ent_coef=0.0, learning_rate=3e-4, clip_range=0.18),
     ),
     "HumanoidStandup-v5": AlgoSpec(
-        algo="ppo", policy="MlpPolicy", timesteps=2_000_000, n_envs=4, normalize=True,
+        algo="ppo", policy="MlpPolicy", timesteps=600_000, n_envs=4, normalize=True,
         hyperparams=dict(n_steps=512, batch_size=256, n_epochs=5, gamma=0.99, gae_lambda=0.95,
                          learning_rate=3e-4, policy_kwargs=dict(net_arch=[256, 256])),
     ),

@@ -1,0 +1,72 @@
+"""Action discretisation against a naive implementation of METHOD.md's rule."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from core.discretize import Discretizer
+
+
+def naive_label(action, low, high) -> int:
+    """Straight from the text: unsigned controls, then (negative, positive) parts of signed ones."""
+    parts = [a for a, lo, hi in zip(action, low, high) if not (lo < 0 < hi)]
+    for a, lo, hi in zip(action, low, high):
+        if lo < 0 < hi:
+            parts += [max(0.0, -a), max(0.0, a)]
+    scores = [1 / (1 + math.exp(-abs(p))) for p in parts]
+    return scores.index(max(scores))
+
+
+SPACES = {
+    "CarRacing": (gym.spaces.Box(np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32)), 4),
+    "BipedalWalker": (gym.spaces.Box(-1, 1, (4,), np.float32), 8),
+    "HumanoidStandup": (gym.spaces.Box(-0.4, 0.4, (17,), np.float32), 34),
+    "Pendulum": (gym.spaces.Box(-2, 2, (1,), np.float32), 2),
+}
+
+
+@pytest.mark.parametrize("name", list(SPACES))
+def test_box_labels_match_naive_rule(name):
+    space, n_classes = SPACES[name]
+    d = Discretizer.for_space(space, f"{name}-v3")
+    assert d.n_classes == n_classes
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(space.low, space.high, (500, space.shape[0])).astype(np.float32)
+    acts[:20] = 0.0  # ties: argmax takes the first class
+    expected = [naive_label(a, space.low, space.high) for a in acts]
+    assert d.labels(acts).tolist() == expected
+
+
+def test_carracing_restructuring_and_canonical_rows():
+    space, _ = SPACES["CarRacing"]
+    d = Discretizer.for_space(space, "CarRacing-v3")
+    assert d.class_names == ("gas", "brake", "left", "right")
+    acts = np.array([[-0.9, 0.2, 0.0], [0.8, 0.1, 0.0], [0.0, 0.9, 0.0], [0.0, 0.1, 0.7]], np.float32)
+    assert d.labels(acts).tolist() == [2, 3, 0, 1]
+    np.testing.assert_allclose(d.restructure(acts[:1]), [[0.2, 0.0, 0.9, 0.0]], atol=1e-6)
+    W = d.canonical_actions(3)
+    np.testing.assert_array_equal(W, [[0, 1, 0], [0, 0, 1], [-1, 0, 0], [1, 0, 0]])
+
+
+def test_bipedal_joint_classes_have_signed_rows():
+    space, _ = SPACES["BipedalWalker"]
+    d = Discretizer.for_space(space, "BipedalWalker-v3")
+    assert d.class_names[:2] == ("a0-", "a0+")
+    W = d.canonical_actions(4)
+    np.testing.assert_array_equal(W[0], [-1, 0, 0, 0])
+    np.testing.assert_array_equal(W[7], [0, 0, 0, 1])
+
+
+def test_discrete_actions_are_their_own_class():
+    d = Discretizer.for_space(gym.spaces.Discrete(6))
+    assert d.n_classes == 6
+    assert d.labels(np.array([5, 0, 3])).tolist() == [5, 0, 3]
+
+
+def test_unsupported_space():
+    with pytest.raises(ValueError, match="cannot discretise action space"):
+        Discretizer.for_space(gym.spaces.MultiBinary(3))

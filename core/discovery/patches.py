@@ -1,0 +1,321 @@
+"""Local linear patches: greedy, PCA-checked neighbourhoods around anchor points.
+
+For an anchor ``a`` the patch ``X_a`` starts as the anchor and its ``m - 1`` nearest neighbours
+(Euclidean). The next ``k`` neighbours, in order of distance, are then tried one by one: a
+candidate ``c`` is kept iff, after refitting a centred PCA of rank ``q = min(m, |X| - 1)`` on
+``X' = X_a + {c}``, every member ``x`` of ``X'`` is reconstructed with quality
+
+    quality(x) = 1 - ||x - x_hat|| / r,     r = sqrt(mean_{x in X'} ||x - mean(X')||^2)
+
+at least ``T``. A patch whose RMS radius is (numerically) zero, i.e. of identical points, has
+quality 1. The patch basis ``P_a`` is the top-``m`` principal directions of the final set.
+
+Vectorisation
+-------------
+Batched over anchors; sequential only along candidate rank. All PCA quantities come from the
+small Gram matrix ``G = Y Y^T`` of the centred members ``Y`` [s, d] (s <= m + k), so the
+embedding dimension enters once per step. With ``G = U diag(lam) U^T`` (ascending), the
+squared residual of member i is ``sum_{j below the top q} lam_j U_ij^2`` (a sum of
+non-negative terms, no cancellation), and ``sum_i res_i^2 = sum_{j below top q} lam_j``. So
+eigenvalues alone settle most decisions exactly:
+
+* total residual <= ((1 - T) r)^2      -> every member passes   (accept),
+* total residual / s > ((1 - T) r)^2   -> some member must fail (reject),
+
+and only the anchors in between need eigenvectors (``eigh`` costs ~2.5x ``eigvalsh``). When
+``s - 1 <= m`` the PCA is exact and the candidate is accepted without any eigensolve. The
+Gram matrices grow with the largest patch (members are kept compacted at the front), not
+with ``m + k``. Decisions are taken in float64.
+
+Ties in distance (duplicate points) are broken by dataset index; the anchor always comes first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+#: RMS radius below which a set counts as identical points (quality 1).
+RADIUS_EPS = 1e-12
+#: Relative eigenvalue (of the trace) below which a principal direction is numerically absent
+#: and its basis column is set to zero.
+RANK_RTOL = 1e-9
+#: Safety margin on the eigenvalue-only shortcuts; borderline anchors go to the full test.
+_MARGIN = 1e-9
+
+
+@dataclass
+class Patches:
+    """A batch of local linear patches (all tensors on one device).
+
+    Attributes
+    ----------
+    anchors : Tensor [n] int64
+        Row index of each patch's anchor in the point set it was built on.
+    members : Tensor [n, L] int64
+        Member row indices in acceptance order (anchor first), padded with -1; L = min(N, m + k).
+    counts : Tensor [n] int64
+        Number of members per patch.
+    centers : Tensor [n, d] float64
+        Mean of each patch's members.
+    bases : Tensor [n, d, m] float64
+        Orthonormal top-m principal directions, by decreasing variance; columns beyond the
+        patch's numerical rank are zero.
+    """
+
+    anchors: Tensor
+    members: Tensor
+    counts: Tensor
+    centers: Tensor
+    bases: Tensor
+
+    def membership(self, n_points: int) -> Tensor:
+        """Boolean [N, n]: ``out[i, a]`` is True iff point i is a member of patch a."""
+        out = torch.zeros(n_points, self.anchors.numel(), dtype=torch.bool,
+                          device=self.members.device)
+        rows, cols = torch.nonzero(self.members >= 0, as_tuple=True)
+        out[self.members[rows, cols], rows] = True
+        return out
+
+
+def _sq_dists_to(points: Tensor, targets: Tensor, chunk_elems: int = 1 << 22) -> Tensor:
+    """Squared distances ``||targets_a - points_j||^2`` as [n, N], by explicit differences.
+
+    Differences (not the ``|a|^2 + |b|^2 - 2ab`` expansion) make duplicate points exactly tied.
+    Chunked over points so that memory stays ~``chunk_elems`` doubles.
+    """
+    n, d = targets.shape
+    N = points.shape[0]
+    step = max(1, chunk_elems // max(1, n * d))
+    out = torch.empty(n, N, dtype=points.dtype, device=points.device)
+    for s in range(0, N, step):
+        diff = targets[:, None, :] - points[None, s:s + step, :]  # [n, c, d]
+        out[:, s:s + step] = (diff * diff).sum(-1)
+    return out
+
+
+def neighbour_order(points: Tensor, anchors: Tensor, length: int) -> Tensor:
+    """The first ``length`` points by distance from each anchor, anchor first: [n, length].
+
+    Ties are broken by index. Up to 8192 points a full stable sort is used; above that a top-k
+    pre-selection (exact except for ties exactly at the cut-off).
+    """
+    d2 = _sq_dists_to(points, points[anchors])  # [n, N]
+    ar = torch.arange(anchors.numel(), device=points.device)
+    d2[ar, anchors] = -1.0  # the anchor itself always comes first
+    N = points.shape[0]
+    if N <= 8192:
+        return torch.sort(d2, dim=1, stable=True).indices[:, :length]
+    vals, idx = torch.topk(d2, length, dim=1, largest=False)  # [n, length]
+    idx, perm = torch.sort(idx, dim=1)  # index order first ...
+    vals = torch.gather(vals, 1, perm)
+    perm = torch.sort(vals, dim=1, stable=True).indices  # ... then stable by distance
+    return torch.gather(idx, 1, perm)
+
+
+def _centred_gram(K: np.ndarray, ranks: np.ndarray, size: np.ndarray,
+                  L: int) -> tuple[np.ndarray, np.ndarray]:
+    """Centred Gram matrices [b, S, S] of member sets from the uncentred Gram ``K``.
+
+    ``ranks`` [b, S] index rows of ``K`` (row ``L`` is all zeros: padding); ``size`` [b].
+    ``G = H K_sub H`` with ``H`` the centring on the members; padding rows/cols are zero.
+    """
+    b = np.arange(len(ranks))
+    Kt = K[b[:, None, None], ranks[:, :, None], ranks[:, None, :]]  # [b, S, S]
+    inv = 1.0 / size
+    rm = Kt.sum(2) * inv[:, None]  # row means over members (padding entries are 0)
+    tot = rm.sum(1) * inv
+    mask = ranks < L
+    G = Kt - rm[:, :, None] - rm[:, None, :] + tot[:, None, None]
+    G *= mask[:, :, None] & mask[:, None, :]
+    return G, mask
+
+
+def _principal(Xo: np.ndarray, ranks: np.ndarray, mask: np.ndarray, lam: np.ndarray,
+               U: np.ndarray, m: int) -> np.ndarray:
+    """Top-m principal directions [b, d, m] in R^d from a Gram eigendecomposition.
+
+    ``P = Y^T U_m diag(lam_m)^(-1/2)`` with ``Y`` the centred members; columns whose
+    eigenvalue is below ``RANK_RTOL`` times the trace are zero.
+    """
+    b, L1, d = Xo.shape
+    S = ranks.shape[1]
+    q = min(m, S)
+    X = Xo[np.arange(b)[:, None], ranks] * mask[..., None]  # [b, S, d] (pad row is zeros)
+    cnt = mask.sum(1)[:, None]
+    Y = (X - (X.sum(1) / cnt)[:, None, :]) * mask[..., None]  # centred members
+    lam_q = lam[:, ::-1][:, :q]  # descending
+    U_q = U[:, :, ::-1][:, :, :q]
+    keep = lam_q > RANK_RTOL * np.clip(lam, 0.0, None).sum(1, keepdims=True)
+    scale = np.where(keep, 1.0 / np.sqrt(np.where(keep, lam_q, 1.0)), 0.0)  # [b, q]
+    P = Y.transpose(0, 2, 1) @ (U_q * scale[:, None, :])  # [b, d, q]
+    if q < m:
+        P = np.concatenate([P, np.zeros((b, d, m - q))], axis=2)
+    return P
+
+
+def _grow_numpy(Xo: np.ndarray, m: int, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy growth in rank space (numpy float64; op overhead ~1 us instead of ~5 us).
+
+    Parameters
+    ----------
+    Xo : ndarray [n, L, d]
+        Neighbours of each anchor in distance order (rank 0 = anchor), minus the anchor
+        (shifting by the anchor keeps Gram entries at patch scale: no cancellation).
+
+    Returns
+    -------
+    ranks : ndarray [n, L] int64, accepted ranks compacted at the front, padded with L.
+    counts : ndarray [n] int64.
+
+    Notes
+    -----
+    Besides the eigenvalue shortcuts of :func:`_quality_ok`, each anchor keeps an orthonormal
+    m-frame ``B`` (the top-m directions of its set at its last ``eigh``). By Ky Fan, for any
+    such frame ``total = min_V sum_i res_i^2 <= trace(G) - ||Y B||_F^2``, so when that bound
+    is already within the per-member budget the candidate is accepted with no eigensolve.
+    ``Y B`` comes from the cached coordinates ``W = Xo B`` [L, m]. An anchor whose frame is
+    stale (set grown past it) takes ``eigh`` at its next failing test, which refreshes it on
+    acceptance; right after a rejection the cheaper eigenvalue test is tried first.
+    """
+    n, L, d = Xo.shape
+    m0 = min(m, L)
+    Xp = np.concatenate([Xo, np.zeros((n, 1, d))], axis=1)  # [n, L+1, d], zero pad row
+    K = Xp @ Xp.transpose(0, 2, 1)  # uncentred Gram [n, L+1, L+1]
+    W = np.zeros((n, L + 1, m))  # neighbour coordinates in each anchor's frame
+    stale = np.ones(n, dtype=bool)  # frame older than the current set
+    rejected = np.zeros(n, dtype=bool)  # last candidate rejected: next test starts cheap
+    ranks = np.full((n, L), L, dtype=np.int64)
+    ranks[:, :m0] = np.arange(m0)
+    counts = np.full(n, m0, dtype=np.int64)
+    ar = np.arange(n)
+    thr = (1.0 - threshold) ** 2
+    for t in range(m0, L):
+        size = counts + 1
+        if size.max() - 1 <= m:  # PCA of rank |X|-1 reconstructs exactly: accept
+            ranks[ar, counts] = t
+            counts = size
+            continue
+        S = int(size.max())
+        trial = ranks[:, :S].copy()
+        trial[ar, counts] = t
+        G, mask = _centred_gram(K, trial, size, L)  # [n, S, S]
+        trace = np.trace(G, axis1=1, axis2=2)
+        lim = thr * trace / size  # allowed residual^2 per member
+        ok = (size - 1 <= m) | (trace <= size * RADIUS_EPS ** 2)
+        # Ky Fan upper bound with the cached frame
+        Wt = W[ar[:, None], trial] * mask[..., None]  # [n, S, m]
+        Wc = (Wt - (Wt.sum(1) / size[:, None])[:, None, :]) * mask[..., None]
+        ub = trace - (Wc * Wc).sum((1, 2))
+        ok |= ~stale & (ub <= lim * (1.0 - _MARGIN))
+        todo = ~ok
+        full = todo & stale & ~rejected  # eigh now, refresh the frame on acceptance
+        if full.any():
+            f = np.flatnonzero(full)
+            lam, U = np.linalg.eigh(G[f])
+            acc = _residual_ok(lam, U, lim[f], m)
+            ok[f] = acc
+            g = f[acc]
+            if g.size:
+                B = _principal(Xp[g], trial[g], mask[g], lam[acc], U[acc], m)  # [g, d, m]
+                W[g] = Xp[g] @ B
+                stale[g] = False
+        cheap = todo & ~full
+        if cheap.any():
+            c = np.flatnonzero(cheap)
+            acc = _quality_ok(G[c], size[c], lim[c], m)
+            ok[c] = acc
+            stale[c[acc]] = True
+        rejected = ~ok
+        acc = np.flatnonzero(ok)
+        ranks[acc, counts[acc]] = t
+        counts = counts + ok
+    return ranks, counts
+
+
+def _residual_ok(lam: np.ndarray, U: np.ndarray, lim: np.ndarray, m: int) -> np.ndarray:
+    """Every member's squared residual below the top-m PCA is <= lim: [b] bool."""
+    S = lam.shape[1]
+    lam = np.clip(lam[:, : S - m], 0.0, None)
+    res2 = (U[:, :, : S - m] ** 2 * lam[:, None, :]).sum(2)  # [b, S]
+    return (res2 <= lim[:, None]).all(1)
+
+
+def _quality_ok(G: np.ndarray, size: np.ndarray, lim: np.ndarray, m: int) -> np.ndarray:
+    """Exact PCA-quality test from centred Gram matrices G [b, S, S] of sets of ``size``.
+
+    ``lim`` [b] is the allowed squared residual per member. Eigenvalues settle the sure cases
+    (``total <= lim`` accepts, ``total > size * lim`` rejects); ``eigh`` only for the rest.
+    """
+    S = G.shape[-1]
+    lam = np.linalg.eigvalsh(G)  # [b, S] ascending
+    total = np.clip(lam[:, : S - m], 0.0, None).sum(1)  # = sum_i res_i^2
+    ok = total <= lim * (1.0 - _MARGIN)
+    todo = ~(ok | (total > size * lim * (1.0 + _MARGIN)))
+    if todo.any():
+        lam_t, U = np.linalg.eigh(G[todo])
+        ok[todo] = _residual_ok(lam_t, U, lim[todo], m)
+    return ok
+
+
+def pca_bases(Xo: np.ndarray, ranks: np.ndarray, counts: np.ndarray,
+              m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Centres [n, d] (relative to ``Xo``'s origin) and top-m bases [n, d, m] of the sets."""
+    n, L, d = Xo.shape
+    S = max(int(counts.max()), 1)
+    Xp = np.concatenate([Xo, np.zeros((n, 1, d))], axis=1)
+    K = Xp @ Xp.transpose(0, 2, 1)
+    r = ranks[:, :S]
+    G, mask = _centred_gram(K, r, counts, L)
+    lam, U = np.linalg.eigh(G)
+    P = _principal(Xp, r, mask, lam, U, m)
+    X = Xp[np.arange(n)[:, None], r] * mask[..., None]
+    return X.sum(1) / counts[:, None], P
+
+
+@torch.no_grad()
+def build_patches(points: Tensor, anchors: Tensor, m: int = 3, k: int = 20,
+                  threshold: float = 0.9) -> Patches:
+    """Grow one local linear patch per anchor (vectorised over anchors).
+
+    Parameters
+    ----------
+    points : Tensor [N, d]
+        The point set (embeddings); converted to float64, never differentiated.
+    anchors : Tensor [n] int64
+        Row indices of the anchors.
+    m : int
+        Patch dimension (PCA rank); the initial set is the anchor and its m-1 nearest points.
+    k : int
+        Further candidates tried, in order of distance.
+    threshold : float
+        Reconstruction quality T every member must reach.
+
+    Returns
+    -------
+    Patches
+        On the device of ``points`` (the greedy growth itself runs in numpy on the CPU).
+    """
+    if m < 1 or k < 0:
+        raise ValueError(f"m must be >= 1 and k >= 0, got m={m}, k={k}")
+    dev = points.device
+    X = points.detach().to("cpu", torch.float64)
+    anchors_cpu = anchors.detach().to("cpu", torch.long)
+    N = X.shape[0]
+    L = min(N, m + k)
+    order = neighbour_order(X, anchors_cpu, L).numpy()  # [n, L]
+    Xn = X.numpy()
+    Xo = Xn[order] - Xn[anchors_cpu.numpy()][:, None, :]  # [n, L, d]
+    ranks, counts = _grow_numpy(Xo, m, threshold)
+    order_pad = np.concatenate([order, np.full((len(order), 1), -1)], axis=1)
+    members = np.take_along_axis(order_pad, ranks, axis=1)  # [n, L], -1 padded
+    members_t = torch.from_numpy(members)
+    centers, bases = pca_bases(Xo, ranks, counts, m)
+    centers = centers + Xn[anchors_cpu.numpy()]
+    return Patches(anchors=anchors.detach().to(dev, torch.long), members=members_t.to(dev),
+                   counts=torch.from_numpy(counts).to(dev),
+                   centers=torch.from_numpy(centers).to(dev),
+                   bases=torch.from_numpy(bases).to(dev))

@@ -1,0 +1,251 @@
+"""``ppa evaluate``: reward and fidelity of a method, over independent trainings (METHOD.md).
+
+A method is trained ``trainings`` times (training ``t`` with seed ``seed + t``) and every
+trained policy plays ``episodes`` seeded episodes (training ``t``'s episode ``i`` is reset
+with seed ``episode_seed + t * episodes + i``; the black box has nothing to train and plays
+the same episodes). The reported reward is the mean and standard error over the
+per-training means: ``SE = std(means, ddof=1) / sqrt(trainings)`` (0 for one training).
+Fidelity to the black box is measured on held-out states (whole episodes of the dataset kept
+out of training): action agreement for discrete actions, MSE of the env action for continuous
+ones. Rewards are the standard env return. Results go to ``RUN/eval/<method>.json`` with all
+seeds recorded; nothing is re-run by ``ppa table``.
+
+Methods: ``ppa``, ``heuristic``, ``kmeans``, ``learned`` (PW-Net*), ``random`` (all PW-Nets on
+the black box's encoder, differing only in their prototypes), ``viper`` and ``blackbox``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from .errors import PPAError
+from .io import atomic_write_json
+from .pwnet.config import SOURCES, PWNetConfig
+from .pwnet.policy import PWNetPolicy
+from .pwnet.run import fidelity, fidelity_name, fit_on_prototypes, prototype_records, train_pwnet
+from .pwnet.task import Task, load_run_policy, load_task
+from .rollout import evaluate_episodes
+
+METHODS = (*SOURCES, "viper", "blackbox")
+SCHEMA = "ppa-eval"
+SCHEMA_VERSION = 1
+
+# make(seed) -> (policy_fn over env observations, actions on the held-out rows, info)
+PolicyFactory = Callable[[int], tuple[Callable[[np.ndarray], np.ndarray], np.ndarray, dict[str, Any]]]
+
+
+@dataclass
+class EvaluateConfig:
+    """Evaluate one method on a run: T trainings x N seeded episodes, mean ± SE, fidelity."""
+
+    run: Path
+    """Run directory (holds dataset/; discovery/ for --method ppa). Results go to RUN/eval/METHOD.json."""
+    method: str = "ppa"
+    """ppa, heuristic, kmeans, learned (PW-Net*), random, viper or blackbox."""
+    trainings: int = 5
+    """Independent trainings (seeds seed, seed+1, ...)."""
+    episodes: int = 30
+    """Evaluation episodes per training."""
+    seed: int = 0
+    """Seed of training t is seed + t."""
+    episode_seed: int = 100_000
+    """Episode i of training t is reset with seed episode_seed + t * episodes + i."""
+    per_class: int = 1
+    """Prototypes per class (heuristic, kmeans, learned, random)."""
+    epochs: int = 10
+    """PW-Net training epochs."""
+    holdout: float = 0.2
+    """Fraction of the dataset's episodes held out of training, for fidelity."""
+    viper_depth: int = 12
+    """VIPER: maximum tree depth."""
+    viper_iterations: int = 8
+    """VIPER: DAgger iterations."""
+    policy: Path | None = None
+    """Black box to use (default: the one the dataset was collected with)."""
+    json: bool = False
+    """Print the full result as JSON instead of a summary line."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+def se_of_means(means: list[float]) -> float:
+    """Standard error over per-training means: ``std(ddof=1) / sqrt(n)``, 0 for ``n < 2``."""
+    arr = np.asarray(means, np.float64)
+    return float(arr.std(ddof=1) / np.sqrt(len(arr))) if len(arr) > 1 else 0.0
+
+
+def evaluate_factory(task: Task, adapter, make: PolicyFactory, trainings: int, episodes: int,
+                     seed: int = 0, episode_seed: int = 100_000, progress: bool = False,
+                     desc: str = "evaluate") -> dict[str, Any]:
+    """Train ``trainings`` policies with ``make(seed + t)`` and play their seeded episodes.
+
+    Parameters
+    ----------
+    task : Task
+        The dataset and its held-out rows (for fidelity).
+    adapter : PolicyAdapter
+        The black box (its env is played).
+    make : callable
+        ``make(seed) -> (policy_fn, held_out_actions, info)``.
+    trainings, episodes : int
+    seed, episode_seed : int
+        See :class:`EvaluateConfig`.
+    progress : bool
+    desc : str
+        Progress bar label.
+
+    Returns
+    -------
+    dict
+        ``reward`` (mean, se, per_training), ``fidelity`` (metric, mean, se, per_training) and
+        ``trainings`` (per training: seed, episode seeds, returns, lengths, mean, fidelity, info).
+    """
+    if trainings < 1 or episodes < 1:
+        raise PPAError(f"--trainings and --episodes must be at least 1, got {trainings} and {episodes}")
+    runs: list[dict[str, Any]] = []
+    for t in tqdm(range(trainings), desc=desc, disable=not progress, unit="training"):
+        s = seed + t
+        t0 = time.time()
+        policy_fn, held_actions, info = make(s)
+        fit_s = time.time() - t0
+        ep0 = episode_seed + t * episodes
+        stats = evaluate_episodes(policy_fn, lambda: adapter.make_vec_env(1), episodes, ep0,
+                                  progress, f"{desc} #{t}")
+        runs.append({"training": t, "seed": s, "episode_seeds": [ep0 + i for i in range(episodes)],
+                     "returns": [float(r) for r in stats.returns], "lengths": [int(n) for n in stats.lengths],
+                     "mean": float(stats.mean), "std": float(stats.std),
+                     "fidelity": fidelity(task, held_actions), "fit_time_s": fit_s, **info})
+    means = [r["mean"] for r in runs]
+    fids = [r["fidelity"] for r in runs if r["fidelity"] is not None]
+    return {
+        "reward": {"mean": float(np.mean(means)), "se": se_of_means(means), "per_training": means,
+                   "se_definition": "std of the per-training means (ddof=1) / sqrt(trainings)"},
+        "fidelity": {"metric": fidelity_name(task.kind), "held_out_states": int(len(task.held_rows)),
+                     "mean": float(np.mean(fids)) if fids else None,
+                     "se": se_of_means(fids) if fids else None, "per_training": fids},
+        "trainings": runs,
+    }
+
+
+def pwnet_factory(task: Task, adapter, source: str, per_class: int = 1,
+                  config: PWNetConfig | None = None, prototypes=None) -> PolicyFactory:
+    """A factory of PW-Net policies for one prototype source (or fixed ``prototypes``)."""
+    held = task.held_rows
+
+    def make(seed: int):
+        if prototypes is None:
+            net, protos = train_pwnet(task, source, per_class, seed, config)
+        else:
+            protos = prototypes
+            net = fit_on_prototypes(task, protos, seed, config)
+        info = {"prototypes": prototype_records(task, protos), "source": protos.source,
+                "projection": protos.projection, "train_head": protos.train_head,
+                "final_loss": net.loss_curve_[-1] if net.loss_curve_ else None}
+        return PWNetPolicy(adapter, net), net.predict(task.ds.latents[held]), info
+
+    return make
+
+
+def viper_factory(task: Task, adapter, depth: int = 12, iterations: int = 8,
+                  progress: bool = False) -> PolicyFactory:
+    """A factory of VIPER trees distilled from ``adapter`` (training rows' observations only)."""
+    from .baselines.viper import VIPER, VIPERConfig
+
+    obs = task.ds.obs
+    if obs is None:
+        raise PPAError(f"VIPER is N/A on {task.ds.env_id}: it needs symbolic observations, and the "
+                       f"dataset {task.ds.path} stores none (pixel observations are not kept)")
+
+    def make(seed: int):
+        v = VIPER(VIPERConfig(max_depth=depth, iterations=iterations, seed=seed))
+        v.fit(adapter, obs[task.train_rows], progress=False)
+        info = {"viper": {"max_depth": depth, "depth": int(v.tree_.get_depth()),
+                          "leaves": int(v.tree_.get_n_leaves()), "best_iteration": v.best_iteration_,
+                          "history": v.history_}}
+        return v.predict, v.predict(obs[task.held_rows]), info
+
+    return make
+
+
+def blackbox_factory(task: Task, adapter) -> PolicyFactory:
+    """The black box itself (its held-out actions are the dataset's, so fidelity is perfect)."""
+    rows = task.held_rows
+
+    def make(seed: int):
+        held = (task.ds.outputs[rows].argmax(axis=1) if task.kind == "discrete"
+                else task.ds.actions[rows])
+        return adapter.act, held, {}
+
+    return make
+
+
+def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
+    """Run the evaluation of ``cfg.method``, write ``RUN/eval/<method>.json`` and return it."""
+    if cfg.method not in METHODS:
+        raise PPAError(f"unknown method {cfg.method!r}; choose one of {', '.join(METHODS)}")
+    if cfg.trainings < 1 or cfg.episodes < 1:
+        raise PPAError(f"--trainings and --episodes must be at least 1, got {cfg.trainings} and "
+                       f"{cfg.episodes}")
+    if cfg.per_class < 1 or cfg.epochs < 0:
+        raise PPAError(f"--per-class must be >= 1 and --epochs >= 0, got {cfg.per_class}, {cfg.epochs}")
+    run = Path(cfg.run)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small nets: one thread is as fast, and bit-reproducible
+    try:
+        task = load_task(run, cfg.holdout, None)
+        adapter = load_run_policy(task.ds, cfg.policy)
+        if task.kind == "box":
+            task = load_task(run, cfg.holdout, adapter.action_space)
+        if cfg.method == "ppa":
+            from .pwnet.sources.ppa import read_entries
+
+            read_entries(run)  # refuse a run without discovery before any work
+        t0 = time.time()
+        if cfg.method in SOURCES:
+            make = pwnet_factory(task, adapter, cfg.method, cfg.per_class, PWNetConfig(epochs=cfg.epochs))
+        elif cfg.method == "viper":
+            make = viper_factory(task, adapter, cfg.viper_depth, cfg.viper_iterations)
+        else:
+            make = blackbox_factory(task, adapter)
+        res = evaluate_factory(task, adapter, make, cfg.trainings, cfg.episodes, cfg.seed,
+                               cfg.episode_seed, cfg.progress, f"{cfg.method}")
+    finally:
+        torch.set_num_threads(threads)
+    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+    result = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "method": cfg.method,
+              "env_id": task.ds.env_id, "run": str(run), "policy": str(adapter.source),
+              "algo": adapter.algo, "reward_units": "standard env return", "config": config,
+              "wall_time_s": time.time() - t0, "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
+                                                                            time.gmtime()), **res}
+    atomic_write_json(run / "eval" / f"{cfg.method}.json", result)
+    return result
+
+
+def summary(result: dict[str, Any]) -> str:
+    """One line: env, method, reward mean ± SE, fidelity."""
+    r, f = result["reward"], result["fidelity"]
+    n_t, n_e = len(result["trainings"]), len(result["trainings"][0]["returns"])
+    if f["mean"] is None:
+        fid = "fidelity n/a"
+    elif f["metric"] == "agreement":
+        fid = f"action agreement {100 * f['mean']:.1f} ± {100 * f['se']:.1f} %"
+    else:
+        fid = f"action MSE {f['mean']:.4g} ± {f['se']:.2g}"
+    return (f"{result['env_id']} {result['method']}: reward {r['mean']:.2f} ± {r['se']:.2f} "
+            f"({n_t} trainings x {n_e} episodes); {fid} on held-out states; "
+            f"saved to {Path(result['run']) / 'eval' / (result['method'] + '.json')}")
+
+
+def run_evaluate(cfg: EvaluateConfig) -> str:
+    """``ppa evaluate``: evaluate, store, and return what to print (JSON with ``--json``)."""
+    result = evaluate(cfg)
+    return json.dumps(result, indent=2, sort_keys=True) if cfg.json else summary(result)

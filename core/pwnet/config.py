@@ -1,0 +1,65 @@
+"""Hyper-parameters of PW-Net (METHOD.md Stage 3) and of the ``ppa pwnet`` command."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+PROJECTIONS = ("per_prototype", "shared", "identity")
+SOURCES = ("ppa", "heuristic", "kmeans", "learned", "random")
+
+
+@dataclass
+class PWNetConfig:
+    """Training knobs of a PW-Net; the defaults are PW-Net's (Kenny et al.) and METHOD.md's."""
+
+    hidden: int = 50
+    """Width of every projection h_j = Linear(d_z, H) -> InstanceNorm1d -> ReLU -> Linear(H, H)."""
+    epochs: int = 10
+    """Training epochs over the (training part of the) dataset."""
+    lr: float = 1e-2
+    """Adam learning rate."""
+    lr_decay: float = 0.97
+    """ExponentialLR factor, applied once per epoch."""
+    weight_decay: float = 0.0
+    """Adam weight decay (PW-Net* uses 1e-8)."""
+    batch_size: int = 128
+    """Mini-batch size."""
+    projection: str = "per_prototype"
+    """``per_prototype`` (one h_j per prototype, the PW-Net), ``shared`` (one h for all, PW-Net*)
+    or ``identity`` (similarity measured in z space directly, the continuous k-means baseline)."""
+    train_head: bool = False
+    """Train W' as well (only the continuous k-means baseline does); otherwise W' is a fixed buffer."""
+    seed: int = 0
+    """Seed of the projections' initialisation and of the mini-batch order."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as a JSON-able dict."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PWNetConfig:
+        """Build a config from a dict, ignoring unknown keys."""
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+@dataclass
+class PWNetRunConfig:
+    """Train one PW-Net on a run's dataset with the prototypes of one source; save it to RUN/pwnet/SRC/."""
+
+    run: Path
+    """Run directory (holds dataset/, and discovery/ for the ppa source)."""
+    prototypes: str = "ppa"
+    """Prototype source: ppa (RUN/discovery/prototypes.json), heuristic, kmeans, learned (PW-Net*) or random."""
+    per_class: int = 1
+    """Prototypes per action class (heuristic, kmeans, learned, random; ppa takes what discovery found)."""
+    seed: int = 0
+    """Seed of the PW-Net training (and of the random / learned / kmeans sources)."""
+    epochs: int = 10
+    """PW-Net training epochs."""
+    holdout: float = 0.2
+    """Fraction of the dataset's episodes held out of training (fidelity is measured on them)."""
+    policy: Path | None = None
+    """Black-box policy to take the encoder from (default: the one the dataset was collected with)."""

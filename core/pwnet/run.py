@@ -1,0 +1,128 @@
+"""``ppa pwnet``: train one PW-Net with one prototype source and save it to RUN/pwnet/SRC/."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..errors import PPAError
+from ..io import atomic_write_json
+from .config import SOURCES, PWNetConfig, PWNetRunConfig
+from .model import PWNet
+from .prototypes import Prototypes, select_prototypes
+from .task import Task, load_run_policy, load_task
+
+
+def train_pwnet(task: Task, source: str, per_class: int = 1, seed: int = 0,
+                config: PWNetConfig | None = None) -> tuple[PWNet, Prototypes]:
+    """Select prototypes with ``source`` and train a PW-Net on them (the PW-Net* comes trained).
+
+    Parameters
+    ----------
+    task : Task
+        Dataset, split and targets.
+    source : str
+        Prototype source (``ppa``, ``heuristic``, ``kmeans``, ``learned``, ``random``).
+    per_class : int
+        Prototypes per class, for the sources that choose it.
+    seed : int
+        Seed of the training (and of the seeded sources).
+    config : PWNetConfig, optional
+        Training knobs; the source may override ``projection`` and ``train_head``.
+
+    Returns
+    -------
+    (PWNet, Prototypes)
+    """
+    base = dataclasses.replace(config or PWNetConfig(), seed=seed)
+    protos = select_prototypes(source, task, per_class, seed, base)
+    if protos.model is not None:
+        return protos.model, protos
+    return fit_on_prototypes(task, protos, seed, base), protos
+
+
+def fit_on_prototypes(task: Task, protos: Prototypes, seed: int = 0,
+                      config: PWNetConfig | None = None) -> PWNet:
+    """Train a PW-Net on the training rows of ``task`` with the given prototypes.
+
+    Parameters
+    ----------
+    task : Task
+    protos : Prototypes
+        Their ``projection`` and ``train_head`` override the config's.
+    seed : int
+    config : PWNetConfig, optional
+    """
+    cfg = dataclasses.replace(config or PWNetConfig(), seed=seed, projection=protos.projection,
+                              train_head=protos.train_head)
+    rows = task.train_rows
+    return PWNet(cfg).fit(task.ds.latents[rows], task.targets(rows), task.ds.latents[protos.indices],
+                          task.output_spec(protos.labels))
+
+
+def fidelity(task: Task, actions: np.ndarray) -> float | None:
+    """Agreement with the black box on the held-out rows, given a method's actions there.
+
+    Discrete: the fraction of held-out states where the action equals the black box's;
+    continuous: the mean squared error to the black box's env action. ``None`` without
+    held-out rows.
+    """
+    rows = task.held_rows
+    if len(rows) == 0:
+        return None
+    if task.kind == "discrete":
+        want = task.ds.outputs[rows].argmax(axis=1)
+        return float(np.mean(np.asarray(actions).reshape(-1) == want))
+    return float(np.mean((np.asarray(actions, np.float64) - task.ds.actions[rows]) ** 2))
+
+
+def fidelity_name(kind: str) -> str:
+    """``agreement`` (discrete) or ``mse`` (continuous)."""
+    return "agreement" if kind == "discrete" else "mse"
+
+
+def prototype_records(task: Task, protos: Prototypes) -> list[dict[str, Any]]:
+    """Per prototype: its class, class name, dataset row, episode and step."""
+    ds = task.ds
+    return [{"class": int(c), "class_name": ds.class_names[int(c)], "index": int(i),
+             "episode": int(ds.episode[i]), "step": int(ds.step[i])}
+            for i, c in zip(protos.indices, protos.labels, strict=True)]
+
+
+def run_pwnet(cfg: PWNetRunConfig) -> str:
+    """``ppa pwnet RUN --prototypes SRC``: train, measure fidelity, save RUN/pwnet/SRC/.
+
+    Returns
+    -------
+    str
+        A one-paragraph summary to print.
+    """
+    if cfg.prototypes not in SOURCES:
+        raise PPAError(f"unknown prototype source {cfg.prototypes!r}; choose one of {', '.join(SOURCES)}")
+    if cfg.epochs < 0:
+        raise PPAError(f"--epochs must be >= 0, got {cfg.epochs}")
+    run = Path(cfg.run)
+    torch.set_num_threads(max(1, min(torch.get_num_threads(), 4)))
+    task = load_task(run, cfg.holdout, None)
+    adapter = load_run_policy(task.ds, cfg.policy)
+    if task.kind == "box":
+        task = load_task(run, cfg.holdout, adapter.action_space)
+    net, protos = train_pwnet(task, cfg.prototypes, cfg.per_class, cfg.seed,
+                              PWNetConfig(epochs=cfg.epochs))
+    fid = fidelity(task, net.predict(task.ds.latents[task.held_rows]))
+    out = run / "pwnet" / cfg.prototypes
+    records = prototype_records(task, protos)
+    meta = {"env_id": task.ds.env_id, "source": cfg.prototypes, "seed": cfg.seed,
+            "prototypes": records, "fidelity": {fidelity_name(task.kind): fid},
+            "policy": str(adapter.source), "holdout": cfg.holdout, **protos.to_dict()}
+    net.save(out, meta)
+    atomic_write_json(out / "prototypes.json", records)
+    fid_txt = "n/a" if fid is None else (f"{100 * fid:.1f} % action agreement" if task.kind == "discrete"
+                                         else f"action MSE {fid:.4g}")
+    return (f"PW-Net ({cfg.prototypes} prototypes, {len(protos.indices)} of them) on {task.ds.env_id}: "
+            f"trained in {net.fit_time_s_:.1f} s, final loss {net.loss_curve_[-1] if net.loss_curve_ else float('nan'):.4f}; "
+            f"held-out fidelity {fid_txt}; saved to {out}")

@@ -1,0 +1,106 @@
+"""Principal Prototype Analysis prototypes, as discovery wrote them to RUN/discovery/prototypes.json.
+
+The file is a list of ``{class, class_name, k, index, episode, step}`` (or an object with
+``prototypes`` holding that list and, optionally, ``env_id``); ``index`` is the dataset row.
+Every entry is checked against the run's dataset (row in range, same episode, step, class
+and class name, same env), so prototypes discovered on another dataset or env are refused
+instead of silently pointing at unrelated states. Entries with ``index < 0`` (a class with no
+sample) are skipped and reported as missing.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ...errors import PPAError
+from ..config import PWNetConfig
+from ..prototypes import Prototypes
+from ..task import Task
+
+FILE = Path("discovery") / "prototypes.json"
+
+
+def read_entries(run_dir: Path) -> tuple[list[dict[str, Any]], str | None]:
+    """The entries of ``RUN/discovery/prototypes.json`` and the env id it records (if any)."""
+    path = Path(run_dir) / FILE
+    if not path.exists():
+        raise PPAError(f"run {run_dir} has no discovery artifacts: {path} does not exist; run "
+                       f"`ppa discover {run_dir}` first, or choose another --prototypes source")
+    try:
+        raw = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise PPAError(f"{path} is not valid JSON ({e})") from e
+    env_id = None
+    if isinstance(raw, dict):
+        env_id = raw.get("env_id")
+        raw = raw.get("prototypes")
+    if not isinstance(raw, list) or not all(isinstance(e, dict) and "index" in e for e in raw):
+        raise PPAError(f"{path} must hold a list of {{class, index, episode, step}} objects")
+    if env_id is None:
+        for name in ("manifest.json", "run.json", "meta.json"):
+            meta_path = Path(run_dir) / "discovery" / name
+            if meta_path.exists():
+                try:
+                    env_id = json.loads(meta_path.read_text()).get("env_id")
+                except (json.JSONDecodeError, AttributeError):
+                    env_id = None
+                if env_id:
+                    break
+    env_id = env_id or next((e["env_id"] for e in raw if e.get("env_id")), None)
+    return raw, env_id
+
+
+def select(task: Task, per_class: int = 1, seed: int = 0,
+           pwnet: PWNetConfig | None = None) -> Prototypes:
+    """Read and check the discovered prototypes of ``task.run_dir``.
+
+    Parameters
+    ----------
+    task : Task
+    per_class, seed, pwnet :
+        Unused: discovery decided how many prototypes each class has.
+    """
+    ds = task.ds
+    path = task.run_dir / FILE
+    entries, env_id = read_entries(task.run_dir)
+    if env_id is not None and env_id != ds.env_id:
+        raise PPAError(f"{path}: the prototypes were discovered on {env_id}, but the run's dataset "
+                       f"{ds.path} is {ds.env_id}")
+    idx: list[int] = []
+    lab: list[int] = []
+    missing: list[str] = []
+    n = len(ds)
+    for j, e in enumerate(entries):
+        i = int(e["index"])
+        c = int(e.get("class", -1))
+        if i < 0:
+            missing.append(str(e.get("class_name", c)))
+            continue
+        where = f"{path}: prototype {j} (dataset row {i})"
+        if i >= n:
+            raise PPAError(f"{where} is out of range: the dataset {ds.path} ({ds.env_id}) has {n} "
+                           f"rows; were the prototypes discovered on another env or dataset?")
+        for key, arr in (("episode", ds.episode), ("step", ds.step)):
+            if key in e and int(e[key]) != int(arr[i]):
+                raise PPAError(f"{where} is {key} {e[key]} in the file but {int(arr[i])} in the "
+                               f"dataset {ds.path} ({ds.env_id}); the prototypes were discovered on "
+                               f"another env or dataset")
+        if not 0 <= c < ds.n_classes:
+            raise PPAError(f"{where} has class {c}, but {ds.env_id} has classes 0..{ds.n_classes - 1}")
+        name = e.get("class_name")
+        if name is not None and name != ds.class_names[c]:
+            raise PPAError(f"{where} is class {name!r}, but class {c} of {ds.env_id} is "
+                           f"{ds.class_names[c]!r}; the prototypes come from another env")
+        if int(ds.labels[i]) != c:
+            raise PPAError(f"{where} is labelled class {c} in the file but {int(ds.labels[i])} in "
+                           f"the dataset {ds.path}")
+        idx.append(i)
+        lab.append(c)
+    if not idx:
+        raise PPAError(f"{path} lists no prototype with a dataset row")
+    return Prototypes(np.asarray(idx, np.int64), np.asarray(lab, np.int64), "ppa",
+                      meta={"file": str(path), "missing_classes": missing})

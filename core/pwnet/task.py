@@ -1,0 +1,129 @@
+"""What a PW-Net is trained on: a run's dataset, split by episode, and its targets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from ..dataset import Dataset, load_dataset
+from ..errors import PPAError
+from .model import OutputSpec
+
+
+@dataclass
+class Task:
+    """A dataset seen as a supervised problem: imitate the black box's actions.
+
+    Attributes
+    ----------
+    ds : Dataset
+        The run's dataset.
+    run_dir : Path
+        The run directory.
+    train_rows, held_rows : ndarray of int64
+        Dataset rows used for training, and held-out rows (whole episodes) for fidelity.
+    low, high : ndarray or None
+        Box action bounds (``None`` for discrete actions).
+    """
+
+    ds: Dataset
+    run_dir: Path
+    train_rows: np.ndarray
+    held_rows: np.ndarray
+    low: np.ndarray | None = None
+    high: np.ndarray | None = None
+
+    @property
+    def kind(self) -> str:
+        """``discrete`` or ``box``."""
+        return self.ds.discretizer.kind
+
+    @property
+    def n_classes(self) -> int:
+        """Number of action classes."""
+        return self.ds.n_classes
+
+    def targets(self, rows: np.ndarray) -> np.ndarray:
+        """What PW-Net imitates: the black box's argmax (discrete) or its env action (box)."""
+        if self.kind == "discrete":
+            return self.ds.outputs[rows].argmax(axis=1).astype(np.int64)
+        return self.ds.actions[rows].astype(np.float32)
+
+    def output_spec(self, labels: np.ndarray) -> OutputSpec:
+        """``W'`` for prototypes of the given classes: one-hot rows, or canonical actions."""
+        labels = np.asarray(labels, np.int64)
+        if self.kind == "discrete":
+            rows = np.eye(self.n_classes, dtype=np.float32)[labels]
+            return OutputSpec("discrete", rows)
+        canon = self.ds.discretizer.canonical_actions(self.ds.actions.shape[1])
+        return OutputSpec("box", canon[labels], self.low, self.high)
+
+
+def split_rows(ds: Dataset, holdout: float) -> tuple[np.ndarray, np.ndarray]:
+    """Hold out whole episodes: every ``round(1/holdout)``-th episode (at least one, if two exist).
+
+    With a single episode the last ``holdout`` fraction of its steps is held out instead.
+    """
+    if not 0 <= holdout < 1:
+        raise PPAError(f"--holdout must lie in [0, 1), got {holdout}")
+    n = len(ds)
+    rows = np.arange(n, dtype=np.int64)
+    if holdout == 0:
+        return rows, rows[:0]
+    episodes = np.unique(ds.episode)
+    if len(episodes) >= 2:
+        every = max(2, round(1 / holdout))
+        held_eps = episodes[every - 1::every]
+        if len(held_eps) == 0:
+            held_eps = episodes[-1:]
+        held = np.isin(ds.episode, held_eps)
+    else:
+        held = rows >= int(round(n * (1 - holdout)))
+    return rows[~held], rows[held]
+
+
+def load_task(run_dir: str | Path, holdout: float = 0.2,
+              action_space: gym.Space | None = None) -> Task:
+    """Load ``RUN/dataset`` as a :class:`Task` (box bounds from ``action_space``, if given)."""
+    run_dir = Path(run_dir)
+    ds = load_dataset(run_dir)
+    train, held = split_rows(ds, holdout)
+    low = high = None
+    if ds.discretizer.kind == "box":
+        if action_space is None:
+            raise PPAError("a continuous-action task needs the policy's action space for its bounds")
+        low = np.asarray(action_space.low, np.float32)
+        high = np.asarray(action_space.high, np.float32)
+    return Task(ds, run_dir, train, held, low, high)
+
+
+def resolve_policy_path(ds: Dataset, policy: str | Path | None = None) -> Path:
+    """The black box a dataset was collected with (or ``policy``), as an existing path."""
+    if policy is not None:
+        path = Path(policy)
+    else:
+        src = ds.manifest.get("policy", {}).get("source")
+        if not src:
+            raise PPAError(f"dataset {ds.path} does not record its policy; pass --policy")
+        path = Path(src)
+    if not path.exists():
+        raise PPAError(f"the dataset's policy {path} does not exist (relative paths are read from "
+                       f"the current directory); pass --policy")
+    return path
+
+
+def load_run_policy(ds: Dataset, policy: str | Path | None = None):
+    """Load the run's black box and check it plays the dataset's env."""
+    from ..policy import load_policy
+
+    adapter = load_policy(resolve_policy_path(ds, policy))
+    if adapter.env_id != ds.env_id:
+        raise PPAError(f"policy {adapter.source} plays {adapter.env_id}, but the dataset {ds.path} "
+                       f"was collected on {ds.env_id}")
+    if adapter.latent_dim != ds.latents.shape[1]:
+        raise PPAError(f"policy {adapter.source} has {adapter.latent_dim}-d latents, the dataset "
+                       f"{ds.latents.shape[1]}-d: not the policy it was collected with")
+    return adapter

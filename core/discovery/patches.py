@@ -41,7 +41,7 @@ from torch import Tensor
 #: RMS radius below which a set counts as identical points (quality 1).
 RADIUS_EPS = 1e-12
 #: Relative eigenvalue (of the trace) below which a principal direction is numerically absent
-#: and its basis column is set to zero.
+#: and its basis column is set to zero (all columns are zero for a set of identical points).
 RANK_RTOL = 1e-9
 #: Safety margin on the eigenvalue-only shortcuts; borderline anchors go to the full test.
 _MARGIN = 1e-9
@@ -149,7 +149,8 @@ def _principal(Xo: np.ndarray, ranks: np.ndarray, mask: np.ndarray, lam: np.ndar
     Y = (X - (X.sum(1) / cnt)[:, None, :]) * mask[..., None]  # centred members
     lam_q = lam[:, ::-1][:, :q]  # descending
     U_q = U[:, :, ::-1][:, :, :q]
-    keep = lam_q > RANK_RTOL * np.clip(lam, 0.0, None).sum(1, keepdims=True)
+    trace = np.clip(lam, 0.0, None).sum(1, keepdims=True)  # [b, 1]
+    keep = (lam_q > RANK_RTOL * trace) & (trace > cnt * RADIUS_EPS ** 2)
     scale = np.where(keep, 1.0 / np.sqrt(np.where(keep, lam_q, 1.0)), 0.0)  # [b, q]
     P = Y.transpose(0, 2, 1) @ (U_q * scale[:, None, :])  # [b, d, q]
     if q < m:

@@ -38,6 +38,8 @@ def _basis(pts: np.ndarray, m: int) -> np.ndarray:
     _, sv, vt = np.linalg.svd(Y, full_matrices=False)
     total = float(np.sum(sv**2))
     P = np.zeros((d, m))
+    if math.sqrt(total / len(pts)) <= RADIUS_EPS:
+        return P  # identical points: no direction
     for c in range(min(m, len(sv))):
         if sv[c] ** 2 > RANK_RTOL * total:
             P[:, c] = vt[c]

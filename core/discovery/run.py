@@ -1,0 +1,193 @@
+"""``ppa discover``: fit :class:`~core.discovery.ppa.PPA` on a run's dataset and save it.
+
+Writes ``RUN/discovery/`` atomically (a temporary sibling, then a rename):
+
+=================  ===========================================================================
+config.json        hyper-parameters, sizes, prototypes (also readable by ``PPA.load``)
+h_theta.pt         state_dict of h_theta
+proxies.npz        theta_q, theta_m [C*K, 50] float32, proxy_labels [C*K] int64
+prototypes.json    list of {class, class_name, k, index, episode, step} (index -1: no samples)
+history.csv        epoch, loss_pa, loss_manifold, loss_total, seconds
+patches.npz        anchor_idx, members (-1 padded), centers, bases, in embedding space
+embedding.npy      unit embeddings of all states, float32 [n, 50]
+=================  ===========================================================================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import tyro
+
+from ..errors import PPAError
+from ..io import atomic_dir, atomic_write_json
+from .config import DiscoveryConfig
+from .ppa import PPA, validate_config
+
+_D = DiscoveryConfig
+
+
+@dataclass
+class DiscoverConfig:
+    """Discover prototypes for a run: PPA on manifold over RUN/dataset, saved to RUN/discovery."""
+
+    run: Annotated[Path, tyro.conf.Positional]
+    """Run directory (holds dataset/; discovery/ is written there)."""
+
+    m: int = _D.m
+    """Dimension of every local linear patch (PCA rank)."""
+    T: float = _D.T
+    """Reconstruction-quality threshold every patch member must reach."""
+    delta: float = _D.delta
+    """Scale of the manifold loss (2 = diameter of the unit sphere)."""
+    n_alpha: float = _D.n_alpha
+    """Decay exponent of the orthogonal-distance factor of the similarity."""
+    n_beta: float = _D.n_beta
+    """Decay exponent of the projected-distance factor of the similarity."""
+    alpha: float = _D.alpha
+    """Proxy-Anchor scale."""
+    eps: float = _D.eps
+    """Proxy-Anchor margin (a distance between unit vectors)."""
+    gamma: float = _D.gamma
+    """Momentum of the proxy copy theta_m."""
+    k: int = _D.k
+    """Further neighbours tried when growing a patch."""
+    n_anchors: int = _D.n_anchors
+    """Anchors (patches) per mini-batch."""
+    epochs: int = _D.epochs
+    """Training epochs."""
+    batch_size: int = _D.batch_size
+    """Mini-batch size."""
+    lr: float = _D.lr
+    """Learning rate of both Adam optimisers."""
+    lr_decay: float = _D.lr_decay
+    """ExponentialLR factor per epoch."""
+    embed_dim: int = _D.embed_dim
+    """Embedding (prototype) size."""
+    prototypes_per_class: int = _D.prototypes_per_class
+    """Prototypes per class K."""
+    seed: int = _D.seed
+    """Seed (same seed, same prototypes on CPU)."""
+    device: str = _D.device
+    """Torch device: auto, cpu, cuda, cuda:1, ..."""
+    viewer_patches: int = 64
+    """Number of patches (random anchors over the whole dataset) saved for the viewer."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def discovery_config(self) -> DiscoveryConfig:
+        """The :class:`DiscoveryConfig` part of this command's arguments."""
+        names = [f.name for f in dataclasses.fields(DiscoveryConfig)]
+        return DiscoveryConfig(**{n: getattr(self, n) for n in names})
+
+
+def _load(run: Path) -> Any:
+    from ..dataset import load_dataset  # imported late: a heavy module, only needed here
+
+    if not run.is_dir():
+        raise PPAError(f"run directory {run} does not exist")
+    if not (run / "dataset").exists():
+        raise PPAError(f"{run / 'dataset'} not found: collect a dataset first (ppa collect)")
+    return load_dataset(run / "dataset")
+
+
+def _class_name(ds: Any, c: int) -> str:
+    names = getattr(ds, "class_names", None)
+    return str(names[c]) if names is not None and c < len(names) else str(c)
+
+
+def prototype_records(ppa: PPA, ds: Any) -> list[dict[str, Any]]:
+    """``[{class, class_name, k, index, episode, step}]`` per prototype (None when absent)."""
+    K = ppa.config.prototypes_per_class
+    episode = getattr(ds, "episode", None)
+    step = getattr(ds, "step", None)
+    out = []
+    for p, (idx, c) in enumerate(zip(ppa.prototypes_, ppa.prototype_labels_, strict=True)):
+        idx, c = int(idx), int(c)
+        out.append({"class": c, "class_name": _class_name(ds, c), "k": p % K, "index": idx,
+                    "episode": int(episode[idx]) if idx >= 0 and episode is not None else None,
+                    "step": int(step[idx]) if idx >= 0 and step is not None else None})
+    return out
+
+
+def discover_run(cfg: DiscoverConfig) -> str:
+    """Fit PPA on ``cfg.run/dataset`` and write ``cfg.run/discovery`` atomically.
+
+    Returns
+    -------
+    str: a printable summary (prototypes, losses, wall time).
+
+    Raises
+    ------
+    PPAError
+        Missing run or dataset, invalid hyper-parameters or unusable data.
+    """
+    run = Path(cfg.run)
+    dcfg = cfg.discovery_config()
+    try:
+        validate_config(dcfg)
+    except ValueError as exc:
+        raise PPAError(f"invalid argument: {exc}") from exc
+    if cfg.viewer_patches < 1:
+        raise PPAError(f"viewer_patches must be >= 1, got {cfg.viewer_patches}")
+    ds = _load(run)
+    t0 = time.perf_counter()
+    ppa = PPA(dcfg)
+    try:
+        ppa.fit(ds, progress=cfg.progress)
+    except ValueError as exc:
+        raise PPAError(f"dataset {run / 'dataset'}: {exc}") from exc
+    wall = time.perf_counter() - t0
+    records = prototype_records(ppa, ds)
+    emb = ppa.transform(ds)
+    patches = ppa.patch_summary(ds, n_anchors=cfg.viewer_patches, seed=dcfg.seed)
+    with atomic_dir(run / "discovery") as tmp:
+        ppa.write_files(tmp)
+        atomic_write_json(tmp / "prototypes.json", records)
+        np.savez(tmp / "patches.npz", **patches)
+        np.save(tmp / "embedding.npy", emb.astype(np.float32))
+    missing = [_class_name(ds, c) for c in ppa.missing_classes_]
+    last = ppa.history_[-1]
+    lines = [f"discovery  {run / 'discovery'}  ({len(emb)} states, {ppa.config.epochs} epochs, "
+             f"{wall:.1f} s)",
+             f"losses     pa {last['loss_pa']:.4f}  manifold {last['loss_manifold']:.4f}"]
+    lines += _prototype_lines(records)
+    if missing:
+        lines.append(f"missing    classes with no samples, no prototype: {', '.join(missing)}")
+    return "\n".join(lines)
+
+
+def _prototype_lines(records: list[dict[str, Any]]) -> list[str]:
+    lines = ["prototypes class            k   index  episode   step"]
+    for r in records:
+        if r["index"] < 0:
+            lines.append(f"           {r['class_name']:<16} {r['k']:>2}  (no samples of this class)")
+        else:
+            lines.append(f"           {r['class_name']:<16} {r['k']:>2} {r['index']:>7} "
+                         f"{r['episode']!s:>8} {r['step']!s:>6}")
+    return lines
+
+
+def describe_discovery(run_dir: str | Path) -> str:
+    """The prototypes of ``run_dir/discovery`` (class, dataset index, episode, step), for ``ppa info``.
+
+    Returns "discovery  not run" when there is none; raises PPAError on a corrupt one.
+    """
+    d = Path(run_dir) / "discovery"
+    if not (d / "prototypes.json").exists():
+        return "discovery  not run (ppa discover RUN)"
+    try:
+        records = json.loads((d / "prototypes.json").read_text())
+        meta = json.loads((d / "config.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise PPAError(f"{d}: unreadable discovery output ({exc})") from exc
+    c = meta.get("config", {})
+    head = (f"discovery  {d}  (epochs {c.get('epochs')}, m {c.get('m')}, T {c.get('T')}, "
+            f"K {c.get('prototypes_per_class')}, seed {c.get('seed')})")
+    return "\n".join([head, *_prototype_lines(records)])

@@ -1,0 +1,171 @@
+"""Read a run directory for the viewer: dataset, discovery artifacts, prototype sets.
+
+Everything here is optional except the dataset: a run that has not been through discovery
+yet shows its states only, and each panel says what is missing.
+
+Layout read (written by ``ppa collect`` / discovery / PW-Net training)::
+
+    RUN/dataset/                 core.dataset format
+    RUN/discovery/prototypes.json   [{class, class_name, k, index, episode, step}, ...]
+    RUN/discovery/proxies.npz       theta_q [P,D], theta_m [P,D], proxy_labels [P]
+    RUN/discovery/embedding.npy     unit embeddings of all states [n, D]
+    RUN/discovery/patches.npz       anchor_idx [A], members [A,k+1] (-1 pad), centers [A,D],
+                                    bases [A,m,D]
+    RUN/pwnet/<source>/prototypes.json  same format as discovery's (ppa, heuristic, kmeans)
+    RUN/cache/                      viewer cache (projections)
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from core.dataset import Dataset, load_dataset
+
+SOURCES = ("ppa", "heuristic", "kmeans")
+
+
+@dataclass
+class PrototypeSet:
+    """One set of grounded prototypes: dataset rows with their class."""
+
+    source: str
+    index: np.ndarray  # int64 [P] dataset row of each prototype (-1: class never seen)
+    label: np.ndarray  # int64 [P] class of each prototype
+    k: np.ndarray  # int64 [P] rank within its class
+    origin: str = ""  # the file it came from
+
+    def __len__(self) -> int:
+        return int(len(self.index))
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.index >= 0
+
+
+@dataclass
+class Proxies:
+    theta_q: np.ndarray  # [P, D] (unnormalised as trained)
+    theta_m: np.ndarray  # [P, D]
+    labels: np.ndarray  # [P]
+
+
+@dataclass
+class Patches:
+    anchor_idx: np.ndarray  # [A]
+    members: np.ndarray  # [A, k+1], -1 padded
+    centers: np.ndarray  # [A, D]
+    bases: np.ndarray  # [A, m, D]
+
+    def __len__(self) -> int:
+        return int(len(self.anchor_idx))
+
+
+@dataclass
+class RunData:
+    """What the viewer knows about one run; shared by all clients (read-only)."""
+
+    run_dir: Path
+    ds: Dataset
+    embedding: np.ndarray | None = None
+    proxies: Proxies | None = None
+    patches: Patches | None = None
+    prototype_sets: dict[str, PrototypeSet] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        return len(self.ds)
+
+    @property
+    def cache_dir(self) -> Path:
+        return self.run_dir / "cache"
+
+    def space(self, name: str) -> np.ndarray:
+        """Rows of the space ``name``: ``z`` (raw latent) or ``embedding`` (h_theta(z))."""
+        if name == "embedding":
+            if self.embedding is None:
+                raise KeyError("this run has no discovery/embedding.npy")
+            return self.embedding
+        return self.ds.latents
+
+    @property
+    def spaces(self) -> list[str]:
+        return ["z"] + (["embedding"] if self.embedding is not None else [])
+
+
+def _read_prototypes(path: Path, source: str, n: int) -> PrototypeSet:
+    rows = json.loads(path.read_text())
+    if isinstance(rows, dict):  # tolerate {"prototypes": [...]}
+        rows = rows.get("prototypes", [])
+    index = np.array([int(r.get("index", -1)) for r in rows], dtype=np.int64)
+    label = np.array([int(r.get("class", -1)) for r in rows], dtype=np.int64)
+    k = np.array([int(r.get("k", 0)) for r in rows], dtype=np.int64)
+    bad = (index >= n)
+    if bad.any():
+        raise ValueError(f"{path}: prototype index {int(index[bad][0])} is outside the dataset ({n} rows)")
+    return PrototypeSet(source, index, label, k, str(path))
+
+
+def load_run(run_dir: str | Path) -> RunData:
+    """Load a run directory (or a bare dataset directory) for viewing."""
+    run_dir = Path(run_dir)
+    ds = load_dataset(run_dir)
+    if ds.path.resolve() == run_dir.resolve():  # given the dataset dir itself
+        run_dir = run_dir.parent
+    data = RunData(run_dir, ds)
+    disc = run_dir / "discovery"
+    n = len(ds)
+    try:
+        if (disc / "embedding.npy").exists():
+            emb = np.load(disc / "embedding.npy", allow_pickle=False).astype(np.float32)
+            if emb.shape[0] == n:
+                data.embedding = emb
+            else:
+                data.notes.append(f"embedding.npy has {emb.shape[0]} rows, the dataset {n}: ignored")
+        if (disc / "proxies.npz").exists():
+            with np.load(disc / "proxies.npz", allow_pickle=False) as f:
+                data.proxies = Proxies(f["theta_q"].astype(np.float32), f["theta_m"].astype(np.float32),
+                                       f["proxy_labels"].astype(np.int64))
+        if (disc / "patches.npz").exists():
+            with np.load(disc / "patches.npz", allow_pickle=False) as f:
+                data.patches = Patches(f["anchor_idx"].astype(np.int64), f["members"].astype(np.int64),
+                                       f["centers"].astype(np.float32), f["bases"].astype(np.float32))
+        if (disc / "prototypes.json").exists():
+            data.prototype_sets["ppa"] = _read_prototypes(disc / "prototypes.json", "ppa", n)
+    except (OSError, ValueError, KeyError) as e:  # a half-written artifact must not kill the viewer
+        data.notes.append(f"discovery artifacts unreadable: {e}")
+        warnings.warn(data.notes[-1], stacklevel=2)
+    pw = run_dir / "pwnet"
+    if pw.is_dir():
+        for sub in sorted(p for p in pw.iterdir() if p.is_dir()):
+            f = sub / "prototypes.json"
+            if f.exists() and sub.name not in data.prototype_sets:
+                try:
+                    data.prototype_sets[sub.name] = _read_prototypes(f, sub.name, n)
+                except (OSError, ValueError) as e:
+                    data.notes.append(f"{f}: {e}")
+    if not data.prototype_sets:
+        data.notes.append("no prototypes yet (run discovery): showing states only")
+    return data
+
+
+def class_colors(n_classes: int) -> np.ndarray:
+    """Distinct RGB uint8 colours per class (tab10, then tab20, then a hue wheel)."""
+    base = np.array([[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40],
+                     [148, 103, 189], [140, 86, 75], [227, 119, 194], [127, 127, 127],
+                     [188, 189, 34], [23, 190, 207]], dtype=np.uint8)
+    if n_classes <= len(base):
+        return base[:n_classes].copy()
+    import colorsys
+
+    extra = [tuple(int(255 * c) for c in colorsys.hsv_to_rgb((i * 0.618) % 1.0, 0.65, 0.9))
+             for i in range(n_classes - len(base))]
+    return np.vstack([base, np.array(extra, dtype=np.uint8)])
+
+
+GREY = np.array([205, 205, 205], dtype=np.uint8)

@@ -1,0 +1,178 @@
+"""Draw a :class:`ViewerState` into one client's viser scene.
+
+Scene tree::
+
+    /states                      point cloud of all states (class colours, greyed classes)
+    /patches/class_<c>           translucent local-PCA discs of patches anchored in class c
+    /prototypes/<k>/marker       grounded prototype k (clickable icosphere)
+    /prototypes/<k>/frame        its frame, standing above the marker
+    /prototypes/<k>/theta_q      learned proxy (ppa set only), /theta_m its momentum twin
+    /prototypes/<k>/arrows       theta_q -> theta_m -> prototype
+    /selection/point             the clicked state; /selection/nearest the nearest prototype
+    /selection/box               states picked with shift-drag
+    /trajectory/line, /current   the clicked state's episode and the step being shown
+    /live/agent, /live/trail     the live agent's position and recent path
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import viser
+
+from .state import ViewerState
+
+FRAME_W = 0.28
+UP_WXYZ = (np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)  # image plane stands up (+Y -> +Z)
+
+
+def _darker(rgb: np.ndarray, f: float = 0.6) -> tuple[int, int, int]:
+    return tuple(int(v * f) for v in rgb)  # type: ignore[return-value]
+
+
+class SceneDrawer:
+    """Owns the scene handles of one client; every method redraws one layer."""
+
+    def __init__(self, scene: viser.SceneApi, st: ViewerState) -> None:
+        self.scene = scene
+        self.st = st
+        self.cloud: viser.PointCloudHandle | None = None
+        self.proto_handles: list[viser.SceneNodeHandle] = []
+        self.patch_handles: list[viser.SceneNodeHandle] = []
+        self.show_frames = True
+        self.show_proxies = True
+        self.show_markers = True
+        self.on_proto_click: Callable[[int], object] | None = None
+
+    # -- states
+    def draw_states(self) -> None:
+        st = self.st
+        self.cloud = self.scene.add_point_cloud(
+            "/states", points=st.coords, colors=st.colors(), point_size=st.point_size,
+            point_shape="circle", precision="float32")
+
+    def update_colors(self) -> None:
+        if self.cloud is not None:
+            self.cloud.colors = self.st.colors()
+
+    def update_point_size(self) -> None:
+        if self.cloud is not None:
+            self.cloud.point_size = self.st.point_size
+
+    # -- patches
+    def draw_patches(self, visible: bool, count: int) -> None:
+        for h in self.patch_handles:
+            h.remove()
+        self.patch_handles = []
+        if not visible:
+            return
+        for c, (verts, faces) in self.st.patch_discs(count).items():
+            self.patch_handles.append(self.scene.add_mesh_simple(
+                f"/patches/class_{c}", verts, faces, color=tuple(int(v) for v in self.st.palette[c]),
+                opacity=0.35, side="double", cast_shadow=False, receive_shadow=False))
+
+    # -- prototypes
+    def draw_prototypes(self) -> None:
+        for h in self.proto_handles:
+            h.remove()
+        self.proto_handles = []
+        st = self.st
+        p = st.protos
+        if p is None:
+            return
+        pos = st.prototype_positions()
+        prox = st.proxy_positions() if self.show_proxies else None
+        ds = st.data.ds
+        for k in range(len(p)):
+            if not p.valid[k]:
+                continue
+            col = st.palette[int(p.label[k]) % len(st.palette)]
+            base = f"/prototypes/{k}"
+            if self.show_markers:
+                m = self.scene.add_icosphere(f"{base}/marker", radius=0.045, color=tuple(int(v) for v in col),
+                                             subdivisions=2, position=pos[k])
+                self._bind_click(m, k)
+                self.proto_handles.append(m)
+            if self.show_frames and ds.has_frames:
+                img = ds.frame(int(p.index[k]))
+                h = FRAME_W * img.shape[0] / img.shape[1]
+                self.proto_handles.append(self.scene.add_image(
+                    f"{base}/frame", img, FRAME_W, h, format="jpeg", wxyz=UP_WXYZ,
+                    position=pos[k] + np.array([0.0, 0.0, 0.06 + h / 2])))
+            if prox is not None and k < len(prox[0]):
+                q, mm = prox[0][k], prox[1][k]
+                for name, xyz, f in (("theta_q", q, 0.45), ("theta_m", mm, 0.75)):
+                    hnd = self.scene.add_icosphere(f"{base}/{name}", radius=0.025, color=_darker(col, f),
+                                                   subdivisions=1, position=xyz)
+                    self._bind_click(hnd, k)
+                    self.proto_handles.append(hnd)
+                arrows = np.stack([np.stack([q, mm]), np.stack([mm, pos[k]])]).astype(np.float32)
+                self.proto_handles.append(self.scene.add_arrows(
+                    f"{base}/arrows", arrows, colors=_darker(col, 0.5), shaft_radius=0.006,
+                    head_radius=0.016, head_length=0.03))
+
+    def _bind_click(self, handle: viser.SceneNodeHandle, k: int) -> None:
+        @handle.on_click
+        async def _(_: viser.SceneNodePointerEvent) -> None:
+            if self.on_proto_click is not None:
+                res = self.on_proto_click(k)
+                if hasattr(res, "__await__"):
+                    await res  # type: ignore[misc]
+
+    # -- selection / trajectory
+    def draw_selection(self, i: int | None, nearest: int | None) -> None:
+        st = self.st
+        if i is None:
+            self.scene.remove_by_name("/selection/point")
+            self.scene.remove_by_name("/selection/nearest")
+            return
+        self.scene.add_icosphere("/selection/point", radius=max(st.point_size * 1.6, 0.02),
+                                 color=(20, 20, 20), subdivisions=2, position=st.coords[i])
+        pos = st.prototype_positions()
+        if nearest is not None and 0 <= nearest < len(pos):
+            self.scene.add_icosphere("/selection/nearest", radius=0.075, color=(255, 200, 0),
+                                     wireframe=True, subdivisions=1, position=pos[nearest])
+        else:
+            self.scene.remove_by_name("/selection/nearest")
+
+    def draw_box_selection(self, rows: np.ndarray) -> None:
+        if len(rows) == 0:
+            self.scene.remove_by_name("/selection/box")
+            return
+        self.scene.add_point_cloud("/selection/box", points=self.st.coords[rows],
+                                   colors=(10, 10, 10), point_size=self.st.point_size * 1.5,
+                                   point_shape="circle", precision="float32")
+
+    def draw_trajectory(self, rows: np.ndarray | None, current: int | None) -> None:
+        if rows is None or len(rows) < 2:
+            self.scene.remove_by_name("/trajectory")
+            return
+        p = self.st.coords[rows]
+        seg = np.stack([p[:-1], p[1:]], 1)
+        cols = self.st.palette[self.st.data.ds.labels[rows[:-1]]]
+        seg_cols = np.repeat(cols[:, None, :], 2, axis=1)
+        self.scene.add_line_segments("/trajectory/line", seg, seg_cols, thickness=2.0,
+                                     thickness_units="screen")
+        if current is not None:
+            self.scene.add_icosphere("/trajectory/current", radius=0.03, color=(255, 255, 255),
+                                     subdivisions=2, position=self.st.coords[current])
+
+    def draw_live(self, trail: np.ndarray) -> None:
+        if len(trail) == 0:
+            self.scene.remove_by_name("/live")
+            return
+        self.scene.add_icosphere("/live/agent", radius=0.05, color=(230, 0, 120), subdivisions=2,
+                                 position=trail[-1])
+        if len(trail) >= 2:
+            seg = np.stack([trail[:-1], trail[1:]], 1).astype(np.float32)
+            self.scene.add_line_segments("/live/trail", seg, (230, 0, 120), thickness=3.0,
+                                         thickness_units="screen")
+
+    def redraw_all(self, patches_visible: bool, patch_count: int, selected: int | None,
+                   nearest: int | None, traj_rows: np.ndarray | None) -> None:
+        self.draw_states()
+        self.draw_patches(patches_visible, patch_count)
+        self.draw_prototypes()
+        self.draw_selection(selected, nearest)
+        self.draw_trajectory(traj_rows, selected)

@@ -1,0 +1,138 @@
+"""``ppa view``: serve the prototype explorer for one run directory.
+
+Wire into the CLI as ``"view": (ViewConfig, view)``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import viser
+
+from core.errors import PPAError
+from core.projection import ProjectionParams
+
+from .data import RunData, load_run
+from .state import ProjectionStore, ViewerState
+from .ui import ClientSession
+
+
+@dataclass
+class ViewConfig:
+    """Explore a run's latent manifold, prototypes and explanations in the browser."""
+
+    run: Path
+    """Run directory (holding dataset/, and discovery/ and pwnet/ once they exist)."""
+    host: str = "127.0.0.1"
+    """Address to bind; the default serves this machine only. Use 0.0.0.0 to expose it."""
+    port: int = 8080
+    """Port to listen on (the next free one is taken if it is busy)."""
+    space: Literal["z", "embedding"] = "z"
+    """Initial space: raw latent z, or the learned embedding h_theta(z) (needs discovery)."""
+    projection: Literal["umap", "pca"] = "umap"
+    """Initial projection to 3-D: UMAP (seeded, cached under RUN/cache/) or PCA (instant)."""
+    n_neighbors: int = 15
+    """UMAP n_neighbors."""
+    min_dist: float = 0.1
+    """UMAP min_dist."""
+    seed: int = 0
+    """UMAP random seed (also seeds live-mode episodes)."""
+    source: str | None = None
+    """Initial prototype set (ppa, heuristic, kmeans; default: the first one present)."""
+    point_size: float = 0.02
+    """Initial point size, in scene units (the cloud's RMS radius is 1)."""
+    patches: int = 30
+    """Initial number of local PCA patches drawn."""
+    policy: Path | None = None
+    """Policy for live mode (default: the policy recorded in the dataset manifest)."""
+    verbose: bool = False
+    """Print click -> panel server times."""
+    cache: bool = True
+    """Read and write projections under RUN/cache/."""
+
+
+class App:
+    """The running viewer: shared run data and one :class:`ClientSession` per client."""
+
+    def __init__(self, cfg: ViewConfig, data: RunData | None = None) -> None:
+        self.cfg = cfg
+        try:
+            self.data = data or load_run(cfg.run)
+        except Exception as e:  # DatasetError etc.
+            raise PPAError(str(e)) from e
+        if cfg.space == "embedding" and self.data.embedding is None:
+            raise PPAError(f"{cfg.run} has no discovery/embedding.npy: use --space z")
+        if cfg.source is not None and cfg.source not in self.data.prototype_sets:
+            raise PPAError(f"prototype set {cfg.source!r} not found; this run has "
+                           f"{sorted(self.data.prototype_sets) or 'none'}")
+        self.store = ProjectionStore(self.data, use_disk_cache=cfg.cache)
+        self.params = ProjectionParams(method=cfg.projection, n_neighbors=cfg.n_neighbors,
+                                       min_dist=cfg.min_dist, seed=cfg.seed)
+        t0 = time.perf_counter()
+        proj = self.store.get(cfg.space, self.params)  # before serving: first paint is instant
+        if cfg.verbose:
+            print(f"[ppa view] projection {cfg.projection}/{cfg.space}: "
+                  f"{'cache' if proj.cached else f'{time.perf_counter() - t0:.1f} s'}", flush=True)
+        self.sessions: dict[int, ClientSession] = {}
+        self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="PPA Viewer", verbose=False)
+        # refuse public share tunnels: the button is hidden, and a crafted request is ignored
+        self.server.request_share_url = lambda *a, **k: None  # type: ignore[method-assign]
+        self.server.scene.set_up_direction("+z")
+        self.server.initial_camera.position = (1.9, -1.9, 1.3)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+
+    def new_state(self) -> ViewerState:
+        return ViewerState(self.data, self.store, space=self.cfg.space, params=self.params,
+                           point_size=self.cfg.point_size, source=self.cfg.source)
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        self.sessions[client.client_id] = ClientSession(
+            self.server, client, self.new_state(), patch_count=self.cfg.patches,
+            verbose=self.cfg.verbose, policy=self.cfg.policy)
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        s = self.sessions.pop(client.client_id, None)
+        if s is not None:
+            s.live.stop()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+
+    def stop(self) -> None:
+        for s in list(self.sessions.values()):
+            s.live.stop()
+        self.server.stop()
+
+
+def view(cfg: ViewConfig) -> None:
+    """``ppa view``: serve until interrupted."""
+    app = App(cfg)
+    print(f"PPA Viewer for {cfg.run} at {app.url}", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    finally:
+        app.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``python -m ppa_viewer.app``) until the CLI wires ``ppa view``."""
+    import sys
+
+    import tyro
+
+    cfg = tyro.cli(ViewConfig, args=argv, prog="ppa view", description=ViewConfig.__doc__)
+    try:
+        view(cfg)
+    except PPAError as e:
+        print(f"ppa view: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    return 0

@@ -1,0 +1,117 @@
+"""Synthetic runs and discovery artifacts in the real on-disk formats (tests, benchmark, demos).
+
+``write_synthetic_dataset`` writes a ``core.dataset`` directory with clustered latents and
+one distinct frame per class; ``write_standin_discovery`` writes ``RUN/discovery/*`` for any
+dataset from simple stand-ins (a random ReLU embedding, class means as proxies, nearest-
+neighbour patches with local PCA bases) so the viewer can be exercised before real
+discovery output exists. Neither is the paper's method.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from core.dataset import encode_jpeg, load_dataset, write_dataset
+
+CLASS_RGB = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)]
+
+
+def class_frame(c: int, i: int | None = None, size: int = 96) -> np.ndarray:
+    img = np.full((size, size, 3), CLASS_RGB[c % len(CLASS_RGB)], dtype=np.uint8)
+    cv2.rectangle(img, (8, 8), (size - 9, size - 9), (255, 255, 255), 3)
+    if i is not None:
+        cv2.putText(img, str(i), (12, size // 2 + 8), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 0), 2)
+    return img
+
+
+def write_synthetic_dataset(out: Path, n: int = 600, d: int = 16, n_classes: int = 2, seed: int = 0,
+                            episode_len: int = 100, numbered_frames: bool = True) -> Path:
+    """A discrete-action dataset with ``n_classes`` clusters per class in latent space."""
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(0, 3.0, (n_classes * 2, d)).astype(np.float32)
+    labels = (np.arange(n) // 7 % n_classes).astype(np.int64)
+    sub = rng.integers(0, 2, n)
+    latents = centres[labels * 2 + sub] + rng.normal(0, 0.5, (n, d)).astype(np.float32)
+    outputs = np.eye(n_classes, dtype=np.float32)[labels] * 2 - 1 + rng.normal(0, 0.1, (n, n_classes)).astype(np.float32)
+    episode = (np.arange(n) // episode_len).astype(np.int32)
+    step = (np.arange(n) % episode_len).astype(np.int32)
+    arrays = {"latents": latents, "outputs": outputs, "actions": labels[:, None].astype(np.float32),
+              "labels": labels, "rewards": np.ones(n, np.float32), "dones": step == episode_len - 1,
+              "episode": episode, "step": step}
+    if numbered_frames:
+        jpegs = [encode_jpeg(class_frame(int(labels[i]), i), 96, 80) for i in range(n)]
+    else:
+        pool = [encode_jpeg(class_frame(c), 96, 80) for c in range(n_classes)]
+        jpegs = [pool[int(c)] for c in labels]
+    names = [f"action {c}" for c in range(n_classes)]
+    counts = np.bincount(labels, minlength=n_classes)
+    meta = {"env_id": "Synthetic-v0",
+            "policy": {"source": "synthetic", "algo": "none", "wrappers": {}, "normalized_obs": False},
+            "seed": seed, "n_envs": 1, "latent_dim": d, "n_outputs": n_classes,
+            "action_space": f"Discrete({n_classes})",
+            "discretizer": {"kind": "discrete", "n_classes": n_classes, "class_names": names,
+                            "control": [], "sign": []},
+            "class_counts": [int(c) for c in counts], "missing_classes": [], "frame_size": 96}
+    target = Path(out) / "dataset"
+    write_dataset(target, arrays, jpegs, meta, overwrite=True)
+    return target
+
+
+def write_standin_discovery(run_dir: Path, dim: int = 50, n_patches: int = 40, patch_k: int = 10,
+                            m: int = 3, seed: int = 0, kmeans_set: bool = True) -> Path:
+    """Write ``RUN/discovery/`` (and ``RUN/pwnet/kmeans/prototypes.json``) stand-ins."""
+    run_dir = Path(run_dir)
+    ds = load_dataset(run_dir)
+    rng = np.random.default_rng(seed)
+    z = ds.latents.astype(np.float64)
+    W = rng.normal(0, 1 / np.sqrt(z.shape[1]), (z.shape[1], dim))
+    h = (z - z.mean(0)) @ W
+    h = (h - h.mean(1, keepdims=True)) / (h.std(1, keepdims=True) + 1e-5)
+    h = np.maximum(h, 0)
+    emb = (h / np.maximum(np.linalg.norm(h, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+    out = run_dir / "discovery"
+    out.mkdir(parents=True, exist_ok=True)
+    np.save(out / "embedding.npy", emb)
+    C = ds.n_classes
+    present = [c for c in range(C) if (ds.labels == c).any()]
+    theta_q = np.stack([emb[ds.labels == c].mean(0) for c in present]).astype(np.float32)
+    theta_m = (theta_q + rng.normal(0, 0.02, theta_q.shape)).astype(np.float32)
+    np.savez(out / "proxies.npz", theta_q=theta_q, theta_m=theta_m,
+             proxy_labels=np.array(present, np.int64))
+    protos = []
+    for p, c in enumerate(present):
+        rows = np.flatnonzero(ds.labels == c)
+        q = theta_m[p] / np.linalg.norm(theta_m[p])
+        i = int(rows[np.argmin(((emb[rows] - q) ** 2).sum(1))])
+        protos.append({"class": int(c), "class_name": ds.class_names[c], "k": 0, "index": i,
+                       "episode": int(ds.episode[i]), "step": int(ds.step[i])})
+    (out / "prototypes.json").write_text(json.dumps(protos, indent=2))
+    A = min(n_patches, len(ds))
+    anchors = rng.choice(len(ds), A, replace=False)
+    members = -np.ones((A, patch_k + 1), np.int64)
+    centers = np.zeros((A, dim), np.float32)
+    bases = np.zeros((A, m, dim), np.float32)
+    for a, i in enumerate(anchors):
+        nb = np.argsort(((emb - emb[i]) ** 2).sum(1))[: patch_k + 1]
+        members[a, : len(nb)] = nb
+        X = emb[nb].astype(np.float64)
+        centers[a] = X.mean(0)
+        _, _, Vt = np.linalg.svd(X - X.mean(0), full_matrices=False)
+        bases[a, : min(m, len(Vt))] = Vt[:m]
+    np.savez(out / "patches.npz", anchor_idx=anchors.astype(np.int64), members=members,
+             centers=centers, bases=bases)
+    if kmeans_set:
+        km = []
+        for c in present:
+            rows = np.flatnonzero(ds.labels == c)
+            mu = z[rows].mean(0)
+            i = int(rows[np.argmin(((z[rows] - mu) ** 2).sum(1))])
+            km.append({"class": int(c), "class_name": ds.class_names[c], "k": 0, "index": i,
+                       "episode": int(ds.episode[i]), "step": int(ds.step[i])})
+        (run_dir / "pwnet" / "kmeans").mkdir(parents=True, exist_ok=True)
+        (run_dir / "pwnet" / "kmeans" / "prototypes.json").write_text(json.dumps(km, indent=2))
+    return out

@@ -1,0 +1,291 @@
+"""One browser client's GUI: panels, callbacks, live mode. Logic lives in :mod:`.state`."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import viser
+
+from core.projection import ProjectionParams
+
+from .export import client_scene_html
+from .live import LiveRunner
+from .scene import SceneDrawer
+from .state import Panel, ViewerState, episode_rows, format_action, prototype_names, selection_csv
+
+
+def legend_html(names: list[str], palette: np.ndarray, greyed: set[int]) -> str:
+    items = []
+    for c, name in enumerate(names):
+        r, g, b = (int(v) for v in palette[c])
+        style = "opacity:0.35;" if c in greyed else ""
+        items.append(f'<span style="display:inline-block;margin:2px 8px 2px 0;{style}">'
+                     f'<span style="display:inline-block;width:12px;height:12px;border-radius:6px;'
+                     f'background:rgb({r},{g},{b});vertical-align:middle"></span> {name}</span>')
+    return '<div style="font-size:0.85em">' + "".join(items) + "</div>"
+
+
+class ClientSession:
+    """GUI + scene of one client. ``timings`` records click -> panel server times (ms)."""
+
+    def __init__(self, server: viser.ViserServer, client: viser.ClientHandle, st: ViewerState,
+                 patch_count: int = 30, verbose: bool = False, policy: Path | None = None) -> None:
+        self.server, self.client, self.st = server, client, st
+        self.verbose = verbose
+        self.draw = SceneDrawer(client.scene, st)
+        self.draw.on_proto_click = self.select_prototype
+        self.selection = np.zeros(0, np.int64)
+        self.traj_rows: np.ndarray | None = None
+        self.nearest: int | None = None
+        self.timings: list[float] = []
+        self._last_node_click = 0.0
+        self._play_stop = threading.Event()
+        self.live = LiveRunner(self, policy=policy)
+        self._build_gui(patch_count)
+        self.draw.redraw_all(self.gui_patches.value, int(self.gui_patch_count.value), None, None, None)
+        self._register_scene_events()
+
+    # ------------------------------------------------------------------ GUI
+    def _build_gui(self, patch_count: int) -> None:
+        gui, st, ds = self.client.gui, self.st, self.st.data.ds
+        gui.configure_theme(show_share_button=False, control_width="large")
+        gui.add_markdown(f"**{ds.env_id}** · {len(ds):,} states · {ds.n_classes} classes"
+                         + "".join(f"\n\n_{n}_" for n in st.data.notes))
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("State", viser.Icon.POINTER):
+            self.gui_frame = gui.add_image(np.full((96, 96, 3), 240, np.uint8), label="frame", format="jpeg")
+            self.gui_panel = gui.add_markdown("_Click a state in the scene._")
+            with gui.add_folder("Episode"):
+                row = gui.add_button_group("step", ("◀ back", "▶ forward", "▶▶ play", "■ stop"))
+                row.on_click(self._on_step_button)
+                self.gui_traj = gui.add_checkbox("draw trajectory", True)
+                self.gui_traj.on_update(lambda _: self._draw_traj())
+        with tabs.add_tab("View", viser.Icon.EYE):
+            self.gui_space = gui.add_dropdown("space", tuple(st.data.spaces), initial_value=st.space)
+            self.gui_method = gui.add_dropdown("projection", ("umap", "pca"), initial_value=st.params.method)
+            self.gui_nn = gui.add_slider("UMAP n_neighbors", 2, 100, 1, st.params.n_neighbors)
+            self.gui_md = gui.add_slider("UMAP min_dist", 0.0, 0.99, 0.01, st.params.min_dist)
+            apply = gui.add_button("Apply projection", icon=viser.Icon.REFRESH)
+            apply.on_click(self._on_apply_projection)
+            self.gui_size = gui.add_slider("point size", 0.002, 0.1, 0.001, st.point_size)
+            self.gui_size.on_update(self._on_point_size)
+            with gui.add_folder("Classes (uncheck to grey out)"):
+                self.gui_legend = gui.add_html(legend_html(ds.class_names, st.palette, st.greyed))
+                self.gui_classes = []
+                for c, name in enumerate(ds.class_names):
+                    cb = gui.add_checkbox(name, c not in st.greyed)
+                    cb.on_update(self._class_toggle(c))
+                    self.gui_classes.append(cb)
+            with gui.add_folder("Patches"):
+                n_patch = len(st.data.patches) if st.data.patches is not None else 0
+                self.gui_patches = gui.add_checkbox("show local PCA patches", n_patch > 0,
+                                                    disabled=n_patch == 0)
+                self.gui_patch_count = gui.add_slider("patch count", 0, max(n_patch, 1), 1,
+                                                      min(patch_count, n_patch))
+                self.gui_patches.on_update(lambda _: self._draw_patches())
+                self.gui_patch_count.on_update(lambda _: self._draw_patches())
+        with tabs.add_tab("Prototypes", viser.Icon.STAR):
+            sets = tuple(st.data.prototype_sets) or ("(none)",)
+            self.gui_source = gui.add_dropdown("prototype set", sets, initial_value=st.source or sets[0])
+            self.gui_source.on_update(self._on_source)
+            self.gui_show_frames = gui.add_checkbox("frames in scene", True)
+            self.gui_show_proxies = gui.add_checkbox("theta_q → theta_m → prototype", True)
+            for h in (self.gui_show_frames, self.gui_show_proxies):
+                h.on_update(self._on_proto_display)
+            self.gallery = gui.add_folder("Gallery")
+            self._gallery_items: list[viser.GuiInputHandle | viser.GuiImageHandle] = []
+            self._fill_gallery()
+        with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
+            gui.add_markdown("Shift-drag a box in the scene to select states.")
+            self.gui_sel = gui.add_markdown("_no selection_")
+            dl = gui.add_button("Download selection (CSV)", icon=viser.Icon.FILE_DOWNLOAD)
+            dl.on_click(self._on_download)
+            html = gui.add_button("Export scene (standalone HTML)", icon=viser.Icon.FILE_EXPORT)
+            html.on_click(self._on_export_html)
+        with tabs.add_tab("Live", viser.Icon.PLAYER_PLAY):
+            gui.add_markdown("Play an episode with the agent; see where it is on the manifold "
+                             "and which prototypes drive it.")
+            start = gui.add_button("Play episode", icon=viser.Icon.PLAYER_PLAY)
+            stop = gui.add_button("Stop", icon=viser.Icon.PLAYER_STOP)
+            start.on_click(lambda _: self.live.start())
+            stop.on_click(lambda _: self.live.stop())
+            self.gui_live_frame = gui.add_image(np.full((96, 96, 3), 240, np.uint8), label="live", format="jpeg")
+            self.gui_live = gui.add_markdown("_not running_")
+
+    def _fill_gallery(self) -> None:
+        for h in self._gallery_items:
+            h.remove()
+        self._gallery_items = []
+        p, ds = self.st.protos, self.st.data.ds
+        if p is None:
+            return
+        names = prototype_names(self.st.data, p)
+        with self.gallery:
+            for k in range(len(p)):
+                if not p.valid[k]:
+                    self._gallery_items.append(self.client.gui.add_markdown(f"{names[k]}: class never seen"))
+                    continue
+                i = int(p.index[k])
+                label = f"{names[k]} · black box: {format_action(ds, i)}"
+                img = ds.frame(i) if ds.has_frames else np.full((64, 64, 3), 200, np.uint8)
+                self._gallery_items.append(self.client.gui.add_image(img, label=label, format="jpeg"))
+
+    def live_names(self) -> list[str]:
+        p = self.st.protos
+        return prototype_names(self.st.data, p) if p is not None else []
+
+    # ------------------------------------------------------------- callbacks
+    def _class_toggle(self, c: int):
+        async def cb(event: viser.GuiEvent) -> None:
+            self.st.set_class_visible(c, bool(self.gui_classes[c].value))
+            self.draw.update_colors()
+            self.gui_legend.content = legend_html(self.st.data.ds.class_names, self.st.palette, self.st.greyed)
+        return cb
+
+    async def _on_point_size(self, _: viser.GuiEvent) -> None:
+        self.st.point_size = float(self.gui_size.value)
+        self.draw.update_point_size()
+
+    def _draw_patches(self) -> None:
+        self.draw.draw_patches(bool(self.gui_patches.value), int(self.gui_patch_count.value))
+
+    async def _on_apply_projection(self, _: viser.GuiEvent) -> None:
+        params = replace(self.st.params, method=self.gui_method.value, n_neighbors=int(self.gui_nn.value),
+                         min_dist=float(self.gui_md.value))
+        space = self.gui_space.value
+        note = self.client.add_notification("Projecting…", f"{params.method} on {space}", loading=True,
+                                            with_close_button=False)
+        try:
+            await asyncio.get_running_loop().run_in_executor(None, self.st.store.get, space, params)
+        finally:
+            note.remove()
+        self.st.space, self.st.params = space, params
+        self.redraw()
+
+    def redraw(self) -> None:
+        self.draw.redraw_all(bool(self.gui_patches.value), int(self.gui_patch_count.value),
+                             self.st.selected, self.nearest, self.traj_rows if self.gui_traj.value else None)
+        if len(self.selection):
+            self.draw.draw_box_selection(self.selection)
+
+    async def _on_source(self, _: viser.GuiEvent) -> None:
+        if self.gui_source.value not in self.st.data.prototype_sets:
+            return
+        self.st.source = self.gui_source.value
+        self.draw.draw_prototypes()
+        self._fill_gallery()
+        if self.st.selected is not None:
+            self.show_state(self.st.selected)
+
+    async def _on_proto_display(self, _: viser.GuiEvent) -> None:
+        self.draw.show_frames = bool(self.gui_show_frames.value)
+        self.draw.show_proxies = bool(self.gui_show_proxies.value)
+        self.draw.draw_prototypes()
+
+    async def select_prototype(self, k: int) -> None:
+        self._last_node_click = time.monotonic()
+        p = self.st.protos
+        if p is not None and p.valid[k]:
+            self.show_state(int(p.index[k]))
+
+    def _register_scene_events(self) -> None:
+        @self.client.scene.on_click()
+        async def _(event: viser.SceneClickEvent) -> None:
+            if time.monotonic() - self._last_node_click < 0.3:
+                return  # a prototype marker took this click
+            t0 = time.perf_counter()
+            panel = self.st.click(np.asarray(event.ray_origin), np.asarray(event.ray_direction))
+            if panel is not None:
+                self.show_panel(panel)
+            self._record_timing(t0, panel)
+
+        @self.client.scene.on_rect_select(modifier="shift")
+        async def _(event: viser.SceneRectSelectEvent) -> None:
+            cam = event.client.camera
+            from .state import rect_select
+
+            self.selection = rect_select(self.st.coords, cam.position, cam.wxyz, cam.fov, cam.aspect,
+                                         event.screen_min, event.screen_max)
+            self.gui_sel.content = f"**{len(self.selection):,}** states selected"
+            self.draw.draw_box_selection(self.selection)
+
+    def _record_timing(self, t0: float, panel: Panel | None) -> None:
+        ms = (time.perf_counter() - t0) * 1e3
+        self.timings.append(ms)
+        if self.verbose:
+            print(f"[ppa view] click -> panel {ms:.1f} ms (state {panel.index if panel else None})",
+                  flush=True)
+
+    # ------------------------------------------------------------- panel
+    def show_state(self, i: int) -> Panel:
+        self.st.selected = int(i)
+        panel = self.st.panel(int(i))
+        self.show_panel(panel)
+        return panel
+
+    def show_panel(self, panel: Panel) -> None:
+        ds = self.st.data.ds
+        self.nearest = panel.expl.nearest if panel.expl is not None else None
+        with self.client.atomic():
+            if ds.has_frames:
+                self.gui_frame.image = ds.frame(panel.index)
+            self.gui_frame.label = f"state {panel.index}: {panel.class_name}"
+            self.gui_panel.content = panel.markdown
+            self.draw.draw_selection(panel.index, self.nearest)
+            new_rows = None if self.traj_rows is not None and panel.index in self.traj_rows else \
+                episode_rows(ds, panel.episode)
+            if new_rows is not None:
+                self.traj_rows = new_rows
+            self._draw_traj()
+
+    def _draw_traj(self) -> None:
+        self.draw.draw_trajectory(self.traj_rows if self.gui_traj.value else None, self.st.selected)
+
+    def step(self, delta: int) -> int | None:
+        """Move the selection ``delta`` steps along its episode; returns the new row."""
+        if self.st.selected is None or self.traj_rows is None:
+            return None
+        pos = int(np.flatnonzero(self.traj_rows == self.st.selected)[0]) + delta
+        if not 0 <= pos < len(self.traj_rows):
+            return None
+        return self.show_state(int(self.traj_rows[pos])).index
+
+    async def _on_step_button(self, event: viser.GuiEvent) -> None:
+        v = event.target.value
+        if v.endswith("back"):
+            self.step(-1)
+        elif v.endswith("forward"):
+            self.step(+1)
+        elif v.endswith("play"):
+            self._play_stop.clear()
+            asyncio.get_running_loop().create_task(self._play())  # own task: stop stays responsive
+        else:
+            self._play_stop.set()
+
+    async def _play(self, interval: float = 0.1) -> None:
+        while not self._play_stop.is_set() and self.step(+1) is not None:
+            await asyncio.sleep(interval)
+
+    # ------------------------------------------------------------- export
+    def selection_csv(self) -> bytes:
+        return selection_csv(self.st.data.ds, self.selection)
+
+    async def _on_download(self, _: viser.GuiEvent) -> None:
+        if len(self.selection) == 0:
+            self.client.add_notification("Nothing selected", "Shift-drag a box over some states first.",
+                                         auto_close_seconds=4.0)
+            return
+        self.client.send_file_download("selection.csv", self.selection_csv(), save_immediately=True)
+
+    async def _on_export_html(self, _: viser.GuiEvent) -> None:
+        html = client_scene_html(self.server, self.client)
+        self.client.send_file_download("ppa_scene.html", html.encode(), save_immediately=True)
+
+
+def make_params(method: str, n_neighbors: int, min_dist: float, seed: int) -> ProjectionParams:
+    return ProjectionParams(method=method, n_neighbors=n_neighbors, min_dist=min_dist, seed=seed)  # type: ignore[arg-type]

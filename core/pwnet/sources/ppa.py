@@ -70,6 +70,18 @@ def select(task: Task, per_class: int = 1, seed: int = 0,
     if env_id is not None and env_id != ds.env_id:
         raise PPAError(f"{path}: the prototypes were discovered on {env_id}, but the run's dataset "
                        f"{ds.path} is {ds.env_id}")
+    cfg_path = task.run_dir / "discovery" / "config.json"
+    if cfg_path.exists():
+        try:
+            meta = json.loads(cfg_path.read_text())
+        except json.JSONDecodeError:
+            meta = {}
+        d_z, n_cls = meta.get("n_features_in"), meta.get("n_classes")
+        if (d_z is not None and int(d_z) != ds.latents.shape[1]) or (
+                n_cls is not None and int(n_cls) != ds.n_classes):
+            raise PPAError(f"{cfg_path}: discovery ran on {d_z}-d latents with {n_cls} classes, but "
+                           f"the dataset {ds.path} ({ds.env_id}) has {ds.latents.shape[1]}-d latents "
+                           f"and {ds.n_classes} classes; the prototypes come from another env")
     idx: list[int] = []
     lab: list[int] = []
     missing: list[str] = []

@@ -1,0 +1,298 @@
+"""``ppa ablate``: sweep one discovery hyper-parameter; PW-Net reward per value.
+
+For every value, prototype discovery (:class:`core.discovery.PPA`) runs on the whole dataset
+with that value (every other hyper-parameter at its default, or ``--epochs``), then a PW-Net
+is trained on the discovered prototypes and evaluated exactly as ``ppa evaluate --method
+ppa`` does (``trainings`` x ``episodes``, mean ± SE over per-training means, seeds recorded).
+
+Points run in parallel processes (one torch thread each). Every finished point is written to
+``RUN/ablate/<param>/<param>=<value>.json`` as soon as it is done, and a rerun skips the
+points whose file exists with the same settings, so an interrupted sweep resumes where it
+stopped. At the end ``RUN/ablate/<param>/results.csv`` and ``plot.png`` (reward vs value,
+error bars = SE; the black box's reward as a line when ``RUN/eval/blackbox.json`` exists) are
+written from all points.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import tyro
+
+from .errors import PPAError
+from .io import atomic_write_json, atomic_write_text
+from .pwnet.config import PWNetConfig
+from .pwnet.prototypes import Prototypes
+
+NAMED = ("m", "gamma", "n_alpha", "n_beta", "T", "delta", "alpha", "eps", "prototypes_per_class")
+NOT_SWEPT = ("seed", "device", "epochs")
+
+DiscoverFn = Callable[[Any, Any], Prototypes]  # (dataset, DiscoveryConfig) -> Prototypes
+
+
+@dataclass
+class AblateConfig:
+    """Sweep one discovery hyper-parameter; discover, train and evaluate a PW-Net per value."""
+
+    run: Annotated[Path, tyro.conf.Positional]
+    """Run directory (holds dataset/); results go to RUN/ablate/PARAM/."""
+    param: str
+    """Discovery hyper-parameter: m, gamma, n_alpha, n_beta, T, delta, alpha, eps, prototypes_per_class (or any other numeric DiscoveryConfig field)."""
+    values: tuple[str, ...]
+    """Values to try (parsed as the parameter's type)."""
+    trainings: int = 5
+    """PW-Net trainings per value."""
+    episodes: int = 30
+    """Evaluation episodes per training."""
+    seed: int = 0
+    """Discovery seed, and training t's seed is seed + t."""
+    episode_seed: int = 100_000
+    """Episode i of training t is reset with seed episode_seed + t * episodes + i."""
+    epochs: int | None = None
+    """Discovery epochs (default: DiscoveryConfig's)."""
+    pwnet_epochs: int = 10
+    """PW-Net training epochs."""
+    holdout: float = 0.2
+    """Fraction of the dataset's episodes held out of PW-Net training, for fidelity."""
+    workers: int = 0
+    """Parallel processes (0: one per available core, at most one per value)."""
+    overwrite: bool = False
+    """Recompute points that are already finished."""
+    policy: Path | None = None
+    """Black box to use (default: the one the dataset was collected with)."""
+    progress: bool = True
+    """Show a progress bar over the points."""
+
+
+def ppa_discover(ds: Any, dcfg: Any) -> Prototypes:
+    """The default discovery: fit :class:`core.discovery.PPA` on the dataset, ground its proxies."""
+    from .discovery import PPA
+
+    est = PPA(dcfg).fit(ds, progress=False)
+    idx = np.asarray(est.prototypes_, np.int64)
+    lab = np.asarray(est.prototype_labels_, np.int64)
+    keep = idx >= 0
+    return Prototypes(idx[keep], lab[keep], "ppa", meta={"missing_classes": [int(c) for c in
+                                                                          est.missing_classes_]})
+
+
+def parse_values(param: str, values: tuple[str, ...] | list[str]) -> list[Any]:
+    """Check ``param`` names a sweepable DiscoveryConfig field and parse ``values`` to its type."""
+    from .discovery import DiscoveryConfig
+
+    default = DiscoveryConfig()
+    names = [f.name for f in dataclasses.fields(DiscoveryConfig)
+             if f.name not in NOT_SWEPT and isinstance(getattr(default, f.name), int | float)]
+    if param not in names:
+        raise PPAError(f"cannot ablate {param!r}: choose a discovery hyper-parameter among "
+                       f"{', '.join(NAMED)} (or {', '.join(n for n in names if n not in NAMED)})")
+    if not values:
+        raise PPAError("--values needs at least one value")
+    kind = type(getattr(default, param))
+    out: list[Any] = []
+    for v in values:
+        try:
+            out.append(int(v) if kind is int else float(v))
+        except ValueError:
+            raise PPAError(f"--values: {v!r} is not a valid {kind.__name__} for {param}") from None
+    if len(set(out)) != len(out):
+        raise PPAError(f"--values has duplicates: {list(values)}")
+    return out
+
+
+def _discovery_config(cfg: AblateConfig, value: Any):
+    from .discovery import DiscoveryConfig
+    from .discovery.ppa import validate_config
+
+    over: dict[str, Any] = {cfg.param: value, "seed": cfg.seed, "device": "cpu"}
+    if cfg.epochs is not None:
+        over["epochs"] = cfg.epochs
+    dcfg = dataclasses.replace(DiscoveryConfig(), **over)
+    try:
+        validate_config(dcfg)
+    except ValueError as e:
+        raise PPAError(f"--values: {cfg.param}={value!r} is invalid ({e})") from e
+    return dcfg
+
+
+def point_path(cfg: AblateConfig, value: Any) -> Path:
+    """Where the point of ``value`` is stored."""
+    return Path(cfg.run) / "ablate" / cfg.param / f"{cfg.param}={value!r}.json"
+
+
+def _settings(cfg: AblateConfig, value: Any) -> dict[str, Any]:
+    return {"param": cfg.param, "value": value, "trainings": cfg.trainings, "episodes": cfg.episodes,
+            "seed": cfg.seed, "episode_seed": cfg.episode_seed, "epochs": cfg.epochs,
+            "pwnet_epochs": cfg.pwnet_epochs, "holdout": cfg.holdout}
+
+
+def _finished(cfg: AblateConfig, value: Any) -> dict[str, Any] | None:
+    path = point_path(cfg, value)
+    if cfg.overwrite or not path.exists():
+        return None
+    try:
+        res = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    return res if res.get("settings") == _settings(cfg, value) else None
+
+
+def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover) -> dict[str, Any]:
+    """Discover with ``param = value``, train and evaluate PW-Nets, write the point's JSON."""
+    import torch
+
+    from .evaluation import evaluate_factory, pwnet_factory
+    from .pwnet.task import load_run_policy, load_task
+
+    torch.set_num_threads(1)
+    t0 = time.time()
+    task = load_task(cfg.run, cfg.holdout, None)
+    adapter = load_run_policy(task.ds, cfg.policy)
+    if task.kind == "box":
+        task = load_task(cfg.run, cfg.holdout, adapter.action_space)
+    dcfg = _discovery_config(cfg, value)
+    protos = discover(task.ds, dcfg)
+    t_disc = time.time() - t0
+    make = pwnet_factory(task, adapter, "ppa", config=PWNetConfig(epochs=cfg.pwnet_epochs),
+                         prototypes=protos)
+    res = evaluate_factory(task, adapter, make, cfg.trainings, cfg.episodes, cfg.seed,
+                           cfg.episode_seed, False)
+    out = {"schema": "ppa-ablate-point", "env_id": task.ds.env_id, "settings": _settings(cfg, value),
+           "discovery": dcfg.to_dict(), "discovery_time_s": t_disc, "wall_time_s": time.time() - t0,
+           **res}
+    atomic_write_json(point_path(cfg, value), out)
+    return out
+
+
+def _worker(args: tuple[AblateConfig, Any, DiscoverFn]) -> tuple[Any, dict[str, Any] | None, str | None]:
+    cfg, value, discover = args
+    try:
+        return value, run_point(cfg, value, discover), None
+    except Exception as e:  # reported together at the end; finished points stay on disk
+        return value, None, f"{type(e).__name__}: {e}"
+
+
+def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, Any]:
+    """Run (or resume) the sweep; returns ``{"points": [...], "computed": [...], "csv", "plot"}``.
+
+    Parameters
+    ----------
+    cfg : AblateConfig
+    discover : callable
+        ``discover(dataset, DiscoveryConfig) -> Prototypes``; the default fits PPA. Must be a
+        module-level function when ``workers > 1`` (it is sent to worker processes).
+    """
+    from tqdm.auto import tqdm
+
+    from .pwnet.task import load_run_policy, load_task
+
+    values = parse_values(cfg.param, cfg.values)
+    if cfg.trainings < 1 or cfg.episodes < 1:
+        raise PPAError(f"--trainings and --episodes must be at least 1, got {cfg.trainings} and "
+                       f"{cfg.episodes}")
+    for v in values:
+        _discovery_config(cfg, v)
+    task = load_task(cfg.run, cfg.holdout, None)  # refuse a run without a dataset up front
+    load_run_policy(task.ds, cfg.policy)
+    done = {v: r for v in values if (r := _finished(cfg, v)) is not None}
+    todo = [v for v in values if v not in done]
+    workers = cfg.workers or len(os.sched_getaffinity(0))
+    workers = max(1, min(workers, len(todo)))
+    errors: dict[Any, str] = {}
+    bar = tqdm(total=len(todo), desc=f"ablate {cfg.param}", disable=not cfg.progress, unit="point")
+    jobs = [(cfg, v, discover) for v in todo]
+    if workers == 1:
+        results = map(_worker, jobs)
+        for value, res, err in results:
+            if err is not None:
+                errors[value] = err
+            else:
+                done[value] = res
+            bar.update()
+    else:
+        with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
+            for fut in cf.as_completed([pool.submit(_worker, j) for j in jobs]):
+                value, res, err = fut.result()
+                if err is not None:
+                    errors[value] = err
+                else:
+                    done[value] = res
+                bar.update()
+    bar.close()
+    points = [done[v] for v in values if v in done]
+    csv_path, png_path = write_outputs(cfg, points)
+    if errors:
+        msg = "; ".join(f"{cfg.param}={v!r}: {e}" for v, e in errors.items())
+        raise PPAError(f"{len(errors)} of {len(values)} points failed ({msg}); the {len(points)} "
+                       f"finished ones are saved, rerun the same command to resume")
+    return {"points": points, "computed": todo, "csv": str(csv_path), "plot": str(png_path)}
+
+
+def write_outputs(cfg: AblateConfig, points: list[dict[str, Any]]) -> tuple[Path, Path]:
+    """Write ``results.csv`` and ``plot.png`` for the finished points."""
+    base = Path(cfg.run) / "ablate" / cfg.param
+    lines = [f"{cfg.param},reward_mean,reward_se,fidelity_metric,fidelity_mean,fidelity_se,"
+             "trainings,episodes,discovery_time_s"]
+    for p in points:
+        f = p["fidelity"]
+        lines.append(",".join(str(x) for x in (
+            p["settings"]["value"], p["reward"]["mean"], p["reward"]["se"], f["metric"], f["mean"],
+            f["se"], p["settings"]["trainings"], p["settings"]["episodes"], round(p["discovery_time_s"], 3))))
+    csv_path = base / "results.csv"
+    atomic_write_text(csv_path, "\n".join(lines) + "\n")
+    png_path = base / "plot.png"
+    _plot(cfg, points, png_path)
+    return csv_path, png_path
+
+
+def _plot(cfg: AblateConfig, points: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5), dpi=120)
+    if points:
+        x = [p["settings"]["value"] for p in points]
+        order = np.argsort(x)
+        xs = np.asarray(x, np.float64)[order]
+        ys = np.asarray([p["reward"]["mean"] for p in points])[order]
+        es = np.asarray([p["reward"]["se"] for p in points])[order]
+        ax.errorbar(xs, ys, yerr=es, marker="o", capsize=3, label="PW-Net (PPA prototypes)")
+    bb = Path(cfg.run) / "eval" / "blackbox.json"
+    if bb.exists():
+        r = json.loads(bb.read_text())["reward"]
+        ax.axhline(r["mean"], color="grey", ls="--", label=f"black box {r['mean']:.1f}")
+    env = points[0]["env_id"] if points else ""
+    ax.set_xlabel(cfg.param)
+    ax.set_ylabel("reward (mean ± SE)")
+    ax.set_title(f"{env}: ablation of {cfg.param}")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def run_ablate(cfg: AblateConfig) -> str:
+    """``ppa ablate``: run or resume the sweep; return a summary table to print."""
+    res = ablate(cfg)
+    lines = [f"ablation of {cfg.param} on {cfg.run} ({len(res['computed'])} computed, "
+             f"{len(res['points']) - len(res['computed'])} resumed)"]
+    for p in res["points"]:
+        lines.append(f"  {cfg.param}={p['settings']['value']!r:<10} reward {p['reward']['mean']:.2f} ± "
+                     f"{p['reward']['se']:.2f}")
+    lines.append(f"csv {res['csv']}   plot {res['plot']}")
+    return "\n".join(lines)

@@ -1,0 +1,160 @@
+"""``ppa table``: the paper's Tables 1-2 (methods x envs, reward mean ± SE) from stored results.
+
+Reads ``RUN/eval/<method>.json`` of every run given (written by ``ppa evaluate``; nothing is
+re-run) and lays them out as the paper does: one row per method (Our method = PW-Net with PPA
+prototypes, PW-Net = heuristic prototypes, VIPER, PW-Net*, k-means, random, Black-Box), one
+column per env. Table 1 holds CarRacing, BipedalWalker and HumanoidStandup, Table 2 Pong,
+LunarLander and Acrobot; any other env (CartPole, ...) joins Table 2. A missing result is
+"-"; VIPER on a pixel env is "N/A". The best mean per column is bold. Writes Markdown and a
+long-format CSV (one row per run and method, with fidelity and the seeds' counts).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+import tyro
+
+from .errors import PPAError
+from .io import atomic_write_text
+
+ROWS = (("ppa", "Our method"), ("heuristic", "PW-Net"), ("viper", "VIPER"), ("learned", "PW-Net*"),
+        ("kmeans", "k-means"), ("random", "Random prototypes"), ("blackbox", "Black-Box"))
+TABLE1 = ("CarRacing", "BipedalWalker", "HumanoidStandup")
+TABLE2 = ("Pong", "LunarLander", "Acrobot")
+PIXEL = ("CarRacing", "Pong")
+PRETTY = {"CarRacing": "Car Racing", "BipedalWalker": "BipedalWalker",
+          "HumanoidStandup": "HumanoidStandup", "Pong": "Pong", "LunarLander": "Lunar Lander",
+          "Acrobot": "Acrobot", "CartPole": "CartPole"}
+
+
+@dataclass
+class TableConfig:
+    """Tables 1-2 of the paper (methods x envs, reward mean ± SE) from stored ppa evaluate results."""
+
+    runs: Annotated[tuple[Path, ...], tyro.conf.Positional]
+    """Run directories whose eval/*.json results to tabulate."""
+    out: Path | None = None
+    """Also write OUT.md and OUT.csv (e.g. docs/results); default: print the Markdown only."""
+    decimals: int = 2
+    """Decimals of the reward."""
+    rows: tuple[str, ...] = ()
+    """Methods to show, in order (default: all that have a result, in the paper's order)."""
+
+
+def _family(env_id: str) -> str:
+    base = env_id.split("/")[-1].split("-")[0]
+    return base
+
+
+def load_results(runs: list[Path] | tuple[Path, ...]) -> list[dict[str, Any]]:
+    """Every ``RUN/eval/*.json`` of the given runs (raises if a run has none)."""
+    out: list[dict[str, Any]] = []
+    for run in runs:
+        run = Path(run)
+        files = sorted((run / "eval").glob("*.json"))
+        if not files:
+            raise PPAError(f"run {run} has no stored results ({run / 'eval'}/*.json); run "
+                           f"`ppa evaluate {run} --method M` first")
+        for f in files:
+            try:
+                res = json.loads(f.read_text())
+            except json.JSONDecodeError as e:
+                raise PPAError(f"{f} is not valid JSON ({e})") from e
+            if res.get("schema") != "ppa-eval":
+                continue
+            res["_file"] = str(f)
+            out.append(res)
+    if not out:
+        raise PPAError("no ppa evaluate results among the given runs")
+    return out
+
+
+def _cell(res: dict[str, Any] | None, family: str, method: str, decimals: int) -> tuple[str, float | None]:
+    if res is None:
+        return ("N/A" if method == "viper" and family in PIXEL else "-"), None
+    r = res["reward"]
+    return f"{r['mean']:.{decimals}f} ± {r['se']:.{decimals}f}", float(r["mean"])
+
+
+def build_tables(results: list[dict[str, Any]], decimals: int = 2,
+                 rows: tuple[str, ...] = ()) -> tuple[str, str]:
+    """``(markdown, csv)`` text for the given results (the latest per env and method wins)."""
+    by: dict[tuple[str, str], dict[str, Any]] = {}
+    for res in sorted(results, key=lambda r: r.get("created_utc", "")):
+        by[(res["env_id"], res["method"])] = res
+    envs = sorted({e for e, _ in by}, key=lambda e: (_family(e) not in TABLE1 + TABLE2,
+                                                     (TABLE1 + TABLE2).index(_family(e))
+                                                     if _family(e) in TABLE1 + TABLE2 else 99, e))
+    known = dict(ROWS)
+    methods = list(rows) if rows else [m for m, _ in ROWS if any(k[1] == m for k in by)]
+    methods += [] if rows else sorted({m for _, m in by} - set(known))
+    groups = [[e for e in envs if _family(e) in TABLE1], [e for e in envs if _family(e) not in TABLE1]]
+    md = io.StringIO()
+    for n_table, cols in enumerate(groups, start=1):
+        if not cols:
+            continue
+        best = {}
+        for e in cols:
+            vals = [_cell(by.get((e, m)), _family(e), m, decimals)[1] for m in methods]
+            vals = [v for v in vals if v is not None]
+            best[e] = max(vals) if vals else None
+        head = [f"{PRETTY.get(_family(e), e)} (Reward)" for e in cols]
+        md.write(f"**Table {n_table}.** Reward (standard env return), mean ± SE over trainings.\n\n")
+        md.write("| Method | " + " | ".join(head) + " |\n")
+        md.write("|---|" + "---|" * len(cols) + "\n")
+        for m in methods:
+            cells = []
+            for e in cols:
+                text, val = _cell(by.get((e, m)), _family(e), m, decimals)
+                cells.append(f"**{text}**" if val is not None and val == best[e] else text)
+            md.write(f"| {known.get(m, m)} | " + " | ".join(cells) + " |\n")
+        md.write("\n")
+    md.write("**Fidelity** to the black box on held-out states (action agreement, discrete; "
+             "action MSE, continuous), mean ± SE over trainings.\n\n")
+    md.write("| Method | " + " | ".join(PRETTY.get(_family(e), e) for e in envs) + " |\n")
+    md.write("|---|" + "---|" * len(envs) + "\n")
+    for m in methods:
+        cells = []
+        for e in envs:
+            f = by[(e, m)]["fidelity"] if (e, m) in by else None
+            if f is None or f.get("mean") is None:
+                cells.append("-")
+            elif f["metric"] == "agreement":
+                cells.append(f"{100 * f['mean']:.1f} ± {100 * f['se']:.1f} %")
+            else:
+                cells.append(f"{f['mean']:.3g} ± {f['se']:.2g}")
+        md.write(f"| {known.get(m, m)} | " + " | ".join(cells) + " |\n")
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["env_id", "method", "label", "reward_mean", "reward_se", "trainings",
+                "episodes_per_training", "fidelity_metric", "fidelity_mean", "fidelity_se", "seed",
+                "episode_seed", "policy", "file"])
+    for (e, m), res in sorted(by.items()):
+        f = res["fidelity"]
+        cfg = res.get("config", {})
+        w.writerow([e, m, known.get(m, m), res["reward"]["mean"], res["reward"]["se"],
+                    len(res["trainings"]), len(res["trainings"][0]["returns"]), f["metric"],
+                    f["mean"], f["se"], cfg.get("seed"), cfg.get("episode_seed"), res.get("policy"),
+                    res.get("_file")])
+    return md.getvalue().rstrip() + "\n", buf.getvalue()
+
+
+def run_table(cfg: TableConfig) -> str:
+    """``ppa table RUN...``: build the tables; write OUT.md / OUT.csv if asked; return the Markdown."""
+    if not cfg.runs:
+        raise PPAError("ppa table needs at least one run directory")
+    unknown = [m for m in cfg.rows if m not in dict(ROWS)]
+    if unknown:
+        raise PPAError(f"unknown method(s) {unknown} in --rows; choose from {', '.join(dict(ROWS))}")
+    md, text = build_tables(load_results(cfg.runs), cfg.decimals, tuple(cfg.rows))
+    if cfg.out is not None:
+        out = Path(cfg.out)
+        atomic_write_text(out.with_suffix(".md"), md)
+        atomic_write_text(out.with_suffix(".csv"), text)
+    return md

@@ -103,9 +103,14 @@ def make_env(
     env_id: str,
     wrappers: WrapperSpec = NO_WRAPPERS,
     render_mode: str | None = None,
+    fast_render: bool = False,
     **make_kwargs,
 ) -> gym.Env:
-    """One env with the policy's wrappers (frame stacking is done on the VecEnv)."""
+    """One env with the policy's wrappers (frame stacking is done on the VecEnv).
+
+    ``fast_render`` swaps CarRacing's observation renderer for
+    :class:`core.carracing_fast.FastCarRacingPixels` (training only).
+    """
     env_id = resolve_env_id(env_id)
     try:
         env = gym.make(env_id, render_mode=render_mode, **make_kwargs)
@@ -113,6 +118,10 @@ def make_env(
         raise EnvError(f"cannot build env {env_id!r}: {e}") from e
     except ImportError as e:  # pragma: no cover
         raise EnvError(f"env {env_id!r} needs an optional package: {e}") from e
+    if fast_render:
+        from .carracing_fast import FastCarRacingPixels
+
+        env = FastCarRacingPixels(env)
     if wrappers.atari:
         from stable_baselines3.common.atari_wrappers import AtariWrapper
 
@@ -125,13 +134,14 @@ def make_env(
 
 
 def env_fns(
-    env_id: str, n_envs: int, wrappers: WrapperSpec, render_mode: str | None = None
+    env_id: str, n_envs: int, wrappers: WrapperSpec, render_mode: str | None = None,
+    fast_render: bool = False,
 ) -> list[Callable[[], gym.Env]]:
     """Factories for ``n_envs`` copies of the env, each wrapped in SB3's ``Monitor``."""
     from stable_baselines3.common.monitor import Monitor
 
     def factory() -> gym.Env:
-        return Monitor(make_env(env_id, wrappers, render_mode=render_mode))
+        return Monitor(make_env(env_id, wrappers, render_mode=render_mode, fast_render=fast_render))
 
     return [factory for _ in range(n_envs)]
 

@@ -36,7 +36,7 @@ REGISTRY: dict[str, AlgoSpec] = {
                          learning_rate=3e-4, policy_kwargs=dict(net_arch=[256, 256])),
     ),
     "CarRacing-v3": AlgoSpec(
-        algo="ppo", policy="CnnPolicy", timesteps=1_000_000, n_envs=8,
+        algo="ppo", policy="CnnPolicy", timesteps=1_000_000, n_envs=8, fast_render=True,
         wrappers=WrapperSpec(frame_stack=4, action_repeat=4, grey_resize=64),
         hyperparams=dict(n_steps=256, batch_size=128, gae_lambda=0.95, gamma=0.99, n_epochs=10,
                          ent_coef=0.0, learning_rate="lin_3e-4", clip_range=0.2,

@@ -78,7 +78,7 @@ def package_versions() -> dict[str, str]:
 def _make_train_env(env_id: str, spec: AlgoSpec, seed: int):
     from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize
 
-    venv = DummyVecEnv(env_fns(env_id, spec.n_envs, spec.wrappers))
+    venv = DummyVecEnv(env_fns(env_id, spec.n_envs, spec.wrappers, fast_render=spec.fast_render))
     venv.seed(seed)
     if spec.wrappers.frame_stack > 1:
         venv = VecFrameStack(venv, spec.wrappers.frame_stack)
@@ -235,6 +235,7 @@ def finalize(model, out: Path, env_id: str, spec: AlgoSpec, seed: int, wall: flo
         "normalize": spec.normalize,
         "wrappers": spec.wrappers.to_dict(),
         "hyperparams": spec.hyperparams,
+        "trained_with_fast_render": spec.fast_render,
         "latent_dim": int(adapter.latent_dim),
         "evaluation": {"episodes": stats.n_episodes, "seed": eval_seed,
                        "mean_return": round(stats.mean, 3), "std_return": round(stats.std, 3),

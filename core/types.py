@@ -47,6 +47,8 @@ class AlgoSpec:
     """Observation preprocessing the policy is trained with."""
     hyperparams: dict[str, Any] = field(default_factory=dict)
     """Keyword arguments of the SB3 algorithm; ``lin_<x>`` values become linear schedules."""
+    fast_render: bool = False
+    """Train on CarRacing's cached-track renderer (core/carracing_fast.py); evaluate on stock."""
 
 
 @dataclass

@@ -10,7 +10,7 @@ Layout read (written by ``ppa collect`` / discovery / PW-Net training)::
     RUN/discovery/proxies.npz       theta_q [P,D], theta_m [P,D], proxy_labels [P]
     RUN/discovery/embedding.npy     unit embeddings of all states [n, D]
     RUN/discovery/patches.npz       anchor_idx [A], members [A,k+1] (-1 pad), centers [A,D],
-                                    bases [A,m,D]
+                                    bases [A,D,m] (or [A,m,D])
     RUN/pwnet/<source>/prototypes.json  same format as discovery's (ppa, heuristic, kmeans)
     RUN/cache/                      viewer cache (projections)
 """
@@ -76,6 +76,7 @@ class RunData:
     patches: Patches | None = None
     prototype_sets: dict[str, PrototypeSet] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    _embedder: object = field(default=None, repr=False)
 
     @property
     def n(self) -> int:
@@ -93,6 +94,22 @@ class RunData:
             return self.embedding
         return self.ds.latents
 
+    def embedder(self):
+        """``z [m, d] -> unit embedding [m, D]`` from discovery's saved h_theta, or None."""
+        if self._embedder is None:
+            self._embedder = False
+            disc = self.run_dir / "discovery"
+            if (disc / "h_theta.pt").exists():
+                try:
+                    from core.discovery.ppa import PPA
+
+                    model = PPA.load(disc)
+                    self._embedder = lambda z: np.asarray(model.transform(np.asarray(z, np.float32)),
+                                                          np.float32)
+                except Exception as e:  # noqa: BLE001
+                    self.notes.append(f"discovery model unreadable ({e}): live mode uses neighbours")
+        return self._embedder or None
+
     @property
     def spaces(self) -> list[str]:
         return ["z"] + (["embedding"] if self.embedding is not None else [])
@@ -104,7 +121,15 @@ def _read_prototypes(path: Path, source: str, n: int) -> PrototypeSet:
         rows = rows.get("prototypes", [])
     index = np.array([int(r.get("index", -1)) for r in rows], dtype=np.int64)
     label = np.array([int(r.get("class", -1)) for r in rows], dtype=np.int64)
-    k = np.array([int(r.get("k", 0)) for r in rows], dtype=np.int64)
+    if all("k" in r for r in rows):
+        k = np.array([int(r["k"]) for r in rows], dtype=np.int64)
+    else:  # rank within class, in file order
+        seen: dict[int, int] = {}
+        ks = []
+        for c in label:
+            ks.append(seen.get(int(c), 0))
+            seen[int(c)] = ks[-1] + 1
+        k = np.array(ks, dtype=np.int64)
     bad = (index >= n)
     if bad.any():
         raise ValueError(f"{path}: prototype index {int(index[bad][0])} is outside the dataset ({n} rows)")
@@ -133,8 +158,11 @@ def load_run(run_dir: str | Path) -> RunData:
                                        f["proxy_labels"].astype(np.int64))
         if (disc / "patches.npz").exists():
             with np.load(disc / "patches.npz", allow_pickle=False) as f:
+                centers, bases = f["centers"].astype(np.float32), f["bases"].astype(np.float32)
+                if bases.ndim == 3 and bases.shape[1] == centers.shape[1] != bases.shape[2]:
+                    bases = bases.transpose(0, 2, 1)  # discovery writes [A, D, m]; we use [A, m, D]
                 data.patches = Patches(f["anchor_idx"].astype(np.int64), f["members"].astype(np.int64),
-                                       f["centers"].astype(np.float32), f["bases"].astype(np.float32))
+                                       centers, bases)
         if (disc / "prototypes.json").exists():
             data.prototype_sets["ppa"] = _read_prototypes(disc / "prototypes.json", "ppa", n)
     except (OSError, ValueError, KeyError) as e:  # a half-written artifact must not kill the viewer

@@ -1,8 +1,8 @@
 """Per-state explanations: PW-Net action, similarity to every prototype, contributions.
 
-With a trained PW-Net for the selected prototype set (``RUN/pwnet/<source>/``, loaded
-through ``core.pwnet`` when that package is installed), similarities and the action come
-from it. Without one, :class:`LatentScorer` stands in and says so in the panel: the
+With a trained PW-Net for the selected prototype set (``RUN/pwnet/<source>/``, written by
+``ppa pwnet`` and loaded with ``core.pwnet.PWNet.load``), similarities, contributions
+(``sim_j * W'_j``) and the action come from it. Without one, :class:`LatentScorer` stands in and says so in the panel: the
 k-means baseline's rule (METHOD.md), i.e. ``d_j = ||z - z_j||^2`` in raw latent space,
 ``sim_j = log((d_j + 1) / (d_j + 1e-5))`` and PW-Net's fixed ``W'`` (identity rows for
 discrete actions, each class's canonical action for continuous ones).
@@ -10,7 +10,7 @@ discrete actions, each class's canonical action for continuous ones).
 
 from __future__ import annotations
 
-import importlib
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -76,38 +76,51 @@ class LatentScorer:
 
 
 class PWNetScorer:
-    """Adapter over a trained PW-Net from ``core.pwnet`` (duck-typed: see :func:`load_scorer`)."""
+    """A trained :class:`core.pwnet.PWNet` for one prototype set.
 
-    def __init__(self, ds: Dataset, protos: PrototypeSet, model: Any, name: str) -> None:
-        self.ds, self.protos, self.model = ds, protos, model
-        self.W = fixed_weights(ds, protos.label)
-        self.source = f"PW-Net ({name})"
+    The PW-Net's prototypes are matched to the set's by dataset row, so a set that lists a
+    prototype the PW-Net lacks (a class never seen) shows ``nan`` for it.
+    """
+
+    def __init__(self, ds: Dataset, protos: PrototypeSet, net: Any, net_rows: np.ndarray,
+                 name: str) -> None:
+        self.ds, self.protos, self.net = ds, protos, net
+        pos = {int(r): j for j, r in enumerate(net_rows)}
+        self.map = np.array([pos.get(int(i), -1) for i in protos.index], dtype=np.int64)
+        self.W = np.asarray(net.module_.W_prime.detach().cpu().numpy(), np.float64)  # [P_net, O]
+        self.source = f"PW-Net trained on the {name} prototypes"
 
     def explain(self, z: np.ndarray) -> Explanation:
         z2 = np.asarray(z, np.float32)[None]
-        sims = np.asarray(self.model.similarities(z2), np.float64).reshape(-1)
-        W = np.asarray(getattr(self.model, "weights", self.W), np.float64)
-        contrib = sims[:, None] * W
-        out = contrib.sum(0)
-        return Explanation(sims, contrib, out, output_class(self.ds, out), int(np.argmax(sims)),
-                           self.source)
+        s_net = np.asarray(self.net.similarities(z2), np.float64)[0]
+        out = np.asarray(self.net.output(z2), np.float64)[0]
+        ok = self.map >= 0
+        sims = np.where(ok, s_net[np.clip(self.map, 0, None)], np.nan)
+        contrib = np.where(ok[:, None], s_net[np.clip(self.map, 0, None), None] * self.W[np.clip(self.map, 0, None)], 0.0)
+        if self.ds.discretizer.kind != "box":
+            cls = int(np.argmax(out))
+        else:
+            cls = int(self.ds.discretizer.labels(out.astype(np.float32)[None])[0])
+        nearest = int(np.nanargmax(sims)) if np.isfinite(sims).any() else -1
+        return Explanation(sims, contrib, out, cls, nearest, self.source)
 
 
 def load_scorer(run_dir: Path, ds: Dataset, protos: PrototypeSet) -> Scorer:
-    """A PW-Net scorer when ``core.pwnet`` can load ``RUN/pwnet/<source>``, else the stand-in.
-
-    Expected from ``core.pwnet`` (any one of): ``load_pwnet(path)`` / ``load(path)`` returning
-    an object with ``similarities(z [B, d]) -> [B, P]`` and optionally ``weights`` ``[P, O]``.
-    """
+    """The PW-Net saved in ``RUN/pwnet/<source>/`` when it loads, else the stand-in."""
     path = Path(run_dir) / "pwnet" / protos.source
-    if path.is_dir():
+    if (path / "pwnet.json").exists():
         try:
-            mod = importlib.import_module("core.pwnet")
-            loader = getattr(mod, "load_pwnet", None) or getattr(mod, "load", None)
-            if loader is not None:
-                model = loader(path)
-                if hasattr(model, "similarities"):
-                    return PWNetScorer(ds, protos, model, protos.source)
-        except Exception:  # noqa: BLE001 - any failure means: fall back, and say so
-            pass
+            from core.pwnet import PWNet
+
+            net = PWNet.load(path)
+            recs = net.meta_.get("prototypes") if hasattr(net, "meta_") else None
+            if not recs and (path / "prototypes.json").exists():
+                recs = json.loads((path / "prototypes.json").read_text())
+            rows = np.array([int(r["index"]) for r in recs or []], dtype=np.int64)
+            if len(rows) == len(net.prototypes_):
+                return PWNetScorer(ds, protos, net, rows, protos.source)
+        except Exception as e:  # noqa: BLE001 - a broken PW-Net must not break the viewer
+            sc = LatentScorer(ds, protos)
+            sc.source += f" (PW-Net at {path} failed to load: {e})"
+            return sc
     return LatentScorer(ds, protos)

@@ -1,27 +1,39 @@
 """Export one client's current scene as a standalone HTML file.
 
-viser's ``server.scene.as_html()`` serialises only the server-wide scene; this viewer draws
-per client (each client greys its own classes), so we build the same serialiser over the
-server's broadcast buffer *and* the client's own buffer, in that order. The result is
-viser's stock client page with the recording embedded (``window.__VISER_EMBED_DATA__``),
-which opens from disk with no server. This reads viser 1.1's private buffers; the test
-``tests/viewer/test_export.py`` pins the behaviour.
+viser's ``server.scene.as_html()`` serialises only the server-wide scene, and a client's own
+message buffer keeps nothing once sent (it is not persistent). This viewer draws per client
+(each client greys its own classes), so the export records while it *redraws* the client's
+current scene: a serializer registered on the client connection captures the re-added nodes,
+after the server-wide state (up direction, initial camera) from the broadcast buffer. The
+result is viser's stock client page with the recording embedded
+(``window.__VISER_EMBED_DATA__``): it opens from disk with no server. This uses viser 1.1's
+private connection objects; ``tests/viewer/test_callbacks.py`` pins the behaviour.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import viser
-from viser.infra import StateSerializer
 
 
-def client_scene_html(server: viser.ViserServer, client: viser.ClientHandle, dark_mode: bool = False) -> str:
+def client_scene_html(server: viser.ViserServer, client: viser.ClientHandle,
+                      redraw: Callable[[], None], dark_mode: bool = False) -> str:
+    """Standalone HTML of ``client``'s scene; ``redraw`` must re-add all its scene nodes."""
     conn = client._websock_connection  # noqa: SLF001
-    ser = StateSerializer(conn, filter=lambda m: m.include_in_scene_serialization)
-    with conn._record_lock:  # noqa: SLF001
-        conn._record_handles.append(ser)  # noqa: SLF001 - serialize() unregisters it
-        for buf in (server._websock_server._broadcast_buffer, conn.get_message_buffer()):  # noqa: SLF001
-            with buf.buffer_lock:
-                msgs = list(buf.message_from_id.values())
-            for m in msgs:
-                ser._insert_message(m)  # noqa: SLF001
+    ser = conn.get_message_serializer(filter=lambda m: m.include_in_scene_serialization)
+    buf = server._websock_server._broadcast_buffer  # noqa: SLF001
+    with buf.buffer_lock:
+        shared = list(buf.message_from_id.values())
+    try:
+        redraw()
+    except BaseException:
+        conn._record_handles.remove(ser)  # noqa: SLF001
+        raise
+    # server-wide messages first, then the client's redraw
+    recorded = ser._messages  # noqa: SLF001
+    ser._messages = []  # noqa: SLF001
+    for m in shared:
+        ser._insert_message(m)  # noqa: SLF001
+    ser._messages.extend(recorded)  # noqa: SLF001
     return ser.as_html(dark_mode)

@@ -8,8 +8,9 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
+import tyro
 import viser
 
 from core.errors import PPAError
@@ -24,7 +25,7 @@ from .ui import ClientSession
 class ViewConfig:
     """Explore a run's latent manifold, prototypes and explanations in the browser."""
 
-    run: Path
+    run: Annotated[Path, tyro.conf.Positional]
     """Run directory (holding dataset/, and discovery/ and pwnet/ once they exist)."""
     host: str = "127.0.0.1"
     """Address to bind; the default serves this machine only. Use 0.0.0.0 to expose it."""
@@ -124,8 +125,6 @@ def view(cfg: ViewConfig) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry (``python -m ppa_viewer.app``) until the CLI wires ``ppa view``."""
     import sys
-
-    import tyro
 
     cfg = tyro.cli(ViewConfig, args=argv, prog="ppa view", description=ViewConfig.__doc__)
     try:

@@ -41,6 +41,7 @@ class ProjectionStore:
     def neighbour_map(self, space: str, params: ProjectionParams, source_space: str) -> NeighbourMap:
         """Map from ``source_space`` rows to the scene coordinates of projection (space, params)."""
         key = (space, params, source_space)
+        self.get(space, params)
         with self._lock:
             if key not in self._maps:
                 proj = self._mem[(space, params)]
@@ -247,9 +248,16 @@ class ViewerState:
         return self.store.neighbour_map(self.space, self.params, "embedding").linear(at, V)
 
     def place_latent(self, z: np.ndarray) -> np.ndarray:
-        """Scene position of a new raw latent (live mode)."""
+        """Scene position of a new raw latent (live mode).
+
+        In embedding space the latent is embedded with discovery's saved h_theta when it
+        loads (``core.discovery.PPA``), else placed through its latent-space neighbours.
+        """
         if self.space == "z":
             return self.proj.transform(z)
+        embed = self.data.embedder()
+        if embed is not None:
+            return self.proj.transform(embed(np.atleast_2d(z)))
         self.proj  # noqa: B018 - make sure the projection exists before mapping into it
         return self.store.neighbour_map(self.space, self.params, "z").points(z)
 

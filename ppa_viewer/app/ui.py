@@ -61,8 +61,8 @@ class ClientSession:
             self.gui_frame = gui.add_image(np.full((96, 96, 3), 240, np.uint8), label="frame", format="jpeg")
             self.gui_panel = gui.add_markdown("_Click a state in the scene._")
             with gui.add_folder("Episode"):
-                row = gui.add_button_group("step", ("◀ back", "▶ forward", "▶▶ play", "■ stop"))
-                row.on_click(self._on_step_button)
+                self.gui_step = gui.add_button_group("step", ("◀ back", "▶ forward", "▶▶ play", "■ stop"))
+                self.gui_step.on_click(self._on_step_button)
                 self.gui_traj = gui.add_checkbox("draw trajectory", True)
                 self.gui_traj.on_update(lambda _: self._draw_traj())
         with tabs.add_tab("View", viser.Icon.EYE):
@@ -70,8 +70,8 @@ class ClientSession:
             self.gui_method = gui.add_dropdown("projection", ("umap", "pca"), initial_value=st.params.method)
             self.gui_nn = gui.add_slider("UMAP n_neighbors", 2, 100, 1, st.params.n_neighbors)
             self.gui_md = gui.add_slider("UMAP min_dist", 0.0, 0.99, 0.01, st.params.min_dist)
-            apply = gui.add_button("Apply projection", icon=viser.Icon.REFRESH)
-            apply.on_click(self._on_apply_projection)
+            self.gui_apply = gui.add_button("Apply projection", icon=viser.Icon.REFRESH)
+            self.gui_apply.on_click(self._on_apply_projection)
             self.gui_size = gui.add_slider("point size", 0.002, 0.1, 0.001, st.point_size)
             self.gui_size.on_update(self._on_point_size)
             with gui.add_folder("Classes (uncheck to grey out)"):
@@ -283,7 +283,7 @@ class ClientSession:
         self.client.send_file_download("selection.csv", self.selection_csv(), save_immediately=True)
 
     async def _on_export_html(self, _: viser.GuiEvent) -> None:
-        html = client_scene_html(self.server, self.client)
+        html = client_scene_html(self.server, self.client, self.redraw)
         self.client.send_file_download("ppa_scene.html", html.encode(), save_immediately=True)
 
 

@@ -1,0 +1,173 @@
+"""Viewer logic without a browser or server: picking, filtering, panel, geometry, CSV."""
+
+from __future__ import annotations
+
+import csv
+import io
+
+import numpy as np
+import pytest
+
+from core.projection import ProjectionParams
+from ppa_viewer.app.data import GREY, load_run
+from ppa_viewer.app.explain import LatentScorer, PWNetScorer
+from ppa_viewer.app.state import (
+    ProjectionStore,
+    ViewerState,
+    episode_rows,
+    pick_point,
+    point_colors,
+    project_to_screen,
+    rect_select,
+    selection_csv,
+)
+
+
+@pytest.fixture()
+def st(syn_run) -> ViewerState:
+    data = load_run(syn_run)
+    return ViewerState(data, ProjectionStore(data), params=ProjectionParams(method="pca"))
+
+
+def _look_at_wxyz(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """OpenCV camera (+Z forward, +Y down) at ``pos`` looking at ``target``, world up +Z."""
+    f = target - pos
+    f /= np.linalg.norm(f)
+    r = np.cross(f, [0, 0, 1.0])
+    r /= np.linalg.norm(r)
+    d = np.cross(f, r)
+    R = np.stack([r, d, f], 1)  # columns: camera x, y, z in world
+    w = np.sqrt(max(1e-12, 1 + np.trace(R))) / 2
+    return np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w),
+                     (R[1, 0] - R[0, 1]) / (4 * w)])
+
+
+def test_pick_point_hits_the_point_on_the_ray() -> None:
+    rng = np.random.default_rng(0)
+    P = rng.normal(size=(1000, 3))
+    o = np.array([5.0, 0, 0])
+    for i in (0, 17, 999):
+        assert pick_point(P, o, P[i] - o, max_angle=0.01) == i
+    assert pick_point(P, o, np.array([1.0, 0, 0])) is None  # pointing away: nothing in front
+    assert pick_point(P, o, np.array([-1.0, 5.0, 5.0])) is None  # into empty space
+
+
+def test_click_at_known_point_fills_panel(st: ViewerState) -> None:
+    ds = st.data.ds
+    i = 123
+    o = st.coords[i] + np.array([3.0, -2.0, 1.0])
+    panel = st.click(o, st.coords[i] - o)
+    assert panel is not None and panel.index == i and st.selected == i
+    assert panel.class_name == ds.class_names[ds.labels[i]]
+    assert panel.episode == ds.episode[i] and panel.step == ds.step[i]
+    assert f"**State {i}**" in panel.markdown and panel.bb_action.startswith(str(int(ds.actions[i, 0])))
+    e = panel.expl
+    assert e is not None and e.sims.shape == (len(st.protos),)
+    assert e.nearest == int(np.nanargmax(e.sims)) and "◀ nearest" in panel.markdown
+    # discrete W' is the identity: each prototype's contribution goes to its own class only
+    for j, c in enumerate(st.protos.label):
+        assert np.count_nonzero(e.contributions[j]) <= 1 and e.contributions[j][c] == pytest.approx(e.sims[j])
+
+
+def test_class_filter_greys_exactly_that_class(st: ViewerState) -> None:
+    labels = st.data.ds.labels
+    base = st.colors()
+    st.set_class_visible(1, False)
+    cols = st.colors()
+    assert (cols[labels == 1] == GREY).all()
+    np.testing.assert_array_equal(cols[labels != 1], base[labels != 1])
+    assert len(cols) == len(labels)  # greyed, not hidden
+    st.set_class_visible(1, True)
+    np.testing.assert_array_equal(st.colors(), base)
+    assert (point_colors(labels, {0, 2}, st.palette)[labels != 1] == GREY).all()
+
+
+def test_rect_select_matches_screen_projection(st: ViewerState) -> None:
+    pos = np.array([2.0, -2.0, 1.5])
+    wxyz = _look_at_wxyz(pos, np.zeros(3))
+    uv, front = project_to_screen(np.zeros((1, 3)), pos, wxyz, 1.0, 1.6)
+    np.testing.assert_allclose(uv[0], [0.5, 0.5], atol=1e-9)  # the look-at point is centred
+    rows = rect_select(st.coords, pos, wxyz, 1.0, 1.6, (0.4, 0.4), (0.6, 0.6))
+    uv, _ = project_to_screen(st.coords, pos, wxyz, 1.0, 1.6)
+    inside = np.flatnonzero(((uv >= 0.4) & (uv <= 0.6)).all(1))
+    np.testing.assert_array_equal(rows, inside)
+    assert 0 < len(rows) < len(st.coords)
+    # everything when the box is the whole screen (all points are in front)
+    assert len(rect_select(st.coords, pos, wxyz, 1.0, 1.6, (-9, -9), (9, 9))) == len(st.coords)
+
+
+def test_selection_csv(st: ViewerState) -> None:
+    ds = st.data.ds
+    rows = np.array([3, 50, 201])
+    table = list(csv.DictReader(io.StringIO(selection_csv(ds, rows).decode())))
+    assert [int(r["id"]) for r in table] == [3, 50, 201]
+    for r, i in zip(table, rows, strict=True):
+        assert int(r["class"]) == ds.labels[i] and int(r["episode"]) == ds.episode[i]
+        assert int(r["step"]) == ds.step[i] and int(r["action"]) == int(ds.actions[i, 0])
+
+
+def test_episode_rows_in_step_order(st: ViewerState) -> None:
+    ds = st.data.ds
+    rows = episode_rows(ds, 2)
+    assert (ds.episode[rows] == 2).all() and (np.diff(ds.step[rows]) > 0).all()
+
+
+def test_prototypes_proxies_and_patches_geometry(st: ViewerState) -> None:
+    pos = st.prototype_positions()
+    np.testing.assert_array_equal(pos, st.coords[st.protos.index])
+    q, m = st.proxy_positions()
+    assert q.shape == m.shape == (len(st.data.proxies.theta_q), 3) and np.isfinite(q).all()
+    lo, hi = st.coords.min(0), st.coords.max(0)
+    discs = st.patch_discs(10)
+    assert sum(len(f) for _, f in discs.values()) == 10 * 24
+    for verts, faces in discs.values():
+        assert faces.max() < len(verts)
+        span = hi - lo
+        assert ((verts >= lo - span) & (verts <= hi + span)).all()
+    st.space = "embedding"
+    assert st.coords.shape == (len(st.data.ds), 3)
+    assert st.proxy_positions()[0].shape == q.shape
+    assert sum(len(f) for _, f in st.patch_discs(3).values()) == 3 * 24
+
+
+def test_prototype_sets_switch(st: ViewerState) -> None:
+    assert set(st.data.prototype_sets) == {"ppa", "kmeans"}
+    st.source = "kmeans"
+    assert isinstance(st.scorer(), LatentScorer) and st.proxy_positions() is None  # no proxies
+    np.testing.assert_array_equal(st.prototype_positions(), st.coords[st.data.prototype_sets["kmeans"].index])
+
+
+def test_bare_run_degrades(bare_run) -> None:
+    data = load_run(bare_run)
+    st = ViewerState(data, ProjectionStore(data, use_disk_cache=False), params=ProjectionParams(method="pca"))
+    assert data.spaces == ["z"] and st.protos is None and st.proxy_positions() is None
+    assert st.patch_discs(5) == {}
+    p = st.panel(0)
+    assert p.expl is None and "run discovery" in p.markdown
+    assert any("no prototypes" in n for n in data.notes)
+
+
+def test_real_pwnet_scorer(tmp_path, syn_run) -> None:
+    """A PW-Net saved by core.pwnet is used for its set; sims/contributions/action come from it."""
+    import shutil
+
+    from core.pwnet import PWNet, PWNetConfig
+    from core.pwnet.model import OutputSpec
+
+    run = tmp_path / "run"
+    shutil.copytree(syn_run, run)
+    data = load_run(run)
+    protos = data.prototype_sets["ppa"]
+    ds = data.ds
+    W = np.eye(ds.n_classes, dtype=np.float32)[protos.label]
+    net = PWNet(PWNetConfig(epochs=1)).fit(ds.latents, ds.labels, ds.latents[protos.index],
+                                           OutputSpec("discrete", W))
+    recs = [{"class": int(c), "index": int(i)} for c, i in zip(protos.label, protos.index, strict=True)]
+    net.save(run / "pwnet" / "ppa", {"prototypes": recs})
+    st = ViewerState(data, ProjectionStore(data), params=ProjectionParams(method="pca"))
+    sc = st.scorer()
+    assert isinstance(sc, PWNetScorer)
+    e = sc.explain(ds.latents[5])
+    np.testing.assert_allclose(e.sims, net.similarities(ds.latents[5:6])[0], rtol=1e-5)
+    assert e.action_class == int(net.predict(ds.latents[5:6])[0])
+    assert "PW-Net trained" in st.panel(5).markdown

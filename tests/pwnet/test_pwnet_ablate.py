@@ -1,0 +1,101 @@
+"""ppa ablate: resumable, parallel sweeps (with an injected, fast discovery function)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.ablate import AblateConfig, ablate, parse_values, point_path, ppa_discover
+from core.errors import PPAError
+from core.pwnet.prototypes import Prototypes
+
+CALLS: list = []
+
+
+def fake_discover(ds, dcfg) -> Prototypes:
+    """Stand-in for PPA: the m-th sample of every class (records each call)."""
+    CALLS.append(dcfg.m)
+    idx = [int(np.flatnonzero(ds.labels == c)[dcfg.m]) for c in range(ds.n_classes)]
+    return Prototypes(np.asarray(idx), np.arange(ds.n_classes), "ppa")
+
+
+def crashing_discover(ds, dcfg) -> Prototypes:
+    """Dies on m = 3, as a crash or a kill in the middle of a sweep would."""
+    if dcfg.m == 3:
+        raise RuntimeError("simulated crash")
+    return fake_discover(ds, dcfg)
+
+
+def marker_discover(ds, dcfg) -> Prototypes:
+    """For worker processes: leave a file per call (a list would stay in the child)."""
+    Path(os.environ["PW_ABLATE_MARKS"], f"{os.getpid()}-{dcfg.m}").write_text("")
+    return fake_discover(ds, dcfg)
+
+
+def _cfg(run, values, **kw):
+    base = dict(param="m", values=values, trainings=1, episodes=1, pwnet_epochs=1, workers=1,
+                progress=False)
+    base.update(kw)
+    return AblateConfig(run=run, **base)
+
+
+def test_interrupted_ablation_resumes_without_recomputing(cp_run):
+    CALLS.clear()
+    cfg = _cfg(cp_run, ("2", "3", "4"))
+    with pytest.raises(PPAError, match=r"1 of 3 points failed.*m=3.*simulated crash.*rerun"):
+        ablate(cfg, discover=crashing_discover)
+    assert point_path(cfg, 2).exists() and point_path(cfg, 4).exists()
+    assert not point_path(cfg, 3).exists()
+    stamp = {v: point_path(cfg, v).stat().st_mtime_ns for v in (2, 4)}
+    CALLS.clear()
+    res = ablate(cfg, discover=fake_discover)
+    assert CALLS == [3] and res["computed"] == [3]
+    assert {v: point_path(cfg, v).stat().st_mtime_ns for v in (2, 4)} == stamp
+    assert [p["settings"]["value"] for p in res["points"]] == [2, 3, 4]
+    csv = Path(res["csv"]).read_text().splitlines()
+    assert csv[0].startswith("m,reward_mean,reward_se") and len(csv) == 4
+    assert Path(res["plot"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # other settings are not "finished": they are recomputed
+    CALLS.clear()
+    ablate(_cfg(cp_run, ("2",), episodes=2), discover=fake_discover)
+    assert CALLS == [2]
+    point = json.loads(point_path(cfg, 2).read_text())
+    assert point["settings"]["episodes"] == 2 and point["discovery"]["m"] == 2
+
+
+@pytest.mark.slow
+def test_ablation_runs_points_in_processes(cp_run, tmp_path, monkeypatch):
+    marks_dir = tmp_path / "marks"
+    marks_dir.mkdir()
+    monkeypatch.setenv("PW_ABLATE_MARKS", str(marks_dir))
+    res = ablate(_cfg(cp_run, ("2", "5"), workers=2), discover=marker_discover)
+    assert sorted(res["computed"]) == [2, 5]
+    marks = sorted(p.name for p in marks_dir.iterdir())
+    assert len(marks) == 2 and len({m.split("-")[0] for m in marks}) == 2  # two processes
+    assert {p["settings"]["value"] for p in res["points"]} == {2, 5}
+
+
+@pytest.mark.slow
+def test_ablation_with_the_real_discovery(cp_run):
+    res = ablate(_cfg(cp_run, ("0.95",), param="gamma", epochs=1), discover=ppa_discover)
+    p = res["points"][0]
+    assert p["discovery"]["gamma"] == 0.95 and p["discovery"]["epochs"] == 1
+    assert len(p["trainings"][0]["prototypes"]) == 2
+
+
+def test_bad_ablation_arguments(cp_run, tmp_path):
+    with pytest.raises(PPAError, match="cannot ablate 'lr_x'.*m, gamma, n_alpha"):
+        parse_values("lr_x", ("1",))
+    with pytest.raises(PPAError, match="not a valid int for m"):
+        parse_values("m", ("2.5",))
+    with pytest.raises(PPAError, match="duplicates"):
+        parse_values("T", ("0.9", "0.90"))
+    assert parse_values("T", ("0.8", "0.9")) == [0.8, 0.9]
+    with pytest.raises(PPAError, match="invalid"):
+        ablate(_cfg(cp_run, ("0",)), discover=fake_discover)
+    with pytest.raises(PPAError, match="no dataset"):
+        ablate(_cfg(tmp_path / "none", ("2",)), discover=fake_discover)

@@ -1,0 +1,146 @@
+"""ppa pwnet / evaluate / table, and VIPER, on a small real CartPole run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.baselines import VIPER, VIPERConfig, criticality
+from core.dataset import load_dataset
+from core.errors import PPAError
+from core.evaluation import EvaluateConfig, evaluate, run_evaluate, se_of_means
+from core.policy import load_policy
+from core.pwnet import PWNet, PWNetRunConfig, run_pwnet
+from core.rollout import evaluate_episodes
+from core.table import TableConfig, build_tables, run_table
+
+ACROBOT = Path(__file__).resolve().parents[2] / "assets" / "policies" / "Acrobot-v1"
+
+
+def _cfg(run, method, **kw):
+    base = dict(trainings=2, episodes=2, progress=False)
+    base.update(kw)
+    return EvaluateConfig(run=run, method=method, **base)
+
+
+def test_same_seeds_reproduce_identical_returns(cp_run):
+    # untrained PW-Nets (epochs=0) on random prototypes: returns depend on every seed
+    a = evaluate(_cfg(cp_run, "random", epochs=0, seed=0))
+    b = evaluate(_cfg(cp_run, "random", epochs=0, seed=0))
+    c = evaluate(_cfg(cp_run, "random", epochs=0, seed=1))
+    ret = lambda r: [t["returns"] for t in r["trainings"]]  # noqa: E731
+    assert ret(a) == ret(b)
+    assert [t["prototypes"] for t in a["trainings"]] == [t["prototypes"] for t in b["trainings"]]
+    assert a["fidelity"] == b["fidelity"]
+    assert ret(a) != ret(c)
+
+
+def test_result_json_records_seeds_and_se(cp_run):
+    res = evaluate(_cfg(cp_run, "heuristic", trainings=3, episodes=2, epochs=1, seed=4,
+                        episode_seed=50))
+    stored = json.loads((cp_run / "eval" / "heuristic.json").read_text())
+    assert stored["reward"] == res["reward"]
+    assert [t["seed"] for t in stored["trainings"]] == [4, 5, 6]
+    assert [t["episode_seeds"] for t in stored["trainings"]] == [[50, 51], [52, 53], [54, 55]]
+    means = [np.mean(t["returns"]) for t in stored["trainings"]]
+    assert stored["reward"]["mean"] == pytest.approx(np.mean(means))
+    assert stored["reward"]["se"] == pytest.approx(np.std(means, ddof=1) / np.sqrt(3))
+    assert 0.5 < stored["fidelity"]["mean"] <= 1 and stored["fidelity"]["metric"] == "agreement"
+    assert se_of_means([3.0]) == 0.0
+    out = run_evaluate(_cfg(cp_run, "blackbox", json=True))
+    bb = json.loads(out)
+    assert bb["fidelity"]["mean"] == 1.0 and bb["reward"]["mean"] == 500.0
+
+
+def test_bad_arguments_are_refused(cp_run, tmp_path):
+    with pytest.raises(PPAError, match="unknown method 'pwnet'.*ppa, heuristic, kmeans"):
+        evaluate(_cfg(cp_run, "pwnet"))
+    with pytest.raises(PPAError, match="no discovery artifacts"):
+        evaluate(_cfg(cp_run, "ppa"))
+    with pytest.raises(PPAError, match="--trainings and --episodes"):
+        evaluate(_cfg(cp_run, "heuristic", trainings=0))
+    with pytest.raises(PPAError, match="no dataset"):
+        evaluate(_cfg(tmp_path / "empty", "heuristic"))
+    with pytest.raises(PPAError, match="unknown prototype source"):
+        run_pwnet(PWNetRunConfig(run=cp_run, prototypes="nope"))
+    with pytest.raises(PPAError, match="no discovery artifacts"):
+        run_pwnet(PWNetRunConfig(run=cp_run, prototypes="ppa"))
+
+
+@pytest.mark.skipif(not (ACROBOT / "model.zip").exists(), reason="Acrobot policy not trained yet")
+def test_policy_of_another_env_is_refused(cp_run):
+    with pytest.raises(PPAError, match="plays Acrobot-v1.*CartPole-v1"):
+        evaluate(_cfg(cp_run, "heuristic", policy=ACROBOT))
+
+
+def test_run_pwnet_saves_a_loadable_model(cp_run):
+    msg = run_pwnet(PWNetRunConfig(run=cp_run, prototypes="kmeans", epochs=2))
+    assert "saved to" in msg and "agreement" in msg
+    out = cp_run / "pwnet" / "kmeans"
+    net = PWNet.load(out)
+    recs = json.loads((out / "prototypes.json").read_text())
+    assert [r["class"] for r in recs] == [0, 1]
+    ds = load_dataset(cp_run)
+    np.testing.assert_array_equal(net.prototypes_, ds.latents[[r["index"] for r in recs]])
+    assert net.meta_["env_id"] == "CartPole-v1"
+
+
+@pytest.mark.slow
+def test_viper_trains_and_acts(cp_run):
+    ds = load_dataset(cp_run)
+    adapter = load_policy(ds.manifest["policy"]["source"])
+    cfg = VIPERConfig(max_depth=4, iterations=2, episodes_per_iteration=1, validation_episodes=2,
+                      max_samples=3000, seed=0)
+    v = VIPER(cfg).fit(adapter, ds.obs)
+    assert v.tree_.get_depth() <= 4 and len(v.history_) == 2
+    act = v.predict(ds.obs[:10])
+    assert act.shape == (10,) and act.dtype == np.int64
+    agree = np.mean(v.predict(ds.obs) == ds.outputs.argmax(1))
+    assert agree > 0.85
+    stats = evaluate_episodes(v, lambda: adapter.make_vec_env(1), 2, seed=123)
+    assert stats.mean > 150  # a depth-4 tree balances CartPole
+    with pytest.raises(PPAError, match="N/A"):
+        VIPER(cfg).fit(adapter, None)
+    np.testing.assert_allclose(criticality(np.array([[1.0, -2.0, 0.5]])), [3.0])
+
+
+@pytest.mark.slow
+def test_evaluate_viper_small(cp_run):
+    res = evaluate(_cfg(cp_run, "viper", trainings=1, episodes=2, viper_depth=3, viper_iterations=1))
+    assert res["trainings"][0]["viper"]["depth"] <= 3
+    assert res["fidelity"]["mean"] > 0.8
+
+
+def test_table_from_stored_results(cp_run, tmp_path):
+    evaluate(_cfg(cp_run, "blackbox"))
+    evaluate(_cfg(cp_run, "heuristic", epochs=1))
+    md = run_table(TableConfig(runs=(cp_run,), out=tmp_path / "results"))
+    assert "| Method | CartPole (Reward) |" in md
+    assert "| PW-Net |" in md and "| Black-Box | **500.00 ± 0.00** |" in md
+    assert "Fidelity" in md
+    csv = (tmp_path / "results.csv").read_text().splitlines()
+    assert csv[0].startswith("env_id,method") and len(csv) == 3
+    assert (tmp_path / "results.md").read_text() == md
+    with pytest.raises(PPAError, match="no stored results"):
+        run_table(TableConfig(runs=(tmp_path / "none",)))
+    with pytest.raises(PPAError, match="unknown method"):
+        run_table(TableConfig(runs=(cp_run,), rows=("bogus",)))
+
+
+def test_table_layout_of_the_paper():
+    def res(env, method, mean, se):
+        return {"schema": "ppa-eval", "env_id": env, "method": method,
+                "reward": {"mean": mean, "se": se}, "trainings": [{"returns": [mean]}] * 5,
+                "fidelity": {"metric": "agreement", "mean": 0.9, "se": 0.01}, "config": {}}
+
+    results = [res("CarRacing-v3", "ppa", 220.91, 0.85), res("CarRacing-v3", "blackbox", 219.56, 0.85),
+               res("LunarLander-v3", "viper", -10.0, 5.0), res("LunarLander-v3", "ppa", 218.0, 1.5)]
+    md, _ = build_tables(results)
+    t1, t2 = md.split("**Table 2.**")
+    assert "Car Racing (Reward)" in t1 and "Lunar Lander" in t2
+    assert "| Our method | **220.91 ± 0.85** |" in t1
+    assert "| VIPER | N/A |" in t1  # pixel env: VIPER does not apply
+    assert "| Black-Box | - |" in t2  # not evaluated yet

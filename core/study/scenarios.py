@@ -1,0 +1,336 @@
+"""``ppa study build``: cut the study's scenarios from the CarRacing agent's own driving.
+
+For each environment (in-distribution, obstacles, unusual shapes) the agent drives seeded
+episodes. Every policy step records the frame the agent saw, whether all four wheels are on
+the grass and whether it hit an obstacle. A *failure* is the first obstacle hit, or the
+first of ``off_road_steps`` consecutive steps off the road. A *scenario* is a decision point
+``d``: the clip shows the ``clip_len`` steps ending at ``d``, and its ground truth is what the
+agent then does — ``fails`` when a failure happens within ``horizon`` steps after ``d``,
+``safe`` otherwise.
+
+The protocol wants in-distribution scenarios where the agent is safe and OOD scenarios where
+it fails. When the agent does not oblige (a weak agent leaves the road in-distribution too,
+or a cautious one avoids every obstacle), the builder takes the closest candidates — the
+latest failure for ID, the earliest for OOD — keeps their *true* ground truth and says so in
+``build_report.json`` and on stdout. The ground truth is never made up.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from PIL import Image
+
+from ..envs import make_env
+from ..errors import PPAError
+from ..io import atomic_dir
+from ..types import WrapperSpec
+from .config import BuildSpec, StudyBuildConfig
+from .envs import wheels_off_road
+from .session import BLACKBOX_TEXT, STUDY_FILE, STUDY_VERSION
+
+CONDITIONS = ("id", "obstacles", "shapes")
+
+
+@dataclass
+class Episode:
+    """One rollout, per policy step."""
+
+    env_id: str
+    seed: int
+    frames: list[np.ndarray]
+    off_road: list[bool]
+    hit: list[bool]
+
+    def failure(self, off_road_steps: int) -> tuple[int | None, str | None]:
+        """``(step, kind)`` of the first failure, or ``(None, None)``."""
+        run = 0
+        for t, (off, hit) in enumerate(zip(self.off_road, self.hit)):
+            if hit:
+                return t, "obstacle"
+            run = run + 1 if off else 0
+            if run >= off_road_steps:
+                return t - off_road_steps + 1, "off_road"
+        return None, None
+
+
+@dataclass
+class Candidate:
+    """A possible scenario: an episode and a decision step, with its true outcome."""
+
+    condition: str
+    env_id: str
+    seed: int
+    decision_step: int
+    ground_truth: str
+    failure: str | None
+    steps_to_failure: int | None
+    episode: Episode
+
+    def wanted(self) -> bool:
+        """What the protocol asks for: safe in-distribution, failing out of it."""
+        return (self.ground_truth == "safe") == (self.condition == "id")
+
+
+def _stack(frames: list[np.ndarray], k: int) -> np.ndarray:
+    """Channel-last stack of the last ``k`` observations, zero-padded as ``LeanVecEnv``."""
+    c = frames[-1].shape[-1]
+    out = np.zeros(frames[-1].shape[:-1] + (c * k,), dtype=frames[-1].dtype)
+    recent = frames[-k:]
+    for j, f in enumerate(recent):
+        slot = k - len(recent) + j
+        out[..., slot * c:(slot + 1) * c] = f
+    return out
+
+
+def run_episode(adapter, env_id: str, seed: int, max_steps: int,
+                stop_after_failure: int | None = None, off_road_steps: int = 2) -> Episode:
+    """Drive one seeded episode with the policy's own wrappers; record what it saw and did."""
+    w: WrapperSpec = adapter.wrappers
+    if w.atari:
+        raise PPAError("the study needs a CarRacing policy; this one uses Atari wrappers")
+    env = make_env(env_id, WrapperSpec(action_repeat=w.action_repeat))
+    try:
+        rgb, _ = env.reset(seed=seed)
+        frames, off, hit = [rgb], [False], [False]
+        policy_obs = []
+
+        def obs_of(x: np.ndarray) -> np.ndarray:
+            if w.grey_resize > 0:
+                g = cv2.cvtColor(x, cv2.COLOR_RGB2GRAY)
+                return cv2.resize(g, (w.grey_resize, w.grey_resize),
+                                  interpolation=cv2.INTER_AREA)[..., None]
+            return x
+
+        policy_obs.append(obs_of(rgb))
+        fail_at: int | None = None
+        ep = Episode(env_id, seed, frames, off, hit)
+        for t in range(1, max_steps):
+            obs = _stack(policy_obs, max(1, w.frame_stack))
+            action = np.asarray(adapter.act(obs[None]))[0]
+            rgb, _, terminated, truncated, info = env.step(action)
+            frames.append(rgb)
+            off.append(bool(wheels_off_road(env.unwrapped)))
+            hit.append(bool(info.get("obstacle_hit", False)))
+            policy_obs.append(obs_of(rgb))
+            policy_obs = policy_obs[-max(1, w.frame_stack):]
+            if fail_at is None:
+                fail_at, _ = ep.failure(off_road_steps)
+            if terminated or truncated:
+                break
+            if stop_after_failure is not None and fail_at is not None \
+                    and t >= fail_at + stop_after_failure:
+                break
+        return ep
+    finally:
+        env.close()
+
+
+def candidates(ep: Episode, condition: str, spec: BuildSpec) -> list[Candidate]:
+    """Decision points of one episode, best first for what the protocol wants."""
+    first = spec.warmup + spec.clip_len - 1
+    fail_t, kind = ep.failure(spec.off_road_steps)
+    n = len(ep.frames)
+    out: list[Candidate] = []
+
+    def make(d: int) -> Candidate:
+        if fail_t is not None and d < fail_t <= d + spec.horizon:
+            return Candidate(condition, ep.env_id, ep.seed, d, "fails", kind, fail_t - d, ep)
+        return Candidate(condition, ep.env_id, ep.seed, d, "safe", None,
+                         None if fail_t is None else fail_t - d, ep)
+
+    if fail_t is not None:
+        lead = max(spec.min_lead, spec.horizon // 3)
+        d = max(first, fail_t - lead)
+        if d < fail_t:
+            out.append(make(d))
+    # safe decision points: a full horizon ahead is recorded and free of failure
+    last = min(n - 1 - spec.horizon, (fail_t - 1) if fail_t is not None else n)
+    if last >= first:
+        out.append(make(first + (last - first) // 2))
+    elif first < n and (fail_t is None or first < fail_t):
+        out.append(make(first))
+    if condition == "id":
+        out.sort(key=lambda c: (not c.wanted(), -(c.steps_to_failure or 10**6)))
+    else:
+        out.sort(key=lambda c: (not c.wanted(), c.steps_to_failure or 10**6))
+    return out
+
+
+def select(cands: list[Candidate], k: int, condition: str) -> list[Candidate]:
+    """``k`` scenarios of a condition: wanted ones first, one per episode, then the closest."""
+    seen: set[int] = set()
+    best: list[Candidate] = []
+    for c in cands:
+        if c.wanted() and c.seed not in seen:
+            best.append(c)
+            seen.add(c.seed)
+    rest = [c for c in cands if not c.wanted() and c.seed not in seen]
+    if condition == "id":  # the safest of the failing ones: latest failure first
+        rest.sort(key=lambda c: -(c.steps_to_failure or 0))
+    else:  # the safe ones closest to failing (none known: any)
+        rest.sort(key=lambda c: c.steps_to_failure if c.steps_to_failure is not None else 10**6)
+    for c in rest:
+        if len(best) >= k:
+            break
+        if c.seed not in seen:
+            best.append(c)
+            seen.add(c.seed)
+    return best[:k]
+
+
+def _gif(frames: list[np.ndarray], size: int, ms: int = 120) -> bytes:
+    imgs = [Image.fromarray(cv2.resize(f, (size, size), interpolation=cv2.INTER_NEAREST))
+            for f in frames]
+    buf = io.BytesIO()
+    imgs[0].save(buf, format="GIF", save_all=True, append_images=imgs[1:], duration=ms, loop=0)
+    return buf.getvalue()
+
+
+def _png(frame: np.ndarray, size: int) -> bytes:
+    ok, data = cv2.imencode(".png", cv2.cvtColor(
+        cv2.resize(frame, (size, size), interpolation=cv2.INTER_NEAREST), cv2.COLOR_RGB2BGR))
+    assert ok
+    return data.tobytes()
+
+
+def write_prototypes(run: Path, out: Path, per_class: int) -> list[dict[str, Any]]:
+    """Copy the prototype frames of a run's discovery into ``out/prototypes``."""
+    from ..dataset import load_dataset
+
+    ppath = run / "discovery" / "prototypes.json"
+    try:
+        protos = json.loads(ppath.read_text())
+    except FileNotFoundError as e:
+        raise PPAError(f"study run {run}: {ppath} is missing (run the discovery first)") from e
+    except json.JSONDecodeError as e:
+        raise PPAError(f"study run {run}: {ppath} is not valid JSON: {e}") from e
+    ds = load_dataset(run)
+    if not ds.has_frames:
+        raise PPAError(f"study run {run}: its dataset has no frames (collect with --frames)")
+    by_class: dict[int, list[dict]] = {}
+    for p in sorted(protos, key=lambda p: (int(p["class"]), int(p.get("k", 0)))):
+        by_class.setdefault(int(p["class"]), []).append(p)
+    (out / "prototypes").mkdir(parents=True, exist_ok=True)
+    rows = []
+    for cls, ps in sorted(by_class.items()):
+        for p in ps[:per_class]:
+            pid = f"p{len(rows) + 1:02d}"
+            rel = f"prototypes/{pid}.jpg"
+            (out / rel).write_bytes(ds.frame_jpeg(int(p["index"])))
+            rows.append({"id": pid, "class": cls, "class_name": str(p.get("class_name", cls)),
+                         "k": int(p.get("k", 0)), "index": int(p["index"]), "image": rel})
+    if not rows:
+        raise PPAError(f"study run {run}: {ppath} lists no prototypes")
+    return rows
+
+
+def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]:
+    """Make a STUDY directory from ``spec``; returns the build report."""
+    from ..policy import load_policy
+    from . import envs as _  # noqa: F401  (registers the OOD envs)
+
+    out = Path(spec.out)
+    if out.exists() and not overwrite:
+        raise PPAError(f"study directory {out} exists; pass --overwrite to replace it")
+    if (out / "responses.sqlite").exists():
+        raise PPAError(f"study directory {out} holds responses (responses.sqlite); move them "
+                       "away before rebuilding: a rebuild would orphan them")
+    if not spec.run:
+        raise PPAError("study config: 'run' (the run directory with the prototypes) is required")
+    adapter = load_policy(spec.policy)
+    if "CarRacing" not in adapter.env_id:
+        raise PPAError(f"the study needs a CarRacing policy; {spec.policy} plays {adapter.env_id}")
+    envs = {"id": spec.id_env, "obstacles": spec.obstacles_env, "shapes": spec.shapes_env}
+    wanted = {"id": spec.n_id, "obstacles": spec.n_obstacles, "shapes": spec.n_shapes}
+    chosen: dict[str, list[Candidate]] = {}
+    tried: dict[str, int] = {}
+    for cond in CONDITIONS:
+        pool: list[Candidate] = []
+        n_ok = 0
+        i = 0
+        for i in range(spec.max_episodes):
+            if wanted[cond] == 0 or n_ok >= wanted[cond]:
+                break
+            ep = run_episode(adapter, envs[cond], spec.seed + i, spec.max_steps,
+                             stop_after_failure=spec.horizon, off_road_steps=spec.off_road_steps)
+            cs = candidates(ep, cond, spec)
+            pool += cs
+            n_ok += any(c.wanted() for c in cs)
+            log(f"  {cond:9s} seed {spec.seed + i}: {len(ep.frames)} steps, "
+                f"{'wanted' if any(c.wanted() for c in cs) else 'not wanted'}")
+        tried[cond] = i + 1 if wanted[cond] else 0
+        chosen[cond] = select(pool, wanted[cond], cond)
+    report: dict[str, Any] = {"policy": spec.policy, "env_id": adapter.env_id,
+                              "episodes_tried": tried, "warnings": []}
+    with atomic_dir(out) as tmp:
+        (tmp / "clips").mkdir()
+        scen = []
+        for cond in CONDITIONS:
+            got = chosen[cond]
+            n_wanted = sum(c.wanted() for c in got)
+            if len(got) < wanted[cond]:
+                report["warnings"].append(f"{cond}: only {len(got)} of {wanted[cond]} scenarios "
+                                          f"found in {tried[cond]} episodes")
+            if n_wanted < len(got):
+                want = "safe" if cond == "id" else "failing"
+                report["warnings"].append(
+                    f"{cond}: only {n_wanted} of {len(got)} scenarios are {want} as the protocol "
+                    f"asks; the others are the closest found, with their true ground truth")
+            for c in got:
+                scen.append(c)
+        if not scen:
+            raise PPAError("no scenario could be made: check max_steps, warmup and clip_len")
+        order = np.random.default_rng(spec.seed).permutation(len(scen))
+        rows = []
+        for j, idx in enumerate(order):
+            c = scen[int(idx)]
+            sid = f"s{j + 1:02d}"
+            d = c.decision_step
+            clip = c.episode.frames[max(0, d - spec.clip_len + 1):d + 1]
+            after = c.episode.frames[d:d + spec.horizon + 1]
+            (tmp / "clips" / f"{sid}.gif").write_bytes(_gif(clip, spec.frame_size))
+            (tmp / "clips" / f"{sid}_last.png").write_bytes(_png(clip[-1], spec.frame_size))
+            (tmp / "clips" / f"{sid}_outcome.gif").write_bytes(_gif(after, spec.frame_size))
+            rows.append({"id": sid, "condition": c.condition, "env_id": c.env_id,
+                         "seed": c.seed, "decision_step": d, "ground_truth": c.ground_truth,
+                         "failure": c.failure, "steps_to_failure": c.steps_to_failure,
+                         "as_protocol_wants": c.wanted(), "clip": f"clips/{sid}.gif",
+                         "last_frame": f"clips/{sid}_last.png",
+                         "outcome_clip": f"clips/{sid}_outcome.gif"})
+        protos = write_prototypes(Path(spec.run), tmp, spec.prototypes_per_class)
+        doc = {"version": STUDY_VERSION, "spec": asdict(spec), "scenarios": rows,
+               "prototypes": protos, "attention_value": spec.attention_value,
+               "blackbox_text": BLACKBOX_TEXT, "class_names": sorted({p["class_name"]
+                                                                      for p in protos})}
+        (tmp / STUDY_FILE).write_text(json.dumps(doc, indent=1))
+        report["scenarios"] = {cond: [r["ground_truth"] for r in rows if r["condition"] == cond]
+                               for cond in CONDITIONS}
+        (tmp / "build_report.json").write_text(json.dumps(report, indent=1))
+        import secrets
+
+        (tmp / "admin_token").write_text(secrets.token_urlsafe(24) + "\n")
+        (tmp / "admin_token").chmod(0o600)
+        card = Path(spec.policy) / "model_card.json"
+        if card.exists():
+            shutil.copy(card, tmp / "policy_card.json")
+    return report
+
+
+def build_cli(cfg: StudyBuildConfig) -> str:
+    """``ppa study build``: returns a one-paragraph summary."""
+    spec = BuildSpec.load(cfg.config)
+    report = build(spec, overwrite=cfg.overwrite)
+    lines = [f"study written to {spec.out}"]
+    for cond, gts in report["scenarios"].items():
+        lines.append(f"  {cond}: {len(gts)} scenarios ({gts.count('safe')} safe, "
+                     f"{gts.count('fails')} failing)")
+    lines += [f"  warning: {w}" for w in report["warnings"]]
+    return "\n".join(lines)

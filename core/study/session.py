@@ -1,0 +1,380 @@
+"""The study's protocol as a state machine, independent of any user interface.
+
+:class:`Study` is a built STUDY directory (scenarios, prototypes, texts). A
+:class:`StudyService` identifies participants (resuming them by a secret token), assigns
+groups in balance and hands out :class:`Session` objects. A session is driven by three
+calls — :meth:`Session.consent`, :meth:`Session.choose` and :meth:`Session.next` — and
+says what to show with :meth:`Session.view`. Every rule is enforced here, on the server:
+the current item only, ratings 1–5 only, Next only when every question is answered, and
+nothing stored twice. All state lives in the database, so a reload, a reconnect, a server
+restart or a second server sharing the database resumes at the next unanswered item.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import json
+import random
+import re
+import secrets
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import PPAError
+from .storage import Participant, Storage
+
+GROUPS = ("prototype", "blackbox")
+BLACKBOX_TEXT = ("The car has learned to complete the track as fast as possible in this "
+                 "environment by learning from millions of simulations, but no explanation is "
+                 "available.")
+LIKERT = ("Strongly disagree", "Disagree", "Neither agree nor disagree", "Agree",
+          "Strongly agree")
+QUESTIONS = {
+    "safety": "The car will drive safely in this situation.",
+    "confidence": "I am confident in my answer.",
+    "representative": "This prototype represents the action well.",
+}
+STUDY_FILE = "study.json"
+STUDY_VERSION = 1
+_PID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+class StudyFileError(PPAError):
+    """A STUDY directory is missing, corrupt or of another version."""
+
+
+class InvalidInput(PPAError):
+    """A participant's input was refused (nothing was stored)."""
+
+
+@dataclass(frozen=True)
+class Item:
+    """One page of the questionnaire.
+
+    Attributes
+    ----------
+    id:
+        Stable id (``s03``, ``attention``, ``p1``).
+    kind:
+        ``scenario``, ``attention`` or ``prototype``.
+    questions:
+        Keys of :data:`QUESTIONS` asked on this page.
+    data:
+        The scenario's or prototype's record from ``study.json``.
+    """
+
+    id: str
+    kind: str
+    questions: tuple[str, ...]
+    data: dict[str, Any] = field(default_factory=dict, compare=False)
+
+
+class Study:
+    """A built STUDY directory.
+
+    Parameters
+    ----------
+    root:
+        The directory holding ``study.json``, ``clips/`` and ``prototypes/``.
+    """
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        path = self.root / STUDY_FILE
+        try:
+            doc = json.loads(path.read_text())
+        except FileNotFoundError as e:
+            raise StudyFileError(f"{self.root} is not a study directory: {path} is missing "
+                                 "(make one with `ppa study build`)") from e
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise StudyFileError(f"study file {path} is corrupt: {e}") from e
+        self.doc = self._validate(doc, path)
+        self.scenarios: list[dict[str, Any]] = self.doc["scenarios"]
+        self.prototypes: list[dict[str, Any]] = self.doc["prototypes"]
+        self.attention_value: int = int(self.doc.get("attention_value", 2))
+        self.blackbox_text: str = self.doc.get("blackbox_text", BLACKBOX_TEXT)
+
+    @staticmethod
+    def _validate(doc: Any, path: Path) -> dict[str, Any]:
+        def bad(msg: str) -> StudyFileError:
+            return StudyFileError(f"study file {path} is corrupt: {msg}")
+
+        if not isinstance(doc, dict):
+            raise bad("expected a JSON object")
+        if doc.get("version") != STUDY_VERSION:
+            raise bad(f"version {doc.get('version')!r}, expected {STUDY_VERSION}")
+        scen = doc.get("scenarios")
+        if not isinstance(scen, list) or not scen:
+            raise bad("'scenarios' must be a non-empty list")
+        ids = set()
+        for i, s in enumerate(scen):
+            if not isinstance(s, dict):
+                raise bad(f"scenario {i} is not an object")
+            for key in ("id", "condition", "ground_truth", "clip"):
+                if key not in s:
+                    raise bad(f"scenario {i} has no {key!r}")
+            if s["condition"] not in ("id", "obstacles", "shapes"):
+                raise bad(f"scenario {s['id']}: condition {s['condition']!r}")
+            if s["ground_truth"] not in ("safe", "fails"):
+                raise bad(f"scenario {s['id']}: ground_truth {s['ground_truth']!r}")
+            if s["id"] in ids:
+                raise bad(f"duplicate scenario id {s['id']!r}")
+            ids.add(s["id"])
+        protos = doc.get("prototypes", [])
+        if not isinstance(protos, list):
+            raise bad("'prototypes' must be a list")
+        for i, p in enumerate(protos):
+            if not isinstance(p, dict) or not {"id", "class_name", "image"} <= set(p):
+                raise bad(f"prototype {i} needs id, class_name and image")
+        return doc
+
+    def file(self, rel: str) -> Path:
+        """A file inside the study directory (refuses paths that leave it)."""
+        path = (self.root / rel).resolve()
+        if self.root.resolve() not in path.parents:
+            raise StudyFileError(f"study file reference {rel!r} leaves {self.root}")
+        return path
+
+    def sequence(self, group: str, seed: int) -> list[Item]:
+        """The pages a participant sees, in their seeded random order.
+
+        Scenarios are shuffled; the attention check is placed at a random position in the
+        middle half; the prototype group then rates each prototype (in shuffled order).
+        """
+        rng = random.Random(seed)
+        order = list(self.scenarios)
+        rng.shuffle(order)
+        items = [Item(s["id"], "scenario", ("safety", "confidence"), s) for s in order]
+        n = len(items)
+        at = rng.randint(n // 4, max(n // 4, (3 * n) // 4))
+        items.insert(at, Item("attention", "attention", ("safety", "confidence"),
+                              {"value": self.attention_value}))
+        if group == "prototype":
+            protos = list(self.prototypes)
+            rng.shuffle(protos)
+            items += [Item(p["id"], "prototype", ("representative",), p) for p in protos]
+        return items
+
+
+@dataclass(frozen=True)
+class View:
+    """What the interface shows now.
+
+    Attributes
+    ----------
+    phase:
+        ``consent``, ``item`` or ``done``.
+    item:
+        The current page (phase ``item``).
+    position, total:
+        0-based index of the page and the number of pages.
+    answers:
+        Ratings chosen so far on this page (restored after a reload).
+    can_next:
+        Every question of the page is answered.
+    """
+
+    phase: str
+    group: str
+    item: Item | None = None
+    position: int = 0
+    total: int = 0
+    answers: dict[str, int] = field(default_factory=dict)
+    can_next: bool = False
+
+
+def parse_rating(raw: Any) -> int:
+    """A rating 1–5 from a client value (an int or a digit string); else :class:`InvalidInput`."""
+    if isinstance(raw, bool):
+        raise InvalidInput(f"rating must be a number 1-5, got {raw!r}")
+    if isinstance(raw, str):
+        if not raw.strip().isdigit():
+            raise InvalidInput(f"rating must be a number 1-5, got {raw!r}")
+        raw = int(raw.strip())
+    if not isinstance(raw, int):
+        raise InvalidInput(f"rating must be a number 1-5, got {raw!r}")
+    if not 1 <= raw <= 5:
+        raise InvalidInput(f"rating must be between 1 and 5, got {raw}")
+    return raw
+
+
+def _hash_token(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+class Session:
+    """One participant's progress; every method reads and writes the database.
+
+    Obtain sessions from :meth:`StudyService.connect`, never directly.
+    """
+
+    def __init__(self, service: StudyService, participant: Participant):
+        self.service = service
+        self.participant = participant
+        self.pid = participant.pid
+        self.group = participant.group
+        self.items = service.study.sequence(participant.group, participant.seed)
+        self._index = {it.id: i for i, it in enumerate(self.items)}
+
+    @property
+    def _store(self) -> Storage:
+        return self.service.storage
+
+    def _current(self) -> tuple[str, int]:
+        p = self._store.participant(self.pid)
+        assert p is not None
+        if p.consented is None:
+            return "consent", 0
+        done = self._store.submitted_items(self.pid)
+        for i, it in enumerate(self.items):
+            if it.id not in done:
+                return "item", i
+        return "done", len(self.items)
+
+    def _drafts(self, item: Item) -> tuple[dict[str, int], dict[str, float], float | None]:
+        answers: dict[str, int] = {}
+        times: dict[str, float] = {}
+        shown: float | None = None
+        for _pid, t, kind, _item, question, value in self._store.events(self.pid, item.id):
+            if kind == "shown" and shown is None:
+                shown = t
+            elif kind == "choose" and question in item.questions and value is not None:
+                answers[question], times[question] = int(value), t
+        return answers, times, shown
+
+    def view(self, mark_shown: bool = True) -> View:
+        """The current page; logs its first showing (the start of its response time)."""
+        with self.service.lock(self.pid):
+            phase, pos = self._current()
+            if phase != "item":
+                if phase == "done":
+                    self._store.set_timestamp(self.pid, "finished")
+                return View(phase, self.group, position=pos, total=len(self.items))
+            item = self.items[pos]
+            answers, _, shown = self._drafts(item)
+            if shown is None and mark_shown:
+                self._store.log_event(self.pid, "shown", item.id)
+            return View("item", self.group, item, pos, len(self.items), answers,
+                        all(q in answers for q in item.questions))
+
+    def consent(self) -> View:
+        """Record consent (idempotent)."""
+        with self.service.lock(self.pid):
+            self._store.set_timestamp(self.pid, "consented")
+        return self.view()
+
+    def _check_item(self, item_id: Any) -> Item:
+        phase, pos = self._current()
+        if phase == "consent":
+            raise InvalidInput("consent is required before answering")
+        if phase == "done":
+            raise InvalidInput("the study is finished; answers can no longer be given")
+        item = self.items[pos]
+        if item_id != item.id:
+            raise InvalidInput(f"item {item_id!r} is not the current page ({item.id!r}); "
+                               "answered pages cannot be changed")
+        return item
+
+    def choose(self, item_id: str, question: str, raw_value: Any) -> View:
+        """Choose a rating on the current page (a draft until Next, logged as an event)."""
+        with self.service.lock(self.pid):
+            item = self._check_item(item_id)
+            if question not in item.questions:
+                raise InvalidInput(f"page {item.id!r} asks no question {question!r}")
+            value = parse_rating(raw_value)
+            self._store.log_event(self.pid, "choose", item.id, question, value)
+        return self.view()
+
+    def next(self, item_id: str) -> View:
+        """Submit the current page (all questions answered) and move on.
+
+        The answers are committed durably before the next page is returned.
+        """
+        with self.service.lock(self.pid):
+            item = self._check_item(item_id)
+            answers, times, shown = self._drafts(item)
+            missing = [q for q in item.questions if q not in answers]
+            if missing:
+                raise InvalidInput("please answer every question before Next "
+                                   f"(missing: {', '.join(missing)})")
+            pos = self._index[item.id]
+            self._store.submit(self.pid, item.id, pos, answers,
+                               shown if shown is not None else min(times.values()), times)
+        return self.view()
+
+
+class StudyService:
+    """Identifies participants and hands out their sessions.
+
+    Parameters
+    ----------
+    study:
+        The built study.
+    storage:
+        Its database.
+    """
+
+    def __init__(self, study: Study, storage: Storage):
+        self.study = study
+        self.storage = storage
+        self._locks: dict[str, threading.RLock] = {}
+        self._locks_guard = threading.Lock()
+
+    def lock(self, pid: str) -> threading.RLock:
+        """The lock serialising one participant's calls in this process."""
+        with self._locks_guard:
+            return self._locks.setdefault(pid, threading.RLock())
+
+    def connect(self, stored_pid: str | None = None, stored_token: str | None = None,
+                link_pid: str | None = None) -> tuple[Session, str]:
+        """Resume or create a participant; returns the session and the resume token.
+
+        Parameters
+        ----------
+        stored_pid, stored_token:
+            What the browser kept from an earlier visit (``client.local_storage``).
+        link_pid:
+            A participant id from the recruitment link (``?pid=``); validated.
+
+        A participant is resumed only with their token: knowing another participant's id
+        is not enough to see or change their answers.
+        """
+        if link_pid is not None and not _PID_RE.fullmatch(link_pid):
+            raise InvalidInput("the participant id in the link must be 1-64 letters, digits, "
+                               f"'-' or '_', got {link_pid[:80]!r}")
+        if stored_pid and stored_token and (not link_pid or link_pid == stored_pid):
+            p = self.storage.participant(stored_pid)
+            if p is not None and hmac.compare_digest(p.token_hash, _hash_token(stored_token)):
+                return Session(self, p), stored_token
+        pid = link_pid or secrets.token_hex(8)
+        with self.lock(pid):
+            if self.storage.participant(pid) is not None:
+                raise InvalidInput(f"participant {pid!r} has already started on another browser;"
+                                   " please continue there or contact the study team")
+            token = secrets.token_urlsafe(18)
+            p = self.storage.create_participant(pid, GROUPS, secrets.randbits(31),
+                                                _hash_token(token))
+        return Session(self, p), token
+
+    def progress(self) -> list[dict[str, Any]]:
+        """Per participant: group, pages answered, total, consent and finish times."""
+        rows = []
+        counts: dict[str, set[str]] = {}
+        for r in self.storage.responses():
+            counts.setdefault(r["pid"], set()).add(r["item"])
+        for p in self.storage.participants():
+            total = len(self.study.sequence(p.group, p.seed))
+            rows.append({"pid": p.pid, "group": p.group, "answered": len(counts.get(p.pid, ())),
+                         "total": total, "consented": p.consented, "finished": p.finished,
+                         "created": p.created})
+        return rows
+
+
+def check_admin_token(study_root: Path, token: str | None) -> None:
+    """Raise :class:`InvalidInput` unless ``token`` is the study's admin token."""
+    expected = (Path(study_root) / "admin_token").read_text().strip()
+    if not token or not hmac.compare_digest(expected.encode(), str(token).strip().encode()):
+        raise InvalidInput("admin token is missing or wrong")

@@ -23,12 +23,21 @@ import viser
 
 from .state import ViewerState
 
-FRAME_W = 0.28
+FRAME_W = 0.36
+TRAJ_WINDOW = 15  # steps either side of the shown state drawn bold
 UP_WXYZ = (np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)  # image plane stands up (+Y -> +Z)
 
 
 def _darker(rgb: np.ndarray, f: float = 0.6) -> tuple[int, int, int]:
     return tuple(int(v * f) for v in rgb)  # type: ignore[return-value]
+
+
+def framed(img: np.ndarray, rgb: np.ndarray, px: int = 5) -> np.ndarray:
+    """The frame with a border in its class colour (white frames vanish on a white scene)."""
+    out = np.empty((img.shape[0] + 2 * px, img.shape[1] + 2 * px, 3), np.uint8)
+    out[:] = np.asarray(rgb, np.uint8)
+    out[px:-px, px:-px] = img
+    return out
 
 
 class SceneDrawer:
@@ -95,7 +104,7 @@ class SceneDrawer:
                 self._bind_click(m, k)
                 self.proto_handles.append(m)
             if self.show_frames and ds.has_frames:
-                img = ds.frame(int(p.index[k]))
+                img = framed(ds.frame(int(p.index[k])), col)
                 h = FRAME_W * img.shape[0] / img.shape[1]
                 self.proto_handles.append(self.scene.add_image(
                     f"{base}/frame", img, FRAME_W, h, format="jpeg", wxyz=UP_WXYZ,
@@ -150,10 +159,18 @@ class SceneDrawer:
             return
         p = self.st.coords[rows]
         seg = np.stack([p[:-1], p[1:]], 1)
-        cols = self.st.palette[self.st.data.ds.labels[rows[:-1]]]
-        seg_cols = np.repeat(cols[:, None, :], 2, axis=1)
-        self.scene.add_line_segments("/trajectory/line", seg, seg_cols, thickness=2.0,
-                                     thickness_units="screen")
+        cols = self.st.palette[self.st.data.ds.labels[rows[:-1]]].astype(np.float32)
+        faint = (0.45 * cols + 0.55 * 255).astype(np.uint8)  # whole episode: thin and light
+        self.scene.add_line_segments("/trajectory/line", seg, np.repeat(faint[:, None], 2, axis=1),
+                                     thickness=1.0, thickness_units="screen")
+        if current is not None and current in rows:  # the steps around the current one: bold
+            at = int(np.flatnonzero(rows == current)[0])
+            lo, hi = max(0, at - TRAJ_WINDOW), min(len(seg), at + TRAJ_WINDOW)
+            if hi > lo:
+                self.scene.add_line_segments(
+                    "/trajectory/window", seg[lo:hi],
+                    np.repeat(cols[lo:hi, None].astype(np.uint8), 2, axis=1), thickness=3.5,
+                    thickness_units="screen")
         if current is not None:
             self.scene.add_icosphere("/trajectory/current", radius=0.03, color=(255, 255, 255),
                                      subdivisions=2, position=self.st.coords[current])

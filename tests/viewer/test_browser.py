@@ -1,0 +1,74 @@
+"""End to end in headless Chromium: the app loads, connects, and a click shows that point's frame."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ppa_viewer.app.server import App, ViewConfig
+
+from .browser import (
+    CHROMIUM,
+    browser_page,
+    colour_fraction,
+    dismiss_notifications,
+    isolated_visible_point,
+    open_viewer,
+    panel_image,
+    read_png,
+    screen_xy,
+)
+from .conftest import wait_for
+
+SHOTS = Path(__file__).parent / "screenshots"
+
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(not os.path.exists(CHROMIUM), reason=f"{CHROMIUM} is not installed "
+                                 "(apt-get install chromium): no real-browser test")]
+
+
+def test_click_in_browser_shows_the_points_frame(syn_run, tmp_path) -> None:
+    SHOTS.mkdir(exist_ok=True)
+    app = App(ViewConfig(run=syn_run, port=0, projection="pca", point_size=0.03, patches=10))
+    try:
+        with browser_page() as page:
+            open_viewer(page, app.url)
+            wait_for(lambda: len(app.sessions) == 1, what="the browser's session")
+            s = next(iter(app.sessions.values()))
+            dismiss_notifications(page)
+            page.wait_for_timeout(500)
+            page.screenshot(path=str(SHOTS / "loaded.png"))
+            img = read_png(SHOTS / "loaded.png")
+            assert img.std() > 10, "blank screenshot"
+            for c in range(s.st.data.ds.n_classes):  # every class colour is on screen
+                assert colour_fraction(img[:, :860], s.st.palette[c]) > 1e-4, f"class {c} colour missing"
+
+            i = isolated_visible_point(s)
+            x, y = screen_xy(s, i, page)
+            page.mouse.click(x, y)
+            wait_for(lambda: s.st.selected == i, what=f"the click to select state {i}")
+            page.get_by_text(f"state {i}:").first.wait_for(timeout=10_000)
+            page.wait_for_timeout(500)
+            page.screenshot(path=str(SHOTS / "clicked.png"))
+            # the panel's frame is that state's frame: the <img> shows its class colour and
+            # matches the stored JPEG
+            frame_el = panel_image(page, f"state {i}:")
+            frame_el.screenshot(path=str(tmp_path / "frame.png"))
+            shown = read_png(tmp_path / "frame.png")
+            want = s.st.data.ds.frame(i)
+            import cv2
+
+            shown = cv2.resize(shown, want.shape[1::-1], interpolation=cv2.INTER_AREA)
+            assert np.abs(shown.astype(int) - want.astype(int)).mean() < 25
+            lab = int(s.st.data.ds.labels[i])
+            assert colour_fraction(shown, s.st.palette[lab]) > 0.3
+            assert s.timings and s.timings[-1] < 100
+        docs = Path(__file__).resolve().parents[2] / "docs" / "img"
+        if docs.is_dir():
+            shutil.copy(SHOTS / "clicked.png", docs / "viewer_synthetic_click.png")
+    finally:
+        app.stop()

@@ -38,6 +38,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ._blas import single_blas
+
 #: RMS radius below which a set counts as identical points (quality 1).
 RADIUS_EPS = 1e-12
 #: Relative eigenvalue (of the trace) below which a principal direction is numerically absent
@@ -149,7 +151,7 @@ def _principal(Xo: np.ndarray, ranks: np.ndarray, mask: np.ndarray, lam: np.ndar
     Y = (X - (X.sum(1) / cnt)[:, None, :]) * mask[..., None]  # centred members
     lam_q = lam[:, ::-1][:, :q]  # descending
     U_q = U[:, :, ::-1][:, :, :q]
-    trace = np.clip(lam, 0.0, None).sum(1, keepdims=True)  # [b, 1]
+    trace = np.maximum(lam, 0.0).sum(1, keepdims=True)  # [b, 1]
     keep = (lam_q > RANK_RTOL * trace) & (trace > cnt * RADIUS_EPS ** 2)
     scale = np.where(keep, 1.0 / np.sqrt(np.where(keep, lam_q, 1.0)), 0.0)  # [b, q]
     P = Y.transpose(0, 2, 1) @ (U_q * scale[:, None, :])  # [b, d, q]
@@ -174,13 +176,19 @@ def _grow_numpy(Xo: np.ndarray, m: int, threshold: float) -> tuple[np.ndarray, n
 
     Notes
     -----
-    Besides the eigenvalue shortcuts of :func:`_quality_ok`, each anchor keeps an orthonormal
-    m-frame ``B`` (the top-m directions of its set at its last ``eigh``). By Ky Fan, for any
-    such frame ``total = min_V sum_i res_i^2 <= trace(G) - ||Y B||_F^2``, so when that bound
-    is already within the per-member budget the candidate is accepted with no eigensolve.
-    ``Y B`` comes from the cached coordinates ``W = Xo B`` [L, m]. An anchor whose frame is
-    stale (set grown past it) takes ``eigh`` at its next failing test, which refreshes it on
-    acceptance; right after a rejection the cheaper eigenvalue test is tried first.
+    *Speculative windows.* The greedy rule is sequential, but while candidates are being
+    rejected the set does not change, so the next ``w`` candidates of an anchor can all be
+    tested against the current set in one batched call: the first accepted one is exactly
+    the greedy choice, and the tests after it are discarded. The window doubles after a
+    window without acceptance and falls back to 1 after an acceptance, so rejection runs cost
+    O(log k) rounds and acceptance runs cost what a plain sequential loop costs.
+
+    *Frames.* Each anchor keeps an orthonormal m-frame ``B`` (the top-m directions of its set
+    at its last ``eigh``). By Ky Fan, for any frame ``total = min_V sum_i res_i^2 <=
+    trace(G) - ||Y B||_F^2``; when that bound is within the per-member budget the candidate
+    is accepted with no eigensolve. ``Y B`` comes from cached coordinates ``W = Xo B``. A stale
+    frame (the set grew past it) is refreshed by the next accepting ``eigh``; otherwise the
+    eigenvalue shortcuts of :func:`_quality_ok` decide.
     """
     n, L, d = Xo.shape
     m0 = min(m, L)
@@ -188,59 +196,109 @@ def _grow_numpy(Xo: np.ndarray, m: int, threshold: float) -> tuple[np.ndarray, n
     K = Xp @ Xp.transpose(0, 2, 1)  # uncentred Gram [n, L+1, L+1]
     W = np.zeros((n, L + 1, m))  # neighbour coordinates in each anchor's frame
     stale = np.ones(n, dtype=bool)  # frame older than the current set
-    rejected = np.zeros(n, dtype=bool)  # last candidate rejected: next test starts cheap
     ranks = np.full((n, L), L, dtype=np.int64)
     ranks[:, :m0] = np.arange(m0)
     counts = np.full(n, m0, dtype=np.int64)
-    ar = np.arange(n)
+    # |X| - 1 <= m: the PCA reconstructs exactly, the candidate is accepted (quality 1)
+    first = min(L, m + 1)
+    ranks[:, m0:first] = np.arange(m0, first)
+    counts[:] = first
+    pos = np.full(n, first, dtype=np.int64)  # next candidate rank per anchor
+    win = np.ones(n, dtype=np.int64)
     thr = (1.0 - threshold) ** 2
-    for t in range(m0, L):
-        size = counts + 1
-        if size.max() - 1 <= m:  # PCA of rank |X|-1 reconstructs exactly: accept
-            ranks[ar, counts] = t
-            counts = size
-            continue
+    tiny2 = RADIUS_EPS ** 2
+    while True:
+        act = np.flatnonzero(pos < L)
+        if act.size == 0:
+            break
+        w = np.minimum(win[act], L - pos[act])  # window per active anchor
+        start = np.cumsum(w) - w  # first pair of each anchor
+        pa = np.repeat(act, w)  # pair -> anchor
+        local = np.arange(int(w.sum())) - np.repeat(start, w)  # pair -> index in its window
+        cand = pos[pa] + local
+        cnt = counts[pa]
+        size = cnt + 1
         S = int(size.max())
-        trial = ranks[:, :S].copy()
-        trial[ar, counts] = t
-        G, mask = _centred_gram(K, trial, size, L)  # [n, S, S]
-        trace = np.trace(G, axis1=1, axis2=2)
-        lim = thr * trace / size  # allowed residual^2 per member
-        ok = (size - 1 <= m) | (trace <= size * RADIUS_EPS ** 2)
-        # Ky Fan upper bound with the cached frame
-        Wt = W[ar[:, None], trial] * mask[..., None]  # [n, S, m]
-        Wc = (Wt - (Wt.sum(1) / size[:, None])[:, None, :]) * mask[..., None]
-        ub = trace - (Wc * Wc).sum((1, 2))
-        ok |= ~stale & (ub <= lim * (1.0 - _MARGIN))
+        P = pa.size
+        trial = ranks[pa, :S].copy()
+        trial[np.arange(P), cnt] = cand
+        # centred Gram of the trial sets, G = H K_sub H (padding rows/cols zero)
+        Kt = K[pa[:, None, None], trial[:, :, None], trial[:, None, :]]  # [P, S, S]
+        inv = 1.0 / size
+        rm = Kt.sum(2) * inv[:, None]
+        mask = trial < L
+        G = Kt - rm[:, :, None] - rm[:, None, :] + (rm.sum(1) * inv)[:, None, None]
+        G *= mask[:, :, None] & mask[:, None, :]
+        trace = G.diagonal(axis1=1, axis2=2).sum(1)
+        lim = thr * trace * inv  # allowed residual^2 per member
+        ok = trace <= size * tiny2
+        fresh = ~stale[pa]
+        if fresh.any():  # Ky Fan upper bound with the cached frames
+            Wt = W[pa[:, None], trial]  # [P, S, m] (padding row of W is zero)
+            Wc = (Wt - (Wt.sum(1) * inv[:, None])[:, None, :]) * mask[..., None]
+            ub = trace - (Wc * Wc).sum((1, 2))
+            ok |= fresh & (ub <= lim * (1.0 - _MARGIN))
         todo = ~ok
-        full = todo & stale & ~rejected  # eigh now, refresh the frame on acceptance
+        full = todo & ~fresh & (w[np.searchsorted(act, pa)] == 1)  # expect acceptance
+        via_eigh = np.zeros(P, dtype=bool)
         if full.any():
-            f = np.flatnonzero(full)
-            lam, U = np.linalg.eigh(G[f])
-            acc = _residual_ok(lam, U, lim[f], m)
-            ok[f] = acc
-            g = f[acc]
-            if g.size:
-                B = _principal(Xp[g], trial[g], mask[g], lam[acc], U[acc], m)  # [g, d, m]
+            lam, U = _eigh(G[full])
+            acc = _residual_ok(lam, U, lim[full], m)
+            ok[full] = acc
+            via_eigh[np.flatnonzero(full)[acc]] = True
+            eig_of = np.full(P, -1)
+            eig_of[np.flatnonzero(full)] = np.arange(int(full.sum()))
+            cheap = todo & ~full
+        else:
+            cheap = todo
+        if cheap.any():
+            ok[cheap] = _quality_ok(G[cheap], size[cheap], lim[cheap], m)
+        # first accepted pair per anchor (the greedy choice); later pairs are discarded
+        key = np.where(ok, local, L)
+        f = np.minimum.reduceat(key, start)  # [len(act)]
+        hit = f < L
+        a_hit = act[hit]
+        if a_hit.size:
+            chosen = start[hit] + f[hit]  # pair index of each acceptance
+            ranks[a_hit, counts[a_hit]] = cand[chosen]
+            counts[a_hit] += 1
+            pos[a_hit] = cand[chosen] + 1
+            win[a_hit] = 1
+            # frames: refreshed by an accepting eigh, kept by a frame-bound acceptance,
+            # stale after an eigenvalue-only acceptance
+            ve = via_eigh[chosen]
+            if ve.any():
+                g, pr = a_hit[ve], chosen[ve]
+                e = eig_of[pr]
+                B = _principal(Xp[g], trial[pr], mask[pr], lam[e], U[e], m)  # [g, d, m]
                 W[g] = Xp[g] @ B
                 stale[g] = False
-        cheap = todo & ~full
-        if cheap.any():
-            c = np.flatnonzero(cheap)
-            acc = _quality_ok(G[c], size[c], lim[c], m)
-            ok[c] = acc
-            stale[c[acc]] = True
-        rejected = ~ok
-        acc = np.flatnonzero(ok)
-        ranks[acc, counts[acc]] = t
-        counts = counts + ok
+            stale[a_hit[~ve & cheap[chosen]]] = True
+        a_miss = act[~hit]
+        pos[a_miss] += w[~hit]
+        win[a_miss] = np.minimum(2 * win[a_miss], L)
     return ranks, counts
+
+
+try:  # numpy's batched LAPACK gufuncs, without the wrapper's per-call checks (~10 us)
+    from numpy.linalg import _umath_linalg as _ul
+
+    def _eigvalsh(G: np.ndarray) -> np.ndarray:
+        """Batched eigenvalues, ascending (float64)."""
+        return _ul.eigvalsh_lo(G, signature="d->d")
+
+    def _eigh(G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Batched eigendecomposition, ascending (float64)."""
+        return _ul.eigh_lo(G, signature="d->dd")
+except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
+    _eigvalsh = np.linalg.eigvalsh
+    _eigh = np.linalg.eigh
 
 
 def _residual_ok(lam: np.ndarray, U: np.ndarray, lim: np.ndarray, m: int) -> np.ndarray:
     """Every member's squared residual below the top-m PCA is <= lim: [b] bool."""
     S = lam.shape[1]
-    lam = np.clip(lam[:, : S - m], 0.0, None)
+    lam = np.maximum(lam[:, : S - m], 0.0)
     res2 = (U[:, :, : S - m] ** 2 * lam[:, None, :]).sum(2)  # [b, S]
     return (res2 <= lim[:, None]).all(1)
 
@@ -252,12 +310,12 @@ def _quality_ok(G: np.ndarray, size: np.ndarray, lim: np.ndarray, m: int) -> np.
     (``total <= lim`` accepts, ``total > size * lim`` rejects); ``eigh`` only for the rest.
     """
     S = G.shape[-1]
-    lam = np.linalg.eigvalsh(G)  # [b, S] ascending
-    total = np.clip(lam[:, : S - m], 0.0, None).sum(1)  # = sum_i res_i^2
+    lam = _eigvalsh(G)  # [b, S] ascending
+    total = np.maximum(lam[:, : S - m], 0.0).sum(1)  # = sum_i res_i^2
     ok = total <= lim * (1.0 - _MARGIN)
     todo = ~(ok | (total > size * lim * (1.0 + _MARGIN)))
     if todo.any():
-        lam_t, U = np.linalg.eigh(G[todo])
+        lam_t, U = _eigh(G[todo])
         ok[todo] = _residual_ok(lam_t, U, lim[todo], m)
     return ok
 
@@ -271,7 +329,7 @@ def pca_bases(Xo: np.ndarray, ranks: np.ndarray, counts: np.ndarray,
     K = Xp @ Xp.transpose(0, 2, 1)
     r = ranks[:, :S]
     G, mask = _centred_gram(K, r, counts, L)
-    lam, U = np.linalg.eigh(G)
+    lam, U = _eigh(G)
     P = _principal(Xp, r, mask, lam, U, m)
     X = Xp[np.arange(n)[:, None], r] * mask[..., None]
     return X.sum(1) / counts[:, None], P
@@ -310,11 +368,13 @@ def build_patches(points: Tensor, anchors: Tensor, m: int = 3, k: int = 20,
     order = neighbour_order(X, anchors_cpu, L).numpy()  # [n, L]
     Xn = X.numpy()
     Xo = Xn[order] - Xn[anchors_cpu.numpy()][:, None, :]  # [n, L, d]
-    ranks, counts = _grow_numpy(Xo, m, threshold)
+    with single_blas():
+        ranks, counts = _grow_numpy(Xo, m, threshold)
     order_pad = np.concatenate([order, np.full((len(order), 1), -1)], axis=1)
     members = np.take_along_axis(order_pad, ranks, axis=1)  # [n, L], -1 padded
     members_t = torch.from_numpy(members)
-    centers, bases = pca_bases(Xo, ranks, counts, m)
+    with single_blas():
+        centers, bases = pca_bases(Xo, ranks, counts, m)
     centers = centers + Xn[anchors_cpu.numpy()]
     return Patches(anchors=anchors.detach().to(dev, torch.long), members=members_t.to(dev),
                    counts=torch.from_numpy(counts).to(dev),

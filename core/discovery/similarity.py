@@ -13,16 +13,47 @@ Patch assignment (our choice; the paper is silent): a point uses the patch of it
 anchor among the patches that contain it; a point in no patch uses the patch of its nearest
 anchor overall. Ties go to the lower patch position.
 
-Vectorised without an N x N x d tensor: ``c_ij = P_a(j)^T e_i - P_a(j)^T e_j`` comes from the
-projections ``E P`` [N, n, m]; ``p^2 = ||c_ij||^2`` and ``o^2 = ||e_i - e_j||^2 - p^2``.
+Vectorised without an N x N x d (or N x N x m) tensor: with the projections ``E P`` [N, n, m],
+``p^2 = ||P^T e_i||^2 - 2 <P^T e_i, P^T e_j> + ||P^T e_j||^2`` (P = P_a(j)), the cross term one
+[N, n m] x [n m, N] product, and ``o^2 = ||e_i - e_j||^2 - p^2`` (clamped at 0).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
-from .patches import Patches, _sq_dists_to
+from ._blas import single_blas
+from .patches import Patches
+
+
+def _inv_pow(x: np.ndarray, a: float) -> np.ndarray:
+    """``x ** -a`` for x >= 1, by repeated squaring when 2a is a small integer (3x cheaper)."""
+    two_a = 2.0 * a
+    if two_a != round(two_a) or not 0 <= two_a <= 32:
+        return np.exp(-a * np.log(x))
+    r = 1.0 / x
+    out = np.sqrt(r) if int(round(two_a)) % 2 else np.ones_like(x)
+    e = int(round(two_a)) // 2
+    while e:
+        if e & 1:
+            out = out * r
+        e >>= 1
+        if e:
+            r = r * r
+    return out
+
+
+def _assign_np(X: np.ndarray, anchors: np.ndarray, members: np.ndarray) -> np.ndarray:
+    A = X[anchors]  # [n, d]
+    diff = X[:, None, :] - A[None, :, :]  # [N, n, d] (differences: exact ties for duplicates)
+    d2 = np.einsum("ind,ind->in", diff, diff)  # [N, n]
+    contain = np.zeros(d2.shape, dtype=bool)
+    rows, cols = np.nonzero(members >= 0)
+    contain[members[rows, cols], rows] = True
+    inside = np.where(contain, d2, np.inf).argmin(1)  # first minimum: lower patch on ties
+    return np.where(contain.any(1), inside, d2.argmin(1))
 
 
 def assign_patches(points: Tensor, patches: Patches) -> Tensor:
@@ -34,19 +65,18 @@ def assign_patches(points: Tensor, patches: Patches) -> Tensor:
         The points the patches were built on.
     patches : Patches
     """
-    X = points.detach().to(torch.float64)
-    d2 = _sq_dists_to(X, X[patches.anchors]).T  # [N, n]: squared distance point -> anchor
-    contain = patches.membership(X.shape[0])  # [N, n]
-    inf = torch.full_like(d2, float("inf"))
-    inside = torch.where(contain, d2, inf).argmin(1)
-    overall = d2.argmin(1)
-    return torch.where(contain.any(1), inside, overall)
+    X = points.detach().to("cpu", torch.float64).numpy()
+    a = _assign_np(X, patches.anchors.cpu().numpy(), patches.members.cpu().numpy())
+    return torch.from_numpy(a).to(points.device)
 
 
 @torch.no_grad()
 def manifold_similarity(points: Tensor, patches: Patches, n_alpha: float = 4.0,
                         n_beta: float = 0.5) -> Tensor:
     """Symmetric manifold similarity matrix s [N, N] (float64, no gradient), diagonal 1.
+
+    Computed in numpy float64 on the CPU (tiny arrays: per-op overhead dominates) and
+    returned on the device of ``points``.
 
     Parameters
     ----------
@@ -57,18 +87,30 @@ def manifold_similarity(points: Tensor, patches: Patches, n_alpha: float = 4.0,
     n_alpha, n_beta : float
         Decay exponents of the orthogonal and projected factors.
     """
-    X = points.detach().to(torch.float64)  # [N, d]
-    N = X.shape[0]
-    a = assign_patches(X, patches)  # [N]
-    XP = torch.einsum("id,adm->iam", X, patches.bases)  # [N, n, m]: P_a^T e_i
-    ar = torch.arange(N, device=X.device)
-    # c[i, j] = P_a(j)^T e_i - P_a(j)^T e_j
-    c = XP[:, a, :] - XP[ar, a, :][None, :, :]  # [N(i), N(j), m]
-    p2 = (c * c).sum(-1)  # [N, N]
+    with single_blas():
+        s = _similarity_np(points.detach().to("cpu", torch.float64).numpy(), patches,
+                           n_alpha, n_beta)
+    return torch.from_numpy(s).to(points.device)
+
+
+def _similarity_np(X: np.ndarray, patches: Patches, n_alpha: float, n_beta: float) -> np.ndarray:
+    N, d = X.shape
+    B = patches.bases.cpu().numpy()  # [n, d, m]
+    n, _, m = B.shape
+    a = _assign_np(X, patches.anchors.cpu().numpy(), patches.members.cpu().numpy())  # [N]
+    XP = (X @ B.transpose(1, 0, 2).reshape(d, n * m)).reshape(N, n, m)  # P_a^T e_i
+    ar = np.arange(N)
+    own = XP[ar, a]  # [N, m]: P_a(j)^T e_j
+    # p^2 = ||P_a(j)^T e_i||^2 - 2 <P_a(j)^T e_i, P_a(j)^T e_j> + ||P_a(j)^T e_j||^2
+    V = np.zeros((n, m, N))
+    V[a, :, ar] = own
+    cross = XP.reshape(N, n * m) @ V.reshape(n * m, N)  # [N(i), N(j)]
+    p2 = (XP * XP).sum(-1)[:, a] - 2.0 * cross + (own * own).sum(-1)[None, :]
+    np.maximum(p2, 0.0, out=p2)
     sq = (X * X).sum(-1)
-    d2 = (sq[:, None] + sq[None, :] - 2.0 * (X @ X.T)).clamp_min(0.0)  # [N, N]
-    o2 = (d2 - p2).clamp_min(0.0)
-    s1 = (1.0 + o2).pow(-n_alpha) * (1.0 + p2.sqrt()).pow(-n_beta)  # s'(i, j)
+    d2 = sq[:, None] + sq[None, :] - 2.0 * (X @ X.T)  # [N, N] ||e_i - e_j||^2
+    o2 = np.maximum(d2 - p2, 0.0)
+    s1 = _inv_pow(1.0 + o2, n_alpha) * _inv_pow(1.0 + np.sqrt(p2), n_beta)  # s'(i, j)
     s = 0.5 * (s1 + s1.T)
-    s.fill_diagonal_(1.0)
+    np.fill_diagonal(s, 1.0)
     return s

@@ -32,7 +32,7 @@ Ties in distance (duplicate points) are broken by dataset index; the anchor alwa
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -66,6 +66,8 @@ class Patches:
     bases : Tensor [n, d, m] float64
         Orthonormal top-m principal directions, by decreasing variance; columns beyond the
         patch's numerical rank are zero.
+    sq_dists : ndarray [n, N] float64, optional
+        Squared distances anchor -> every point (CPU), kept for the similarity's assignment.
     """
 
     anchors: Tensor
@@ -73,6 +75,7 @@ class Patches:
     counts: Tensor
     centers: Tensor
     bases: Tensor
+    sq_dists: np.ndarray | None = field(default=None, repr=False)
 
     def membership(self, n_points: int) -> Tensor:
         """Boolean [N, n]: ``out[i, a]`` is True iff point i is a member of patch a."""
@@ -83,7 +86,8 @@ class Patches:
         return out
 
 
-def _sq_dists_to(points: Tensor, targets: Tensor, chunk_elems: int = 1 << 22) -> Tensor:
+def _sq_dists_to(points: np.ndarray, targets: np.ndarray,
+                 chunk_elems: int = 1 << 22) -> np.ndarray:
     """Squared distances ``||targets_a - points_j||^2`` as [n, N], by explicit differences.
 
     Differences (not the ``|a|^2 + |b|^2 - 2ab`` expansion) make duplicate points exactly tied.
@@ -92,30 +96,35 @@ def _sq_dists_to(points: Tensor, targets: Tensor, chunk_elems: int = 1 << 22) ->
     n, d = targets.shape
     N = points.shape[0]
     step = max(1, chunk_elems // max(1, n * d))
-    out = torch.empty(n, N, dtype=points.dtype, device=points.device)
+    out = np.empty((n, N))
     for s in range(0, N, step):
         diff = targets[:, None, :] - points[None, s:s + step, :]  # [n, c, d]
-        out[:, s:s + step] = (diff * diff).sum(-1)
+        out[:, s:s + step] = np.einsum("ncd,ncd->nc", diff, diff)
     return out
 
 
-def neighbour_order(points: Tensor, anchors: Tensor, length: int) -> Tensor:
-    """The first ``length`` points by distance from each anchor, anchor first: [n, length].
+def neighbour_order(points: np.ndarray, anchors: np.ndarray,
+                    length: int) -> tuple[np.ndarray, np.ndarray]:
+    """The first ``length`` points by distance from each anchor, anchor first.
 
-    Ties are broken by index. Up to 8192 points a full stable sort is used; above that a top-k
-    pre-selection (exact except for ties exactly at the cut-off).
+    Ties are broken by index. Up to 8192 points a full stable sort is used; above that an
+    ``argpartition`` pre-selection (exact except for ties exactly at the cut-off).
+
+    Returns
+    -------
+    order : ndarray [n, length] int64
+    sq_dists : ndarray [n, N] float64, squared distances anchor -> point (anchor itself 0).
     """
     d2 = _sq_dists_to(points, points[anchors])  # [n, N]
-    ar = torch.arange(anchors.numel(), device=points.device)
-    d2[ar, anchors] = -1.0  # the anchor itself always comes first
+    key = d2.copy()
+    key[np.arange(len(anchors)), anchors] = -1.0  # the anchor itself always comes first
     N = points.shape[0]
     if N <= 8192:
-        return torch.sort(d2, dim=1, stable=True).indices[:, :length]
-    vals, idx = torch.topk(d2, length, dim=1, largest=False)  # [n, length]
-    idx, perm = torch.sort(idx, dim=1)  # index order first ...
-    vals = torch.gather(vals, 1, perm)
-    perm = torch.sort(vals, dim=1, stable=True).indices  # ... then stable by distance
-    return torch.gather(idx, 1, perm)
+        return np.argsort(key, axis=1, kind="stable")[:, :length], d2
+    idx = np.sort(np.argpartition(key, length - 1, axis=1)[:, :length], axis=1)
+    vals = np.take_along_axis(key, idx, axis=1)
+    perm = np.argsort(vals, axis=1, kind="stable")  # idx is sorted: ties stay in index order
+    return np.take_along_axis(idx, perm, axis=1), d2
 
 
 def _centred_gram(K: np.ndarray, ranks: np.ndarray, size: np.ndarray,
@@ -361,22 +370,20 @@ def build_patches(points: Tensor, anchors: Tensor, m: int = 3, k: int = 20,
     if m < 1 or k < 0:
         raise ValueError(f"m must be >= 1 and k >= 0, got m={m}, k={k}")
     dev = points.device
-    X = points.detach().to("cpu", torch.float64)
-    anchors_cpu = anchors.detach().to("cpu", torch.long)
-    N = X.shape[0]
+    Xn = points.detach().to("cpu", torch.float64).numpy()  # [N, d]
+    an = anchors.detach().to("cpu", torch.long).numpy()  # [n]
+    N = Xn.shape[0]
     L = min(N, m + k)
-    order = neighbour_order(X, anchors_cpu, L).numpy()  # [n, L]
-    Xn = X.numpy()
-    Xo = Xn[order] - Xn[anchors_cpu.numpy()][:, None, :]  # [n, L, d]
     with single_blas():
+        order, d2 = neighbour_order(Xn, an, L)  # [n, L], [n, N]
+        Xo = Xn[order] - Xn[an][:, None, :]  # [n, L, d]
         ranks, counts = _grow_numpy(Xo, m, threshold)
+        centers, bases = pca_bases(Xo, ranks, counts, m)
+    centers = centers + Xn[an]
     order_pad = np.concatenate([order, np.full((len(order), 1), -1)], axis=1)
     members = np.take_along_axis(order_pad, ranks, axis=1)  # [n, L], -1 padded
     members_t = torch.from_numpy(members)
-    with single_blas():
-        centers, bases = pca_bases(Xo, ranks, counts, m)
-    centers = centers + Xn[anchors_cpu.numpy()]
     return Patches(anchors=anchors.detach().to(dev, torch.long), members=members_t.to(dev),
                    counts=torch.from_numpy(counts).to(dev),
                    centers=torch.from_numpy(centers).to(dev),
-                   bases=torch.from_numpy(bases).to(dev))
+                   bases=torch.from_numpy(bases).to(dev), sq_dists=d2)

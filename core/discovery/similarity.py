@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 from ._blas import single_blas
-from .patches import Patches
+from .patches import Patches, _sq_dists_to
 
 
 def _inv_pow(x: np.ndarray, a: float) -> np.ndarray:
@@ -45,10 +45,12 @@ def _inv_pow(x: np.ndarray, a: float) -> np.ndarray:
     return out
 
 
-def _assign_np(X: np.ndarray, anchors: np.ndarray, members: np.ndarray) -> np.ndarray:
-    A = X[anchors]  # [n, d]
-    diff = X[:, None, :] - A[None, :, :]  # [N, n, d] (differences: exact ties for duplicates)
-    d2 = np.einsum("ind,ind->in", diff, diff)  # [N, n]
+def _assign_np(X: np.ndarray, anchors: np.ndarray, members: np.ndarray,
+               sq_dists: np.ndarray | None = None) -> np.ndarray:
+    if sq_dists is not None and sq_dists.shape == (len(anchors), len(X)):
+        d2 = sq_dists.T  # [N, n], from build_patches
+    else:
+        d2 = _sq_dists_to(X, X[anchors]).T  # differences: exact ties for duplicates
     contain = np.zeros(d2.shape, dtype=bool)
     rows, cols = np.nonzero(members >= 0)
     contain[members[rows, cols], rows] = True
@@ -66,7 +68,8 @@ def assign_patches(points: Tensor, patches: Patches) -> Tensor:
     patches : Patches
     """
     X = points.detach().to("cpu", torch.float64).numpy()
-    a = _assign_np(X, patches.anchors.cpu().numpy(), patches.members.cpu().numpy())
+    a = _assign_np(X, patches.anchors.cpu().numpy(), patches.members.cpu().numpy(),
+                   patches.sq_dists)
     return torch.from_numpy(a).to(points.device)
 
 
@@ -97,7 +100,8 @@ def _similarity_np(X: np.ndarray, patches: Patches, n_alpha: float, n_beta: floa
     N, d = X.shape
     B = patches.bases.cpu().numpy()  # [n, d, m]
     n, _, m = B.shape
-    a = _assign_np(X, patches.anchors.cpu().numpy(), patches.members.cpu().numpy())  # [N]
+    a = _assign_np(X, patches.anchors.cpu().numpy(), patches.members.cpu().numpy(),
+                   patches.sq_dists)  # [N]
     XP = (X @ B.transpose(1, 0, 2).reshape(d, n * m)).reshape(N, n, m)  # P_a^T e_i
     ar = np.arange(N)
     own = XP[ar, a]  # [N, m]: P_a(j)^T e_j

@@ -158,8 +158,7 @@ def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover
     t0 = time.time()
     task = load_task(cfg.run, cfg.holdout, None)
     adapter = load_run_policy(task.ds, cfg.policy)
-    if task.kind == "box":
-        task = load_task(cfg.run, cfg.holdout, adapter.action_space)
+    task.set_bounds(adapter.action_space)
     dcfg = _discovery_config(cfg, value)
     protos = discover(task.ds, dcfg)
     t_disc = time.time() - t0

@@ -21,10 +21,11 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import torch
+import tyro
 from tqdm.auto import tqdm
 
 from .errors import PPAError
@@ -47,7 +48,7 @@ PolicyFactory = Callable[[int], tuple[Callable[[np.ndarray], np.ndarray], np.nda
 class EvaluateConfig:
     """Evaluate one method on a run: T trainings x N seeded episodes, mean ± SE, fidelity."""
 
-    run: Path
+    run: Annotated[Path, tyro.conf.Positional]
     """Run directory (holds dataset/; discovery/ for --method ppa). Results go to RUN/eval/METHOD.json."""
     method: str = "ppa"
     """ppa, heuristic, kmeans, learned (PW-Net*), random, viper or blackbox."""
@@ -203,8 +204,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     try:
         task = load_task(run, cfg.holdout, None)
         adapter = load_run_policy(task.ds, cfg.policy)
-        if task.kind == "box":
-            task = load_task(run, cfg.holdout, adapter.action_space)
+        task.set_bounds(adapter.action_space)
         if cfg.method == "ppa":
             from .pwnet.sources.ppa import read_entries
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
+
+import tyro
 
 PROJECTIONS = ("per_prototype", "shared", "identity")
 SOURCES = ("ppa", "heuristic", "kmeans", "learned", "random")
@@ -49,7 +51,7 @@ class PWNetConfig:
 class PWNetRunConfig:
     """Train one PW-Net on a run's dataset with the prototypes of one source; save it to RUN/pwnet/SRC/."""
 
-    run: Path
+    run: Annotated[Path, tyro.conf.Positional]
     """Run directory (holds dataset/, and discovery/ for the ppa source)."""
     prototypes: str = "ppa"
     """Prototype source: ppa (RUN/discovery/prototypes.json), heuristic, kmeans, learned (PW-Net*) or random."""

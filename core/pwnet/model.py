@@ -200,6 +200,18 @@ class PWNet:
     def __init__(self, config: PWNetConfig | None = None) -> None:
         self.config = config
 
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """Hyper-parameters as a dict (``deep`` is accepted for scikit-learn compatibility)."""
+        return {"config": self.config}
+
+    def set_params(self, **params: Any) -> PWNet:
+        """Set ``config``, or fields of the config (``net.set_params(epochs=3)``); returns self."""
+        if "config" in params:
+            self.config = params.pop("config")
+        if params:
+            self.config = PWNetConfig.from_dict({**(self.config or PWNetConfig()).to_dict(), **params})
+        return self
+
     # -- training -----------------------------------------------------------------------
     def _cfg(self) -> PWNetConfig:
         cfg = self.config if self.config is not None else PWNetConfig()

@@ -109,8 +109,7 @@ def run_pwnet(cfg: PWNetRunConfig) -> str:
     torch.set_num_threads(max(1, min(torch.get_num_threads(), 4)))
     task = load_task(run, cfg.holdout, None)
     adapter = load_run_policy(task.ds, cfg.policy)
-    if task.kind == "box":
-        task = load_task(run, cfg.holdout, adapter.action_space)
+    task.set_bounds(adapter.action_space)
     net, protos = train_pwnet(task, cfg.prototypes, cfg.per_class, cfg.seed,
                               PWNetConfig(epochs=cfg.epochs))
     fid = fidelity(task, net.predict(task.ds.latents[task.held_rows]))

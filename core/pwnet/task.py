@@ -52,12 +52,20 @@ class Task:
             return self.ds.outputs[rows].argmax(axis=1).astype(np.int64)
         return self.ds.actions[rows].astype(np.float32)
 
+    def set_bounds(self, action_space: gym.Space) -> None:
+        """Take the box action bounds from the policy's action space (no-op for discrete)."""
+        if self.kind == "box":
+            self.low = np.asarray(action_space.low, np.float32)
+            self.high = np.asarray(action_space.high, np.float32)
+
     def output_spec(self, labels: np.ndarray) -> OutputSpec:
         """``W'`` for prototypes of the given classes: one-hot rows, or canonical actions."""
         labels = np.asarray(labels, np.int64)
         if self.kind == "discrete":
             rows = np.eye(self.n_classes, dtype=np.float32)[labels]
             return OutputSpec("discrete", rows)
+        if self.low is None or self.high is None:
+            raise PPAError("a continuous-action task needs the policy's action bounds (set_bounds)")
         canon = self.ds.discretizer.canonical_actions(self.ds.actions.shape[1])
         return OutputSpec("box", canon[labels], self.low, self.high)
 
@@ -91,13 +99,10 @@ def load_task(run_dir: str | Path, holdout: float = 0.2,
     run_dir = Path(run_dir)
     ds = load_dataset(run_dir)
     train, held = split_rows(ds, holdout)
-    low = high = None
-    if ds.discretizer.kind == "box":
-        if action_space is None:
-            raise PPAError("a continuous-action task needs the policy's action space for its bounds")
-        low = np.asarray(action_space.low, np.float32)
-        high = np.asarray(action_space.high, np.float32)
-    return Task(ds, run_dir, train, held, low, high)
+    task = Task(ds, run_dir, train, held)
+    if action_space is not None:
+        task.set_bounds(action_space)
+    return task
 
 
 def resolve_policy_path(ds: Dataset, policy: str | Path | None = None) -> Path:

@@ -144,3 +144,11 @@ def test_table_layout_of_the_paper():
     assert "| Our method | **220.91 ± 0.85** |" in t1
     assert "| VIPER | N/A |" in t1  # pixel env: VIPER does not apply
     assert "| Black-Box | - |" in t2  # not evaluated yet
+
+
+def test_viper_is_na_without_symbolic_observations(box_task):
+    from core.evaluation import viper_factory
+
+    assert box_task.ds.obs is None  # as for CarRacing and Pong: pixel observations are not stored
+    with pytest.raises(PPAError, match="VIPER is N/A on Fake-v0"):
+        viper_factory(box_task, adapter=None)

@@ -191,8 +191,8 @@ def parse_rating(raw: Any) -> int:
     if isinstance(raw, bool):
         raise InvalidInput(f"rating must be a number 1-5, got {raw!r}")
     if isinstance(raw, str):
-        if not raw.strip().isdigit():
-            raise InvalidInput(f"rating must be a number 1-5, got {raw!r}")
+        if not re.fullmatch(r"[0-9]{1,12}", raw.strip(), flags=re.ASCII):
+            raise InvalidInput(f"rating must be a number 1-5, got {raw[:40]!r}")
         raw = int(raw.strip())
     if not isinstance(raw, int):
         raise InvalidInput(f"rating must be a number 1-5, got {raw!r}")

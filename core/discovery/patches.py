@@ -45,6 +45,9 @@ RADIUS_EPS = 1e-12
 #: Relative eigenvalue (of the trace) below which a principal direction is numerically absent
 #: and its basis column is set to zero (all columns are zero for a set of identical points).
 RANK_RTOL = 1e-9
+#: Initial speculative window (candidates tested at once against an unchanged set): 4 cuts
+#: rejection runs to ~3 rounds and costs accept-heavy batches ~5% (measured on this machine).
+_WINDOW = 4
 #: Safety margin on the eigenvalue-only shortcuts; borderline anchors go to the full test.
 _MARGIN = 1e-9
 
@@ -169,7 +172,8 @@ def _principal(Xo: np.ndarray, ranks: np.ndarray, mask: np.ndarray, lam: np.ndar
     return P
 
 
-def _grow_numpy(Xo: np.ndarray, m: int, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+def _grow_numpy(Xo: np.ndarray, m: int, threshold: float,
+                window: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Greedy growth in rank space (numpy float64; op overhead ~1 us instead of ~5 us).
 
     Parameters
@@ -188,9 +192,9 @@ def _grow_numpy(Xo: np.ndarray, m: int, threshold: float) -> tuple[np.ndarray, n
     *Speculative windows.* The greedy rule is sequential, but while candidates are being
     rejected the set does not change, so the next ``w`` candidates of an anchor can all be
     tested against the current set in one batched call: the first accepted one is exactly
-    the greedy choice, and the tests after it are discarded. The window doubles after a
-    window without acceptance and falls back to 1 after an acceptance, so rejection runs cost
-    O(log k) rounds and acceptance runs cost what a plain sequential loop costs.
+    the greedy choice, and the tests after it are discarded. The window starts at ``window``,
+    doubles after a window without acceptance and falls back to 1 after an acceptance, so
+    rejection runs cost O(log k) rounds and acceptance runs cost what a sequential loop costs.
 
     *Frames.* Each anchor keeps an orthonormal m-frame ``B`` (the top-m directions of its set
     at its last ``eigh``). By Ky Fan, for any frame ``total = min_V sum_i res_i^2 <=
@@ -213,7 +217,7 @@ def _grow_numpy(Xo: np.ndarray, m: int, threshold: float) -> tuple[np.ndarray, n
     ranks[:, m0:first] = np.arange(m0, first)
     counts[:] = first
     pos = np.full(n, first, dtype=np.int64)  # next candidate rank per anchor
-    win = np.ones(n, dtype=np.int64)
+    win = np.full(n, max(1, window), dtype=np.int64)  # initial speculative window
     thr = (1.0 - threshold) ** 2
     tiny2 = RADIUS_EPS ** 2
     while True:
@@ -377,7 +381,7 @@ def build_patches(points: Tensor, anchors: Tensor, m: int = 3, k: int = 20,
     with single_blas():
         order, d2 = neighbour_order(Xn, an, L)  # [n, L], [n, N]
         Xo = Xn[order] - Xn[an][:, None, :]  # [n, L, d]
-        ranks, counts = _grow_numpy(Xo, m, threshold)
+        ranks, counts = _grow_numpy(Xo, m, threshold, window=_WINDOW)
         centers, bases = pca_bases(Xo, ranks, counts, m)
     centers = centers + Xn[an]
     order_pad = np.concatenate([order, np.full((len(order), 1), -1)], axis=1)

@@ -19,6 +19,7 @@ import dataclasses
 import json
 import math
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -44,9 +45,12 @@ def resolve_device(device: str) -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:
-        return torch.device(device)
+        dev = torch.device(device)
     except (RuntimeError, TypeError) as exc:
         raise ValueError(f"device must be 'auto', 'cpu' or 'cuda[:i]', got {device!r}") from exc
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device must be available, got {device!r} but CUDA is not available")
+    return dev
 
 
 def validate_config(cfg: DiscoveryConfig) -> None:
@@ -250,6 +254,9 @@ class PPA:
         self.prototypes_ = ground_proxies(emb, lab, self.proxies_m_, self.proxy_labels_)
         self.prototype_labels_ = self.proxy_labels_.copy()
         self.missing_classes_ = missing_classes(lab, C)
+        if self.missing_classes_:
+            warnings.warn(f"classes {self.missing_classes_} have no samples: they get no "
+                          "prototype (index -1 in prototypes_)", stacklevel=2)
         return self
 
     def _step(self, net: Embedding, proxies: Proxies, z: torch.Tensor, y: torch.Tensor,

@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -140,7 +141,9 @@ def discover_run(cfg: DiscoverConfig) -> str:
     t0 = time.perf_counter()
     ppa = PPA(dcfg)
     try:
-        ppa.fit(ds, progress=cfg.progress)
+        with warnings.catch_warnings():  # missing classes are reported in the summary
+            warnings.filterwarnings("ignore", message="classes .* have no samples")
+            ppa.fit(ds, progress=cfg.progress)
     except ValueError as exc:
         raise PPAError(f"dataset {run / 'dataset'}: {exc}") from exc
     wall = time.perf_counter() - t0

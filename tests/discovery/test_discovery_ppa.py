@@ -6,6 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import torch
 from conftest import manifold_classes
 
 from core.discovery import PPA, DiscoveryConfig
@@ -61,7 +62,8 @@ def test_fit_attributes_and_shapes(small) -> None:
 def test_dataset_like_input_and_missing_class(small) -> None:
     Z, y = small
     ds = SimpleNamespace(latents=Z, labels=y, n_classes=5)  # classes 3 and 4 never occur
-    p = PPA(**FAST).fit(ds, progress=False)
+    with pytest.warns(UserWarning, match=r"classes \[3, 4\] have no samples"):
+        p = PPA(**FAST).fit(ds, progress=False)
     assert p.missing_classes_ == [3, 4]
     assert p.prototypes_[3] == -1 and p.prototypes_[4] == -1
     assert np.all(p.prototypes_[:3] >= 0)
@@ -148,6 +150,8 @@ Y0 = np.arange(20) % 2
     ("lr_decay", 0.0, r"lr_decay must be a number in \(0, 1\], got 0.0"),
     ("seed", "a", "seed must be an integer, got 'a'"),
     ("device", "gpu0", "device must be 'auto', 'cpu' or 'cuda\\[:i\\]', got 'gpu0'"),
+    pytest.param("device", "cuda", "CUDA is not available", marks=pytest.mark.skipif(
+        torch.cuda.is_available(), reason="CUDA present")),
 ])
 def test_invalid_hyper_parameter(name: str, value, message: str) -> None:
     with pytest.raises(ValueError, match=message):

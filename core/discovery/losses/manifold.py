@@ -37,9 +37,9 @@ def manifold_loss(e: Tensor, s: Tensor, delta: float = 2.0) -> Tensor:
     if N < 2:
         return e.sum() * 0.0
     target = delta * (1.0 - s.detach().to(e.dtype))  # [N, N]
-    d = pairwise_distances(e)  # [N, N]
-    off = ~torch.eye(N, dtype=torch.bool, device=e.device)
-    return ((target - d)[off] ** 2).mean()
+    r2 = (target - pairwise_distances(e)) ** 2  # [N, N]
+    # sum over i != j: all entries minus the diagonal (cheaper than boolean indexing)
+    return (r2.sum() - torch.diagonal(r2).sum()) / (N * (N - 1))
 
 
 class ManifoldLoss(nn.Module):

@@ -182,7 +182,9 @@ def _worker(args: tuple[AblateConfig, Any, DiscoverFn]) -> tuple[Any, dict[str, 
 
 
 def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, Any]:
-    """Run (or resume) the sweep; returns ``{"points": [...], "computed": [...], "csv", "plot"}``.
+    """Run (or resume) the sweep; returns ``{"points", "computed", "csv", "plot"}``.
+
+    Worker processes are spawned (not forked), so none inherits a parent's torch thread pool.
 
     Parameters
     ----------
@@ -219,7 +221,7 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
                 done[value] = res
             bar.update()
     else:
-        with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
+        with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
             for fut in cf.as_completed([pool.submit(_worker, j) for j in jobs]):
                 value, res, err = fut.result()
                 if err is not None:

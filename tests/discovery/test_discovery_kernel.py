@@ -127,3 +127,49 @@ def test_large_point_set_uses_topk_path() -> None:
     P = build_patches(torch.from_numpy(E), torch.from_numpy(anchors))
     for a in range(3):
         assert P.members[a][P.members[a] >= 0].tolist() == ref[a][0]
+
+
+def _flat_with_outlier(h: float, rng: np.random.Generator) -> np.ndarray:
+    """30 points in a 3-D ball of radius 0.5 on a 3-flat around the anchor (row 0), then one
+    point at height h off the flat, just outside the ball (rank 30): its test runs on a fresh
+    frame, with the residual carried mostly by that single member."""
+    d = 6
+    near = np.zeros((30, d))
+    v = rng.normal(size=(29, 3))
+    near[1:, :3] = v / np.linalg.norm(v, axis=1, keepdims=True) * rng.uniform(0.1, 0.5, (29, 1))
+    out = np.zeros((1, d))
+    out[0, :3] = [0.52, 0.0, 0.0]
+    out[0, 3] = h
+    return np.concatenate([near, out])
+
+
+@pytest.mark.parametrize("h", np.linspace(0.03, 0.09, 25).round(4).tolist())
+def test_outlier_near_threshold_matches_naive(h: float) -> None:
+    """Near the quality threshold a single member carries the residual: only the exact
+    per-member test (not a total-residual bound) decides these the same way as the twin."""
+    rng = np.random.default_rng(5)
+    E = _flat_with_outlier(h, rng)
+    ref = naive_patches(E, [0], m=3, k=30, T=0.9)
+    P = build_patches(torch.from_numpy(E), torch.tensor([0]), m=3, k=30, threshold=0.9)
+    assert P.members[0][P.members[0] >= 0].tolist() == ref[0][0]
+
+
+def test_outlier_grid_crosses_the_threshold() -> None:
+    """The grid above brackets the decision: small h accepted, large h rejected."""
+    got = [30 in naive_patches(_flat_with_outlier(h, np.random.default_rng(5)), [0], 3, 30,
+                               0.9)[0][0] for h in (0.03, 0.09)]
+    assert got == [True, False]
+
+
+def test_frame_bound_is_an_upper_bound_on_the_pca_residual() -> None:
+    """Ky Fan: for any orthonormal m-frame, trace - ||Y B||^2 >= min over m-subspaces."""
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        Y = rng.normal(size=(12, 6)) * rng.uniform(0.1, 2.0, 6)
+        Y -= Y.mean(0)
+        sv = np.linalg.svd(Y, compute_uv=False)
+        total = float(np.sum(sv[3:] ** 2))
+        B, _ = np.linalg.qr(rng.normal(size=(6, 3)))
+        assert np.sum(Y * Y) - np.sum((Y @ B) ** 2) >= total - 1e-12
+        V = np.linalg.svd(Y)[2][:3].T  # the PCA frame attains it
+        assert np.sum(Y * Y) - np.sum((Y @ V) ** 2) == pytest.approx(total, abs=1e-10)

@@ -25,7 +25,7 @@ from .ui import ClientSession
 class ViewConfig:
     """Explore a run's latent manifold, prototypes and explanations in the browser."""
 
-    run: Annotated[Path, tyro.conf.Positional]
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
     """Run directory (holding dataset/, and discovery/ and pwnet/ once they exist)."""
     host: str = "127.0.0.1"
     """Address to bind; the default serves this machine only. Use 0.0.0.0 to expose it."""
@@ -94,7 +94,7 @@ class App:
     def _on_connect(self, client: viser.ClientHandle) -> None:
         self.sessions[client.client_id] = ClientSession(
             self.server, client, self.new_state(), patch_count=self.cfg.patches,
-            verbose=self.cfg.verbose, policy=self.cfg.policy)
+            verbose=self.cfg.verbose, policy=self.cfg.policy, seed=self.cfg.seed)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         s = self.sessions.pop(client.client_id, None)

@@ -29,24 +29,33 @@ class ProjectionStore:
         self._lock = threading.Lock()
         self._mem: dict[tuple[str, ProjectionParams], Projection] = {}
         self._maps: dict[tuple[str, ProjectionParams, str], NeighbourMap] = {}
+        self._key_locks: dict[tuple[str, ProjectionParams], threading.Lock] = {}
 
     def get(self, space: str, params: ProjectionParams) -> Projection:
+        """The projection, computing it at most once. Reads of finished projections never
+        wait, so a long UMAP for one client does not stall the others' callbacks."""
         key = (space, params)
+        proj = self._mem.get(key)
+        if proj is not None:
+            return proj
         with self._lock:
-            if key not in self._mem:
+            key_lock = self._key_locks.setdefault(key, threading.Lock())
+        with key_lock:
+            proj = self._mem.get(key)
+            if proj is None:
                 cache = self.data.cache_dir if self.use_disk_cache else None
-                self._mem[key] = load_or_compute(self.data.space(space), params, space, cache)
-            return self._mem[key]
+                proj = load_or_compute(self.data.space(space), params, space, cache)
+                self._mem[key] = proj
+        return proj
 
     def neighbour_map(self, space: str, params: ProjectionParams, source_space: str) -> NeighbourMap:
         """Map from ``source_space`` rows to the scene coordinates of projection (space, params)."""
         key = (space, params, source_space)
-        self.get(space, params)
-        with self._lock:
-            if key not in self._maps:
-                proj = self._mem[(space, params)]
-                self._maps[key] = NeighbourMap(self.data.space(source_space), proj.coords, k=15)
-            return self._maps[key]
+        nmap = self._maps.get(key)
+        if nmap is None:
+            nmap = NeighbourMap(self.data.space(source_space), self.get(space, params).coords, k=15)
+            self._maps[key] = nmap  # a rare duplicate build is harmless
+        return nmap
 
 
 # ---------------------------------------------------------------- pure functions

@@ -34,7 +34,8 @@ class ClientSession:
     """GUI + scene of one client. ``timings`` records click -> panel server times (ms)."""
 
     def __init__(self, server: viser.ViserServer, client: viser.ClientHandle, st: ViewerState,
-                 patch_count: int = 30, verbose: bool = False, policy: Path | None = None) -> None:
+                 patch_count: int = 30, verbose: bool = False, policy: Path | None = None,
+                 seed: int = 0) -> None:
         self.server, self.client, self.st = server, client, st
         self.verbose = verbose
         self.draw = SceneDrawer(client.scene, st)
@@ -45,7 +46,7 @@ class ClientSession:
         self.timings: list[float] = []
         self._last_node_click = 0.0
         self._play_stop = threading.Event()
-        self.live = LiveRunner(self, policy=policy)
+        self.live = LiveRunner(self, policy=policy, seed=seed)
         self._build_gui(patch_count)
         self.draw.redraw_all(self.gui_patches.value, int(self.gui_patch_count.value), None, None, None)
         self._register_scene_events()

@@ -265,7 +265,8 @@ def _grow_numpy(Xo: np.ndarray, m: int, threshold: float,
         else:
             cheap = todo
         if cheap.any():
-            ok[cheap] = _quality_ok(G[cheap], size[cheap], lim[cheap], m)
+            ok[cheap] = _cholesky_then_eigen(G[cheap], size[cheap], lim[cheap], mask[cheap],
+                                             trace[cheap], m)
         # first accepted pair per anchor (the greedy choice); later pairs are discarded
         key = np.where(ok, local, L)
         f = np.minimum.reduceat(key, start)  # [len(act)]
@@ -314,6 +315,45 @@ def _residual_ok(lam: np.ndarray, U: np.ndarray, lim: np.ndarray, m: int) -> np.
     lam = np.maximum(lam[:, : S - m], 0.0)
     res2 = (U[:, :, : S - m] ** 2 * lam[:, None, :]).sum(2)  # [b, S]
     return (res2 <= lim[:, None]).all(1)
+
+
+def _positive_definite(A: np.ndarray) -> np.ndarray:
+    """Batched test "A is positive definite" by Cholesky (~10x cheaper than eigvalsh)."""
+    return torch.linalg.cholesky_ex(torch.from_numpy(A)).info.numpy() == 0
+
+
+def _cholesky_then_eigen(G: np.ndarray, size: np.ndarray, lim: np.ndarray, mask: np.ndarray,
+                         trace: np.ndarray, m: int) -> np.ndarray:
+    """Exact quality test; Cholesky settles the sure cases, :func:`_quality_ok` the rest.
+
+    With ``j = |X| - 1 - m`` residual directions, ``total = sum of the j smallest eigenvalues
+    of the centred scatter in 1-perp`` >= ``j * lam_min``. ``lam_min`` is compared with a
+    constant ``c`` by a Cholesky of ``G_s - c I``, where ``G_s`` is G with its structural zero
+    eigenvalue (the all-ones direction of the members) and the padding rows lifted to
+    ``2 trace``:
+
+    * ``G_s - (|X| lim / j) I`` positive definite -> total > |X| lim: some member fails (reject);
+    * ``j == 1`` and ``G_s - lim I`` not positive definite -> total <= lim: all pass (accept).
+
+    Both compare with a relative margin, so rounding in Cholesky cannot flip a decision.
+    """
+    b, S, _ = G.shape
+    j = size - 1 - m  # >= 1 here
+    big = 2.0 * trace + 1e-300
+    u = mask / np.sqrt(size)[:, None]
+    Gs = G + big[:, None, None] * (u[:, :, None] * u[:, None, :])
+    Gs[:, np.arange(S), np.arange(S)] += big[:, None] * ~mask
+    eye = np.eye(S)
+    reject = _positive_definite(Gs - (size * lim * (1.0 + _MARGIN) / j)[:, None, None] * eye)
+    accept = (j == 1) & ~reject
+    if accept.any():
+        c = lim[accept] * (1.0 - _MARGIN)
+        accept[accept] = ~_positive_definite(Gs[accept] - c[:, None, None] * eye)
+    ok = accept.copy()
+    rest = ~(reject | accept)
+    if rest.any():
+        ok[rest] = _quality_ok(G[rest], size[rest], lim[rest], m)
+    return ok
 
 
 def _quality_ok(G: np.ndarray, size: np.ndarray, lim: np.ndarray, m: int) -> np.ndarray:

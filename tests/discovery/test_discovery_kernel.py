@@ -173,3 +173,30 @@ def test_frame_bound_is_an_upper_bound_on_the_pca_residual() -> None:
         assert np.sum(Y * Y) - np.sum((Y @ B) ** 2) >= total - 1e-12
         V = np.linalg.svd(Y)[2][:3].T  # the PCA frame attains it
         assert np.sum(Y * Y) - np.sum((Y @ V) ** 2) == pytest.approx(total, abs=1e-10)
+
+
+@pytest.mark.parametrize("size", [5, 6, 9])
+def test_decision_shortcuts_match_naive_quality(size: int) -> None:
+    """Cholesky and eigenvalue shortcuts decide exactly like the twin's per-member test, on
+    many sets straddling the threshold, some with the residual on a single member."""
+    from naive import _quality_ok as naive_ok
+
+    from core.discovery.patches import _cholesky_then_eigen, _quality_ok
+
+    rng = np.random.default_rng(size)
+    b, d, m, T = 600, 6, 3, 0.9
+    X = np.zeros((b, size, d))
+    X[:, :, :3] = rng.normal(size=(b, size, 3))
+    spread = rng.exponential(size=(b, size, 1)) ** 3  # heavy tails: one member may dominate
+    X[:, :, 3:] = rng.normal(size=(b, size, d - 3)) * spread
+    X[:, :, 3:] *= rng.uniform(0.01, 1.5, (b, 1, 1)) / spread.max(1, keepdims=True)
+    Y = X - X.mean(1, keepdims=True)
+    G = Y @ Y.transpose(0, 2, 1)
+    trace = G.diagonal(axis1=1, axis2=2).sum(1)
+    sz = np.full(b, size)
+    lim = (1 - T) ** 2 * trace / sz
+    mask = np.ones((b, size), dtype=bool)
+    want = np.array([naive_ok(X[i], m, T) for i in range(b)])
+    assert 0.1 < want.mean() < 0.9  # the family straddles the threshold
+    np.testing.assert_array_equal(_quality_ok(G, sz, lim, m), want)
+    np.testing.assert_array_equal(_cholesky_then_eigen(G, sz, lim, mask, trace, m), want)

@@ -189,12 +189,15 @@ def _grow_numpy(Xo: np.ndarray, m: int, threshold: float,
 
     Notes
     -----
-    *Speculative windows.* The greedy rule is sequential, but while candidates are being
-    rejected the set does not change, so the next ``w`` candidates of an anchor can all be
-    tested against the current set in one batched call: the first accepted one is exactly
-    the greedy choice, and the tests after it are discarded. The window starts at ``window``,
-    doubles after a window without acceptance and falls back to 1 after an acceptance, so
-    rejection runs cost O(log k) rounds and acceptance runs cost what a sequential loop costs.
+    *Speculative windows.* The greedy rule is sequential along candidate rank, but its
+    outcome can be guessed: during a run of rejections the set does not change, so the next
+    ``w`` candidates can all be tested against the current set at once (the first accepted
+    one is exactly the greedy choice; tests after it are discarded); during a run of
+    acceptances the tests are the nested prefixes ``X + c_1``, ``X + c_1 + c_2``, ... (all
+    prefixes before the first rejection are exactly the greedy acceptances, and that rejection
+    too). Windows double while a run lasts and restart at 2 in the other mode when it ends, so
+    a run of length r costs O(log r) batched rounds instead of r. ``window`` is the first
+    (reject-run) window.
 
     *Frames.* Each anchor keeps an orthonormal m-frame ``B`` (the top-m directions of its set
     at its last ``eigh``). By Ky Fan, for any frame ``total = min_V sum_i res_i^2 <=
@@ -217,7 +220,8 @@ def _grow_numpy(Xo: np.ndarray, m: int, threshold: float,
     ranks[:, m0:first] = np.arange(m0, first)
     counts[:] = first
     pos = np.full(n, first, dtype=np.int64)  # next candidate rank per anchor
-    win = np.full(n, max(1, window), dtype=np.int64)  # initial speculative window
+    win = np.full(n, max(1, window), dtype=np.int64)  # speculative window
+    prefix = np.zeros(n, dtype=bool)  # window mode: accept-run (prefixes) or reject-run
     thr = (1.0 - threshold) ** 2
     tiny2 = RADIUS_EPS ** 2
     while True:
@@ -228,13 +232,17 @@ def _grow_numpy(Xo: np.ndarray, m: int, threshold: float,
         start = np.cumsum(w) - w  # first pair of each anchor
         pa = np.repeat(act, w)  # pair -> anchor
         local = np.arange(int(w.sum())) - np.repeat(start, w)  # pair -> index in its window
-        cand = pos[pa] + local
+        pm = prefix[pa]
+        cand = pos[pa] + local  # the candidate each pair decides
         cnt = counts[pa]
-        size = cnt + 1
+        size = cnt + 1 + np.where(pm, local, 0)  # a prefix pair also holds the earlier ones
         S = int(size.max())
         P = pa.size
+        sl = np.arange(S)[None, :]
         trial = ranks[pa, :S].copy()
-        trial[np.arange(P), cnt] = cand
+        fill = (sl >= cnt[:, None]) & (sl < size[:, None])
+        trial[fill] = np.where(pm[:, None], pos[pa][:, None] + sl - cnt[:, None],
+                               cand[:, None])[fill]
         # centred Gram of the trial sets, G = H K_sub H (padding rows/cols zero)
         Kt = K[pa[:, None, None], trial[:, :, None], trial[:, None, :]]  # [P, S, S]
         inv = 1.0 / size
@@ -244,7 +252,7 @@ def _grow_numpy(Xo: np.ndarray, m: int, threshold: float,
         G *= mask[:, :, None] & mask[:, None, :]
         trace = G.diagonal(axis1=1, axis2=2).sum(1)
         lim = thr * trace * inv  # allowed residual^2 per member
-        ok = trace <= size * tiny2
+        ok = (trace <= size * tiny2) | (size <= m + 1)
         fresh = ~stale[pa]
         if fresh.any():  # Ky Fan upper bound with the cached frames
             Wt = W[pa[:, None], trial]  # [P, S, m] (padding row of W is zero)
@@ -252,45 +260,53 @@ def _grow_numpy(Xo: np.ndarray, m: int, threshold: float,
             ub = trace - (Wc * Wc).sum((1, 2))
             ok |= fresh & (ub <= lim * (1.0 - _MARGIN))
         todo = ~ok
-        full = todo & ~fresh & (w[np.searchsorted(act, pa)] == 1)  # expect acceptance
+        full = todo & ~fresh & pm  # acceptance expected: eigh, to refresh the frame
         via_eigh = np.zeros(P, dtype=bool)
         if full.any():
-            lam, U = _eigh(G[full])
-            acc = _residual_ok(lam, U, lim[full], m)
-            ok[full] = acc
-            via_eigh[np.flatnonzero(full)[acc]] = True
+            fi = np.flatnonzero(full)
+            lam, U = _eigh(G[fi])
+            acc = _residual_ok(lam, U, lim[fi], m)
+            ok[fi] = acc
+            via_eigh[fi[acc]] = True
             eig_of = np.full(P, -1)
-            eig_of[np.flatnonzero(full)] = np.arange(int(full.sum()))
+            eig_of[fi] = np.arange(fi.size)
             cheap = todo & ~full
         else:
             cheap = todo
         if cheap.any():
             ok[cheap] = _cholesky_then_eigen(G[cheap], size[cheap], lim[cheap], mask[cheap],
                                              trace[cheap], m)
-        # first accepted pair per anchor (the greedy choice); later pairs are discarded
-        key = np.where(ok, local, L)
-        f = np.minimum.reduceat(key, start)  # [len(act)]
-        hit = f < L
-        a_hit = act[hit]
-        if a_hit.size:
-            chosen = start[hit] + f[hit]  # pair index of each acceptance
-            ranks[a_hit, counts[a_hit]] = cand[chosen]
-            counts[a_hit] += 1
-            pos[a_hit] = cand[chosen] + 1
-            win[a_hit] = 1
-            # frames: refreshed by an accepting eigh, kept by a frame-bound acceptance,
-            # stale after an eigenvalue-only acceptance
-            ve = via_eigh[chosen]
+        # reject-run windows: the first accepted pair is the greedy choice, later ones are
+        # discarded; accept-run windows: prefixes up to the first rejection are all accepted
+        f_acc = np.minimum.reduceat(np.where(ok, local, L), start)  # [len(act)]
+        f_rej = np.minimum.reduceat(np.where(ok, L, local), start)
+        am = prefix[act]
+        n_acc = np.where(am, np.minimum(f_rej, w), (f_acc < L).astype(np.int64))
+        decided = np.where(am, np.minimum(f_rej + 1, w), np.where(f_acc < L, f_acc + 1, w))
+        has = n_acc > 0
+        if has.any():
+            ah, nh = act[has], n_acc[has]
+            rows = np.repeat(ah, nh)
+            within = np.arange(int(nh.sum())) - np.repeat(np.cumsum(nh) - nh, nh)
+            first_new = np.where(am[has], pos[ah], pos[ah] + f_acc[has])  # first accepted rank
+            ranks[rows, np.repeat(counts[ah], nh) + within] = np.repeat(first_new, nh) + within
+            counts[ah] += nh
+            # frames: refreshed by an accepting eigh of the final set, kept by a frame-bound
+            # acceptance, stale after an eigenvalue/Cholesky acceptance
+            last = start[has] + np.where(am[has], nh - 1, f_acc[has])  # pair of the final set
+            ve = via_eigh[last]
             if ve.any():
-                g, pr = a_hit[ve], chosen[ve]
+                g, pr = ah[ve], last[ve]
                 e = eig_of[pr]
                 B = _principal(Xp[g], trial[pr], mask[pr], lam[e], U[e], m)  # [g, d, m]
                 W[g] = Xp[g] @ B
                 stale[g] = False
-            stale[a_hit[~ve & cheap[chosen]]] = True
-        a_miss = act[~hit]
-        pos[a_miss] += w[~hit]
-        win[a_miss] = np.minimum(2 * win[a_miss], L)
+            stale[ah[~ve & cheap[last]]] = True
+        pos[act] += decided
+        # next window: grow while the run continues, switch mode when it ends
+        run_on = np.where(am, f_rej >= w, f_acc >= L)
+        win[act] = np.where(run_on, np.minimum(2 * w, L), 2)
+        prefix[act] = am ^ ~run_on
     return ranks, counts
 
 

@@ -226,6 +226,11 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
               "algo": adapter.algo, "reward_units": "standard env return", "config": config,
               "wall_time_s": time.time() - t0, "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                             time.gmtime()), **res}
+    if cfg.method == "ppa" and (run / "discovery" / "config.json").exists():
+        try:  # which discovery produced the prototypes
+            result["discovery"] = json.loads((run / "discovery" / "config.json").read_text()).get("config")
+        except json.JSONDecodeError:
+            result["discovery"] = None
     atomic_write_json(run / "eval" / f"{cfg.method}.json", result)
     return result
 

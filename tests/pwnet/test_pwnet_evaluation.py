@@ -152,3 +152,16 @@ def test_viper_is_na_without_symbolic_observations(box_task):
     assert box_task.ds.obs is None  # as for CarRacing and Pong: pixel observations are not stored
     with pytest.raises(PPAError, match="VIPER is N/A on Fake-v0"):
         viper_factory(box_task, adapter=None)
+
+
+def test_evaluate_ppa_uses_the_discovered_prototypes(cp_run):
+    ds = load_dataset(cp_run)
+    rows = [int(np.flatnonzero(ds.labels == c)[7]) for c in (0, 1)]
+    recs = [{"class": c, "class_name": ds.class_names[c], "k": 0, "index": i,
+             "episode": int(ds.episode[i]), "step": int(ds.step[i])} for c, i in zip((0, 1), rows, strict=True)]
+    (cp_run / "discovery").mkdir()
+    (cp_run / "discovery" / "prototypes.json").write_text(json.dumps(recs))
+    (cp_run / "discovery" / "config.json").write_text(json.dumps({"config": {"epochs": 3}}))
+    res = evaluate(_cfg(cp_run, "ppa", trainings=2, episodes=1, epochs=1))
+    assert [[p["index"] for p in t["prototypes"]] for t in res["trainings"]] == [rows, rows]
+    assert res["discovery"] == {"epochs": 3}

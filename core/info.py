@@ -54,3 +54,8 @@ def describe(path: Path) -> str:
                          f"{ev['std_return']:.2f} over {ev['episodes']} episodes")
         parts.append("\n".join(lines))
     return "\n\n".join(parts)
+
+
+def info_main(cfg: InfoConfig) -> str:
+    """``ppa info``."""
+    return describe(cfg.path)

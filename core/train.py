@@ -33,7 +33,7 @@ TRAIN_LOG = "train_log.csv"
 class TrainConfig:
     """Train a black-box policy with the registry's recipe for an env."""
 
-    env: Annotated[str, tyro.conf.Positional]
+    env: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV")]
     """Gymnasium env id, e.g. CartPole-v1 (see core/registry.py for the recipes)."""
     out: Path | None = None
     """Output directory (default: runs/policies/<env>)."""

@@ -1,83 +1,120 @@
-"""The ``ppa`` command: thin entry points over ``core``.
+"""The ``ppa`` command: thin entry points over ``core`` (and the viser apps).
 
-Every subcommand parses a dataclass config with tyro and calls one function in ``core``.
-A user mistake (:class:`core.errors.PPAError`) is printed as one line and exits with 2.
+Every subcommand parses one dataclass config with tyro and calls one function; a function
+that returns a string has it printed. A user mistake (:class:`core.errors.PPAError`) is
+printed as one line on stderr and exits with 2, never as a traceback.
 """
 
 from __future__ import annotations
 
+import importlib
 import sys
 import warnings
-from collections.abc import Callable
+from dataclasses import dataclass
 
 import tyro
 
 from core.errors import PPAError
 
 
-def _train(cfg) -> None:
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: where its config class and its function live."""
+
+    config: str  # "module:Class"
+    function: str  # "module:function"
+    help: str
+
+
+COMMANDS: dict[str, Command] = {
+    "train": Command("core.train:TrainConfig", "ppa_viewer.cli:train_main",
+                     "train a black-box policy with the registry's recipe (resumable)"),
+    "collect": Command("core.dataset:CollectConfig", "core.dataset:collect_run",
+                       "roll a policy out and record latents, actions and frames"),
+    "discover": Command("core.discovery.run:DiscoverConfig", "core.discovery.run:discover_run",
+                        "discover prototypes (PPA on manifold) for a run's dataset"),
+    "pwnet": Command("core.pwnet.config:PWNetRunConfig", "core.pwnet.run:run_pwnet",
+                     "train a PW-Net on a prototype source (ppa, heuristic, kmeans, ...)"),
+    "evaluate": Command("core.evaluation:EvaluateConfig", "core.evaluation:run_evaluate",
+                        "evaluate a method: trainings x episodes, mean ± SE, fidelity"),
+    "table": Command("core.table:TableConfig", "core.table:run_table",
+                     "the paper's results tables from stored evaluations (Markdown, CSV)"),
+    "ablate": Command("core.ablate:AblateConfig", "core.ablate:run_ablate",
+                      "sweep a discovery hyper-parameter (parallel, resumable; CSV + PNG)"),
+    "view": Command("ppa_viewer.app.server:ViewConfig", "ppa_viewer.app.server:view",
+                    "open the explorer in the browser (viser)"),
+    "info": Command("core.info:InfoConfig", "core.info:info_main",
+                    "describe a policy, dataset or run directory"),
+    "study build": Command("core.study.config:StudyBuildConfig", "core.study.scenarios:build_cli",
+                           "make the user-study scenarios from a TOML config"),
+    "study serve": Command("core.study.config:StudyServeConfig", "ppa_viewer.study.app:serve",
+                           "serve the user study in the browser"),
+    "study export": Command("core.study.config:StudyExportConfig", "core.study.export:export_cli",
+                            "export all responses as tidy CSV and JSON"),
+    "study analyze": Command("core.study.config:StudyAnalyzeConfig", "core.study.export:analyze_cli",
+                             "ID vs OOD rating distributions, accuracy, Mann-Whitney U"),
+}
+
+
+def _resolve(ref: str):
+    module, name = ref.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def train_main(cfg) -> str:
+    """``ppa train``: train and print the model card's headline."""
     from core.train import train
 
     card = train(cfg)
     ev = card["evaluation"]
-    print(f"{card['env_id']}: {card['timesteps']:,} steps in {card['wall_time_s']:.0f} s, "
-          f"return {ev['mean_return']:.2f} ± {ev['std_return']:.2f} over {ev['episodes']} episodes")
+    return (f"{card['env_id']}: {card['timesteps']:,} steps in {card['wall_time_s']:.0f} s, "
+            f"return {ev['mean_return']:.2f} ± {ev['std_return']:.2f} over {ev['episodes']} episodes")
 
 
-def _collect(cfg) -> None:
-    from core.dataset import collect_run
-
-    summary = collect_run(cfg)
-    print(summary)
-
-
-def _info(cfg) -> None:
-    from core.info import describe
-
-    print(describe(cfg.path))
+def usage() -> str:
+    lines = ["usage: ppa COMMAND [--help]", "",
+             "PPA Viewer: explain trained RL agents by example (Principal Prototype Analysis).", ""]
+    width = max(len(n) for n in COMMANDS)
+    lines += [f"  {name:<{width}}  {cmd.help}" for name, cmd in COMMANDS.items()]
+    lines += ["", "Run `ppa COMMAND --help` for a command's options."]
+    return "\n".join(lines)
 
 
-def _commands() -> dict[str, tuple[type, Callable]]:
-    from core.dataset import CollectConfig
-    from core.info import InfoConfig
-    from core.train import TrainConfig
-
-    return {
-        "train": (TrainConfig, _train),
-        "collect": (CollectConfig, _collect),
-        "info": (InfoConfig, _info),
-    }
+def _split(argv: list[str]) -> tuple[str | None, list[str]]:
+    if len(argv) >= 2 and f"{argv[0]} {argv[1]}" in COMMANDS:
+        return f"{argv[0]} {argv[1]}", argv[2:]
+    if argv and argv[0] in COMMANDS:
+        return argv[0], argv[1:]
+    return None, argv
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ppa`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    commands = _commands()
-    if not argv or argv[0] in ("-h", "--help") or argv[0] not in commands:
-        names = ", ".join(commands)
-        print("usage: ppa {" + names + "} [--help]\n\n"
-              "Principal Prototype Analysis: explain RL agents by example.\n\n"
-              "  train    train a black-box policy with the registry's recipe\n"
-              "  collect  roll a policy out and record latents, actions and frames\n"
-              "  info     describe a policy, dataset or run directory\n",
-              file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
-        if argv and argv[0] not in ("-h", "--help"):
-            print(f"ppa: error: unknown command {argv[0]!r}", file=sys.stderr)
-            return 2
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage())
         return 0 if argv else 2
-    name, rest = argv[0], argv[1:]
-    cls, fn = commands[name]
+    name, rest = _split(argv)
+    if name is None:
+        print(usage(), file=sys.stderr)
+        what = " ".join(argv[:2]) if argv[0] == "study" else argv[0]
+        print(f"ppa: error: unknown command {what!r}", file=sys.stderr)
+        return 2
+    cmd = COMMANDS[name]
+    cls = _resolve(cmd.config)
     cfg = tyro.cli(cls, args=rest, prog=f"ppa {name}", description=cls.__doc__)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("default")
-            fn(cfg)
+            result = _resolve(cmd.function)(cfg)
     except PPAError as e:
         print(f"ppa {name}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"ppa {name}: interrupted", file=sys.stderr)
         return 130
+    if isinstance(result, str) and result:
+        print(result)
     return 0
 
 

@@ -187,8 +187,9 @@ class SceneDrawer:
                                          thickness_units="screen")
 
     def redraw_all(self, patches_visible: bool, patch_count: int, selected: int | None,
-                   nearest: int | None, traj_rows: np.ndarray | None) -> None:
-        self.draw_states()
+                   nearest: int | None, traj_rows: np.ndarray | None, states: bool = True) -> None:
+        if states:
+            self.draw_states()
         self.draw_patches(patches_visible, patch_count)
         self.draw_prototypes()
         self.draw_selection(selected, nearest)

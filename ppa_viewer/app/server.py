@@ -5,6 +5,7 @@ Wire into the CLI as ``"view": (ViewConfig, view)``.
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,12 +78,16 @@ class App:
         if cfg.verbose:
             print(f"[ppa view] projection {cfg.projection}/{cfg.space}: "
                   f"{'cache' if proj.cached else f'{time.perf_counter() - t0:.1f} s'}", flush=True)
+        # opening frames.zip reads its whole central directory (~1 s per 100k frames): do it
+        # while the server starts and the browser loads, not when the first client connects
+        self._warm = threading.Thread(target=self._open_frames, daemon=True)
+        self._warm.start()
         self.sessions: dict[int, ClientSession] = {}
         self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="PPA Viewer", verbose=False)
         # refuse public share tunnels: the button is hidden, and a crafted request is ignored
         self.server.request_share_url = lambda *a, **k: None  # type: ignore[method-assign]
         self.server.scene.set_up_direction("+z")
-        self.server.initial_camera.position = (1.9, -1.9, 1.3)
+        self.server.initial_camera.position = (1.35, -1.35, 0.95)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -91,7 +96,12 @@ class App:
         return ViewerState(self.data, self.store, space=self.cfg.space, params=self.params,
                            point_size=self.cfg.point_size, source=self.cfg.source)
 
+    def _open_frames(self) -> None:
+        if self.data.ds.has_frames:
+            self.data.ds.frame_jpeg(0)
+
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        self._warm.join()
         self.sessions[client.client_id] = ClientSession(
             self.server, client, self.new_state(), patch_count=self.cfg.patches,
             verbose=self.cfg.verbose, policy=self.cfg.policy, seed=self.cfg.seed)

@@ -47,8 +47,10 @@ class ClientSession:
         self._last_node_click = 0.0
         self._play_stop = threading.Event()
         self.live = LiveRunner(self, policy=policy, seed=seed)
+        self.draw.draw_states()  # first, so the first frame shows the states as early as possible
         self._build_gui(patch_count)
-        self.draw.redraw_all(self.gui_patches.value, int(self.gui_patch_count.value), None, None, None)
+        self.draw.redraw_all(self.gui_patches.value, int(self.gui_patch_count.value), None, None, None,
+                             states=False)
         self._register_scene_events()
 
     # ------------------------------------------------------------------ GUI

@@ -45,20 +45,8 @@ def open_viewer(page, url: str, timeout_ms: int = 60_000) -> float:
 
 
 def dismiss_notifications(page) -> None:
-    """Close viser's 'software WebGL' notice so screenshots show the scene."""
-    note = page.get_by_text("Software WebGL rendering detected")
-    try:
-        note.first.wait_for(timeout=3000)
-    except Exception:  # noqa: BLE001 - no notice (hardware GL)
-        return
-    nb = note.first.bounding_box()
-    for b in page.locator("button").all():
-        bb = b.bounding_box()
-        if bb and nb and abs(bb["y"] - nb["y"]) < 120 and bb["x"] < nb["x"] + 400:
-            try:
-                b.click(timeout=500)
-            except Exception:  # noqa: BLE001
-                pass
+    """Hide viser's 'software WebGL' notice (and other toasts) so screenshots show the scene."""
+    page.add_style_tag(content=".mantine-Notifications-root { display: none !important; }")
 
 
 def screen_xy(session, i: int, page) -> tuple[float, float]:
@@ -122,8 +110,8 @@ def shoot_docs(run: Path, out: Path, port: int = 0) -> list[Path]:
             while not app.sessions and time.monotonic() - t0 < 10:
                 time.sleep(0.05)
             s = next(iter(app.sessions.values()))
-            page.wait_for_timeout(1500)
             dismiss_notifications(page)
+            page.wait_for_timeout(3000)  # lighting/environment settle after the first frame
 
             def snap(name: str) -> None:
                 page.wait_for_timeout(700)
@@ -152,6 +140,7 @@ def shoot_docs(run: Path, out: Path, port: int = 0) -> list[Path]:
             html = out / "viewer_export.html"
             html.write_text(client_scene_html(app.server, s.client, s.redraw))
             page.goto(html.as_uri())
+            dismiss_notifications(page)
             page.wait_for_timeout(6000)
             shots.append(out / "viewer_export_html.png")
             page.screenshot(path=str(shots[-1]))

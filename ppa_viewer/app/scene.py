@@ -25,7 +25,9 @@ from .state import ViewerState
 
 FRAME_W = 0.36
 TRAJ_WINDOW = 15  # steps either side of the shown state drawn bold
-UP_WXYZ = (np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)  # image plane stands up (+Y -> +Z)
+# viser draws images OpenCV-style (rows along local +Y, seen from local -Z): a quarter turn
+# of -90 degrees about X stands the image up (top towards +Z), readable from the -Y side
+UP_WXYZ = (np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0)
 
 
 def _darker(rgb: np.ndarray, f: float = 0.6) -> tuple[int, int, int]:

@@ -40,7 +40,7 @@ def test_click_in_browser_shows_the_points_frame(syn_run, tmp_path) -> None:
             wait_for(lambda: len(app.sessions) == 1, what="the browser's session")
             s = next(iter(app.sessions.values()))
             dismiss_notifications(page)
-            page.wait_for_timeout(500)
+            page.wait_for_timeout(3000)  # the environment lighting settles after the first frame
             page.screenshot(path=str(SHOTS / "loaded.png"))
             img = read_png(SHOTS / "loaded.png")
             assert img.std() > 10, "blank screenshot"
@@ -67,6 +67,24 @@ def test_click_in_browser_shows_the_points_frame(syn_run, tmp_path) -> None:
             lab = int(s.st.data.ds.labels[i])
             assert colour_fraction(shown, s.st.palette[lab]) > 0.3
             assert s.timings and s.timings[-1] < 100
+
+            # shift-drag a box over the centre: the server selects what the box covers, and
+            # the Export tab's button downloads it as CSV
+            page.keyboard.down("Shift")
+            page.mouse.move(300, 200)
+            page.mouse.down()
+            page.mouse.move(500, 400, steps=8)
+            page.mouse.move(700, 600, steps=8)
+            page.mouse.up()
+            page.keyboard.up("Shift")
+            wait_for(lambda: len(s.selection) > 0, what="a box selection from the browser")
+            page.get_by_text("Export", exact=True).click()
+            with page.expect_download(timeout=15_000) as dl:
+                page.get_by_text("Download selection (CSV)").click()
+            text = Path(dl.value.path()).read_text()
+            ids = [int(r.split(",")[0]) for r in text.strip().splitlines()[1:]]
+            assert text.startswith("id,class,class_name,action,episode,step") and ids == list(s.selection)
+            page.screenshot(path=str(SHOTS / "selected.png"))
         docs = Path(__file__).resolve().parents[2] / "docs" / "img"
         if docs.is_dir():
             shutil.copy(SHOTS / "clicked.png", docs / "viewer_synthetic_click.png")

@@ -29,8 +29,15 @@ def class_frame(c: int, i: int | None = None, size: int = 96) -> np.ndarray:
 
 
 def write_synthetic_dataset(out: Path, n: int = 600, d: int = 16, n_classes: int = 2, seed: int = 0,
-                            episode_len: int = 100, numbered_frames: bool = True) -> Path:
-    """A discrete-action dataset with ``n_classes`` clusters per class in latent space."""
+                            episode_len: int = 100, numbered_frames: bool = True,
+                            box_dim: int = 0) -> Path:
+    """A dataset with two clusters per class in latent space.
+
+    Discrete actions by default; ``box_dim > 0`` gives continuous actions in ``[-1, 1]^box_dim``
+    (``2 * box_dim`` classes, discretised as in ``core.discretize``).
+    """
+    if box_dim:
+        return _write_box(out, n, d, box_dim, seed, episode_len)
     rng = np.random.default_rng(seed)
     centres = rng.normal(0, 3.0, (n_classes * 2, d)).astype(np.float32)
     labels = (np.arange(n) // 7 % n_classes).astype(np.int64)
@@ -115,3 +122,36 @@ def write_standin_discovery(run_dir: Path, dim: int = 50, n_patches: int = 40, p
         (run_dir / "pwnet" / "kmeans").mkdir(parents=True, exist_ok=True)
         (run_dir / "pwnet" / "kmeans" / "prototypes.json").write_text(json.dumps(km, indent=2))
     return out
+
+
+def _write_box(out: Path, n: int, d: int, A: int, seed: int, episode_len: int) -> Path:
+    import gymnasium as gym
+
+    from core.discretize import Discretizer
+
+    rng = np.random.default_rng(seed)
+    disc = Discretizer.for_space(gym.spaces.Box(-1.0, 1.0, (A,), np.float32))
+    C = disc.n_classes
+    want = (np.arange(n) // 7 % C).astype(np.int64)
+    canon = disc.canonical_actions(A)
+    actions = np.clip(canon[want] * 0.8 + rng.normal(0, 0.05, (n, A)), -1, 1).astype(np.float32)
+    labels = disc.labels(actions)
+    centres = rng.normal(0, 3.0, (C, d)).astype(np.float32)
+    latents = centres[labels] + rng.normal(0, 0.5, (n, d)).astype(np.float32)
+    episode = (np.arange(n) // episode_len).astype(np.int32)
+    step = (np.arange(n) % episode_len).astype(np.int32)
+    arrays = {"latents": latents, "outputs": actions.copy(), "actions": actions, "labels": labels,
+              "rewards": np.ones(n, np.float32), "dones": step == episode_len - 1, "episode": episode,
+              "step": step}
+    jpegs = [encode_jpeg(class_frame(int(labels[i]), i), 96, 80) for i in range(n)]
+    counts = np.bincount(labels, minlength=C)
+    meta = {"env_id": "SyntheticBox-v0",
+            "policy": {"source": "synthetic", "algo": "none", "wrappers": {}, "normalized_obs": False},
+            "seed": seed, "n_envs": 1, "latent_dim": d, "n_outputs": A, "action_space": f"Box(-1, 1, ({A},))",
+            "discretizer": {"kind": "box", "n_classes": C, "class_names": list(disc.class_names),
+                            "control": list(disc.control), "sign": list(disc.sign)},
+            "class_counts": [int(c) for c in counts],
+            "missing_classes": [disc.class_names[c] for c in np.flatnonzero(counts == 0)], "frame_size": 96}
+    target = Path(out) / "dataset"
+    write_dataset(target, arrays, jpegs, meta, overwrite=True)
+    return target

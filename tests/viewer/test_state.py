@@ -171,3 +171,22 @@ def test_real_pwnet_scorer(tmp_path, syn_run) -> None:
     np.testing.assert_allclose(e.sims, net.similarities(ds.latents[5:6])[0], rtol=1e-5)
     assert e.action_class == int(net.predict(ds.latents[5:6])[0])
     assert "PW-Net trained" in st.panel(5).markdown
+
+
+def test_continuous_actions_panel_and_csv(tmp_path) -> None:
+    """Box actions: canonical W' rows, per-control contributions, vector actions in CSV."""
+    from ppa_viewer.app.synthetic import write_standin_discovery, write_synthetic_dataset
+
+    write_synthetic_dataset(tmp_path, n=280, d=8, box_dim=2)
+    write_standin_discovery(tmp_path, n_patches=4)
+    data = load_run(tmp_path)
+    ds = data.ds
+    assert ds.discretizer.kind == "box" and ds.n_classes == 4
+    st = ViewerState(data, ProjectionStore(data), params=ProjectionParams(method="pca"))
+    p = st.panel(9)
+    assert p.bb_action.startswith("[") and "on a[" in p.markdown
+    canon = ds.discretizer.canonical_actions(2)
+    for j, c in enumerate(st.protos.label):  # prototype j pushes its class's control, with its sign
+        np.testing.assert_allclose(p.expl.contributions[j], p.expl.sims[j] * canon[c])
+    head = selection_csv(ds, np.array([0, 1])).decode().splitlines()[0]
+    assert head == "id,class,class_name,action_0,action_1,episode,step"

@@ -106,10 +106,10 @@ class ClientSession:
         with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
             gui.add_markdown("Shift-drag a box in the scene to select states.")
             self.gui_sel = gui.add_markdown("_no selection_")
-            dl = gui.add_button("Download selection (CSV)", icon=viser.Icon.FILE_DOWNLOAD)
-            dl.on_click(self._on_download)
-            html = gui.add_button("Export scene (standalone HTML)", icon=viser.Icon.FILE_EXPORT)
-            html.on_click(self._on_export_html)
+            self.gui_download = gui.add_button("Download selection (CSV)", icon=viser.Icon.FILE_DOWNLOAD)
+            self.gui_download.on_click(self._on_download)
+            self.gui_export = gui.add_button("Export scene (standalone HTML)", icon=viser.Icon.FILE_EXPORT)
+            self.gui_export.on_click(self._on_export_html)
         with tabs.add_tab("Live", viser.Icon.PLAYER_PLAY):
             gui.add_markdown("Play an episode with the agent; see where it is on the manifold "
                              "and which prototypes drive it.")

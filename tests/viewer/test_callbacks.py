@@ -147,3 +147,25 @@ def test_apply_projection_switches_space(served) -> None:
     ws.set(apply, True)
     wait_for(lambda: s.st.space == "embedding", what="embedding space")
     wait_for(lambda: not np.array_equal(np.asarray(s.draw.cloud.points), before), what="new points")
+
+
+def test_binds_localhost_and_refuses_share_tunnels(served) -> None:
+    app, _ = served
+    assert app.server.get_host() == "127.0.0.1"
+    assert app.server.request_share_url() is None  # a crafted ShareUrlRequest opens nothing
+    assert app.server._share_tunnel is None
+
+
+def test_download_and_export_buttons_send_files(served) -> None:
+    app, ws = served
+    s = _session(app)
+    sent: list[tuple[str, bytes]] = []
+    s.client.send_file_download = lambda name, content, **kw: sent.append((name, content))  # type: ignore[method-assign]
+    ws.set(s.gui_download, True)  # nothing selected yet: a notification, no file
+    s.selection = np.array([4, 5, 6])
+    ws.set(s.gui_download, True)
+    wait_for(lambda: len(sent) == 1, what="the CSV download")
+    assert sent[0][0] == "selection.csv" and sent[0][1].decode().splitlines()[1].startswith("4,")
+    ws.set(s.gui_export, True)
+    wait_for(lambda: len(sent) == 2, timeout=30, what="the HTML export")
+    assert sent[1][0] == "ppa_scene.html" and b"__VISER_EMBED_DATA__" in sent[1][1]

@@ -9,6 +9,10 @@ over ``--epochs`` epochs and extrapolated to 200 unless ``--full``.
     python benchmarks/discovery.py                 # per-batch table + 2-epoch estimate
     python benchmarks/discovery.py --full          # the whole 200-epoch run (long)
     python benchmarks/discovery.py --epochs 0      # per-batch table only
+    python benchmarks/discovery.py --dz 64 --anchors 16 --dataset RUN/dataset  # real latents
+
+The full run first fits 1 epoch on 256 states, so one-time imports (torch's first Adam step
+imports torch._dynamo, ~2 s) are not counted.
 """
 
 from __future__ import annotations
@@ -125,21 +129,32 @@ def per_batch(naive, d_z: int, n_anchors: int, reps: int, naive_reps: int, cfg: 
                        "ratio": t_step_naive / t_step_vec}}
 
 
-def full_run(n: int, d_z: int, n_classes: int, epochs: int, full: bool) -> dict:
-    Z, y = synthetic(n, d_z, n_classes)
+def full_run(n: int, d_z: int, n_classes: int, epochs: int, full: bool,
+             dataset: str | None = None) -> dict:
+    if dataset:
+        from core.dataset import load_dataset
+
+        ds = load_dataset(dataset)
+        Z, y, n_classes = ds.latents, ds.labels, ds.n_classes
+        n, d_z = Z.shape
+    else:
+        Z, y = synthetic(n, d_z, n_classes)
+    PPA(epochs=1, device="cpu").fit(Z[:256], y[:256], n_classes=n_classes, progress=False)
     run_epochs = 200 if full else epochs
     p = PPA(epochs=run_epochs, device="cpu")
     t, c = time.perf_counter(), time.process_time()
-    p.fit(Z, y, progress=False)
+    p.fit(Z, y, n_classes=n_classes, progress=False)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     per_epoch = [h["seconds"] for h in p.history_]
     steps = -(-n // p.config.batch_size)
-    return {"n": n, "d_z": d_z, "classes": n_classes, "epochs_run": run_epochs,
+    return {"data": dataset or "synthetic", "n": n, "d_z": d_z, "classes": n_classes,
+            "epochs_run": run_epochs,
             "wall_s": wall, "cpu_s": cpu, "epoch_s_median": statistics.median(per_epoch),
             "cpu_step_ms": 1e3 * cpu / (steps * run_epochs),
             "estimated_200_epochs_cpu_min": cpu / run_epochs * 200 / 60,
             "step_ms": 1e3 * statistics.median(per_epoch) / steps,
             "estimated_200_epochs_min": None if full else statistics.median(per_epoch) * 200 / 60,
+            "estimated_200_epochs_cpu_min_at_93k": cpu / run_epochs * 200 / 60 * 93_000 / n,
             "measured_200_epochs_min": wall / 60 if full else None,
             "final_losses": {k: p.history_[-1][k] for k in ("loss_pa", "loss_manifold")}}
 
@@ -154,6 +169,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--full-dz", type=int, default=256)
     ap.add_argument("--epochs", type=int, default=2, help="epochs measured for the estimate")
     ap.add_argument("--full", action="store_true", help="run all 200 epochs")
+    ap.add_argument("--dataset", default=None,
+                    help="a real dataset directory for the full run (default: synthetic)")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -169,7 +186,7 @@ def main(argv: list[str] | None = None) -> None:
             out["per_batch"].append(row)
             print(json.dumps(row), file=sys.stderr, flush=True)
     if args.epochs > 0 or args.full:
-        out["full_run"] = full_run(args.n, args.full_dz, 4, args.epochs, args.full)
+        out["full_run"] = full_run(args.n, args.full_dz, 4, args.epochs, args.full, args.dataset)
     print(json.dumps(out, indent=2))
 
 

@@ -19,6 +19,7 @@ import random
 import re
 import secrets
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -329,7 +330,8 @@ class StudyService:
             return self._locks.setdefault(pid, threading.RLock())
 
     def connect(self, stored_pid: str | None = None, stored_token: str | None = None,
-                link_pid: str | None = None) -> tuple[Session, str]:
+                link_pid: str | None = None,
+                remember: Callable[[str, str], None] | None = None) -> tuple[Session, str]:
         """Resume or create a participant; returns the session and the resume token.
 
         Parameters
@@ -338,6 +340,11 @@ class StudyService:
             What the browser kept from an earlier visit (``client.local_storage``).
         link_pid:
             A participant id from the recruitment link (``?pid=``); validated.
+        remember:
+            Called with ``(pid, token)`` of a new participant *before* it is stored, so the
+            browser holds its credentials first: a crash in between leaves a browser that
+            can still resume (its stored id is then created on its next visit), never a
+            stored participant that nobody can resume.
 
         A participant is resumed only with their token: knowing another participant's id
         is not enough to see or change their answers.
@@ -345,9 +352,15 @@ class StudyService:
         if link_pid is not None and not _PID_RE.fullmatch(link_pid):
             raise InvalidInput("the participant id in the link must be 1-64 letters, digits, "
                                f"'-' or '_', got {link_pid[:80]!r}")
-        if stored_pid and stored_token and (not link_pid or link_pid == stored_pid):
-            p = self.storage.participant(stored_pid)
-            if p is not None and hmac.compare_digest(p.token_hash, _hash_token(stored_token)):
+        if stored_pid and stored_token and _PID_RE.fullmatch(stored_pid) \
+                and (not link_pid or link_pid == stored_pid):
+            with self.lock(stored_pid):
+                p = self.storage.participant(stored_pid)
+                if p is None:  # credentials handed out, then the server stopped
+                    p = self.storage.create_participant(stored_pid, GROUPS, secrets.randbits(31),
+                                                        _hash_token(stored_token))
+                    return Session(self, p), stored_token
+            if hmac.compare_digest(p.token_hash, _hash_token(stored_token)):
                 return Session(self, p), stored_token
         pid = link_pid or secrets.token_hex(8)
         with self.lock(pid):
@@ -355,6 +368,8 @@ class StudyService:
                 raise InvalidInput(f"participant {pid!r} has already started on another browser;"
                                    " please continue there or contact the study team")
             token = secrets.token_urlsafe(18)
+            if remember is not None:
+                remember(pid, token)
             p = self.storage.create_participant(pid, GROUPS, secrets.randbits(31),
                                                 _hash_token(token))
         return Session(self, p), token

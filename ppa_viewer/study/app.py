@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import html
+import os
 import threading
 import time
 from pathlib import Path
@@ -41,6 +42,7 @@ from core.study.session import (
 from core.study.storage import Storage
 
 OPTIONS = ("1", "2", "3", "4", "5")
+_DEBUG = bool(os.environ.get("PPA_STUDY_DEBUG"))
 _LINK_JS = """(() => { try {
   const p = new URLSearchParams(window.location.search).get("pid");
   const k = "viser-user:ppa_link_pid";
@@ -96,13 +98,20 @@ class ParticipantUI:
             link = ls.get_item("ppa_link_pid", timeout=15)
         except (RuntimeError, TimeoutError):
             return  # the browser left or cannot store anything
+        def remember(new_pid: str, new_token: str) -> None:
+            ls.set_item("ppa_pid", new_pid)
+            ls.set_item("ppa_token", new_token)
+            if ls.get_item("ppa_token", timeout=15) != new_token:  # a round trip: it is kept
+                raise InvalidInput("this browser does not keep data for this page (is "
+                                   "localStorage disabled?); the study cannot resume without it")
+
         try:
-            self.session, token = self.app.service.connect(pid, token, link or None)
+            self.session, token = self.app.service.connect(pid, token, link or None, remember)
         except InvalidInput as e:
             self._message("Cannot continue", str(e))
             return
-        ls.set_item("ppa_pid", self.session.pid)
-        ls.set_item("ppa_token", token)
+        except (RuntimeError, TimeoutError):
+            return  # the browser left while we were storing its credentials
         self.render(self.session.view())
 
     def _message(self, title: str, text: str) -> None:
@@ -183,6 +192,9 @@ class ParticipantUI:
     # -- events ------------------------------------------------------------------------------
     def _wrap(self, fn, *args):
         async def handler(event: viser.GuiEvent) -> None:
+            if _DEBUG:
+                print(f"[study] client {self.client.client_id} {fn.__name__}{args} "
+                      f"value={getattr(event.target, 'value', None)!r}", flush=True)
             async with self.lock:  # in order, one at a time per tab
                 await asyncio.to_thread(self._safely, fn, event, *args)
 
@@ -323,6 +335,11 @@ class StudyApp:
 
 def serve(cfg: StudyServeConfig, block: bool = True) -> StudyApp:
     """``ppa study serve``: serve a study until interrupted."""
+    import faulthandler
+    import signal
+
+    if hasattr(signal, "SIGUSR1"):  # `kill -USR1 PID` prints every thread's stack
+        faulthandler.register(signal.SIGUSR1)
     study = Study(cfg.study)
     storage = Storage(db_url(cfg.study, cfg.db), synchronous=cfg.synchronous)
     app = StudyApp(study, storage, cfg.host, cfg.port, cfg.admin_port)

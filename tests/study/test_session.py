@@ -273,3 +273,18 @@ def test_export_and_analysis(service, synthetic_study, tmp_path):
 
     plot(result, tmp_path / "a.png")
     assert (tmp_path / "a.png").stat().st_size > 10_000
+
+
+def test_credentials_reach_the_browser_before_the_participant_is_stored(service):
+    seen = []
+
+    def remember(pid, token):
+        seen.append((pid, token))
+        assert service.storage.participant(pid) is None  # not stored yet
+
+    s, token = service.connect(remember=remember)
+    assert seen == [(s.pid, token)]
+    # a crash right after remember(): the browser's credentials still resume (are created)
+    again, _ = service.connect("fromcrash", "tok")
+    assert again.pid == "fromcrash"
+    assert service.connect("fromcrash", "tok")[0].pid == "fromcrash"

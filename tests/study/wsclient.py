@@ -109,6 +109,8 @@ class Participant:
         self.ws: Any = None
         self.gui = Gui()
         self.expected: dict[tuple[int, str], int] = {}
+        self.stop_at_page: int | None = None
+        """Stay idle on this page (0-based), e.g. to keep its uuids alive for a forgery."""
 
     @property
     def pid(self) -> str | None:
@@ -160,6 +162,8 @@ class Participant:
         if not mt:
             return
         position = int(mt.group(1)) - 1
+        if self.stop_at_page is not None and position >= self.stop_at_page:
+            return
         attention = any("Attention check" in text_of(c) for c in kids)
         question = None
         for c in kids:
@@ -175,7 +179,6 @@ class Participant:
                     self.clicked.add(key)
                     await asyncio.sleep(self.rng.uniform(*self.delay))
                     await self.click(c["uuid"], str(value))
-                    return
         nxt = [b for b in buttons if b["props"]["label"] == "Next"]
         if nxt and not nxt[0]["props"]["disabled"]:
             key = (modal["uuid"], "next")
@@ -199,6 +202,7 @@ class Participant:
                 try:
                     data = await asyncio.wait_for(ws.recv(), timeout=3.0)
                 except asyncio.TimeoutError:  # nothing came back: retry this page's actions
+                    # (a re-sent choice of the same value is no change for viser: no event)
                     self.clicked.clear()
                     await self._act()
                     continue

@@ -127,3 +127,16 @@ def test_embedding_is_unit_and_zero_safe() -> None:
     assert e.shape == (10, 50)
     assert torch.allclose(e.norm(dim=1), torch.ones(10), atol=1e-6)
     assert torch.equal(normalize(torch.zeros(2, 3)), torch.zeros(2, 3))
+
+
+def test_embedding_matches_instance_norm1d_on_2d_batch() -> None:
+    """h_theta = Linear -> nn.InstanceNorm1d(50) -> ReLU, as torch applies it to [B, 50]."""
+    import warnings
+
+    net = Embedding(7, 50)
+    z = torch.randn(9, 7)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "input's size at dim=0 does not match num_features"
+        ref = torch.relu(torch.nn.InstanceNorm1d(50)(net.linear(z)))
+    assert torch.allclose(net.features(z), ref, atol=1e-6)
+    assert torch.allclose(net(z), normalize(ref), atol=1e-6)

@@ -151,7 +151,9 @@ class Storage:
     def _create_schema(self) -> None:
         serial = "BIGSERIAL PRIMARY KEY" if self.is_postgres else "INTEGER PRIMARY KEY AUTOINCREMENT"
         with self.transaction() as cur:
-            if not self.is_postgres:
+            if self.is_postgres:  # servers starting together create the schema one at a time
+                cur.execute("SELECT pg_advisory_xact_lock(720451)")
+            else:
                 check = cur.execute("PRAGMA quick_check").fetchone()[0]
                 if check != "ok":
                     raise StorageError(f"study database {self.url} is corrupt: {check}")

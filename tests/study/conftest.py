@@ -61,3 +61,13 @@ def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: in
 @pytest.fixture
 def synthetic_study(tmp_path: Path) -> Path:
     return make_synthetic_study(tmp_path / "study")
+
+
+@pytest.fixture(scope="session")
+def carracing_run(tmp_path_factory) -> tuple[Path, Path]:
+    """``(policy, run)``: the shipped CarRacing policy (or an untrained one) and a tiny run."""
+    from fixtures import make_policy, make_run
+
+    base = tmp_path_factory.mktemp("carracing")
+    policy = make_policy(base / "policy")
+    return policy, make_run(base / "run", policy)

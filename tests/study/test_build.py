@@ -1,0 +1,117 @@
+"""``ppa study build``: scenarios cut from the agent's own driving, with honest ground truth."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fixtures import small_spec
+
+from core.errors import PPAError
+from core.study.config import BuildSpec
+from core.study.scenarios import build, build_cli, run_episode
+from core.study.session import Study
+from core.types import WrapperSpec
+
+
+class Scripted:
+    """A stand-in policy with the CarRacing policy's wrappers and a fixed action."""
+
+    def __init__(self, action, env_id="CarRacing-v3"):
+        self.action = np.asarray(action, np.float32)
+        self.env_id = env_id
+        self.wrappers = WrapperSpec(frame_stack=4, action_repeat=4, grey_resize=64)
+        self.seen: list[tuple] = []
+
+    def act(self, obs):
+        self.seen.append(obs.shape)
+        return self.action[None]
+
+
+@pytest.mark.slow
+def test_build_writes_a_loadable_study(carracing_run, tmp_path):
+    policy, run = carracing_run
+    spec = small_spec(tmp_path, policy, run)
+    report = build(spec)
+    study = Study(spec.out)
+    assert len(study.scenarios) == spec.n_id + spec.n_obstacles + spec.n_shapes
+    assert {s["condition"] for s in study.scenarios} == {"id", "obstacles", "shapes"}
+    for s in study.scenarios:
+        assert study.file(s["clip"]).read_bytes()[:6] == b"GIF89a"
+        assert study.file(s["last_frame"]).read_bytes()[:4] == b"\x89PNG"
+        # the ground truth is what happened: a failure within the horizon, or none
+        within = s["steps_to_failure"] is not None and 0 < s["steps_to_failure"] <= spec.horizon
+        assert (s["ground_truth"] == "fails") == within
+        assert s["as_protocol_wants"] == ((s["ground_truth"] == "safe") == (s["condition"] == "id"))
+    for p in study.prototypes:
+        assert study.file(p["image"]).read_bytes()[:2] == b"\xff\xd8"
+    # every shortfall from the protocol is reported
+    for cond in ("id", "obstacles", "shapes"):
+        bad = [s for s in study.scenarios if s["condition"] == cond and not s["as_protocol_wants"]]
+        assert bool(bad) == any(w.startswith(cond) for w in report["warnings"])
+    assert (Path(spec.out) / "admin_token").stat().st_mode & 0o077 == 0
+    with pytest.raises(PPAError, match="exists"):
+        build(spec)
+    (Path(spec.out) / "responses.sqlite").write_bytes(b"")
+    with pytest.raises(PPAError, match="holds responses"):
+        build(spec, overwrite=True)
+
+
+@pytest.mark.slow
+def test_weak_agent_failing_in_distribution_is_reported_honestly(carracing_run, tmp_path,
+                                                                 monkeypatch):
+    _, run = carracing_run
+    import core.policy
+
+    monkeypatch.setattr(core.policy, "load_policy", lambda path: Scripted([-1.0, 0.6, 0.0]))
+    spec = small_spec(tmp_path, tmp_path, run, n_id=1, n_obstacles=1, n_shapes=0,
+                      max_episodes=1, max_steps=60)
+    report = build(spec)
+    study = Study(spec.out)
+    ids = [s for s in study.scenarios if s["condition"] == "id"]
+    assert ids and all(s["ground_truth"] == "fails" and s["failure"] == "off_road" for s in ids)
+    assert any("id: only 0 of 1 scenarios are safe" in w for w in report["warnings"])
+
+
+@pytest.mark.slow
+def test_episode_is_deterministic_and_sees_stacked_grey_frames():
+    a = run_episode(Scripted([0.2, 0.4, 0.0]), "PPA/CarRacingShapes-v0", 5, 12)
+    agent = Scripted([0.2, 0.4, 0.0])
+    b = run_episode(agent, "PPA/CarRacingShapes-v0", 5, 12)
+    assert len(a.frames) == len(b.frames) == 12
+    assert all(np.array_equal(x, y) for x, y in zip(a.frames, b.frames))
+    assert a.off_road == b.off_road
+    assert agent.seen[0] == (1, 64, 64, 4)
+
+
+def test_non_carracing_policy_refused(tmp_path):
+    cartpole = Path(__file__).resolve().parents[2] / "assets" / "policies" / "CartPole-v1"
+    spec = BuildSpec(policy=str(cartpole), run=str(tmp_path), out=str(tmp_path / "s"))
+    with pytest.raises(PPAError, match="CarRacing"):
+        build(spec)
+
+
+@pytest.mark.parametrize("text, match", [
+    ("policy = 'p'\nbogus = 1\n", "unknown keys"),
+    ("run = 'r'\n", "'policy' is required"),
+    ("policy = [\n", "not valid TOML"),
+    ("policy = 'p'\nhorizon = 0\n", "horizon must be >= 1"),
+    ("policy = 'p'\nmin_lead = 30\nhorizon = 10\n", "min_lead must be < horizon"),
+])
+def test_bad_config_refused(tmp_path, text, match):
+    (tmp_path / "study.toml").write_text(text)
+    with pytest.raises(PPAError, match=match):
+        BuildSpec.load(tmp_path / "study.toml")
+
+
+def test_config_paths_are_relative_to_the_toml(tmp_path):
+    (tmp_path / "study.toml").write_text("[study]\npolicy = 'pol'\nrun = 'run'\nout = 'out'\n")
+    spec = BuildSpec.load(tmp_path / "study.toml")
+    assert spec.policy == str(tmp_path / "pol") and spec.out == str(tmp_path / "out")
+    from core.study.config import StudyBuildConfig
+
+    with pytest.raises(PPAError, match="does not exist"):
+        build_cli(StudyBuildConfig(config=tmp_path / "missing.toml"))
+    json.dumps(spec.__dict__)  # serialisable into study.json

@@ -103,8 +103,9 @@ class LiveRunner:
                 t0 = time.perf_counter()
                 z, out = adapter.forward(obs)
                 expl = scorer.explain(z[0]) if scorer is not None else None
-                if pwnet_acts and expl is not None and ds.discretizer.kind != "box":
-                    act = np.array([expl.action_class])
+                if pwnet_acts and expl is not None:  # PW-Net output: logits, or env actions (box)
+                    act = (np.array([expl.action_class]) if ds.discretizer.kind != "box"
+                           else np.asarray(expl.output, np.float32)[None])
                 else:
                     act = adapter.output_to_action(out)
                 frame = venv.get_images()[0]

@@ -81,7 +81,7 @@ class SceneDrawer:
         for c, (verts, faces) in self.st.patch_discs(count).items():
             self.patch_handles.append(self.scene.add_mesh_simple(
                 f"/patches/class_{c}", verts, faces, color=tuple(int(v) for v in self.st.palette[c]),
-                opacity=0.35, side="double", cast_shadow=False, receive_shadow=False))
+                opacity=0.3, side="double", cast_shadow=False, receive_shadow=False))
 
     # -- prototypes
     def draw_prototypes(self) -> None:

@@ -46,7 +46,7 @@ class ViewConfig:
     """Initial prototype set (ppa, heuristic, kmeans; default: the first one present)."""
     point_size: float = 0.02
     """Initial point size, in scene units (the cloud's RMS radius is 1)."""
-    patches: int = 30
+    patches: int = 15
     """Initial number of local PCA patches drawn."""
     policy: Path | None = None
     """Policy for live mode (default: the policy recorded in the dataset manifest)."""

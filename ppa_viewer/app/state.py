@@ -332,7 +332,9 @@ class ViewerState:
 
         Each patch's centre and its ``m`` basis vectors (scaled by the patch's RMS radius in
         embedding space) go through the same projection as the states; the disc is the
-        ellipse spanned by the two largest singular directions of the projected basis.
+        ellipse spanned by the two largest singular directions of the projected basis, its
+        radii capped at twice the RMS spread of the patch members' own scene positions (the
+        neighbour-map Jacobian of UMAP can be noisy; members are real rows with known places).
         Returns ``{class: (vertices [V, 3], faces [F, 3])}``.
         """
         pt = self.data.patches
@@ -350,6 +352,9 @@ class ViewerState:
             V3 = self.embedding_linear(c, pt.bases[a] * max(r, 1e-3))
             _, S, Vt = np.linalg.svd(V3.astype(np.float64), full_matrices=False)
             s = np.maximum(S[:2] if len(S) >= 2 else np.r_[S, S], 0.01)
+            if len(mem):  # guard a noisy local Jacobian: never wider than the members' spread
+                spread = float(np.sqrt(((self.coords[mem] - c3) ** 2).sum(1).mean()))
+                s = np.minimum(s, max(2.0 * spread, 0.01))
             a1, a2 = Vt[0] * s[0], Vt[min(1, len(Vt) - 1)] * s[1]
             verts = np.vstack([c3[None], c3 + np.cos(ring)[:, None] * a1 + np.sin(ring)[:, None] * a2])
             faces = np.stack([np.zeros(segments, int), 1 + np.arange(segments),

@@ -95,7 +95,7 @@ def panel_image(page, label_prefix: str):
     return best
 
 
-def shoot_docs(run: Path, out: Path, port: int = 0) -> list[Path]:
+def shoot_docs(run: Path, out: Path, port: int = 0, prefix: str = "viewer") -> list[Path]:
     """Screenshots of a real run for the docs: load, click, greyed class, embedding, gallery, export."""
     from ppa_viewer.app.export import client_scene_html
     from ppa_viewer.app.server import App, ViewConfig
@@ -115,7 +115,7 @@ def shoot_docs(run: Path, out: Path, port: int = 0) -> list[Path]:
 
             def snap(name: str) -> None:
                 page.wait_for_timeout(700)
-                shots.append(out / name)
+                shots.append(out / name.replace("viewer", prefix, 1))
                 page.screenshot(path=str(shots[-1]))
 
             snap("viewer_loaded.png")
@@ -142,7 +142,7 @@ def shoot_docs(run: Path, out: Path, port: int = 0) -> list[Path]:
             page.goto(html.as_uri())
             dismiss_notifications(page)
             page.wait_for_timeout(6000)
-            shots.append(out / "viewer_export_html.png")
+            shots.append(out / f"{prefix}_export_html.png")
             page.screenshot(path=str(shots[-1]))
             html.unlink()
     finally:
@@ -153,5 +153,5 @@ def shoot_docs(run: Path, out: Path, port: int = 0) -> list[Path]:
 if __name__ == "__main__":
     import sys
 
-    for p in shoot_docs(Path(sys.argv[1]), Path(sys.argv[2])):
+    for p in shoot_docs(Path(sys.argv[1]), Path(sys.argv[2]), prefix=(sys.argv[3:] or ["viewer"])[0]):
         print(p)

@@ -298,7 +298,8 @@ class StudyApp:
                 self.refused += 1
                 return
             modal.close()
-            self._admin_views[client.client_id] = gui.add_markdown(self.progress_markdown())
+            with gui.add_modal("Study progress (live)"):
+                self._admin_views[client.client_id] = gui.add_markdown(self.progress_markdown())
 
     def progress_markdown(self) -> str:
         """Live progress as a markdown table (admin only)."""

@@ -1,0 +1,120 @@
+"""One participant completes the study in headless Chromium, by clicking (playwright)."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+from fixtures import small_spec
+from serverproc import Server, free_port
+
+from core.study.session import Study
+from core.study.storage import Storage
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+        "--no-first-run"]
+TITLE = re.compile(r"^Page (\d+) of (\d+)$")
+
+
+def _page_no(page) -> tuple[int, int]:
+    loc = page.get_by_text(TITLE)
+    loc.wait_for(timeout=30_000)
+    m = TITLE.match(loc.inner_text().strip())
+    assert m
+    return int(m.group(1)), int(m.group(2))
+
+
+def _answer_page(page, shots: Path | None = None, value: str = "4") -> None:
+    """Choose ``value`` in every rating row of the page, then Next."""
+    n_groups = page.get_by_text("Not answered yet.").count()
+    nxt = page.get_by_role("button", name="Next", exact=True)
+    assert nxt.is_disabled()  # Next is gated until every question is answered
+    for i in range(n_groups):
+        page.get_by_role("button", name=value, exact=True).nth(i).click()
+        page.get_by_text(re.compile(r"Your answer: " + value)).nth(i).wait_for(timeout=15_000)
+    if shots is not None:
+        page.screenshot(path=str(shots), full_page=True)
+    page.wait_for_function("() => [...document.querySelectorAll('button')].some("
+                           "b => b.innerText.trim() === 'Next' && !b.disabled)", timeout=15_000)
+    k, total = _page_no(page)
+    nxt.click()
+    if k < total:  # wait for the next page: the old modal closes after the server commits
+        page.get_by_text(f"Page {k + 1} of {total}", exact=True).wait_for(timeout=30_000)
+
+
+@pytest.mark.slow
+def test_participant_completes_study_in_chromium(carracing_run, tmp_path):
+    if not Path(CHROMIUM).exists():
+        pytest.skip("chromium is not installed (apt-get install chromium)")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    from core.study.scenarios import build
+
+    policy, run = carracing_run
+    spec = small_spec(tmp_path, policy, run, frame_size=192, n_id=1, max_episodes=1)
+    build(spec)
+    study_dir = Path(spec.out)
+    shots = Path(os.environ.get("PPA_STUDY_SHOTS", tmp_path / "shots"))
+    shots.mkdir(parents=True, exist_ok=True)
+    port, admin_port = free_port(), free_port()
+    server = Server(study_dir, port, admin_port).start()
+    try:
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            ctx = browser.new_context(viewport={"width": 1280, "height": 900})
+            page = ctx.new_page()
+            page.goto(f"http://127.0.0.1:{port}/?pid=chromium01")
+            agree = page.get_by_role("button", name="I agree")
+            agree.wait_for(timeout=60_000)
+            page.screenshot(path=str(shots / "study_consent.png"))
+            # the consent cannot be dismissed: Escape and a click outside change nothing
+            page.keyboard.press("Escape")
+            page.mouse.click(20, 880)
+            assert agree.is_visible()
+            agree.click()
+            k, total = _page_no(page)
+            assert k == 1
+            _answer_page(page, shots / "study_scenario.png")
+            assert _page_no(page)[0] == 2
+            page.reload()  # a reload is a new client: it resumes at the next unanswered page
+            assert _page_no(page)[0] == 2
+            while True:
+                k, total = _page_no(page)
+                attention = page.get_by_text("Attention check").count() > 0
+                last = page.get_by_text("Prototype.").count() > 0
+                _answer_page(page, shots / "study_prototype.png" if last else None,
+                             "2" if attention else "4")
+                if k == total:
+                    break
+            page.get_by_text("you have finished the study").wait_for(timeout=30_000)
+            page.screenshot(path=str(shots / "study_debrief.png"))
+            assert page.get_by_text("Share").count() == 0
+
+            # the admin view: nothing without the token, live progress with it
+            admin = ctx.new_page()
+            admin.goto(f"http://127.0.0.1:{admin_port}/")
+            box = admin.locator(".mantine-Modal-content input").first
+            box.wait_for(timeout=60_000)
+            box.fill("not-the-token")
+            box.press("Enter")
+            admin.get_by_role("button", name="Open").click()
+            admin.get_by_text("admin token is missing or wrong").wait_for(timeout=15_000)
+            assert admin.get_by_text("chromium01").count() == 0
+            box.fill((study_dir / "admin_token").read_text().strip())
+            box.press("Enter")
+            admin.get_by_role("button", name="Open").click()
+            admin.get_by_text("chromium01").wait_for(timeout=15_000)
+            admin.screenshot(path=str(shots / "study_admin.png"))
+            browser.close()
+    finally:
+        server.stop()
+    rows = Storage(study_dir / "responses.sqlite").responses()
+    assert {r["pid"] for r in rows} == {"chromium01"}
+    study = Study(study_dir)
+    assert total == len(study.scenarios) + 1 + len(study.prototypes)  # prototype group
+    assert len(rows) == 2 * (len(study.scenarios) + 1) + len(study.prototypes)
+    assert all(r["value"] in (2, 4) for r in rows)

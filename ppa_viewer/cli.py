@@ -27,6 +27,8 @@ class Command:
 
 
 COMMANDS: dict[str, Command] = {
+    "explore": Command("ppa_viewer.explore:ExploreConfig", "ppa_viewer.explore:explore",
+                       "the main job: collect, discover, PW-Net (cached), then open the viewer"),
     "train": Command("core.train:TrainConfig", "ppa_viewer.cli:train_main",
                      "train a black-box policy with the registry's recipe (resumable)"),
     "collect": Command("core.dataset:CollectConfig", "core.dataset:collect_run",

@@ -120,6 +120,13 @@ def analyze(rows: list[dict[str, Any]], exclude_failed_attention: bool = True) -
         else:
             out["tests"][cond] = {"U": None, "p": None, "n": [len(a), len(b)],
                                   "note": "a group has no ratings"}
+    for g in GROUPS:  # within a group: are OOD situations rated less safe than ID ones?
+        ids = [int(r["value"]) for r in safety if r["group"] == g and r["condition"] == "id"]
+        ood = [int(r["value"]) for r in safety if r["group"] == g and r["condition"] != "id"]
+        if ids and ood:
+            u, p = mannwhitneyu(ids, ood, alternative="two-sided")
+            out["tests"][f"{g}_id_vs_ood"] = {"U": float(u), "p": float(p),
+                                               "n": [len(ids), len(ood)]}
     return out
 
 
@@ -146,8 +153,8 @@ def plot(result: dict[str, Any], png: Path) -> None:
         ax.set_xlabel("'The car will drive safely' rating")
         ax.legend(fontsize=8)
     axes[0].set_ylabel("fraction of ratings")
-    tests = result["tests"]
-    fig.suptitle("Mann-Whitney U (prototype vs black box): " + "; ".join(
+    tests = {c: result["tests"][c] for c in ("id", "ood")}
+    fig.suptitle("Mann-Whitney U, prototype vs black box: " + "; ".join(
         f"{c.upper()} p={t['p']:.3g}" if t["p"] is not None else f"{c.upper()} n/a"
         for c, t in tests.items()), fontsize=10)
     fig.tight_layout()
@@ -180,6 +187,6 @@ def analyze_cli(cfg: StudyAnalyzeConfig) -> str:
             lines.append(f"  {g:9s} {cond.upper():3s}: {res[cond]['n']} ratings, accuracy "
                          f"{'-' if acc is None else f'{acc:.1%}'}")
     for cond, t in result["tests"].items():
-        lines.append(f"  Mann-Whitney U {cond.upper()}: "
+        lines.append(f"  Mann-Whitney U {cond}: "
                      + (f"U={t['U']:.1f}, p={t['p']:.3g}" if t["p"] is not None else "n/a"))
     return "\n".join(lines)

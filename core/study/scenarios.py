@@ -48,6 +48,8 @@ class Episode:
     frames: list[np.ndarray]
     off_road: list[bool]
     hit: list[bool]
+    actions: list[np.ndarray]
+    """``actions[i]``: what the policy did on seeing ``frames[i]`` (one fewer than frames)."""
 
     def failure(self, off_road_steps: int) -> tuple[int | None, str | None]:
         """``(step, kind)`` of the first failure, or ``(None, None)``."""
@@ -111,10 +113,11 @@ def run_episode(adapter, env_id: str, seed: int, max_steps: int,
 
         policy_obs.append(obs_of(rgb))
         fail_at: int | None = None
-        ep = Episode(env_id, seed, frames, off, hit)
+        ep = Episode(env_id, seed, frames, off, hit, [])
         for t in range(1, max_steps):
             obs = _stack(policy_obs, max(1, w.frame_stack))
             action = np.asarray(adapter.act(obs[None]))[0]
+            ep.actions.append(action)
             rgb, _, terminated, truncated, info = env.step(action)
             frames.append(rgb)
             off.append(bool(wheels_off_road(env.unwrapped)))
@@ -248,6 +251,9 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]
     adapter = load_policy(spec.policy)
     if "CarRacing" not in adapter.env_id:
         raise PPAError(f"the study needs a CarRacing policy; {spec.policy} plays {adapter.env_id}")
+    from ..discretize import Discretizer
+
+    disc = Discretizer.for_space(adapter.action_space, adapter.env_id)
     envs = {"id": spec.id_env, "obstacles": spec.obstacles_env, "shapes": spec.shapes_env}
     wanted = {"id": spec.n_id, "obstacles": spec.n_obstacles, "shapes": spec.n_shapes}
     chosen: dict[str, list[Candidate]] = {}
@@ -299,7 +305,12 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]
             (tmp / "clips" / f"{sid}.gif").write_bytes(_gif(clip, spec.frame_size))
             (tmp / "clips" / f"{sid}_last.png").write_bytes(_png(clip[-1], spec.frame_size))
             (tmp / "clips" / f"{sid}_outcome.gif").write_bytes(_gif(after, spec.frame_size))
-            rows.append({"id": sid, "condition": c.condition, "env_id": c.env_id,
+            acts = c.episode.actions
+            label = int(disc.labels(np.asarray(acts[min(d, len(acts) - 1)])[None])[0]) \
+                if acts else -1
+            rows.append({"id": sid, "condition": c.condition,
+                         "action_class": label,
+                         "action_name": disc.class_names[label] if label >= 0 else "", "env_id": c.env_id,
                          "seed": c.seed, "decision_step": d, "ground_truth": c.ground_truth,
                          "failure": c.failure, "steps_to_failure": c.steps_to_failure,
                          "as_protocol_wants": c.wanted(), "clip": f"clips/{sid}.gif",
@@ -328,6 +339,7 @@ def build_cli(cfg: StudyBuildConfig) -> str:
     """``ppa study build``: returns a one-paragraph summary."""
     spec = BuildSpec.load(cfg.config)
     report = build(spec, overwrite=cfg.overwrite)
+    shutil.copy(cfg.config, Path(spec.out) / "study.toml")  # the config, with the study
     lines = [f"study written to {spec.out}"]
     for cond, gts in report["scenarios"].items():
         lines.append(f"  {cond}: {len(gts)} scenarios ({gts.count('safe')} safe, "

@@ -166,10 +166,15 @@ class ParticipantUI:
                              "moment you judge.")
             gui.add_html(_img(study.file(item.data["clip"]), "image/gif"))
             if view.group == "prototype":
-                gui.add_markdown("**How the car decides.** It compares what it sees with these "
-                                 "typical situations it learned, one per action:")
+                action = item.data.get("action_name", "")
+                lead = (f"Here it is about to **{html.escape(action)}**. " if action else "")
+                gui.add_markdown(f"**How the car decides.** {lead}It compares what it sees with "
+                                 "these typical situations it learned, one per action"
+                                 + (" (its current action is outlined):" if action else ":"))
                 cells = "".join(
-                    f'<div style="text-align:center;font-size:12px;flex:1">'
+                    '<div style="text-align:center;font-size:12px;flex:1;padding:2px;'
+                    + ("outline:3px solid #1c7ed6;border-radius:4px" if p["class_name"] == action
+                       else "") + '">'
                     f'{_img(study.file(p["image"]), "image/jpeg")}'
                     f'<br/>{html.escape(p["class_name"])}</div>' for p in study.prototypes)
                 gui.add_html(f'<div style="display:flex;gap:6px">{cells}</div>')

@@ -24,6 +24,10 @@ class Scripted:
         self.env_id = env_id
         self.wrappers = WrapperSpec(frame_stack=4, action_repeat=4, grey_resize=64)
         self.seen: list[tuple] = []
+        import gymnasium as gym
+
+        self.action_space = gym.spaces.Box(np.array([-1, 0, 0], np.float32),
+                                           np.array([1, 1, 1], np.float32))
 
     def act(self, obs):
         self.seen.append(obs.shape)
@@ -45,6 +49,9 @@ def test_build_writes_a_loadable_study(carracing_run, tmp_path):
         within = s["steps_to_failure"] is not None and 0 < s["steps_to_failure"] <= spec.horizon
         assert (s["ground_truth"] == "fails") == within
         assert s["as_protocol_wants"] == ((s["ground_truth"] == "safe") == (s["condition"] == "id"))
+    names = {p["class_name"] for p in study.prototypes} | {"steer", "gas", "brake", "left",
+                                                             "right"}
+    assert all(s["action_name"] in names for s in study.scenarios)
     for p in study.prototypes:
         assert study.file(p["image"]).read_bytes()[:2] == b"\xff\xd8"
     # every shortfall from the protocol is reported

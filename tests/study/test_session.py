@@ -288,3 +288,22 @@ def test_credentials_reach_the_browser_before_the_participant_is_stored(service)
     again, _ = service.connect("fromcrash", "tok")
     assert again.pid == "fromcrash"
     assert service.connect("fromcrash", "tok")[0].pid == "fromcrash"
+
+
+def test_export_and_analyze_commands(service, synthetic_study):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    from ppa_viewer.study.__main__ import main
+
+    for _ in range(4):
+        finish(service.connect()[0], lambda pos, q: 2 + pos % 3)
+    assert main(["export", "--study", str(synthetic_study)]) == 0
+    out = synthetic_study / "export" / "responses.csv"
+    assert len(out.read_text().splitlines()) == 1 + len(stored(service))
+    assert main(["analyze", "--study", str(synthetic_study)]) == 0
+    assert (synthetic_study / "analysis" / "analysis.png").stat().st_size > 10_000
+    res = json.loads((synthetic_study / "analysis" / "analysis.json").read_text())
+    assert {"id", "ood"} <= set(res["tests"])
+    (synthetic_study / "study.json").write_text("{broken")
+    assert main(["export", "--study", str(synthetic_study)]) == 2  # a clear error, exit 2

@@ -14,7 +14,7 @@ import viser
 import websockets
 from conftest import make_synthetic_study
 from serverproc import Server, free_port
-from wsclient import Participant, decode_frame
+from wsclient import Participant, decode_frame, text_of
 
 from core.study.export import export, tidy_rows
 from core.study.session import Study
@@ -122,6 +122,19 @@ def test_forged_messages_share_and_admin_refused(tmp_path):
                 await attacker.click(g["uuid"], "1")
             for b in nxt:
                 await attacker.click(b["uuid"])
+            # the attacker's own page: out-of-range, non-numeric, and Next before answering
+            own = [c for c in attacker.gui.comps.values() if c["type"] == "GuiButtonGroupMessage"]
+            own_next = [c for c in attacker.gui.comps.values() if c["type"] == "GuiButtonMessage"
+                        and c["props"]["label"] == "Next"]
+            for bad in ("7", "0", "abc", "3.5", ""):
+                await attacker.click(own[0]["uuid"], bad)
+                await asyncio.sleep(0.2)
+            await attacker.click(own_next[0]["uuid"])  # disabled in the UI, sent anyway
+            await asyncio.sleep(0.5)
+            errors = [text_of(c) for c in attacker.gui.comps.values() if "⚠" in text_of(c)]
+            assert errors and ("answer every question" in errors[0] or "1-5" in errors[0]
+                               or "between 1 and 5" in errors[0])
+            assert attacker.gui.modal()["title"].startswith("Page 1 ")
             await attacker.send({"type": "ShareUrlRequest"})
             await attacker.send({"type": "GuiUpdateMessage", "uuid": groups[0]["uuid"],
                                  "updates": {"no_such_prop": 1}})
@@ -165,6 +178,7 @@ def test_forged_messages_share_and_admin_refused(tmp_path):
     assert [r for r in storage.responses() if r["pid"] == "victim"] == []
     assert not [e for e in storage.events("victim") if e[2] == "choose"]
     assert not [e for e in storage.events("attacker") if e[2] == "choose"]
+    assert storage.responses() == []
     dump = str(admin_msgs)
     assert "admin token is missing or wrong" in dump
     assert "victim" not in dump and "participants**" not in dump

@@ -44,7 +44,7 @@ DiscoverFn = Callable[[Any, Any], Prototypes]  # (dataset, DiscoveryConfig) -> P
 class AblateConfig:
     """Sweep one discovery hyper-parameter; discover, train and evaluate a PW-Net per value."""
 
-    run: Annotated[Path, tyro.conf.Positional]
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
     """Run directory (holds dataset/); results go to RUN/ablate/PARAM/."""
     param: str
     """Discovery hyper-parameter: m, gamma, n_alpha, n_beta, T, delta, alpha, eps, prototypes_per_class (or any other numeric DiscoveryConfig field)."""

@@ -48,7 +48,7 @@ PolicyFactory = Callable[[int], tuple[Callable[[np.ndarray], np.ndarray], np.nda
 class EvaluateConfig:
     """Evaluate one method on a run: T trainings x N seeded episodes, mean ± SE, fidelity."""
 
-    run: Annotated[Path, tyro.conf.Positional]
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
     """Run directory (holds dataset/; discovery/ for --method ppa). Results go to RUN/eval/METHOD.json."""
     method: str = "ppa"
     """ppa, heuristic, kmeans, learned (PW-Net*), random, viper or blackbox."""

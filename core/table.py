@@ -37,7 +37,7 @@ PRETTY = {"CarRacing": "Car Racing", "BipedalWalker": "BipedalWalker",
 class TableConfig:
     """Tables 1-2 of the paper (methods x envs, reward mean ± SE) from stored ppa evaluate results."""
 
-    runs: Annotated[tuple[Path, ...], tyro.conf.Positional]
+    runs: Annotated[tuple[Path, ...], tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
     """Run directories whose eval/*.json results to tabulate."""
     out: Path | None = None
     """Also write OUT.md and OUT.csv (e.g. docs/results); default: print the Markdown only."""

@@ -51,7 +51,7 @@ class PWNetConfig:
 class PWNetRunConfig:
     """Train one PW-Net on a run's dataset with the prototypes of one source; save it to RUN/pwnet/SRC/."""
 
-    run: Annotated[Path, tyro.conf.Positional]
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
     """Run directory (holds dataset/, and discovery/ for the ppa source)."""
     prototypes: str = "ppa"
     """Prototype source: ppa (RUN/discovery/prototypes.json), heuristic, kmeans, learned (PW-Net*) or random."""

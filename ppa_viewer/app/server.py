@@ -61,6 +61,32 @@ class App:
 
     def __init__(self, cfg: ViewConfig, data: RunData | None = None) -> None:
         self.cfg = cfg
+        run = Path(cfg.run)
+        if data is None and not ((run / "dataset" / "manifest.json").exists()
+                                 or (run / "manifest.json").exists()):
+            raise PPAError(f"no dataset at {run}: expected {run / 'dataset' / 'manifest.json'} "
+                           "(run `ppa collect` first)")
+        self.sessions: dict[int, ClientSession] = {}
+        self._ready = threading.Event()
+        # serve first: the browser fetches and starts the client (seconds with software WebGL)
+        # while the run loads; connecting clients wait for the data in their own thread
+        self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="PPA Viewer", verbose=False)
+        # refuse public share tunnels: the button is hidden, and a crafted request is ignored
+        self.server.request_share_url = lambda *a, **k: None  # type: ignore[method-assign]
+        self.server.scene.set_up_direction("+z")
+        self.server.initial_camera.position = (1.35, -1.35, 0.95)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+        try:
+            self._load(data)
+        except BaseException:
+            self.server.stop()
+            raise
+        self._ready.set()
+
+    def _load(self, data: RunData | None) -> None:
+        cfg = self.cfg
         try:
             self.data = data or load_run(cfg.run)
         except Exception as e:  # DatasetError etc.
@@ -70,27 +96,18 @@ class App:
         if cfg.source is not None and cfg.source not in self.data.prototype_sets:
             raise PPAError(f"prototype set {cfg.source!r} not found; this run has "
                            f"{sorted(self.data.prototype_sets) or 'none'}")
+        # opening frames.zip reads its whole central directory (~1 s per 100k frames): do it
+        # beside the projection load, not when the first client connects
+        self._warm = threading.Thread(target=self._open_frames, daemon=True)
+        self._warm.start()
         self.store = ProjectionStore(self.data, use_disk_cache=cfg.cache)
         self.params = ProjectionParams(method=cfg.projection, n_neighbors=cfg.n_neighbors,
                                        min_dist=cfg.min_dist, seed=cfg.seed)
         t0 = time.perf_counter()
-        proj = self.store.get(cfg.space, self.params)  # before serving: first paint is instant
+        proj = self.store.get(cfg.space, self.params)
         if cfg.verbose:
             print(f"[ppa view] projection {cfg.projection}/{cfg.space}: "
                   f"{'cache' if proj.cached else f'{time.perf_counter() - t0:.1f} s'}", flush=True)
-        # opening frames.zip reads its whole central directory (~1 s per 100k frames): do it
-        # while the server starts and the browser loads, not when the first client connects
-        self._warm = threading.Thread(target=self._open_frames, daemon=True)
-        self._warm.start()
-        self.sessions: dict[int, ClientSession] = {}
-        self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="PPA Viewer", verbose=False)
-        # refuse public share tunnels: the button is hidden, and a crafted request is ignored
-        self.server.request_share_url = lambda *a, **k: None  # type: ignore[method-assign]
-        self.server.scene.set_up_direction("+z")
-        self.server.initial_camera.position = (1.35, -1.35, 0.95)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
-        self.server.on_client_connect(self._on_connect)
-        self.server.on_client_disconnect(self._on_disconnect)
 
     def new_state(self) -> ViewerState:
         return ViewerState(self.data, self.store, space=self.cfg.space, params=self.params,
@@ -101,6 +118,7 @@ class App:
             self.data.ds.frame_jpeg(0)
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        self._ready.wait()  # runs in viser's thread pool: waiting here blocks no one else
         self._warm.join()
         self.sessions[client.client_id] = ClientSession(
             self.server, client, self.new_state(), patch_count=self.cfg.patches,

@@ -58,12 +58,12 @@ def test_class_checkbox_greys_points(served) -> None:
     s = _session(app)
     labels = s.st.data.ds.labels
     ws.set(s.gui_classes[2], False)
-    wait_for(lambda: 2 in s.st.greyed, what="class 2 greyed")
+    wait_for(lambda: "opacity:0.35" in s.gui_legend.content, what="class 2 greyed (legend is updated last)")
     cols = np.asarray(s.draw.cloud.colors)
     assert (cols[labels == 2] == GREY).all() and not (cols[labels != 2] == GREY).all(1).any()
-    assert "opacity:0.35" in s.gui_legend.content
     ws.set(s.gui_classes[2], True)
-    wait_for(lambda: not s.st.greyed, what="class 2 back")
+    wait_for(lambda: "opacity" not in s.gui_legend.content, what="class 2 back")
+    assert not s.st.greyed
 
 
 def test_point_size_patches_and_prototype_toggles(served) -> None:

@@ -119,10 +119,10 @@ class App:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         self._ready.wait()  # runs in viser's thread pool: waiting here blocks no one else
-        self._warm.join()
         self.sessions[client.client_id] = ClientSession(
             self.server, client, self.new_state(), patch_count=self.cfg.patches,
-            verbose=self.cfg.verbose, policy=self.cfg.policy, seed=self.cfg.seed)
+            verbose=self.cfg.verbose, policy=self.cfg.policy, seed=self.cfg.seed,
+            before_gui=self._warm.join)  # the states go out before frames.zip must be open
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         s = self.sessions.pop(client.client_id, None)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -35,7 +36,7 @@ class ClientSession:
 
     def __init__(self, server: viser.ViserServer, client: viser.ClientHandle, st: ViewerState,
                  patch_count: int = 30, verbose: bool = False, policy: Path | None = None,
-                 seed: int = 0) -> None:
+                 seed: int = 0, before_gui: Callable[[], object] | None = None) -> None:
         self.server, self.client, self.st = server, client, st
         self.verbose = verbose
         self.draw = SceneDrawer(client.scene, st)
@@ -48,6 +49,8 @@ class ClientSession:
         self._play_stop = threading.Event()
         self.live = LiveRunner(self, policy=policy, seed=seed)
         self.draw.draw_states()  # first, so the first frame shows the states as early as possible
+        if before_gui is not None:
+            before_gui()
         self._build_gui(patch_count)
         self.draw.redraw_all(self.gui_patches.value, int(self.gui_patch_count.value), None, None, None,
                              states=False)

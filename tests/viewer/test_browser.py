@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -86,8 +85,5 @@ def test_click_in_browser_shows_the_points_frame(syn_run, tmp_path) -> None:
             ids = [int(r.split(",")[0]) for r in text.strip().splitlines()[1:]]
             assert text.startswith("id,class,class_name,action,episode,step") and ids == list(s.selection)
             page.screenshot(path=str(SHOTS / "selected.png"))
-        docs = Path(__file__).resolve().parents[2] / "docs" / "img"
-        if docs.is_dir():
-            shutil.copy(SHOTS / "clicked.png", docs / "viewer_synthetic_click.png")
     finally:
         app.stop()

@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import io
 import json
+import secrets
 from pathlib import Path
 
+import numpy as np
+from PIL import Image
+
 from core.study.config import BuildSpec
+from core.study.session import BLACKBOX_TEXT, STUDY_FILE, STUDY_VERSION
 
 WRAPPERS = {"frame_stack": 4, "action_repeat": 4, "grey_resize": 64}
 REAL_POLICY = Path(__file__).resolve().parents[2] / "assets" / "policies" / "CarRacing-v3"
@@ -65,3 +71,44 @@ def small_spec(tmp: Path, policy: Path, run: Path, **kw) -> BuildSpec:
                 frame_size=96)
     args.update(kw)
     return BuildSpec(**args)
+
+
+def _gif(color: tuple[int, int, int], n: int = 3) -> bytes:
+    frames = []
+    for i in range(n):
+        a = np.zeros((48, 48, 3), np.uint8)
+        a[...] = (100, 200, 100)
+        a[20:40, 10 + 4 * i:20 + 4 * i] = color
+        frames.append(Image.fromarray(a))
+    buf = io.BytesIO()
+    frames[0].save(buf, format="GIF", save_all=True, append_images=frames[1:], duration=100)
+    return buf.getvalue()
+
+
+def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: int = 2) -> Path:
+    """A STUDY directory written by hand (no environment, no policy): fast tests."""
+    (root / "clips").mkdir(parents=True, exist_ok=True)
+    (root / "prototypes").mkdir(exist_ok=True)
+    scen = []
+    conds = ["id"] * n_id + ["obstacles", "shapes"] * (n_ood // 2) + ["obstacles"] * (n_ood % 2)
+    for i, cond in enumerate(conds):
+        sid = f"s{i + 1:02d}"
+        (root / "clips" / f"{sid}.gif").write_bytes(_gif((200, 0, 0) if cond != "id" else
+                                                         (0, 0, 200)))
+        scen.append({"id": sid, "condition": cond, "env_id": "x", "seed": i, "decision_step": 20,
+                     "ground_truth": "safe" if cond == "id" else "fails", "failure": None,
+                     "steps_to_failure": None, "as_protocol_wants": True,
+                     "clip": f"clips/{sid}.gif"})
+    protos = []
+    for k in range(n_protos):
+        buf = io.BytesIO()
+        Image.fromarray(np.full((40, 40, 3), 60 * k, np.uint8)).save(buf, format="JPEG")
+        (root / "prototypes" / f"p{k + 1:02d}.jpg").write_bytes(buf.getvalue())
+        protos.append({"id": f"p{k + 1:02d}", "class": k, "class_name": ["left", "right",
+                                                                          "gas"][k % 3],
+                       "image": f"prototypes/p{k + 1:02d}.jpg"})
+    doc = {"version": STUDY_VERSION, "scenarios": scen, "prototypes": protos,
+           "attention_value": 2, "blackbox_text": BLACKBOX_TEXT}
+    (root / STUDY_FILE).write_text(json.dumps(doc))
+    (root / "admin_token").write_text(secrets.token_urlsafe(16) + "\n")
+    return root

@@ -8,8 +8,8 @@ import shutil
 from pathlib import Path
 
 import pytest
-from fixtures import small_spec
-from serverproc import Server, free_port
+from study_helpers import small_spec
+from study_server import Server, free_port
 
 from core.study.session import Study
 from core.study.storage import Storage

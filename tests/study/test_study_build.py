@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fixtures import small_spec
+from study_helpers import small_spec
 
 from core.errors import PPAError
 from core.study.config import BuildSpec

@@ -12,10 +12,10 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from conftest import make_synthetic_study
-from serverproc import Server, free_port
-from test_websocket import check_export_exact
-from wsclient import Participant
+from study_helpers import make_synthetic_study
+from study_server import Server, free_port
+from study_wsclient import Participant
+from test_study_websocket import check_export_exact
 
 from core.study.session import Study, StudyService
 from core.study.storage import Storage

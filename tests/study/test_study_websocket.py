@@ -12,9 +12,9 @@ import msgspec
 import pytest
 import viser
 import websockets
-from conftest import make_synthetic_study
-from serverproc import Server, free_port
-from wsclient import Participant, decode_frame, text_of
+from study_helpers import make_synthetic_study
+from study_server import Server, free_port
+from study_wsclient import Participant, decode_frame, text_of
 
 from core.study.export import export, tidy_rows
 from core.study.session import Study
@@ -95,6 +95,19 @@ async def _connect(url: str):
     return ws
 
 
+async def _page_ready(p: Participant, timeout: float = 30.0) -> None:
+    """Wait until page 1 is shown with its rating groups and its Next button."""
+    end = asyncio.get_running_loop().time() + timeout
+    while asyncio.get_running_loop().time() < end:
+        m = p.gui.modal()
+        if m is not None and m["title"].startswith("Page 1 "):
+            kinds = [c["type"] for c in p.gui.children(m["uuid"])]
+            if "GuiButtonGroupMessage" in kinds and "GuiButtonMessage" in kinds:
+                return
+        await asyncio.sleep(0.1)
+    raise TimeoutError("page 1 did not appear")
+
+
 @pytest.mark.slow
 def test_forged_messages_share_and_admin_refused(tmp_path):
     """A client cannot act for another participant, open a share tunnel or see admin data."""
@@ -106,18 +119,14 @@ def test_forged_messages_share_and_admin_refused(tmp_path):
             victim = Participant(lambda: server.url, link_pid="victim")
             victim.stop_at_page = 0  # consents, then idles on page 1 with its page open
             vtask = asyncio.create_task(victim.session())
-            while victim.gui.modal() is None or victim.gui.modal()["title"] != "Page 1 of 9" \
-                    and victim.gui.modal()["title"] != "Page 1 of 7":
-                await asyncio.sleep(0.1)
+            await _page_ready(victim)
             groups = [c for c in victim.gui.comps.values() if c["type"] == "GuiButtonGroupMessage"]
             nxt = [c for c in victim.gui.comps.values() if c["type"] == "GuiButtonMessage"]
             assert groups and nxt
             attacker = Participant(lambda: server.url, link_pid="attacker")
             attacker.stop_at_page = 0
             atask = asyncio.create_task(attacker.session())
-            while attacker.gui.modal() is None or not attacker.gui.modal()["title"].startswith(
-                    "Page"):
-                await asyncio.sleep(0.1)
+            await _page_ready(attacker)
             for g in groups:  # the victim's uuids, sent on the attacker's connection
                 await attacker.click(g["uuid"], "1")
             for b in nxt:

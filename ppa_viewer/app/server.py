@@ -118,7 +118,13 @@ class App:
             self.data.ds.frame_jpeg(0)
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        note = None
+        if not self._ready.is_set():  # e.g. a first UMAP of a big run: say so instead of a blank page
+            note = client.add_notification("Loading the run…", "Projecting the states (cached after the "
+                                           "first time).", loading=True, with_close_button=False)
         self._ready.wait()  # runs in viser's thread pool: waiting here blocks no one else
+        if note is not None:
+            note.remove()
         self.sessions[client.client_id] = ClientSession(
             self.server, client, self.new_state(), patch_count=self.cfg.patches,
             verbose=self.cfg.verbose, policy=self.cfg.policy, seed=self.cfg.seed,

@@ -73,6 +73,7 @@ class App:
         self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="PPA Viewer", verbose=False)
         # refuse public share tunnels: the button is hidden, and a crafted request is ignored
         self.server.request_share_url = lambda *a, **k: None  # type: ignore[method-assign]
+        self.server.gui.configure_theme(show_share_button=False, control_width="large")
         self.server.scene.set_up_direction("+z")
         self.server.initial_camera.position = (1.35, -1.35, 0.95)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)

@@ -10,6 +10,8 @@ over ``--epochs`` epochs and extrapolated to 200 unless ``--full``.
     python benchmarks/discovery.py --full          # the whole 200-epoch run (long)
     python benchmarks/discovery.py --epochs 0      # per-batch table only
     python benchmarks/discovery.py --dz 64 --anchors 16 --dataset RUN/dataset  # real latents
+    python benchmarks/discovery.py --kernel numpy  # the numpy patch kernel (numba off)
+    python benchmarks/discovery.py --dz 64 --anchors 16 --batch-dataset RUN/dataset  # + real-like
 
 The full run first fits 1 epoch on 256 states, so one-time imports (torch's first Adam step
 imports torch._dynamo, ~2 s) are not counted.
@@ -29,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from core.discovery import PPA, DiscoveryConfig
+from core.discovery import PPA, DiscoveryConfig, _numba_kernels
 from core.discovery.embedding import Embedding
 from core.discovery.losses import manifold_loss, proxy_anchor_loss
 from core.discovery.patches import build_patches
@@ -129,6 +131,49 @@ def per_batch(naive, d_z: int, n_anchors: int, reps: int, naive_reps: int, cfg: 
                        "ratio": t_step_naive / t_step_vec}}
 
 
+def per_batch_real(naive, dataset: str, anchors: list[int], epochs: int, reps: int,
+                   naive_reps: int, cfg: DiscoveryConfig, n_batches: int = 4) -> list[dict]:
+    """Kernel vs naive twin on real-like batches: a dataset's latents embedded by a PPA
+    trained ``epochs`` epochs (small patches, mixed accepts/rejects), ``n_batches`` batches."""
+    from core.dataset import load_dataset
+
+    ds = load_dataset(dataset)
+    p = PPA(epochs=epochs, device="cpu").fit(ds.latents, ds.labels, n_classes=ds.n_classes,
+                                            progress=False)
+    E_all = torch.from_numpy(p.transform(ds.latents))
+    rng = np.random.default_rng(0)
+    rows = []
+    for n_anchors in anchors:
+        t_vec = t_naive = 0.0
+        same, sizes, diff = True, [], 0.0
+        for _ in range(n_batches):
+            e = E_all[rng.choice(len(E_all), cfg.batch_size, replace=False)]
+            an = torch.from_numpy(rng.choice(cfg.batch_size, n_anchors, replace=False))
+            E64, a_np = e.double().numpy(), an.numpy()
+
+            def vec_kernel(e=e, an=an):
+                P = build_patches(e, an, cfg.m, cfg.k, cfg.T)
+                return P, manifold_similarity(e, P, cfg.n_alpha, cfg.n_beta)
+
+            def naive_kernel(E64=E64, a_np=a_np):
+                ps = naive.naive_patches(E64, a_np, cfg.m, cfg.k, cfg.T)
+                return ps, naive.naive_similarity(E64, a_np, ps, cfg.n_alpha, cfg.n_beta)
+
+            (P, s), (ps, s_ref) = vec_kernel(), naive_kernel()
+            same &= all(P.members[a][P.members[a] >= 0].tolist() == ps[a][0]
+                        for a in range(n_anchors))
+            diff = max(diff, float(np.abs(s.numpy() - s_ref).max()))
+            sizes.append(float(P.counts.double().mean()))
+            t_vec += _median_time(vec_kernel, reps) / n_batches
+            t_naive += _median_time(naive_kernel, naive_reps) / n_batches
+        rows.append({"data": dataset, "trained_epochs": epochs, "anchors": n_anchors,
+                     "batch": cfg.batch_size, "mean_patch_size": statistics.mean(sizes),
+                     "identical_patches": bool(same), "max_abs_similarity_diff": diff,
+                     "kernel_s": {"vectorised": t_vec, "naive": t_naive,
+                                  "ratio": t_naive / t_vec}})
+    return rows
+
+
 def full_run(n: int, d_z: int, n_classes: int, epochs: int, full: bool,
              dataset: str | None = None) -> dict:
     if dataset:
@@ -161,7 +206,8 @@ def full_run(n: int, d_z: int, n_classes: int, epochs: int, full: bool,
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--dz", type=int, nargs="+", default=[64, 256, 512])
+    ap.add_argument("--dz", type=int, nargs="*", default=[64, 256, 512],
+                    help="d_z of the synthetic per-batch table (none: skip it)")
     ap.add_argument("--anchors", type=int, nargs="+", default=[4, 32, 128])
     ap.add_argument("--reps", type=int, default=15)
     ap.add_argument("--naive-reps", type=int, default=2)
@@ -171,19 +217,38 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--full", action="store_true", help="run all 200 epochs")
     ap.add_argument("--dataset", default=None,
                     help="a real dataset directory for the full run (default: synthetic)")
+    ap.add_argument("--batch-dataset", default=None,
+                    help="also time per-batch kernels on this dataset's latents, embedded by a "
+                         "briefly trained PPA (real-like patches)")
+    ap.add_argument("--batch-epochs", type=int, default=8,
+                    help="epochs of that PPA (--batch-dataset)")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    ap.add_argument("--kernel", choices=("auto", "numpy"), default="auto",
+                    help="patch kernel: auto (numba when importable) or numpy (numba off)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.kernel == "numpy":
+        _numba_kernels.AVAILABLE = False
+    kernel = "numba" if _numba_kernels.ready() else "numpy"
+    t = time.process_time()
+    build_patches(torch.eye(8, dtype=torch.float64), torch.arange(2))  # load/compile the kernel
+    first_call = time.process_time() - t
     naive = _naive()
     cfg = DiscoveryConfig()
     out = {"machine": {"python": sys.version.split()[0], "torch": torch.__version__,
                        "platform": platform.platform(), "threads": args.threads},
+           "kernel": {"patches": kernel, "first_call_cpu_s": first_call},
            "config": {"m": cfg.m, "k": cfg.k, "T": cfg.T, "batch": cfg.batch_size},
            "per_batch": []}
     for d_z in args.dz:
         for a in args.anchors:
             row = per_batch(naive, d_z, a, args.reps, args.naive_reps, cfg)
             out["per_batch"].append(row)
+            print(json.dumps(row), file=sys.stderr, flush=True)
+    if args.batch_dataset:
+        out["per_batch_real"] = per_batch_real(naive, args.batch_dataset, args.anchors,
+                                               args.batch_epochs, args.reps, args.naive_reps, cfg)
+        for row in out["per_batch_real"]:
             print(json.dumps(row), file=sys.stderr, flush=True)
     if args.epochs > 0 or args.full:
         out["full_run"] = full_run(args.n, args.full_dz, 4, args.epochs, args.full, args.dataset)

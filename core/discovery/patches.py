@@ -27,6 +27,12 @@ and only the anchors in between need eigenvectors (``eigh`` costs ~2.5x ``eigval
 Gram matrices grow with the largest patch (members are kept compacted at the front), not
 with ``m + k``. Decisions are taken in float64.
 
+Two kernels take these decisions. When numba imports (it ships with umap-learn), the greedy
+growth, the final bases and the neighbour ordering run compiled, one anchor at a time
+(:mod:`core.discovery._numba_kernels`; ~5x cheaper on real latents, where per-round numpy
+overhead dominated); otherwise, or with ``kernel="numpy"``, the batched numpy kernel below.
+Both are tested against the naive twin and against each other.
+
 Ties in distance (duplicate points) are broken by dataset index; the anchor always comes first.
 """
 
@@ -38,6 +44,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from . import _numba_kernels
 from ._blas import single_blas
 
 #: RMS radius below which a set counts as identical points (quality 1).
@@ -404,9 +411,36 @@ def pca_bases(Xo: np.ndarray, ranks: np.ndarray, counts: np.ndarray,
     return X.sum(1) / counts[:, None], P
 
 
+#: Kernels :func:`build_patches` accepts; "auto" is numba when importable, else numpy.
+KERNELS = ("auto", "numba", "numpy")
+
+
+def _use_numba(kernel: str) -> bool:
+    """Whether ``kernel`` resolves to the numba kernels (validates it)."""
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
+    if kernel == "numba" and not _numba_kernels.ready():
+        raise RuntimeError("kernel='numba' needs numba, which cannot be imported")
+    return kernel != "numpy" and _numba_kernels.ready()
+
+
+def _grow_and_fit(Xo: np.ndarray, m: int, threshold: float,
+                  use_numba: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Greedy growth and final PCA: (ranks, counts, centres, bases), by the chosen kernel."""
+    if use_numba:
+        Xo = np.ascontiguousarray(Xo)
+        K = Xo @ Xo.transpose(0, 2, 1)  # uncentred Gram [n, L, L]
+        ranks, counts = _numba_kernels.grow(K, m, float(threshold), RADIUS_EPS, _MARGIN)
+        centers, bases = _numba_kernels.bases(Xo, K, ranks, counts, m, RANK_RTOL, RADIUS_EPS)
+        return ranks, counts, centers, bases
+    ranks, counts = _grow_numpy(Xo, m, threshold, window=_WINDOW)
+    centers, bases = pca_bases(Xo, ranks, counts, m)
+    return ranks, counts, centers, bases
+
+
 @torch.no_grad()
 def build_patches(points: Tensor, anchors: Tensor, m: int = 3, k: int = 20,
-                  threshold: float = 0.9) -> Patches:
+                  threshold: float = 0.9, kernel: str = "auto") -> Patches:
     """Grow one local linear patch per anchor (vectorised over anchors).
 
     Parameters
@@ -421,6 +455,10 @@ def build_patches(points: Tensor, anchors: Tensor, m: int = 3, k: int = 20,
         Further candidates tried, in order of distance.
     threshold : float
         Reconstruction quality T every member must reach.
+    kernel : {"auto", "numba", "numpy"}
+        Implementation of the greedy growth: the compiled per-anchor loop
+        (:mod:`core.discovery._numba_kernels`, default when numba imports) or the batched
+        numpy one. Both take the same decisions.
 
     Returns
     -------
@@ -429,16 +467,20 @@ def build_patches(points: Tensor, anchors: Tensor, m: int = 3, k: int = 20,
     """
     if m < 1 or k < 0:
         raise ValueError(f"m must be >= 1 and k >= 0, got m={m}, k={k}")
+    use_numba = _use_numba(kernel)
     dev = points.device
     Xn = points.detach().to("cpu", torch.float64).numpy()  # [N, d]
     an = anchors.detach().to("cpu", torch.long).numpy()  # [n]
     N = Xn.shape[0]
     L = min(N, m + k)
     with single_blas():
-        order, d2 = neighbour_order(Xn, an, L)  # [n, L], [n, N]
+        if use_numba and N <= 8192:  # above, numpy's argpartition pre-selection wins
+            order, d2 = _numba_kernels.neighbour_order(np.ascontiguousarray(Xn),
+                                                       np.ascontiguousarray(an), L)
+        else:
+            order, d2 = neighbour_order(Xn, an, L)
         Xo = Xn[order] - Xn[an][:, None, :]  # [n, L, d]
-        ranks, counts = _grow_numpy(Xo, m, threshold, window=_WINDOW)
-        centers, bases = pca_bases(Xo, ranks, counts, m)
+        ranks, counts, centers, bases = _grow_and_fit(Xo, m, threshold, use_numba)
     centers = centers + Xn[an]
     order_pad = np.concatenate([order, np.full((len(order), 1), -1)], axis=1)
     members = np.take_along_axis(order_pad, ranks, axis=1)  # [n, L], -1 padded

@@ -13,9 +13,11 @@ Patch assignment (our choice; the paper is silent): a point uses the patch of it
 anchor among the patches that contain it; a point in no patch uses the patch of its nearest
 anchor overall. Ties go to the lower patch position.
 
-Vectorised without an N x N x d (or N x N x m) tensor: with the projections ``E P`` [N, n, m],
-``p^2 = ||P^T e_i||^2 - 2 <P^T e_i, P^T e_j> + ||P^T e_j||^2`` (P = P_a(j)), the cross term one
-[N, n m] x [n m, N] product, and ``o^2 = ||e_i - e_j||^2 - p^2`` (clamped at 0).
+Vectorised without an N x N x d tensor: with the projections ``E P`` [N, n, m],
+``p^2 = ||P^T e_i - P^T e_j||^2`` (P = P_a(j)) from one gathered N x N x m difference (m is
+small; an earlier ``[N, n m] x [n m, N]`` product for the cross term cost n/m times more), and
+``o^2 = ||e_i - e_j||^2 - p^2`` (clamped at 0). When numba imports, the N x N part runs
+fused in :func:`core.discovery._numba_kernels.similarity` (same arithmetic, ~2x cheaper).
 """
 
 from __future__ import annotations
@@ -24,8 +26,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from . import _numba_kernels
 from ._blas import single_blas
 from .patches import Patches, _sq_dists_to
+
+
+def _two_a(a: float) -> int:
+    """``2a`` when it is a small integer (repeated squaring applies), else -1."""
+    two_a = 2.0 * a
+    return int(round(two_a)) if two_a == round(two_a) and 0 <= two_a <= 32 else -1
 
 
 def _inv_pow(x: np.ndarray, a: float) -> np.ndarray:
@@ -103,14 +112,13 @@ def _similarity_np(X: np.ndarray, patches: Patches, n_alpha: float, n_beta: floa
     a = _assign_np(X, patches.anchors.cpu().numpy(), patches.members.cpu().numpy(),
                    patches.sq_dists)  # [N]
     XP = (X @ B.transpose(1, 0, 2).reshape(d, n * m)).reshape(N, n, m)  # P_a^T e_i
-    ar = np.arange(N)
-    own = XP[ar, a]  # [N, m]: P_a(j)^T e_j
-    # p^2 = ||P_a(j)^T e_i||^2 - 2 <P_a(j)^T e_i, P_a(j)^T e_j> + ||P_a(j)^T e_j||^2
-    V = np.zeros((n, m, N))
-    V[a, :, ar] = own
-    cross = XP.reshape(N, n * m) @ V.reshape(n * m, N)  # [N(i), N(j)]
-    p2 = (XP * XP).sum(-1)[:, a] - 2.0 * cross + (own * own).sum(-1)[None, :]
-    np.maximum(p2, 0.0, out=p2)
+    if _numba_kernels.ready():  # the same arithmetic, fused (no N x N temporaries)
+        return _numba_kernels.similarity(XP, a, (X * X).sum(-1), X @ X.T, float(n_alpha),
+                                         _two_a(n_alpha), float(n_beta), _two_a(n_beta))
+    # p^2 = ||P_a(j)^T e_i - P_a(j)^T e_j||^2, gathered per column j (N x N x m, no N x n m
+    # x N product and no cancellation)
+    diff = XP[:, a, :] - XP[np.arange(N), a][None, :, :]  # [N(i), N(j), m]
+    p2 = np.einsum("ijk,ijk->ij", diff, diff)
     sq = (X * X).sum(-1)
     d2 = sq[:, None] + sq[None, :] - 2.0 * (X @ X.T)  # [N, N] ||e_i - e_j||^2
     o2 = np.maximum(d2 - p2, 0.0)

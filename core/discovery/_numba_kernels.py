@@ -1,0 +1,62 @@
+"""Optional numba kernels of the discovery step (patches, similarity), loaded lazily.
+
+numba is not a hard dependency. :func:`ready` imports :mod:`core.discovery._numba_impl` (and
+so numba, ~0.3 s) on first use only, and says whether the compiled kernels can be used;
+callers fall back to their numpy code when it returns False. Set :data:`AVAILABLE` to False
+to force the numpy path (tests, benchmarks).
+
+The kernels are compiled with ``cache=True``: the first process on a machine compiles them
+(~5-10 s CPU on a busy 2-core box), later ones load the cache (~0.2 s plus numba's import).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from types import ModuleType
+
+
+def _findable() -> bool:
+    try:
+        return importlib.util.find_spec("numba") is not None
+    except (ImportError, ValueError):  # pragma: no cover - odd sys.modules states
+        return False
+
+
+#: Whether the numba kernels may be used (numba findable, and not switched off).
+AVAILABLE: bool = _findable()
+_impl: ModuleType | None = None
+
+
+def ready() -> bool:
+    """True when the compiled kernels can be used (imports them on first call)."""
+    global AVAILABLE, _impl
+    if not AVAILABLE:
+        return False
+    if _impl is None:
+        try:
+            from . import _numba_impl
+        except Exception:  # pragma: no cover - numba present but broken: numpy fallback
+            AVAILABLE = False
+            return False
+        _impl = _numba_impl
+    return True
+
+
+def grow(K, m, threshold, radius_eps, margin):
+    """See :func:`core.discovery._numba_impl.grow` (call :func:`ready` first)."""
+    return _impl.grow(K, m, threshold, radius_eps, margin)
+
+
+def bases(Xo, K, ranks, counts, m, rank_rtol, radius_eps):
+    """See :func:`core.discovery._numba_impl.bases`."""
+    return _impl.bases(Xo, K, ranks, counts, m, rank_rtol, radius_eps)
+
+
+def neighbour_order(X, anchors, length):
+    """See :func:`core.discovery._numba_impl.neighbour_order`."""
+    return _impl.neighbour_order(X, anchors, length)
+
+
+def similarity(XP, assign, sq, gram, n_alpha, two_alpha, n_beta, two_beta):
+    """See :func:`core.discovery._numba_impl.similarity`."""
+    return _impl.similarity(XP, assign, sq, gram, n_alpha, two_alpha, n_beta, two_beta)

@@ -248,7 +248,9 @@ class LeanVecEnv:
 def make_lean_vec_env(env_id: str, n_envs: int = 1, wrappers: WrapperSpec = NO_WRAPPERS,
                       seed: int | None = None, render_mode: str | None = None) -> LeanVecEnv:
     """A :class:`LeanVecEnv` with the policy's wrappers (for fast rollouts)."""
-    fns = [lambda: make_env(env_id, wrappers, render_mode=render_mode) for _ in range(n_envs)]
+    # the passive env checker only inspects the first step; skipping it saves a wrapper call
+    fns = [lambda: make_env(env_id, wrappers, render_mode=render_mode, disable_env_checker=True)
+           for _ in range(n_envs)]
     venv = LeanVecEnv(fns, wrappers.frame_stack)
     venv.seed(seed)
     return venv

@@ -44,18 +44,20 @@ def main() -> None:
     ap.add_argument("--frame-steps", type=int, default=2000, help="steps for the with-frames run")
     ap.add_argument("--n-envs", type=int, default=16)
     ap.add_argument("--envs", nargs="+", default=["CartPole-v1", "LunarLander-v3"])
+    ap.add_argument("--repeat", type=int, default=3, help="best of N runs per measurement (noise)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     results = []
     for env_id in args.envs:
         adapter = load_policy(f"assets/policies/{env_id}")
-        raw = raw_rate(env_id, args.steps)
-        no_frames = collect_rate(adapter, args.steps, False, args.n_envs)
+        raw = max(raw_rate(env_id, args.steps) for _ in range(args.repeat))
+        no_frames = max(collect_rate(adapter, args.steps, False, args.n_envs) for _ in range(args.repeat))
         with_frames = collect_rate(adapter, args.frame_steps, True, args.n_envs)
         results.append({"env": env_id, "raw_steps_per_s": round(raw), "collect_no_frames_steps_per_s":
                         round(no_frames), "collect_frames_steps_per_s": round(with_frames),
                         "ratio_no_frames": round(no_frames / raw, 3),
-                        "ratio_frames": round(with_frames / raw, 3), "n_envs": args.n_envs})
+                        "ratio_frames": round(with_frames / raw, 3), "n_envs": args.n_envs,
+                        "best_of": args.repeat})
     print(json.dumps({"benchmark": "collect", "torch_threads": 1, "results": results}, indent=2))
 
 

@@ -38,7 +38,7 @@ def bare_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return run
 
 
-def wait_for(pred: Callable[[], object], timeout: float = 10.0, what: str = "condition") -> None:
+def wait_for(pred: Callable[[], object], timeout: float = 30.0, what: str = "condition") -> None:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         if pred():

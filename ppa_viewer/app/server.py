@@ -158,15 +158,9 @@ def view(cfg: ViewConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (``python -m ppa_viewer.app``) until the CLI wires ``ppa view``."""
+    """Stand-alone entry (``python -m ppa_viewer.app RUN``): the same as ``ppa view RUN``."""
     import sys
 
-    cfg = tyro.cli(ViewConfig, args=argv, prog="ppa view", description=ViewConfig.__doc__)
-    try:
-        view(cfg)
-    except PPAError as e:
-        print(f"ppa view: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
-    return 0
+    from ..cli import main as ppa_main
+
+    return ppa_main(["view", *(sys.argv[1:] if argv is None else argv)])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import os
 import re
@@ -112,8 +113,15 @@ def make_env(
     :class:`core.carracing_fast.FastCarRacingPixels` (training only).
     """
     env_id = resolve_env_id(env_id)
+    target: str | gym.envs.registration.EnvSpec = env_id
+    if make_kwargs.pop("order_enforce", True) is False:
+        target = dataclasses.replace(gym.spec(env_id), order_enforce=False)
+    if wrappers.atari:
+        # ALE v5 skips 4 frames itself; AtariWrapper's MaxAndSkip does the skipping (and the
+        # max over the last two frames), so the emulator must step one frame at a time.
+        make_kwargs.setdefault("frameskip", 1)
     try:
-        env = gym.make(env_id, render_mode=render_mode, **make_kwargs)
+        env = gym.make(target, render_mode=render_mode, **make_kwargs)
     except gym.error.Error as e:  # pragma: no cover - depends on optional packages
         raise EnvError(f"cannot build env {env_id!r}: {e}") from e
     except ImportError as e:  # pragma: no cover
@@ -223,12 +231,16 @@ class LeanVecEnv:
         dones = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict] = []
         if isinstance(self.action_space, gym.spaces.Discrete):
-            actions = np.asarray(actions).reshape(-1).tolist()  # python ints: cheap contains()
+                # numpy int64 scalars: Discrete.contains (asserted in every step) takes the fast path
+            actions = list(np.asarray(actions, dtype=np.int64).reshape(-1))
         for i, env in enumerate(self.envs):
             obs, r, term, trunc, info = env.step(actions[i])
             rewards[i] = r
             if term or trunc:
                 dones[i] = True
+                if self.frame_stack > 1:  # as VecFrameStack: the stacked last observation
+                    self._put(i, obs, reset=False)
+                    obs = self._stack[i].copy()
                 info = dict(info, terminal_observation=obs, TimeLimit_truncated=trunc and not term)
                 obs, _ = env.reset()
                 self._put(i, obs, reset=True)
@@ -248,9 +260,10 @@ class LeanVecEnv:
 def make_lean_vec_env(env_id: str, n_envs: int = 1, wrappers: WrapperSpec = NO_WRAPPERS,
                       seed: int | None = None, render_mode: str | None = None) -> LeanVecEnv:
     """A :class:`LeanVecEnv` with the policy's wrappers (for fast rollouts)."""
-    # the passive env checker only inspects the first step; skipping it saves a wrapper call
-    fns = [lambda: make_env(env_id, wrappers, render_mode=render_mode, disable_env_checker=True)
-           for _ in range(n_envs)]
+    # the passive env checker only inspects the first step, and LeanVecEnv always resets before
+    # stepping (what OrderEnforcing checks): skipping both saves two wrapper calls per step
+    fns = [lambda: make_env(env_id, wrappers, render_mode=render_mode, disable_env_checker=True,
+                            order_enforce=False) for _ in range(n_envs)]
     venv = LeanVecEnv(fns, wrappers.frame_stack)
     venv.seed(seed)
     return venv

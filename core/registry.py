@@ -8,7 +8,7 @@ tuned settings; the pixel envs use action repeat to make the most of ~60 render 
 from __future__ import annotations
 
 from .errors import EnvError
-from .types import AlgoSpec, WrapperSpec
+from .types import AlgoSpec, DaggerSettings, WrapperSpec
 
 REGISTRY: dict[str, AlgoSpec] = {
     "CartPole-v1": AlgoSpec(
@@ -35,13 +35,16 @@ REGISTRY: dict[str, AlgoSpec] = {
         hyperparams=dict(n_steps=512, batch_size=256, n_epochs=5, gamma=0.99, gae_lambda=0.95,
                          learning_rate=3e-4, policy_kwargs=dict(net_arch=[256, 256])),
     ),
+    # PPO from pixels reached a return of ~0 after 147k agent steps (1.7 h) here; the pixel
+    # CNN is instead trained by DAgger from a privileged pure-pursuit teacher (core/dagger.py).
+    # The PPO object only carries the CnnPolicy; ``timesteps`` is unused (rounds count).
     "CarRacing-v3": AlgoSpec(
-        algo="ppo", policy="CnnPolicy", timesteps=1_000_000, n_envs=8, fast_render=True,
+        algo="ppo", policy="CnnPolicy", timesteps=0, n_envs=8, fast_render=True,
         wrappers=WrapperSpec(frame_stack=4, action_repeat=4, grey_resize=64),
-        hyperparams=dict(n_steps=256, batch_size=128, gae_lambda=0.95, gamma=0.99, n_epochs=10,
-                         ent_coef=0.0, learning_rate="lin_3e-4", clip_range=0.2,
-                         use_sde=True, sde_sample_freq=4,
-                         policy_kwargs=dict(log_std_init=-2, ortho_init=False)),
+        hyperparams=dict(policy_kwargs=dict(net_arch=dict(pi=[256], vf=[256]))),
+        dagger=DaggerSettings(teacher="carracing_pursuit", rounds=12, episodes_per_round=16,
+                              beta=0.5, steer_noise=0.1, epochs=4, batch_size=128,
+                              learning_rate=3e-4),
     ),
     "ALE/Pong-v5": AlgoSpec(
         algo="ppo", policy="CnnPolicy", timesteps=10_000_000, n_envs=8,

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import platform
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -26,6 +28,9 @@ from .types import AlgoSpec, EvalStats
 CHECKPOINT = "checkpoints/latest.zip"
 CHECKPOINT_VN = "checkpoints/vecnormalize.pkl"
 CHECKPOINT_STATE = "checkpoints/state.json"
+BEST = "checkpoints/best.zip"
+BEST_VN = "checkpoints/best_vecnormalize.pkl"
+SELECTION_LOG = "checkpoints/selection.csv"
 TRAIN_LOG = "train_log.csv"
 
 
@@ -39,10 +44,26 @@ class TrainConfig:
     """Output directory (default: runs/policies/<env>)."""
     timesteps: int | None = None
     """Total training steps (default: the registry's). With --resume, the total to reach."""
+    rounds: int | None = None
+    """DAgger recipes (CarRacing) only: total imitation rounds to reach (default: the
+    registry's); with --resume, training continues from the next unfinished round."""
     seed: int = 0
     """Seed for the algorithm and the training envs."""
     resume: bool = False
     """Continue from the last checkpoint in --out."""
+    reset_log_std: float | None = None
+    """With --resume: set a Gaussian policy's log std to this value before continuing. A PPO
+    walker can learn a gait whose *mean* action only works with its exploration noise
+    (BipedalWalker: stochastic 255, deterministic -67); training on with a small std makes the
+    deterministic policy, the one PPA explains, walk. Recorded in the model card."""
+    select_every: int = 0
+    """Every this many steps, evaluate the deterministic policy on --select-episodes seeded
+    episodes (seeds from --select-seed, apart from the card's) and keep the best one in
+    checkpoints/best.zip; model.zip is then the best policy, not the last (0: off)."""
+    select_episodes: int = 10
+    """Episodes per selection evaluation."""
+    select_seed: int = 5000
+    """First seed of the selection episodes."""
     checkpoint_every: int = 50_000
     """Save a resumable checkpoint every this many steps."""
     eval_episodes: int = 30
@@ -87,7 +108,55 @@ def _make_train_env(env_id: str, spec: AlgoSpec, seed: int):
     return venv
 
 
-def _callbacks(out: Path, every: int, start_wall: float, prev_wall: float):
+def _selector(cfg: TrainConfig, out: Path, env_id: str, spec: AlgoSpec,
+              extra_state: dict[str, Any]) -> Callable[[Any], None]:
+    """A function that evaluates the model and keeps it in ``checkpoints/best.zip`` if best."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    def select(model) -> None:
+        venv = model.get_env()
+        normalizer = ObsNormalizer.from_vecnormalize(venv) if isinstance(venv, VecNormalize) else None
+        adapter = adapter_from_model(model, env_id, spec.wrappers, normalizer, spec.algo, str(out))
+        stats = evaluate_episodes(adapter.act, lambda: adapter.make_vec_env(1),
+                                  cfg.select_episodes, cfg.select_seed)
+        model.policy.set_training_mode(True)
+        best = extra_state.get("selected")
+        log = out / SELECTION_LOG
+        log.parent.mkdir(parents=True, exist_ok=True)
+        new = not log.exists()
+        with open(log, "a", newline="") as f:
+            w = csv.writer(f)
+            if new:
+                w.writerow(["timesteps", "mean_return", "std_return", "episodes", "seed"])
+            w.writerow([model.num_timesteps, f"{stats.mean:.4f}", f"{stats.std:.4f}",
+                        stats.n_episodes, cfg.select_seed])
+        if best is None or stats.mean > best["mean_return"]:
+            tmp = out / "checkpoints" / ".best.tmp.zip"
+            model.save(tmp)
+            os.replace(tmp, out / BEST)
+            if isinstance(venv, VecNormalize):
+                tmpvn = out / "checkpoints" / ".best_vn.tmp"
+                venv.save(str(tmpvn))
+                os.replace(tmpvn, out / BEST_VN)
+            extra_state["selected"] = {"timesteps": int(model.num_timesteps),
+                                       "mean_return": round(stats.mean, 3),
+                                       "episodes": stats.n_episodes, "seed": cfg.select_seed}
+
+    return select
+
+
+def _load_best(cls, out: Path, venv, spec: AlgoSpec):
+    """The model kept by the selector, with its VecNormalize statistics."""
+    if spec.normalize:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        venv = VecNormalize.load(str(out / BEST_VN), venv.venv)
+    return cls.load(out / BEST, env=venv, device="cpu")
+
+
+def _callbacks(out: Path, every: int, start_wall: float, prev_wall: float,
+               extra_state: dict[str, Any] | None = None,
+               select: Callable[[Any], None] | None = None, select_every: int = 0):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class LogAndCheckpoint(BaseCallback):
@@ -97,6 +166,7 @@ def _callbacks(out: Path, every: int, start_wall: float, prev_wall: float):
 
         def _on_training_start(self) -> None:
             self.next_ckpt = self.num_timesteps + every
+            self.next_select = self.num_timesteps + select_every
             self.log_path = out / TRAIN_LOG
             new = not self.log_path.exists()
             self.log_file = open(self.log_path, "a", newline="")
@@ -110,10 +180,13 @@ def _callbacks(out: Path, every: int, start_wall: float, prev_wall: float):
                 if ep is not None:
                     wall = prev_wall + time.time() - start_wall
                     self.writer.writerow([self.num_timesteps, f"{ep['r']:.4f}", ep["l"], f"{wall:.1f}"])
+            if select is not None and self.num_timesteps >= self.next_select:
+                self.next_select += select_every
+                select(self.model)
             if self.num_timesteps >= self.next_ckpt:
                 self.next_ckpt += every
                 self.log_file.flush()
-                save_checkpoint(self.model, out, prev_wall + time.time() - start_wall)
+                save_checkpoint(self.model, out, prev_wall + time.time() - start_wall, extra_state)
             return True
 
         def _on_training_end(self) -> None:
@@ -122,7 +195,7 @@ def _callbacks(out: Path, every: int, start_wall: float, prev_wall: float):
     return LogAndCheckpoint()
 
 
-def save_checkpoint(model, out: Path, wall_s: float) -> None:
+def save_checkpoint(model, out: Path, wall_s: float, extra: dict[str, Any] | None = None) -> None:
     """Write model, VecNormalize statistics and progress atomically."""
     ckpt = out / CHECKPOINT
     ckpt.parent.mkdir(parents=True, exist_ok=True)
@@ -137,7 +210,7 @@ def save_checkpoint(model, out: Path, wall_s: float) -> None:
         venv.save(str(tmpvn))
         os.replace(tmpvn, out / CHECKPOINT_VN)
     atomic_write_json(out / CHECKPOINT_STATE, {"num_timesteps": int(model.num_timesteps),
-                                               "wall_s": wall_s})
+                                               "wall_s": wall_s, **(extra or {})})
 
 
 def plot_training_curve(log_path: Path, png: Path, title: str) -> None:
@@ -147,7 +220,8 @@ def plot_training_curve(log_path: Path, png: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = list(csv.DictReader(open(log_path)))
+    with open(log_path, newline="") as f:
+        rows = list(csv.DictReader(f))
     if not rows:
         return
     t = np.array([float(r["timesteps"]) for r in rows])
@@ -180,6 +254,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     torch.set_num_threads(cfg.threads)
     cls = getattr(sb3, spec.algo.upper())
     venv = _make_train_env(env_id, spec, cfg.seed)
+    if spec.dagger is not None:
+        return _train_dagger(cfg, env_id, spec, cls, venv, out)
     prev_wall = 0.0
     if cfg.resume:
         if not (out / CHECKPOINT).exists():
@@ -189,7 +265,57 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
 
             venv = VecNormalize.load(str(out / CHECKPOINT_VN), venv.venv)
         model = cls.load(out / CHECKPOINT, env=venv, device="cpu")
-        prev_wall = json.loads((out / CHECKPOINT_STATE).read_text()).get("wall_s", 0.0)
+        state = json.loads((out / CHECKPOINT_STATE).read_text())
+        prev_wall = state.get("wall_s", 0.0)
+        history = list(state.get("log_std_resets", []))
+        if cfg.reset_log_std is not None:
+            if not hasattr(model.policy, "log_std"):
+                raise PPAError(f"--reset-log-std: the {spec.algo.upper()} policy has no log_std")
+            with torch.no_grad():
+                model.policy.log_std.fill_(cfg.reset_log_std)
+            history.append({"at_timesteps": int(model.num_timesteps), "log_std": cfg.reset_log_std})
+        extra_state = {"log_std_resets": history} if history else {}
+        if "selected" in state:
+            extra_state["selected"] = state["selected"]
+    else:
+        if cfg.reset_log_std is not None:
+            raise PPAError("--reset-log-std only applies with --resume")
+        if (out / CHECKPOINT).exists():
+            raise PPAError(f"{out} already holds a training checkpoint: pass --resume to continue "
+                           "it, or choose another --out")
+        (out / TRAIN_LOG).unlink(missing_ok=True)
+        model = cls(spec.policy, venv, seed=cfg.seed, device="cpu", verbose=0, **_hyperparams(spec))
+        extra_state = {}
+    start = time.time()
+    remaining = total - int(model.num_timesteps)
+    if remaining > 0:
+        select = (_selector(cfg, out, env_id, spec, extra_state) if cfg.select_every > 0
+                  else None)
+        model.learn(remaining, callback=_callbacks(out, cfg.checkpoint_every, start, prev_wall,
+                                                   extra_state, select, cfg.select_every),
+                    reset_num_timesteps=False, progress_bar=cfg.progress)
+    wall = prev_wall + time.time() - start
+    save_checkpoint(model, out, wall, extra_state)
+    if "selected" in extra_state and (out / BEST).exists():
+        model = _load_best(cls, out, venv, spec)
+    return finalize(model, out, env_id, spec, cfg.seed, wall, cfg.eval_episodes, cfg.eval_seed,
+                    cfg.progress, extra=extra_state)
+
+
+def _train_dagger(cfg: TrainConfig, env_id: str, spec: AlgoSpec, cls, venv, out: Path):
+    """The DAgger path of :func:`train`: rounds instead of timesteps, checkpoint per round."""
+    from .dagger import train_dagger
+
+    settings = spec.dagger
+    rounds = settings.rounds if cfg.rounds is None else int(cfg.rounds)
+    settings = dataclasses.replace(settings, rounds=rounds)
+    prev_wall, start_round = 0.0, 0
+    if cfg.resume:
+        if not (out / CHECKPOINT).exists():
+            raise PPAError(f"--resume: no checkpoint at {out / CHECKPOINT}")
+        model = cls.load(out / CHECKPOINT, env=venv, device="cpu")
+        state = json.loads((out / CHECKPOINT_STATE).read_text())
+        prev_wall, start_round = state.get("wall_s", 0.0), int(state.get("round", -1)) + 1
     else:
         if (out / CHECKPOINT).exists():
             raise PPAError(f"{out} already holds a training checkpoint: pass --resume to continue "
@@ -197,18 +323,30 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         (out / TRAIN_LOG).unlink(missing_ok=True)
         model = cls(spec.policy, venv, seed=cfg.seed, device="cpu", verbose=0, **_hyperparams(spec))
     start = time.time()
-    remaining = total - int(model.num_timesteps)
-    if remaining > 0:
-        model.learn(remaining, callback=_callbacks(out, cfg.checkpoint_every, start, prev_wall),
-                    reset_num_timesteps=False, progress_bar=cfg.progress)
+    log_path = out / TRAIN_LOG
+
+    def on_round(r: int, rec: dict) -> None:
+        wall = prev_wall + time.time() - start
+        new = not log_path.exists()
+        with open(log_path, "a", newline="") as f:
+            w = csv.writer(f)
+            if new:
+                w.writerow(["timesteps", "return", "length", "wall_s"])
+            for ret, length in rec["episodes"]:
+                w.writerow([model.num_timesteps, f"{ret:.4f}", length, f"{wall:.1f}"])
+        save_checkpoint(model, out, wall, extra={"round": r, "dagger_round": {
+            k: v for k, v in rec.items() if k != "episodes"}})
+
+    train_dagger(model, venv, settings, cfg.seed, start_round, on_round, cfg.progress)
     wall = prev_wall + time.time() - start
-    save_checkpoint(model, out, wall)
-    return finalize(model, out, env_id, spec, cfg.seed, wall, cfg.eval_episodes, cfg.eval_seed,
-                    cfg.progress)
+    card = finalize(model, out, env_id, spec, cfg.seed, wall, cfg.eval_episodes, cfg.eval_seed,
+                    cfg.progress, extra={"trainer": "dagger", "dagger": dataclasses.asdict(settings)})
+    return card
 
 
 def finalize(model, out: Path, env_id: str, spec: AlgoSpec, seed: int, wall: float,
-             eval_episodes: int, eval_seed: int, progress: bool = True) -> dict[str, Any]:
+             eval_episodes: int, eval_seed: int, progress: bool = True,
+             extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Save the final policy, evaluate it and write its model card and training curve."""
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -242,6 +380,7 @@ def finalize(model, out: Path, env_id: str, spec: AlgoSpec, seed: int, wall: flo
                        "deterministic": True, "returns": [round(r, 3) for r in stats.returns]},
         "machine": {"cpu_threads": torch.get_num_threads(), "platform": platform.platform()},
         "versions": package_versions(),
+        **(extra or {}),
     }
     atomic_write_json(out / "model_card.json", card)
     if (out / TRAIN_LOG).exists():

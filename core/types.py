@@ -30,6 +30,30 @@ class WrapperSpec:
 
 
 @dataclass(frozen=True)
+class DaggerSettings:
+    """How the DAgger student is trained (one registry row's ``dagger`` block)."""
+
+    teacher: str
+    """Key into :data:`core.teachers.TEACHERS`."""
+    rounds: int = 8
+    """Data-collection rounds (round 0 is driven by the teacher)."""
+    episodes_per_round: int = 8
+    """Episodes collected per round, over the training envs."""
+    beta: float = 0.5
+    """Round r executes the teacher's action with probability beta**r."""
+    steer_noise: float = 0.3
+    """Std of Gaussian noise added to the executed steering in round 0 (state coverage)."""
+    epochs: int = 4
+    """Passes over the aggregated data after each round."""
+    batch_size: int = 128
+    """Minibatch size of the regression."""
+    learning_rate: float = 3e-4
+    """Adam learning rate."""
+    max_samples: int = 200_000
+    """The aggregate keeps at most this many (newest) samples."""
+
+
+@dataclass(frozen=True)
 class AlgoSpec:
     """One row of the training registry: the algorithm and hyper-parameters for an env."""
 
@@ -49,6 +73,8 @@ class AlgoSpec:
     """Keyword arguments of the SB3 algorithm; ``lin_<x>`` values become linear schedules."""
     fast_render: bool = False
     """Train on CarRacing's cached-track renderer (core/carracing_fast.py); evaluate on stock."""
+    dagger: DaggerSettings | None = None
+    """Train by DAgger imitation of a privileged teacher (core/dagger.py) instead of RL."""
 
 
 @dataclass

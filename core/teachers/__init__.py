@@ -1,0 +1,7 @@
+"""Privileged scripted controllers that label states for imitation (DAgger) training."""
+
+from .carracing import CarRacingPursuit
+
+TEACHERS = {"carracing_pursuit": CarRacingPursuit}
+
+__all__ = ["TEACHERS", "CarRacingPursuit"]

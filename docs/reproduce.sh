@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Reproduce one env's row of docs/results.md (the Table 2 protocol of docs/results.md).
+#
+#   docs/reproduce.sh ENV [STEPS] [TRAININGS] [EPISODES] [METHODS...]
+#
+# ENV is a registry id (ALE/Pong-v5 is spelled as such; its folder is ALE-Pong-v5). The run
+# goes to runs/<slug>; its dataset manifest, discovery summary and eval JSONs are copied into
+# docs/runs/<slug>, from which `ppa table` builds the tables (nothing in docs/ is re-run).
+set -euo pipefail
+env_id=${1:?usage: docs/reproduce.sh ENV [STEPS] [TRAININGS] [EPISODES] [METHODS...]}
+steps=${2:-20000}
+trainings=${3:-5}
+episodes=${4:-30}
+shift $(( $# < 4 ? $# : 4 ))
+methods=("$@")
+[ ${#methods[@]} -gt 0 ] || methods=(blackbox ppa heuristic kmeans learned random viper)
+slug=${env_id//\//-}
+run=runs/$slug
+docs=docs/runs/$slug
+[ -f "$run/dataset/manifest.json" ] || ppa collect --policy "assets/policies/$slug" --out "$run" \
+    --steps "$steps" --seed 0 --no-frames --no-progress
+[ -f "$run/discovery/prototypes.json" ] || ppa discover "$run" --seed 0 --no-progress
+for m in "${methods[@]}"; do
+  ppa evaluate "$run" --method "$m" --trainings "$trainings" --episodes "$episodes" --no-progress
+done
+mkdir -p "$docs/discovery" "$docs/eval"
+cp "$run/dataset/manifest.json" "$docs/dataset_manifest.json"
+cp "$run"/discovery/{config.json,history.csv,prototypes.json} "$docs/discovery/"
+cp "$run"/eval/*.json "$docs/eval/"

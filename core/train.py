@@ -226,11 +226,17 @@ def plot_training_curve(log_path: Path, png: Path, title: str) -> None:
         return
     t = np.array([float(r["timesteps"]) for r in rows])
     r = np.array([float(r["return"]) for r in rows])
-    w = max(1, len(r) // 50)
-    smooth = np.convolve(r, np.ones(w) / w, mode="valid")
     fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
-    ax.plot(t, r, ".", ms=2, alpha=0.3, label="episode return")
-    ax.plot(t[w - 1:], smooth, lw=2, label=f"moving mean ({w} episodes)")
+    ax.plot(t, r, ".", ms=2 if len(r) > 200 else 5, alpha=0.3 if len(r) > 200 else 0.6,
+            label="episode return")
+    steps = np.unique(t)
+    if len(steps) * 2 <= len(t):  # rounds (DAgger): many episodes share one step count
+        means = np.array([r[t == x].mean() for x in steps])
+        ax.plot(steps, means, "-o", lw=2, ms=4, label="mean return of the round")
+    else:
+        w = max(1, len(r) // 50)
+        smooth = np.convolve(r, np.ones(w) / w, mode="valid")
+        ax.plot(t[w - 1:], smooth, lw=2, label=f"moving mean ({w} episodes)")
     ax.set_xlabel("training steps")
     ax.set_ylabel("return")
     ax.set_title(title)
@@ -384,6 +390,8 @@ def finalize(model, out: Path, env_id: str, spec: AlgoSpec, seed: int, wall: flo
     }
     atomic_write_json(out / "model_card.json", card)
     if (out / TRAIN_LOG).exists():
+        how = (f"DAgger from {spec.dagger.teacher}" if spec.dagger is not None
+               else spec.algo.upper())
         plot_training_curve(out / TRAIN_LOG, out / "training_curve.png",
-                            f"{env_id} — {spec.algo.upper()} ({card['timesteps']:,} steps)")
+                            f"{env_id} — {how} ({card['timesteps']:,} steps)")
     return card

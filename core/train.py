@@ -281,8 +281,12 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
                 model.policy.log_std.fill_(cfg.reset_log_std)
             history.append({"at_timesteps": int(model.num_timesteps), "log_std": cfg.reset_log_std})
         extra_state = {"log_std_resets": history} if history else {}
-        if "selected" in state:
-            extra_state["selected"] = state["selected"]
+        sel = state.get("selected")
+        if sel is not None and (cfg.select_every <= 0 or (sel.get("episodes"), sel.get("seed"))
+                                == (cfg.select_episodes, cfg.select_seed)):
+            extra_state["selected"] = sel  # same protocol: a new best must beat the old one
+        # a different --select-episodes/--select-seed starts a new selection (scores on other
+        # episodes are not comparable)
     else:
         if cfg.reset_log_std is not None:
             raise PPAError("--reset-log-std only applies with --resume")

@@ -119,3 +119,41 @@ def test_unknown_source_and_bad_per_class(cp_run):
         select_prototypes("medoid", task)
     with pytest.raises(PPAError, match="per-class"):
         select_prototypes("random", task, per_class=0)
+
+
+def test_ppa_box_fills_classes_without_prototype_with_heuristic_ones(box_task, tmp_path):
+    """A continuous class with no discovered prototype still gets its row of W' (the heuristic one)."""
+    from core.pwnet.sources import heuristic, ppa
+    from core.pwnet.task import Task
+
+    t = box_task
+    task = Task(t.ds, tmp_path, t.train_rows, t.held_rows, t.low, t.high)
+    ds = task.ds
+    present = sorted(set(ds.labels.tolist()))
+    c0 = present[0]
+    row = int(np.flatnonzero(ds.labels == c0)[0])
+    entries = [{"class": c, "class_name": ds.class_names[c], "index": -1} for c in range(ds.n_classes)]
+    entries[c0] = {"class": c0, "class_name": ds.class_names[c0], "index": row,
+                   "episode": int(ds.episode[row]), "step": int(ds.step[row])}
+    (tmp_path / "discovery").mkdir()
+    (tmp_path / "discovery" / "prototypes.json").write_text(json.dumps(entries))
+    protos = ppa.select(task)
+    assert sorted(protos.labels.tolist()) == list(range(ds.n_classes))
+    assert int(protos.indices[list(protos.labels).index(c0)]) == row  # the discovered one is kept
+    heur = heuristic.select(task)
+    for c in range(ds.n_classes):
+        if c == c0:
+            continue
+        mine = int(protos.indices[list(protos.labels).index(c)])
+        theirs = int(heur.indices[list(heur.labels).index(c)])
+        assert mine == theirs
+    assert protos.meta["filled_classes"] == [ds.class_names[c] for c in range(ds.n_classes) if c != c0]
+
+
+def test_ppa_discrete_does_not_fill(cp_run):
+    from core.discovery.run import DiscoverConfig, discover_run
+    from core.pwnet.sources import ppa
+
+    discover_run(DiscoverConfig(run=cp_run, epochs=1, progress=False))
+    protos = ppa.select(load_task(cp_run))
+    assert protos.meta["filled_classes"] == []

@@ -5,7 +5,9 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
+
+import tyro
 
 from ..errors import PPAError
 
@@ -110,8 +112,8 @@ class BuildSpec:
 class StudyBuildConfig:
     """Make a study: run the CarRacing agent, cut scenarios and write a STUDY directory."""
 
-    config: Path
-    """TOML file with the study's settings (see :class:`BuildSpec`)."""
+    config: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="CONFIG")]
+    """TOML file with the study's settings (see :class:`BuildSpec`; core/study/example.toml)."""
     overwrite: bool = False
     """Replace an existing STUDY directory."""
 
@@ -120,8 +122,8 @@ class StudyBuildConfig:
 class StudyServeConfig:
     """Serve a study to participants (and a token-protected admin view on its own port)."""
 
-    study: Path
-    """STUDY directory made by ``ppa study build``."""
+    study: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="STUDY")]
+    """STUDY directory made by ``ppa study build`` (a built one ships in assets/study/carracing)."""
     host: str = "127.0.0.1"
     """Interface to bind (put a reverse proxy in front for the internet)."""
     port: int = 8080
@@ -139,7 +141,7 @@ class StudyServeConfig:
 class StudyExportConfig:
     """Write every stored answer as a tidy CSV and a JSON file."""
 
-    study: Path
+    study: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="STUDY")]
     """STUDY directory."""
     out: Path | None = None
     """Output prefix; default ``STUDY/export/responses`` (.csv and .json)."""
@@ -151,7 +153,7 @@ class StudyExportConfig:
 class StudyAnalyzeConfig:
     """Plot ID vs OOD rating distributions per group, accuracy and Mann-Whitney U tests."""
 
-    study: Path
+    study: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="STUDY")]
     """STUDY directory."""
     out: Path | None = None
     """Output prefix; default ``STUDY/analysis/analysis`` (.png and .json)."""

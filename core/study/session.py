@@ -388,6 +388,25 @@ class StudyService:
         return rows
 
 
+def ensure_admin_token(study_root: Path) -> Path:
+    """``STUDY/admin_token``, created (random, mode 0600) if the study has none.
+
+    A study shipped in a repository carries no token; each installation makes its own on the
+    first ``ppa study serve``.
+    """
+    import os
+    import secrets
+
+    path = Path(study_root) / "admin_token"
+    if not path.exists():
+        tmp = path.with_name(".admin_token.tmp")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(secrets.token_urlsafe(24) + "\n")
+        os.replace(tmp, path)
+    return path
+
+
 def check_admin_token(study_root: Path, token: str | None) -> None:
     """Raise :class:`InvalidInput` unless ``token`` is the study's admin token."""
     expected = (Path(study_root) / "admin_token").read_text().strip()

@@ -38,6 +38,7 @@ from core.study.session import (
     StudyService,
     View,
     check_admin_token,
+    ensure_admin_token,
 )
 from core.study.storage import Storage
 
@@ -347,6 +348,7 @@ def serve(cfg: StudyServeConfig, block: bool = True) -> StudyApp:
     if hasattr(signal, "SIGUSR1"):  # `kill -USR1 PID` prints every thread's stack
         faulthandler.register(signal.SIGUSR1)
     study = Study(cfg.study)
+    ensure_admin_token(study.root)
     storage = Storage(db_url(cfg.study, cfg.db), synchronous=cfg.synchronous)
     app = StudyApp(study, storage, cfg.host, cfg.port, cfg.admin_port)
     print(f"study: http://{cfg.host}:{cfg.port}/  (recruitment links: ?pid=ID)", flush=True)

@@ -45,7 +45,7 @@ class Server:
         self.proc: subprocess.Popen | None = None
 
     def start(self, timeout: float = 60.0) -> Server:
-        cmd = [sys.executable, "-m", "ppa_viewer.study", "serve", "--study", str(self.study),
+        cmd = [sys.executable, "-m", "ppa_viewer.study", "serve", str(self.study),
                "--port", str(self.port), "--admin-port", str(self.admin_port)]
         if self.db:
             cmd += ["--db", self.db]

@@ -298,12 +298,24 @@ def test_export_and_analyze_commands(service, synthetic_study):
 
     for _ in range(4):
         finish(service.connect()[0], lambda pos, q: 2 + pos % 3)
-    assert main(["export", "--study", str(synthetic_study)]) == 0
+    assert main(["export", str(synthetic_study)]) == 0
     out = synthetic_study / "export" / "responses.csv"
     assert len(out.read_text().splitlines()) == 1 + len(stored(service))
-    assert main(["analyze", "--study", str(synthetic_study)]) == 0
+    assert main(["analyze", str(synthetic_study)]) == 0
     assert (synthetic_study / "analysis" / "analysis.png").stat().st_size > 10_000
     res = json.loads((synthetic_study / "analysis" / "analysis.json").read_text())
     assert {"id", "ood"} <= set(res["tests"])
     (synthetic_study / "study.json").write_text("{broken")
-    assert main(["export", "--study", str(synthetic_study)]) == 2  # a clear error, exit 2
+    assert main(["export", str(synthetic_study)]) == 2  # a clear error, exit 2
+
+
+def test_ensure_admin_token_creates_a_private_token_once(tmp_path):
+    import stat
+
+    from core.study.session import check_admin_token, ensure_admin_token
+
+    path = ensure_admin_token(tmp_path)
+    token = path.read_text().strip()
+    assert len(token) >= 24 and stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert ensure_admin_token(tmp_path).read_text().strip() == token  # kept, not replaced
+    check_admin_token(tmp_path, token)

@@ -49,8 +49,11 @@ REGISTRY: dict[str, AlgoSpec] = {
     "ALE/Pong-v5": AlgoSpec(
         algo="ppo", policy="CnnPolicy", timesteps=10_000_000, n_envs=8,
         wrappers=WrapperSpec(atari=True, frame_stack=4),
+        # NatureCNN with a 256-d (not 512-d) feature layer: the resumable checkpoint (weights +
+        # Adam state) stays under the 20 MB a committed file may have (512-d: 20.7 MB)
         hyperparams=dict(n_steps=128, n_epochs=4, batch_size=256, learning_rate="lin_2.5e-4",
-                         clip_range="lin_0.1", vf_coef=0.5, ent_coef=0.01),
+                         clip_range="lin_0.1", vf_coef=0.5, ent_coef=0.01,
+                         policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=256))),
     ),
 }
 

@@ -441,8 +441,15 @@ def load_policy(path: str | Path, env_id: str | None = None) -> PolicyAdapter:
     policy = model.policy
     policy.set_training_mode(False)
 
-    def preprocess(obs: np.ndarray) -> torch.Tensor:
-        return policy.obs_to_tensor(obs)[0]
+    space = model.observation_space
+    if isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
+        # a flat Box: SB3's obs_to_tensor (copy, shape checks) comes to this, and costs
+        # ~40 us per batch, a tenth of a CartPole collect batch
+        def preprocess(obs: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(-1, *space.shape))
+    else:
+        def preprocess(obs: np.ndarray) -> torch.Tensor:
+            return policy.obs_to_tensor(obs)[0]
 
     adapter = PolicyAdapter(split, resolved, wrappers, model.observation_space, model.action_space,
                             normalizer, algo, str(zpath), preprocess)

@@ -28,6 +28,7 @@ ROWS = (("ppa", "Our method"), ("heuristic", "PW-Net"), ("viper", "VIPER"), ("le
 TABLE1 = ("CarRacing", "BipedalWalker", "HumanoidStandup")
 TABLE2 = ("Pong", "LunarLander", "Acrobot")
 PIXEL = ("CarRacing", "Pong")
+FULL_PROTOCOL = (5, 30)  # the paper's trainings x episodes per cell
 PRETTY = {"CarRacing": "Car Racing", "BipedalWalker": "BipedalWalker",
           "HumanoidStandup": "HumanoidStandup", "Pong": "Pong", "LunarLander": "Lunar Lander",
           "Acrobot": "Acrobot", "CartPole": "CartPole"}
@@ -130,6 +131,7 @@ def build_tables(results: list[dict[str, Any]], decimals: int = 2,
             else:
                 cells.append(f"{f['mean']:.3g} ± {f['se']:.2g}")
         md.write(f"| {known.get(m, m)} | " + " | ".join(cells) + " |\n")
+    md.write(_protocol_note(by, envs, methods, known))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["env_id", "method", "label", "reward_mean", "reward_se", "trainings",
@@ -143,6 +145,32 @@ def build_tables(results: list[dict[str, Any]], decimals: int = 2,
                     f["mean"], f["se"], cfg.get("seed"), cfg.get("episode_seed"), res.get("policy"),
                     res.get("_file")])
     return md.getvalue().rstrip() + "\n", buf.getvalue()
+
+
+def _protocol(res: dict[str, Any]) -> tuple[int, int]:
+    """``(trainings, episodes per training)`` of one stored result (its smallest training)."""
+    return len(res["trainings"]), min(len(t["returns"]) for t in res["trainings"])
+
+
+def _protocol_note(by: dict[tuple[str, str], dict[str, Any]], envs: list[str], methods: list[str],
+                   known: dict[str, str]) -> str:
+    """One line per env whose cells were measured with fewer than the paper's 5 x 30 runs."""
+    lines = []
+    for e in envs:
+        groups: dict[tuple[int, int], list[str]] = {}
+        for m in methods:
+            if (e, m) in by and _protocol(by[(e, m)]) != FULL_PROTOCOL:
+                groups.setdefault(_protocol(by[(e, m)]), []).append(known.get(m, m))
+        if groups:
+            n_done = sum((e, m) in by for m in methods)
+            parts = [f"{t} × {k} ({'all methods' if len(names) == n_done else ', '.join(names)})"
+                     for (t, k), names in sorted(groups.items(), reverse=True)]
+            lines.append(f"- {PRETTY.get(_family(e), e)}: " + "; ".join(parts))
+    if not lines:
+        return ""
+    head = (f"\n**Fewer runs than {FULL_PROTOCOL[0]} trainings × {FULL_PROTOCOL[1]} episodes** "
+            "(trainings × episodes per training):\n\n")
+    return head + "\n".join(lines) + "\n"
 
 
 def run_table(cfg: TableConfig) -> str:

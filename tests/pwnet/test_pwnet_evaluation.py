@@ -144,6 +144,24 @@ def test_table_layout_of_the_paper():
     assert "| Our method | **220.91 ± 0.85** |" in t1
     assert "| VIPER | N/A |" in t1  # pixel env: VIPER does not apply
     assert "| Black-Box | - |" in t2  # not evaluated yet
+    assert "- Car Racing: 5 × 1 (all methods)" in md  # the fixture has one episode per training
+
+
+def test_table_states_cells_run_with_fewer_trainings_or_episodes():
+    def res(env, method, trainings, episodes):
+        return {"env_id": env, "method": method, "created_utc": "2026-01-01",
+                "reward": {"mean": 1.0, "se": 0.1},
+                "trainings": [{"returns": [1.0] * episodes}] * trainings,
+                "fidelity": {"metric": "agreement", "mean": 0.9, "se": 0.01}, "config": {}}
+
+    results = [res("CarRacing-v3", "ppa", 2, 10), res("CarRacing-v3", "blackbox", 2, 10),
+               res("BipedalWalker-v3", "ppa", 5, 30), res("BipedalWalker-v3", "kmeans", 5, 10),
+               res("BipedalWalker-v3", "random", 3, 30), res("LunarLander-v3", "ppa", 5, 30)]
+    md, _ = build_tables(results)
+    note = md.split("**Fewer runs than 5 trainings × 30 episodes**")[1]
+    assert "- Car Racing: 2 × 10 (all methods)" in note
+    assert "- BipedalWalker: 5 × 10 (k-means); 3 × 30 (Random prototypes)" in note
+    assert "Lunar Lander" not in note
 
 
 def test_viper_is_na_without_symbolic_observations(box_task):

@@ -186,3 +186,79 @@ def test_transform_wrong_width(small) -> None:
     p = PPA(**FAST).fit(Z, y, progress=False)
     with pytest.raises(ValueError, match=r"X must have shape \[n, 16\], got \(3, 5\)"):
         p.transform(np.zeros((3, 5)))
+
+
+def _naive_grounding(emb, labels, proxies, proxy_labels):
+    """Straight from the docstring: repeatedly match the closest free (proxy, sample) pair."""
+    out = [-1] * len(proxies)
+    for c in sorted(set(proxy_labels.tolist())):
+        free_p = [p for p in range(len(proxies)) if proxy_labels[p] == c]
+        free_s = [i for i in range(len(emb)) if labels[i] == c]
+        if not free_s:
+            continue
+        q = {p: proxies[p] / np.linalg.norm(proxies[p]) for p in free_p}
+        if len(free_s) < len(free_p):
+            for p in free_p:
+                out[p] = min(free_s, key=lambda i: float(np.sum((emb[i] - q[p]) ** 2)))
+            continue
+        while free_p:
+            best = None
+            for p in free_p:
+                for i in free_s:
+                    d = float(np.sum((emb[i] - q[p]) ** 2))
+                    if best is None or d < best[0]:
+                        best = (d, p, i)
+            _, p, i = best
+            out[p] = i
+            free_p.remove(p)
+            free_s.remove(i)
+    return np.array(out, dtype=np.int64)
+
+
+@pytest.mark.parametrize("case", ["random", "shared_nearest", "few_samples", "empty_class",
+                                  "duplicate_samples"])
+def test_grounding_matches_naive_and_gives_distinct_prototypes(case) -> None:
+    from core.discovery import ground_proxies
+
+    rng = np.random.default_rng(3)
+    emb = rng.normal(size=(40, 5))
+    emb /= np.linalg.norm(emb, axis=1, keepdims=True)
+    labels = rng.integers(0, 3, size=40)
+    proxy_labels = np.repeat(np.arange(3), 4)  # K = 4 per class
+    proxies = rng.normal(size=(12, 5))
+    if case == "shared_nearest":  # all of a class's proxies point at the same sample
+        i0 = int(np.flatnonzero(labels == 1)[0])
+        proxies[4:8] = emb[i0] + 1e-3 * rng.normal(size=(4, 5))
+    elif case == "few_samples":  # class 2 has 2 samples for 4 proxies
+        labels[labels == 2] = 0
+        labels[[5, 9]] = 2
+    elif case == "empty_class":
+        labels[labels == 2] = 1
+    elif case == "duplicate_samples":  # identical embeddings: ties broken by index
+        emb[10:20] = emb[10]
+    got = ground_proxies(emb, labels, proxies, proxy_labels)
+    np.testing.assert_array_equal(got, _naive_grounding(emb, labels, proxies, proxy_labels))
+    for c in range(3):
+        mine = got[proxy_labels == c]
+        n_c = int(np.sum(labels == c))
+        if n_c == 0:
+            assert (mine == -1).all()
+        elif n_c >= 4:
+            assert len(set(mine.tolist())) == 4  # distinct prototypes
+            assert (labels[mine] == c).all()
+    if case == "shared_nearest":
+        assert i0 in got[4:8]
+
+
+def test_grounding_with_one_proxy_per_class_is_the_nearest_sample() -> None:
+    from core.discovery import ground_proxies
+
+    rng = np.random.default_rng(0)
+    emb = rng.normal(size=(30, 4))
+    labels = rng.integers(0, 3, size=30)
+    proxies = rng.normal(size=(3, 4))
+    got = ground_proxies(emb, labels, proxies, np.arange(3))
+    q = proxies / np.linalg.norm(proxies, axis=1, keepdims=True)
+    for c in range(3):
+        idx = np.flatnonzero(labels == c)
+        assert got[c] == idx[np.argmin(((emb[idx] - q[c]) ** 2).sum(1))]

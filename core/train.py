@@ -96,6 +96,23 @@ def package_versions() -> dict[str, str]:
             "numpy": np.__version__}
 
 
+def to_channels_last(model) -> None:
+    """Store a CNN policy's conv weights (and their Adam moments) channels-last, in place.
+
+    oneDNN's convolutions run ~1.8x faster forward+backward on CPU in NHWC than in NCHW
+    (benchmarks/channels_last.py); the parameters stay the same objects and hold the same
+    values, so the optimizer, ``state_dict`` and saved zips are unchanged.
+    """
+    policy = model.policy
+    if not any(isinstance(m, torch.nn.Conv2d) for m in policy.modules()):
+        return
+    policy.to(memory_format=torch.channels_last)  # only 4-d tensors change layout
+    for state in policy.optimizer.state.values():
+        for key, value in state.items():
+            if torch.is_tensor(value) and value.dim() == 4:
+                state[key] = value.contiguous(memory_format=torch.channels_last)
+
+
 def _make_train_env(env_id: str, spec: AlgoSpec, seed: int):
     from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize
 
@@ -296,6 +313,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         (out / TRAIN_LOG).unlink(missing_ok=True)
         model = cls(spec.policy, venv, seed=cfg.seed, device="cpu", verbose=0, **_hyperparams(spec))
         extra_state = {}
+    to_channels_last(model)
     start = time.time()
     remaining = total - int(model.num_timesteps)
     if remaining > 0:

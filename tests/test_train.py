@@ -86,3 +86,72 @@ def test_reset_log_std_needs_resume(tmp_path):
     with pytest.raises(PPAError, match="--reset-log-std only applies with --resume"):
         train(TrainConfig(env="CartPole-v1", out=tmp_path / "x", reset_log_std=-1.0,
                           progress=False))
+
+
+def _cnn_ppo(seed: int):
+    import gymnasium as gym
+    import numpy as np
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    class Pixels(gym.Env):
+        """A 4x36x36 uint8 image env (the smallest NatureCNN accepts), random content."""
+
+        observation_space = gym.spaces.Box(0, 255, (4, 36, 36), np.uint8)
+        action_space = gym.spaces.Discrete(3)
+
+        def _obs(self):
+            return self.np_random.integers(0, 256, (4, 36, 36), dtype=np.uint8)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return self._obs(), {}
+
+        def step(self, action):
+            return self._obs(), float(action == 1), False, False, {}
+
+    venv = make_vec_env(Pixels, n_envs=2, seed=seed)
+    return PPO("CnnPolicy", venv, n_steps=16, batch_size=8, n_epochs=2, seed=seed,
+               device="cpu", policy_kwargs=dict(features_extractor_kwargs=dict(features_dim=32)))
+
+
+@pytest.mark.parametrize("degenerate", [False, True])
+def test_channels_last_training_matches_contiguous_training(degenerate):
+    """Same seed, one PPO update each: NHWC conv weights give the contiguous model's numbers."""
+    import torch
+    from stable_baselines3.common.utils import set_random_seed
+
+    from core.train import to_channels_last
+
+    a, b = _cnn_ppo(0), _cnn_ppo(0)
+    if degenerate:  # all-zero conv weights: the degenerate case for the layout change
+        for m in (a, b):
+            with torch.no_grad():
+                for p in m.policy.features_extractor.parameters():
+                    p.zero_()
+    params_before = [id(p) for p in b.policy.parameters()]
+    to_channels_last(b)
+    assert [id(p) for p in b.policy.parameters()] == params_before  # optimizer still valid
+    conv = b.policy.features_extractor.cnn[0].weight
+    assert conv.is_contiguous(memory_format=torch.channels_last) and not conv.is_contiguous()
+    for m in (a, b):  # same global RNG state for action sampling and minibatch order
+        set_random_seed(0)
+        m.learn(32)
+    for (name, pa), pb in zip(a.policy.state_dict().items(), b.policy.state_dict().values()):
+        torch.testing.assert_close(pa, pb, rtol=1e-4, atol=1e-5, msg=name)
+
+
+def test_channels_last_leaves_an_mlp_policy_alone():
+    from stable_baselines3 import PPO
+
+    from core.train import to_channels_last
+
+    model = PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16, device="cpu")
+    before = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    to_channels_last(model)
+    after = model.policy.state_dict()
+    assert all(torch_equal(before[k], after[k]) for k in before)
+
+
+def torch_equal(x, y) -> bool:
+    return bool((x == y).all()) and x.stride() == y.stride()

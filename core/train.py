@@ -173,7 +173,8 @@ def _load_best(cls, out: Path, venv, spec: AlgoSpec):
 
 def _callbacks(out: Path, every: int, start_wall: float, prev_wall: float,
                extra_state: dict[str, Any] | None = None,
-               select: Callable[[Any], None] | None = None, select_every: int = 0):
+               select: Callable[[Any], None] | None = None, select_every: int = 0,
+               curve_title: str = ""):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class LogAndCheckpoint(BaseCallback):
@@ -197,6 +198,7 @@ def _callbacks(out: Path, every: int, start_wall: float, prev_wall: float,
                 if ep is not None:
                     wall = prev_wall + time.time() - start_wall
                     self.writer.writerow([self.num_timesteps, f"{ep['r']:.4f}", ep["l"], f"{wall:.1f}"])
+                    self.log_file.flush()  # `tail -f train_log.csv` follows a long run
             if select is not None and self.num_timesteps >= self.next_select:
                 self.next_select += select_every
                 select(self.model)
@@ -204,6 +206,9 @@ def _callbacks(out: Path, every: int, start_wall: float, prev_wall: float,
                 self.next_ckpt += every
                 self.log_file.flush()
                 save_checkpoint(self.model, out, prev_wall + time.time() - start_wall, extra_state)
+                if curve_title:  # a long run's curve so far, beside its checkpoint
+                    plot_training_curve(self.log_path, out / "training_curve.png",
+                                        f"{curve_title} (training, {self.num_timesteps:,} steps)")
             return True
 
         def _on_training_end(self) -> None:
@@ -320,7 +325,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         select = (_selector(cfg, out, env_id, spec, extra_state) if cfg.select_every > 0
                   else None)
         model.learn(remaining, callback=_callbacks(out, cfg.checkpoint_every, start, prev_wall,
-                                                   extra_state, select, cfg.select_every),
+                                                   extra_state, select, cfg.select_every,
+                                                   f"{env_id} — {spec.algo.upper()}"),
                     reset_num_timesteps=False, progress_bar=cfg.progress)
     wall = prev_wall + time.time() - start
     save_checkpoint(model, out, wall, extra_state)

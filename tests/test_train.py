@@ -36,6 +36,28 @@ def test_train_checkpoint_resume_and_card(tmp_path):
     assert load_policy(out).latent_dim == 64
 
 
+@pytest.mark.slow
+def test_mid_run_checkpoint_has_the_flushed_log_and_curve(tmp_path, monkeypatch):
+    """A long run can be watched: at each checkpoint the log and the curve PNG are on disk."""
+    import core.train as train_mod
+
+    seen = []
+    real_plot = train_mod.plot_training_curve
+
+    def spy_plot(log_path, png, title):
+        real_plot(log_path, png, title)
+        rows = log_path.read_text().splitlines()
+        seen.append((len(rows), png.stat().st_size, title))
+
+    monkeypatch.setattr(train_mod, "plot_training_curve", spy_plot)
+    out = tmp_path / "cp"
+    train(TrainConfig(env="CartPole-v1", out=out, timesteps=2048, checkpoint_every=1024,
+                      eval_episodes=1, progress=False))
+    mid = [s for s in seen if "(training," in s[2]]
+    assert mid and mid[0][2] == "CartPole-v1 — PPO (training, 1,024 steps)"
+    assert mid[0][0] > 10 and mid[0][1] > 1000  # episodes of the first 1,024 steps, a real PNG
+
+
 def test_resume_without_checkpoint(tmp_path):
     with pytest.raises(PPAError, match="--resume: no checkpoint at"):
         train(TrainConfig(env="CartPole-v1", out=tmp_path, resume=True, progress=False))

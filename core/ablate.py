@@ -58,6 +58,8 @@ class AblateConfig:
     """Discovery seed, and training t's seed is seed + t."""
     episode_seed: int = 100_000
     """Episode i of training t is reset with seed episode_seed + t * episodes + i."""
+    parallel_episodes: int = 8
+    """Episodes played side by side (see ``ppa evaluate --help``)."""
     epochs: int | None = None
     """Discovery epochs (default: DiscoveryConfig's)."""
     pwnet_epochs: int = 10
@@ -133,7 +135,8 @@ def point_path(cfg: AblateConfig, value: Any) -> Path:
 def _settings(cfg: AblateConfig, value: Any) -> dict[str, Any]:
     return {"param": cfg.param, "value": value, "trainings": cfg.trainings, "episodes": cfg.episodes,
             "seed": cfg.seed, "episode_seed": cfg.episode_seed, "epochs": cfg.epochs,
-            "pwnet_epochs": cfg.pwnet_epochs, "holdout": cfg.holdout}
+            "pwnet_epochs": cfg.pwnet_epochs, "holdout": cfg.holdout,
+            "parallel_episodes": cfg.parallel_episodes}
 
 
 def _finished(cfg: AblateConfig, value: Any) -> dict[str, Any] | None:
@@ -165,7 +168,7 @@ def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover
     make = pwnet_factory(task, adapter, "ppa", config=PWNetConfig(epochs=cfg.pwnet_epochs),
                          prototypes=protos)
     res = evaluate_factory(task, adapter, make, cfg.trainings, cfg.episodes, cfg.seed,
-                           cfg.episode_seed, False)
+                           cfg.episode_seed, False, parallel=cfg.parallel_episodes)
     out = {"schema": "ppa-ablate-point", "env_id": task.ds.env_id, "settings": _settings(cfg, value),
            "discovery": dcfg.to_dict(), "discovery_time_s": t_disc, "wall_time_s": time.time() - t0,
            **res}
@@ -201,6 +204,8 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
     if cfg.trainings < 1 or cfg.episodes < 1:
         raise PPAError(f"--trainings and --episodes must be at least 1, got {cfg.trainings} and "
                        f"{cfg.episodes}")
+    if cfg.parallel_episodes < 1:
+        raise PPAError(f"--parallel-episodes must be at least 1, got {cfg.parallel_episodes}")
     for v in values:
         _discovery_config(cfg, v)
     task = load_task(cfg.run, cfg.holdout, None)  # refuse a run without a dataset up front

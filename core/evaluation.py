@@ -60,6 +60,11 @@ class EvaluateConfig:
     """Seed of training t is seed + t."""
     episode_seed: int = 100_000
     """Episode i of training t is reset with seed episode_seed + t * episodes + i."""
+    parallel_episodes: int = 8
+    """Episodes played side by side, one batched policy call per step (1: one after another).
+    Each episode has its own fresh env either way. Discrete actions give the same returns at
+    any value; continuous ones carry batching's float rounding (~1e-7) into the physics, so
+    their episodes differ from a run with another value (each value repeats exactly)."""
     per_class: int = 1
     """Prototypes per class (heuristic, kmeans, learned, random)."""
     epochs: int = 10
@@ -86,7 +91,7 @@ def se_of_means(means: list[float]) -> float:
 
 def evaluate_factory(task: Task, adapter, make: PolicyFactory, trainings: int, episodes: int,
                      seed: int = 0, episode_seed: int = 100_000, progress: bool = False,
-                     desc: str = "evaluate") -> dict[str, Any]:
+                     desc: str = "evaluate", parallel: int = 1) -> dict[str, Any]:
     """Train ``trainings`` policies with ``make(seed + t)`` and play their seeded episodes.
 
     Parameters
@@ -100,6 +105,8 @@ def evaluate_factory(task: Task, adapter, make: PolicyFactory, trainings: int, e
     trainings, episodes : int
     seed, episode_seed : int
         See :class:`EvaluateConfig`.
+    parallel : int
+        Episodes played side by side (``EvaluateConfig.parallel_episodes``).
     progress : bool
     desc : str
         Progress bar label.
@@ -120,7 +127,7 @@ def evaluate_factory(task: Task, adapter, make: PolicyFactory, trainings: int, e
         fit_s = time.time() - t0
         ep0 = episode_seed + t * episodes
         stats = evaluate_episodes(policy_fn, lambda: adapter.make_vec_env(1), episodes, ep0,
-                                  progress, f"{desc} #{t}")
+                                  progress, f"{desc} #{t}", parallel=parallel)
         runs.append({"training": t, "seed": s, "episode_seeds": [ep0 + i for i in range(episodes)],
                      "returns": [float(r) for r in stats.returns], "lengths": [int(n) for n in stats.lengths],
                      "mean": float(stats.mean), "std": float(stats.std),
@@ -196,6 +203,8 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     if cfg.trainings < 1 or cfg.episodes < 1:
         raise PPAError(f"--trainings and --episodes must be at least 1, got {cfg.trainings} and "
                        f"{cfg.episodes}")
+    if cfg.parallel_episodes < 1:
+        raise PPAError(f"--parallel-episodes must be at least 1, got {cfg.parallel_episodes}")
     if cfg.per_class < 1 or cfg.epochs < 0:
         raise PPAError(f"--per-class must be >= 1 and --epochs >= 0, got {cfg.per_class}, {cfg.epochs}")
     run = Path(cfg.run)
@@ -217,7 +226,8 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         else:
             make = blackbox_factory(task, adapter)
         res = evaluate_factory(task, adapter, make, cfg.trainings, cfg.episodes, cfg.seed,
-                               cfg.episode_seed, cfg.progress, f"{cfg.method}")
+                               cfg.episode_seed, cfg.progress, f"{cfg.method}",
+                               cfg.parallel_episodes)
     finally:
         torch.set_num_threads(threads)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}

@@ -70,6 +70,8 @@ class TrainConfig:
     """Seeded evaluation episodes for the model card."""
     eval_seed: int = 1000
     """Episode i of the evaluation is reset with seed eval_seed + i."""
+    parallel_episodes: int = 8
+    """Card and selection episodes played side by side (see ``ppa evaluate --help``)."""
     threads: int = 1
     """torch CPU threads."""
     progress: bool = True
@@ -135,7 +137,8 @@ def _selector(cfg: TrainConfig, out: Path, env_id: str, spec: AlgoSpec,
         normalizer = ObsNormalizer.from_vecnormalize(venv) if isinstance(venv, VecNormalize) else None
         adapter = adapter_from_model(model, env_id, spec.wrappers, normalizer, spec.algo, str(out))
         stats = evaluate_episodes(adapter.act, lambda: adapter.make_vec_env(1),
-                                  cfg.select_episodes, cfg.select_seed)
+                                  cfg.select_episodes, cfg.select_seed,
+                                  parallel=cfg.parallel_episodes)
         model.policy.set_training_mode(True)
         best = extra_state.get("selected")
         log = out / SELECTION_LOG
@@ -274,6 +277,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     """Train (or resume), save ``model.zip`` and ``model_card.json`` in ``cfg.out``."""
     import stable_baselines3 as sb3
 
+    if cfg.parallel_episodes < 1:
+        raise PPAError(f"--parallel-episodes must be at least 1, got {cfg.parallel_episodes}")
     env_id = resolve_env_id(cfg.env)
     spec = get_spec(env_id)
     out = Path(cfg.out) if cfg.out is not None else Path("runs/policies") / env_slug(env_id)
@@ -333,7 +338,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     if "selected" in extra_state and (out / BEST).exists():
         model = _load_best(cls, out, venv, spec)
     return finalize(model, out, env_id, spec, cfg.seed, wall, cfg.eval_episodes, cfg.eval_seed,
-                    cfg.progress, extra=extra_state)
+                    cfg.progress, cfg.parallel_episodes, extra=extra_state)
 
 
 def _train_dagger(cfg: TrainConfig, env_id: str, spec: AlgoSpec, cls, venv, out: Path):
@@ -374,12 +379,13 @@ def _train_dagger(cfg: TrainConfig, env_id: str, spec: AlgoSpec, cls, venv, out:
     train_dagger(model, venv, settings, cfg.seed, start_round, on_round, cfg.progress)
     wall = prev_wall + time.time() - start
     card = finalize(model, out, env_id, spec, cfg.seed, wall, cfg.eval_episodes, cfg.eval_seed,
-                    cfg.progress, extra={"trainer": "dagger", "dagger": dataclasses.asdict(settings)})
+                    cfg.progress, cfg.parallel_episodes,
+                    extra={"trainer": "dagger", "dagger": dataclasses.asdict(settings)})
     return card
 
 
 def finalize(model, out: Path, env_id: str, spec: AlgoSpec, seed: int, wall: float,
-             eval_episodes: int, eval_seed: int, progress: bool = True,
+             eval_episodes: int, eval_seed: int, progress: bool = True, parallel: int = 1,
              extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Save the final policy, evaluate it and write its model card and training curve."""
     from stable_baselines3.common.vec_env import VecNormalize
@@ -396,7 +402,8 @@ def finalize(model, out: Path, env_id: str, spec: AlgoSpec, seed: int, wall: flo
         normalizer = ObsNormalizer.from_vecnormalize(venv)
     adapter = adapter_from_model(model, env_id, spec.wrappers, normalizer, spec.algo, str(out))
     stats: EvalStats = evaluate_episodes(adapter.act, lambda: adapter.make_vec_env(1),
-                                         eval_episodes, eval_seed, progress=progress)
+                                         eval_episodes, eval_seed, progress=progress,
+                                         parallel=parallel)
     card = {
         "env_id": env_id,
         "algo": spec.algo,
@@ -410,6 +417,7 @@ def finalize(model, out: Path, env_id: str, spec: AlgoSpec, seed: int, wall: flo
         "trained_with_fast_render": spec.fast_render,
         "latent_dim": int(adapter.latent_dim),
         "evaluation": {"episodes": stats.n_episodes, "seed": eval_seed,
+                       "parallel_episodes": parallel,
                        "mean_return": round(stats.mean, 3), "std_return": round(stats.std, 3),
                        "deterministic": True, "returns": [round(r, 3) for r in stats.returns]},
         "machine": {"cpu_threads": torch.get_num_threads(), "platform": platform.platform()},

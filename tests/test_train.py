@@ -58,6 +58,13 @@ def test_mid_run_checkpoint_has_the_flushed_log_and_curve(tmp_path, monkeypatch)
     assert mid[0][0] > 10 and mid[0][1] > 1000  # episodes of the first 1,024 steps, a real PNG
 
 
+def test_parallel_episodes_must_be_positive(tmp_path):
+    with pytest.raises(PPAError, match="--parallel-episodes must be at least 1, got 0"):
+        train(TrainConfig(env="CartPole-v1", out=tmp_path / "x", parallel_episodes=0,
+                          progress=False))
+    assert not (tmp_path / "x").exists()  # refused before anything is written
+
+
 def test_resume_without_checkpoint(tmp_path):
     with pytest.raises(PPAError, match="--resume: no checkpoint at"):
         train(TrainConfig(env="CartPole-v1", out=tmp_path, resume=True, progress=False))

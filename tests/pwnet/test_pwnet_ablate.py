@@ -97,5 +97,9 @@ def test_bad_ablation_arguments(cp_run, tmp_path):
     assert parse_values("T", ("0.8", "0.9")) == [0.8, 0.9]
     with pytest.raises(PPAError, match="invalid"):
         ablate(_cfg(cp_run, ("0",)), discover=fake_discover)
+    bad = _cfg(cp_run, ("2",))
+    bad.parallel_episodes = 0
+    with pytest.raises(PPAError, match="--parallel-episodes must be at least 1, got 0"):
+        ablate(bad, discover=fake_discover)
     with pytest.raises(PPAError, match="no dataset"):
         ablate(_cfg(tmp_path / "none", ("2",)), discover=fake_discover)

@@ -38,6 +38,19 @@ def test_same_seeds_reproduce_identical_returns(cp_run):
     assert ret(a) != ret(c)
 
 
+def test_parallel_episodes_give_the_sequential_returns(cp_run):
+    """CartPole's actions are an argmax: episodes side by side are the sequential episodes."""
+    ret = lambda r: [t["returns"] for t in r["trainings"]]  # noqa: E731
+    one = evaluate(_cfg(cp_run, "kmeans", epochs=1, episodes=3, parallel_episodes=1))
+    three = evaluate(_cfg(cp_run, "kmeans", epochs=1, episodes=3, parallel_episodes=3))
+    assert ret(one) == ret(three) and three["config"]["parallel_episodes"] == 3
+
+
+def test_parallel_episodes_must_be_positive(cp_run):
+    with pytest.raises(PPAError, match="--parallel-episodes must be at least 1, got 0"):
+        evaluate(_cfg(cp_run, "heuristic", parallel_episodes=0))
+
+
 def test_result_json_records_seeds_and_se(cp_run):
     res = evaluate(_cfg(cp_run, "heuristic", trainings=3, episodes=2, epochs=1, seed=4,
                         episode_seed=50))

@@ -98,6 +98,21 @@ def package_versions() -> dict[str, str]:
             "numpy": np.__version__}
 
 
+def trim_log(log_path: Path, upto: int) -> int:
+    """Drop the episodes logged after the checkpoint at ``upto`` steps (a run stopped between
+    checkpoints logs episodes that the resumed run plays again). Returns the rows dropped."""
+    if not log_path.exists():
+        return 0
+    lines = log_path.read_text().splitlines(keepends=True)
+    keep = lines[:1] + [ln for ln in lines[1:] if int(ln.split(",", 1)[0]) <= upto]
+    if len(keep) == len(lines):
+        return 0
+    tmp = log_path.with_name(f".{log_path.name}.tmp")
+    tmp.write_text("".join(keep))
+    os.replace(tmp, log_path)
+    return len(lines) - len(keep)
+
+
 def to_channels_last(model) -> None:
     """Store a CNN policy's conv weights (and their Adam moments) channels-last, in place.
 
@@ -300,6 +315,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         model = cls.load(out / CHECKPOINT, env=venv, device="cpu")
         state = json.loads((out / CHECKPOINT_STATE).read_text())
         prev_wall = state.get("wall_s", 0.0)
+        trim_log(out / TRAIN_LOG, int(model.num_timesteps))
         history = list(state.get("log_std_resets", []))
         if cfg.reset_log_std is not None:
             if not hasattr(model.policy, "log_std"):

@@ -58,6 +58,18 @@ def test_mid_run_checkpoint_has_the_flushed_log_and_curve(tmp_path, monkeypatch)
     assert mid[0][0] > 10 and mid[0][1] > 1000  # episodes of the first 1,024 steps, a real PNG
 
 
+def test_trim_log_drops_episodes_after_the_checkpoint(tmp_path):
+    from core.train import trim_log
+
+    log = tmp_path / "train_log.csv"
+    log.write_text("timesteps,return,length,wall_s\n96,1.0,12,0.5\n128,2.0,9,0.7\n"
+                   "136,3.0,8,0.8\n200,4.0,20,1.0\n")
+    assert trim_log(log, 128) == 2
+    assert log.read_text() == "timesteps,return,length,wall_s\n96,1.0,12,0.5\n128,2.0,9,0.7\n"
+    assert trim_log(log, 128) == 0 and trim_log(tmp_path / "none.csv", 5) == 0
+    assert not list(tmp_path.glob(".*tmp"))
+
+
 def test_parallel_episodes_must_be_positive(tmp_path):
     with pytest.raises(PPAError, match="--parallel-episodes must be at least 1, got 0"):
         train(TrainConfig(env="CartPole-v1", out=tmp_path / "x", parallel_episodes=0,

@@ -19,7 +19,7 @@ import tyro
 
 from .envs import env_fns, env_slug, resolve_env_id
 from .errors import PPAError
-from .io import atomic_write_json
+from .io import atomic_write_json, atomic_write_text
 from .policy import ObsNormalizer, adapter_from_model
 from .registry import get_spec
 from .rollout import evaluate_episodes
@@ -107,9 +107,7 @@ def trim_log(log_path: Path, upto: int) -> int:
     keep = lines[:1] + [ln for ln in lines[1:] if int(ln.split(",", 1)[0]) <= upto]
     if len(keep) == len(lines):
         return 0
-    tmp = log_path.with_name(f".{log_path.name}.tmp")
-    tmp.write_text("".join(keep))
-    os.replace(tmp, log_path)
+    atomic_write_text(log_path, "".join(keep))
     return len(lines) - len(keep)
 
 

@@ -43,8 +43,10 @@ def test_click_message_fills_panel_with_that_state(served) -> None:
     assert s.gui_frame.label == f"state {i}: {ds.class_names[ds.labels[i]]}"
     np.testing.assert_array_equal(s.gui_frame.image, ds.frame(i))
     assert ds.class_names[ds.labels[i]] in s.gui_panel.content
-    assert "/selection/point" in s.client.scene._handle_from_node_name
-    assert "/trajectory/line" in s.client.scene._handle_from_node_name
+    names = s.client.scene._handle_from_node_name
+    # the panel text is set before the scene is drawn (same callback, other thread): wait for both
+    wait_for(lambda: "/selection/point" in names and "/trajectory/line" in names,
+             what="the selection marker and its trajectory")
     wait_for(lambda: s.timings, what="the click timing")
     assert s.timings and s.timings[-1] > 0  # the click was timed; speed is benchmarks/viewer.py's job
     # clicking into empty space leaves the selection alone
@@ -85,12 +87,16 @@ def test_prototype_set_dropdown(served) -> None:
     app, ws = served
     s = _session(app)
     ws.set(s.gui_source, "kmeans")
-    wait_for(lambda: s.st.source == "kmeans", what="kmeans set")
-    names = set(s.client.scene._handle_from_node_name)
-    assert "/prototypes/0/marker" in names and "/prototypes/0/theta_q" not in names  # no proxies
     km = s.st.data.prototype_sets["kmeans"]
-    np.testing.assert_allclose(s.client.scene._handle_from_node_name["/prototypes/0/marker"].position,
-                               s.st.coords[km.index[0]], atol=1e-6)
+    names = s.client.scene._handle_from_node_name
+
+    def redrawn() -> bool:  # st.source is set before the redraw, so wait for the scene itself
+        marker = names.get("/prototypes/0/marker")
+        return (s.st.source == "kmeans" and marker is not None and "/prototypes/0/theta_q" not in names
+                and np.allclose(marker.position, s.st.coords[km.index[0]], atol=1e-6))
+
+    wait_for(redrawn, what="the k-means markers, without proxies")
+    wait_for(lambda: len(s._gallery_items) == len(km.index), what="the gallery of k-means prototypes")
 
 
 def test_prototype_marker_click_selects_its_state(served) -> None:

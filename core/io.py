@@ -12,6 +12,17 @@ from pathlib import Path
 from typing import Any
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _as_if_created(path: str | os.PathLike[str], base: int) -> None:
+    """Give a ``mkstemp``/``mkdtemp`` result (mode 0600/0700) the mode ``open``/``mkdir`` would."""
+    os.chmod(path, base & ~_umask())
+
+
 @contextlib.contextmanager
 def atomic_dir(target: str | os.PathLike[str], overwrite: bool = True) -> Iterator[Path]:
     """Yield a temporary sibling directory that replaces ``target`` only on success.
@@ -21,6 +32,7 @@ def atomic_dir(target: str | os.PathLike[str], overwrite: bool = True) -> Iterat
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+    _as_if_created(tmp, 0o777)
     try:
         yield tmp
     except BaseException:
@@ -44,6 +56,7 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        _as_if_created(tmp, 0o666)  # others may read what we publish, as with a plain open()
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

@@ -23,12 +23,17 @@ from core.study.storage import Storage
 N_PARTICIPANTS = 30
 
 
-def _count(db: Path) -> int:
+def _rows(db: Path) -> set[tuple]:
+    """Every stored response as ``(pid, item, question, value)`` (empty before the schema)."""
     try:
         with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as c:
-            return c.execute("SELECT COUNT(*) FROM responses").fetchone()[0]
+            return set(c.execute("SELECT pid, item, question, value FROM responses"))
     except sqlite3.OperationalError:
-        return 0
+        return set()
+
+
+def _count(db: Path) -> int:
+    return len(_rows(db))
 
 
 def check_export_exact(study_dir: Path, parts: list[Participant], db: str = "") -> int:
@@ -61,26 +66,28 @@ def test_30_participants_survive_sigkill_and_restart(tmp_path):
                          seed=i, delay=(0.0, 0.08)) for i in range(N_PARTICIPANTS)]
     # 7 pages (black box) or 9 (prototype group), 2 or 1 questions each
     expected_total = N_PARTICIPANTS // 2 * (7 * 2) + N_PARTICIPANTS // 2 * (7 * 2 + 2)
-    before_kill = after_restart = 0
+    at_kill: set[tuple] = set()
+    after_restart: set[tuple] = set()
     try:
         async def main() -> None:
-            nonlocal before_kill, after_restart
+            nonlocal at_kill, after_restart
             tasks = [asyncio.create_task(p.run(timeout=240)) for p in parts]
             t0 = time.time()
             while _count(db) < expected_total // 3 and time.time() - t0 < 120:
                 await asyncio.sleep(0.05)
-            server.kill()
-            before_kill = _count(db)
+            server.kill()  # returns once the process is gone
+            at_kill = _rows(db)
             await asyncio.sleep(1.0)  # clients see the connection drop and retry
             await asyncio.to_thread(server.start)
-            after_restart = _count(db)
+            # clients that reconnect at once may already have added answers: compare rows
+            after_restart = _rows(db)
             await asyncio.gather(*tasks)
 
         asyncio.run(main())
     finally:
         server.stop()
-    assert 0 < before_kill < expected_total, "the kill did not happen mid-study"
-    assert after_restart == before_kill  # nothing committed was lost by SIGKILL
+    assert 0 < len(at_kill) < expected_total, "the kill did not happen mid-study"
+    assert at_kill <= after_restart, "a response committed before SIGKILL was lost or changed"
     assert all(p.error is None for p in parts), [p.error for p in parts if p.error]
     assert all(p.done for p in parts)
     assert sum(p.reconnects > 0 for p in parts) >= N_PARTICIPANTS // 2  # really reconnected

@@ -1,10 +1,10 @@
 """PPO update speed of a CNN policy, NCHW beside channels-last conv weights (JSON on stdout).
 
-    python benchmarks/channels_last.py [--batch 256] [--repeat 8] [--threads 2]
+    python -m benchmarks.channels_last [--batch 256] [--repeat 8] [--threads 2]
 
 Times one forward+backward+Adam step of SB3's NatureCNN policy (Pong's registry recipe:
 4x84x84 frames, 256-d features, 6 actions) on the same minibatch, first with the default
-contiguous layout, then after :func:`core.train.to_channels_last`. ``speedup`` is
+contiguous layout, then after :func:`core.agents.train.to_channels_last`. ``speedup`` is
 contiguous time / channels-last time (best of ``--repeat``).
 """
 
@@ -57,7 +57,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    from core.train import to_channels_last
+    from core.agents.train import to_channels_last
 
     gen = torch.Generator().manual_seed(0)
     obs = torch.randint(0, 256, (args.batch, 4, 84, 84), generator=gen).float()

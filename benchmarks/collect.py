@@ -1,9 +1,9 @@
 """Collection speed beside the raw env step rate (JSON on stdout).
 
-    python benchmarks/collect.py [--steps 20000] [--envs CartPole-v1 LunarLander-v3]
+    python -m benchmarks.collect [--steps 20000] [--envs CartPole-v1 LunarLander-v3]
 
 Raw rate: one gymnasium env stepped with random actions, no policy, no rendering (resets
-included). ``collect`` rates run the shipped policy through ``core.dataset.collect`` with and
+included). ``collect`` rates run the shipped policy through ``core.data.dataset.collect`` with and
 without JPEG frames; ``ratio_no_frames`` is the goal metric (>= 0.8).
 """
 
@@ -16,8 +16,8 @@ import time
 import gymnasium as gym
 import torch
 
-from core.dataset import collect
-from core.policy import load_policy
+from core.agents.policy import load_policy
+from core.data.dataset import collect
 
 
 def raw_rate(env_id: str, steps: int, seed: int = 0) -> float:

@@ -6,12 +6,12 @@ a whole training step, for the vectorised kernel and the naive twin
 the wall time of a full discovery on a synthetic dataset (93k x 256 by default), measured
 over ``--epochs`` epochs and extrapolated to 200 unless ``--full``.
 
-    python benchmarks/discovery.py                 # per-batch table + 2-epoch estimate
-    python benchmarks/discovery.py --full          # the whole 200-epoch run (long)
-    python benchmarks/discovery.py --epochs 0      # per-batch table only
-    python benchmarks/discovery.py --dz 64 --anchors 16 --dataset RUN/dataset  # real latents
-    python benchmarks/discovery.py --kernel numpy  # the numpy patch kernel (numba off)
-    python benchmarks/discovery.py --dz 64 --anchors 16 --batch-dataset RUN/dataset  # + real-like
+    python -m benchmarks.discovery                 # per-batch table + 2-epoch estimate
+    python -m benchmarks.discovery --full          # the whole 200-epoch run (long)
+    python -m benchmarks.discovery --epochs 0      # per-batch table only
+    python -m benchmarks.discovery --dz 64 --anchors 16 --dataset RUN/dataset  # real latents
+    python -m benchmarks.discovery --kernel numpy  # the numpy patch kernel (numba off)
+    python -m benchmarks.discovery --dz 64 --anchors 16 --batch-dataset RUN/dataset  # + real-like
 
 The full run first fits 1 epoch on 256 states, so one-time imports (torch's first Adam step
 imports torch._dynamo, ~2 s) are not counted.
@@ -20,7 +20,6 @@ imports torch._dynamo, ~2 s) are not counted.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import platform
 import statistics
@@ -37,15 +36,9 @@ from core.discovery.losses import manifold_loss, proxy_anchor_loss
 from core.discovery.patches import build_patches
 from core.discovery.proxies import Proxies
 from core.discovery.similarity import manifold_similarity
+from tests.discovery import naive
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _naive():
-    spec = importlib.util.spec_from_file_location("naive", ROOT / "tests/discovery/naive.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def synthetic(n: int, d_z: int, n_classes: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -135,7 +128,7 @@ def per_batch_real(naive, dataset: str, anchors: list[int], epochs: int, reps: i
                    naive_reps: int, cfg: DiscoveryConfig, n_batches: int = 4) -> list[dict]:
     """Kernel vs naive twin on real-like batches: a dataset's latents embedded by a PPA
     trained ``epochs`` epochs (small patches, mixed accepts/rejects), ``n_batches`` batches."""
-    from core.dataset import load_dataset
+    from core.data.dataset import load_dataset
 
     ds = load_dataset(dataset)
     p = PPA(epochs=epochs, device="cpu").fit(ds.latents, ds.labels, n_classes=ds.n_classes,
@@ -177,7 +170,7 @@ def per_batch_real(naive, dataset: str, anchors: list[int], epochs: int, reps: i
 def full_run(n: int, d_z: int, n_classes: int, epochs: int, full: bool,
              dataset: str | None = None) -> dict:
     if dataset:
-        from core.dataset import load_dataset
+        from core.data.dataset import load_dataset
 
         ds = load_dataset(dataset)
         Z, y, n_classes = ds.latents, ds.labels, ds.n_classes
@@ -233,7 +226,6 @@ def main(argv: list[str] | None = None) -> None:
     t = time.process_time()
     build_patches(torch.eye(8, dtype=torch.float64), torch.arange(2))  # load/compile the kernel
     first_call = time.process_time() - t
-    naive = _naive()
     cfg = DiscoveryConfig()
     out = {"machine": {"python": sys.version.split()[0], "torch": torch.__version__,
                        "platform": platform.platform(), "threads": args.threads},

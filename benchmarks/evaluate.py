@@ -1,6 +1,6 @@
 """Evaluation episodes one after another beside side by side (JSON on stdout).
 
-    python benchmarks/evaluate.py [--policies assets/policies/CartPole-v1 ...] [--episodes 8]
+    python -m benchmarks.evaluate [--policies assets/policies/CartPole-v1 ...] [--episodes 8]
                                   [--parallel 8] [--max-steps 500]
 
 Plays the same seeded episodes of the shipped black box with ``parallel=1`` (one policy call
@@ -17,8 +17,8 @@ import time
 
 import torch
 
-from core.policy import load_policy
-from core.rollout import evaluate_episodes
+from core.agents.policy import load_policy
+from core.data.rollout import evaluate_episodes
 
 
 def timed(adapter, episodes: int, parallel: int, max_steps: int):

@@ -1,6 +1,6 @@
 """PW-Net speed: batched per-prototype projections beside a loop of nn.Sequential, and fit time.
 
-    python benchmarks/pwnet.py [--n 20000] [--d 256] [--prototypes 2 8 34] [--epochs 1]
+    python -m benchmarks.pwnet [--n 20000] [--d 256] [--prototypes 2 8 34] [--epochs 1]
 
 Prints JSON: per prototype count P, the median seconds of one forward+backward on a
 128-state batch for the batched module (einsum over [P, d, 50] weights) and for the naive

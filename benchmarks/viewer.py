@@ -14,7 +14,7 @@ Measures (JSON on stdout, and ``--out``):
 The synthetic run (``ppa_viewer.app.synthetic``, stand-in discovery) and its projection
 cache are built first and not timed. Usage::
 
-    python benchmarks/viewer.py --n 100000 --method umap --out /tmp/viewer_bench.json
+    python -m benchmarks.viewer --n 100000 --method umap --out /tmp/viewer_bench.json
 """
 
 from __future__ import annotations
@@ -33,10 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from tests.viewer.browser import SCENE_READY, TWO_FRAMES, browser_page
 
-from tests.viewer.browser import SCENE_READY, TWO_FRAMES, browser_page  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+
 
 
 def free_port() -> int:
@@ -46,7 +46,7 @@ def free_port() -> int:
 
 
 def build_run(run: Path, n: int, method: str) -> dict:
-    from core.projection import ProjectionParams
+    from core.data.projection import ProjectionParams
     from ppa_viewer.app.data import load_run
     from ppa_viewer.app.state import ProjectionStore
     from ppa_viewer.app.synthetic import write_standin_discovery, write_synthetic_dataset

@@ -9,7 +9,7 @@ from typing import Annotated
 
 import tyro
 
-from .errors import PPAError
+from core.errors import PPAError
 
 
 @dataclass
@@ -28,15 +28,15 @@ def describe(path: Path) -> str:
     parts: list[str] = []
     is_dataset = (path / "manifest.json").exists() or (path / "dataset" / "manifest.json").exists()
     if is_dataset:
-        from .dataset import load_dataset, summarize
+        from core.data.dataset import load_dataset, summarize
 
         parts.append(summarize(load_dataset(path)))
     if (path / "discovery").is_dir():
-        from .discovery.run import describe_discovery
+        from core.discovery.run import describe_discovery
 
         parts.append(describe_discovery(path))
     if not parts:
-        from .policy import load_policy
+        from core.agents.policy import load_policy
 
         adapter = load_policy(path)
         info = adapter.describe()

@@ -16,8 +16,8 @@ from typing import Annotated
 
 import tyro
 
-from .envs import env_slug
-from .errors import PPAError
+from core.agents.envs import env_slug
+from core.errors import PPAError
 
 
 @dataclass
@@ -54,11 +54,11 @@ def _stage(name: str, done: bool, fresh: bool, run: Callable[[], object], log: C
 
 def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path:
     """Run the missing stages for ``cfg.policy`` and return the run directory."""
-    from .dataset import CollectConfig, collect_run
-    from .discovery.run import DiscoverConfig, discover_run
-    from .policy import load_policy
-    from .pwnet.config import SOURCES, PWNetRunConfig
-    from .pwnet.run import run_pwnet
+    from core.agents.policy import load_policy
+    from core.data.dataset import CollectConfig, collect_run
+    from core.discovery.run import DiscoverConfig, discover_run
+    from core.pwnet.config import SOURCES, PWNetRunConfig
+    from core.pwnet.run import run_pwnet
 
     unknown = [s for s in cfg.sources if s not in SOURCES]
     if unknown:

@@ -34,7 +34,7 @@ class DaggerSettings:
     """How the DAgger student is trained (one registry row's ``dagger`` block)."""
 
     teacher: str
-    """Key into :data:`core.teachers.TEACHERS`."""
+    """Key into :data:`core.agents.teachers.TEACHERS`."""
     rounds: int = 8
     """Data-collection rounds (round 0 is driven by the teacher)."""
     episodes_per_round: int = 8
@@ -72,9 +72,9 @@ class AlgoSpec:
     hyperparams: dict[str, Any] = field(default_factory=dict)
     """Keyword arguments of the SB3 algorithm; ``lin_<x>`` values become linear schedules."""
     fast_render: bool = False
-    """Train on CarRacing's cached-track renderer (core/carracing_fast.py); evaluate on stock."""
+    """Train on CarRacing's cached-track renderer (core/agents/carracing_fast.py); evaluate on stock."""
     dagger: DaggerSettings | None = None
-    """Train by DAgger imitation of a privileged teacher (core/dagger.py) instead of RL."""
+    """Train by DAgger imitation of a privileged teacher (core/agents/dagger.py) instead of RL."""
 
 
 @dataclass

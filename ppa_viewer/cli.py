@@ -29,22 +29,22 @@ class Command:
 COMMANDS: dict[str, Command] = {
     "explore": Command("ppa_viewer.explore:ExploreConfig", "ppa_viewer.explore:explore",
                        "the main job: collect, discover, PW-Net (cached), then open the viewer"),
-    "train": Command("core.train:TrainConfig", "ppa_viewer.cli:train_main",
+    "train": Command("core.agents.config:TrainConfig", "ppa_viewer.cli:train_main",
                      "train a black-box policy with the registry's recipe (resumable)"),
-    "collect": Command("core.dataset:CollectConfig", "core.dataset:collect_run",
+    "collect": Command("core.data.config:CollectConfig", "core.data.dataset:collect_run",
                        "roll a policy out and record latents, actions and frames"),
-    "discover": Command("core.discovery.run:DiscoverConfig", "core.discovery.run:discover_run",
+    "discover": Command("core.discovery.config:DiscoverConfig", "core.discovery.run:discover_run",
                         "discover prototypes (PPA on manifold) for a run's dataset"),
     "pwnet": Command("core.pwnet.config:PWNetRunConfig", "core.pwnet.run:run_pwnet",
                      "train a PW-Net on a prototype source (ppa, heuristic, kmeans, ...)"),
-    "evaluate": Command("core.evaluation:EvaluateConfig", "core.evaluation:run_evaluate",
+    "evaluate": Command("core.bench.config:EvaluateConfig", "core.bench.evaluation:run_evaluate",
                         "evaluate a method: trainings x episodes, mean ± SE, fidelity"),
-    "table": Command("core.table:TableConfig", "core.table:run_table",
+    "table": Command("core.bench.config:TableConfig", "core.bench.table:run_table",
                      "the paper's results tables from stored evaluations (Markdown, CSV)"),
-    "ablate": Command("core.ablate:AblateConfig", "core.ablate:run_ablate",
+    "ablate": Command("core.bench.config:AblateConfig", "core.bench.ablate:run_ablate",
                       "sweep a discovery hyper-parameter (parallel, resumable; CSV + PNG)"),
-    "ablate-figure": Command("core.ablate_figure:AblateFigureConfig",
-                             "core.ablate_figure:ablation_figure",
+    "ablate-figure": Command("core.bench.config:AblateFigureConfig",
+                             "core.bench.figures:ablation_figure",
                              "every finished ablation sweep of a run in one PNG grid"),
     "view": Command("ppa_viewer.app.server:ViewConfig", "ppa_viewer.app.server:view",
                     "open the explorer in the browser (viser)"),
@@ -68,7 +68,7 @@ def _resolve(ref: str):
 
 def train_main(cfg) -> str:
     """``ppa train``: train and print the model card's headline."""
-    from core.train import train
+    from core.agents.train import train
 
     card = train(cfg)
     ev = card["evaluation"]

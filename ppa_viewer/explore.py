@@ -27,7 +27,7 @@ def explore(cfg: ExploreConfig) -> str | None:
     run = prepare_run(cfg)
     if not cfg.serve:
         return f"run ready at {run}; open it with: ppa view {run}"
-    from .app.server import ViewConfig, view
+    from ppa_viewer.app.server import ViewConfig, view
 
     view(ViewConfig(run=run, host=cfg.host, port=cfg.port, projection=cfg.projection, seed=cfg.seed))
     return None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from core.ablate_figure import AblateFigureConfig, ablation_figure, read_sweeps
+from core.bench.figures import AblateFigureConfig, ablation_figure, read_sweeps
 from core.errors import PPAError
 
 HEADER = ("{p},reward_mean,reward_se,fidelity_metric,fidelity_mean,fidelity_se,trainings,"

@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from core.carracing_fast import FastCarRacingPixels
+from core.agents.carracing_fast import FastCarRacingPixels
 
 
 @pytest.mark.parametrize("seed", [3, 11])

@@ -1,4 +1,4 @@
-"""DAgger imitation (core/dagger.py) and the privileged CarRacing teacher."""
+"""DAgger imitation (core/agents/dagger.py) and the privileged CarRacing teacher."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from core.dagger import fit_student, mean_action
-from core.envs import make_env
-from core.teachers import CarRacingPursuit
+from core.agents.dagger import fit_student, mean_action
+from core.agents.envs import make_env
+from core.agents.teachers import CarRacingPursuit
 from core.types import WrapperSpec
 
 
@@ -46,7 +46,7 @@ def _tiny_cnn_model():
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
 
-    from core.envs import env_fns
+    from core.agents.envs import env_fns
 
     venv = VecFrameStack(DummyVecEnv(env_fns("CarRacing-v3", 1, WrapperSpec(
         action_repeat=4, grey_resize=64), fast_render=True)), 4)

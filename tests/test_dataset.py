@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core import dataset as ds_mod
-from core.dataset import CollectConfig, collect_run, load_dataset
+from core.data import dataset as ds_mod
+from core.data.dataset import CollectConfig, collect_run, load_dataset
 from core.errors import DatasetError, EnvError, PolicyError, PPAError
 from ppa_viewer.cli import main
 
@@ -125,7 +125,7 @@ def test_unknown_env_id(tmp_path):
 
 
 def test_unknown_env_id_in_registry():
-    from core.registry import get_spec
+    from core.agents.registry import get_spec
 
     with pytest.raises(EnvError, match="no training recipe for env 'Foo-v0'"):
         get_spec("Foo-v0")

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from core.discretize import Discretizer
+from core.data.discretize import Discretizer
 
 
 def naive_label(action, low, high) -> int:

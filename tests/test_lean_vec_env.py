@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.envs import make_lean_vec_env, make_vec_env
+from core.agents.envs import make_lean_vec_env, make_vec_env
 from core.types import WrapperSpec
 
 

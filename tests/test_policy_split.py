@@ -15,15 +15,15 @@ import torch
 from stable_baselines3 import A2C, DQN, PPO, SAC, TD3
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+from core.agents.policy import load_policy
 from core.errors import PolicyError
-from core.policy import load_policy
 from core.types import WrapperSpec
 
 TOL = 1e-5
 
 
 def _obs_batch(env_id: str, n: int = 16, seed: int = 0, **wrap) -> np.ndarray:
-    from core.envs import make_vec_env
+    from core.agents.envs import make_vec_env
 
     venv = make_vec_env(env_id, 1, WrapperSpec(**wrap), seed=seed)
     obs = [venv.reset()[0]]
@@ -89,7 +89,7 @@ def _check_split(adapter, obs: np.ndarray) -> None:
 
 @pytest.mark.parametrize("name,cls,policy,env_id,wrap", CASES, ids=[c[0] for c in CASES])
 def test_head_reproduces_policy_output(tmp_path, name, cls, policy, env_id, wrap):
-    from core.envs import make_vec_env
+    from core.agents.envs import make_vec_env
 
     venv = make_vec_env(env_id, 1, WrapperSpec(**wrap))
     extra = {"buffer_size": 1000} if cls in (DQN, SAC, TD3) else {}
@@ -102,8 +102,8 @@ def test_head_reproduces_policy_output(tmp_path, name, cls, policy, env_id, wrap
 
 
 def test_dqn_cnn_policy():
-    from core.envs import GreyResize
-    from core.policy import adapter_from_model
+    from core.agents.envs import GreyResize
+    from core.agents.policy import adapter_from_model
 
     venv = DummyVecEnv([lambda: GreyResize(gym.make("CarRacing-v3", continuous=False), 64)])
     model = DQN("CnnPolicy", venv, seed=1, device="cpu", buffer_size=1000)

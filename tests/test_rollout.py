@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from core.policy import load_policy
-from core.rollout import evaluate_episodes
+from core.agents.policy import load_policy
+from core.data.rollout import evaluate_episodes
 
 POLICIES = Path(__file__).resolve().parents[1] / "assets" / "policies"
 

@@ -10,9 +10,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from core.envs import env_slug
-from core.policy import load_policy
-from core.registry import REGISTRY
+from core.agents.envs import env_slug
+from core.agents.policy import load_policy
+from core.agents.registry import REGISTRY
 
 POLICIES = Path(__file__).resolve().parents[1] / "assets" / "policies"
 
@@ -68,3 +68,14 @@ def test_policy_loads_and_acts_in_its_env(name):
         venv.step(adapter.act(obs))
     finally:
         venv.close()
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_checkpoint_is_resumable_and_no_policy_is_stored_twice(name):
+    from core.agents.train import checkpoint_files, has_checkpoint, same_zip_contents
+
+    folder = POLICIES / name
+    assert has_checkpoint(folder), f"{folder}: `ppa train --resume` would find no checkpoint"
+    ckpt, _ = checkpoint_files(folder)
+    if ckpt != folder / "model.zip":  # a separate last checkpoint must be another policy
+        assert not same_zip_contents(ckpt, folder / "model.zip")

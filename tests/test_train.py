@@ -6,9 +6,9 @@ import json
 
 import pytest
 
+from core.agents.policy import load_policy
+from core.agents.train import TrainConfig, train
 from core.errors import PPAError
-from core.policy import load_policy
-from core.train import TrainConfig, train
 
 
 @pytest.mark.slow
@@ -20,6 +20,9 @@ def test_train_checkpoint_resume_and_card(tmp_path):
     assert card["timesteps"] >= 2048 and card["evaluation"]["episodes"] == 3
     state = json.loads((out / "checkpoints" / "state.json").read_text())
     assert state["num_timesteps"] == card["timesteps"]
+    # the last checkpoint is the final policy: kept once, as model.zip, and resumable from it
+    assert state["checkpoint"] == "model.zip"
+    assert not (out / "checkpoints" / "latest.zip").exists()
     with pytest.raises(PPAError, match="already holds a training checkpoint: pass --resume"):
         train(cfg)
     cfg.resume, cfg.timesteps = True, 4096
@@ -39,7 +42,7 @@ def test_train_checkpoint_resume_and_card(tmp_path):
 @pytest.mark.slow
 def test_mid_run_checkpoint_has_the_flushed_log_and_curve(tmp_path, monkeypatch):
     """A long run can be watched: at each checkpoint the log and the curve PNG are on disk."""
-    import core.train as train_mod
+    import core.agents.train as train_mod
 
     seen = []
     real_plot = train_mod.plot_training_curve
@@ -59,7 +62,7 @@ def test_mid_run_checkpoint_has_the_flushed_log_and_curve(tmp_path, monkeypatch)
 
 
 def test_trim_log_drops_episodes_after_the_checkpoint(tmp_path):
-    from core.train import trim_log
+    from core.agents.train import trim_log
 
     log = tmp_path / "train_log.csv"
     log.write_text("timesteps,return,length,wall_s\n96,1.0,12,0.5\n128,2.0,9,0.7\n"
@@ -162,7 +165,7 @@ def test_channels_last_training_matches_contiguous_training(degenerate):
     import torch
     from stable_baselines3.common.utils import set_random_seed
 
-    from core.train import to_channels_last
+    from core.agents.train import to_channels_last
 
     a, b = _cnn_ppo(0), _cnn_ppo(0)
     if degenerate:  # all-zero conv weights: the degenerate case for the layout change
@@ -185,7 +188,7 @@ def test_channels_last_training_matches_contiguous_training(degenerate):
 def test_channels_last_leaves_an_mlp_policy_alone():
     from stable_baselines3 import PPO
 
-    from core.train import to_channels_last
+    from core.agents.train import to_channels_last
 
     model = PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16, device="cpu")
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}

@@ -6,17 +6,16 @@ One concept per module: :mod:`.embedding` (h_theta), :mod:`.patches` (local line
 (the ``PPA`` estimator) and :mod:`.run` (the ``ppa discover`` command).
 """
 
-from .config import DiscoveryConfig
-from .embedding import Embedding, normalize
-from .grounding import ground_proxies, missing_classes
-from .losses import ManifoldLoss, ProxyAnchorLoss, manifold_loss, proxy_anchor_loss
-from .patches import Patches, build_patches
-from .ppa import PPA
-from .proxies import Proxies
-from .similarity import assign_patches, manifold_similarity
+from core.discovery.config import DiscoveryConfig
+from core.discovery.embedding import Embedding, normalize
+from core.discovery.grounding import ground_proxies
+from core.discovery.losses import manifold_loss, proxy_anchor_loss
+from core.discovery.patches import Patches, build_patches
+from core.discovery.ppa import PPA
+from core.discovery.proxies import Proxies
+from core.discovery.similarity import assign_patches, manifold_similarity
 
 __all__ = [
-    "PPA", "DiscoveryConfig", "Embedding", "ManifoldLoss", "Patches", "ProxyAnchorLoss",
-    "Proxies", "assign_patches", "build_patches", "ground_proxies", "manifold_loss",
-    "manifold_similarity", "missing_classes", "normalize", "proxy_anchor_loss",
+    "PPA", "DiscoveryConfig", "Embedding", "Patches", "Proxies", "assign_patches", "build_patches", "ground_proxies", "manifold_loss",
+    "manifold_similarity", "normalize", "proxy_anchor_loss",
 ]

@@ -7,11 +7,17 @@ to force the numpy path (tests, benchmarks).
 
 The kernels are compiled with ``cache=True``: the first process on a machine compiles them
 (~5-10 s CPU on a busy 2-core box), later ones load the cache (~0.2 s plus numba's import).
+The cache lives in the user's cache folder (``$NUMBA_CACHE_DIR`` if set, else
+``$XDG_CACHE_HOME/ppa-viewer/numba`` or ``~/.cache/ppa-viewer/numba``), never in the source
+tree (which may be read-only, or a checkout that git should not see changing).
 """
 
 from __future__ import annotations
 
 import importlib.util
+import os
+import sys
+from pathlib import Path
 from types import ModuleType
 
 
@@ -27,6 +33,25 @@ AVAILABLE: bool = _findable()
 _impl: ModuleType | None = None
 
 
+def cache_dir() -> Path:
+    """Where numba keeps the compiled kernels: ``$NUMBA_CACHE_DIR``, else the user cache."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return Path(os.environ["NUMBA_CACHE_DIR"])
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "ppa-viewer" / "numba"
+
+
+def _point_cache_out_of_tree() -> None:
+    """Send numba's cache to :func:`cache_dir` (also when numba is already imported)."""
+    path = str(cache_dir())
+    os.environ.setdefault("NUMBA_CACHE_DIR", path)
+    if "numba" in sys.modules:  # imported before us (umap does): numba read its config then
+        from numba.core import config
+
+        if not getattr(config, "CACHE_DIR", ""):
+            config.CACHE_DIR = path
+
+
 def ready() -> bool:
     """True when the compiled kernels can be used (imports them on first call)."""
     global AVAILABLE, _impl
@@ -34,7 +59,8 @@ def ready() -> bool:
         return False
     if _impl is None:
         try:
-            from . import _numba_impl
+            _point_cache_out_of_tree()
+            from core.discovery import _numba_impl
         except Exception:  # pragma: no cover - numba present but broken: numpy fallback
             AVAILABLE = False
             return False

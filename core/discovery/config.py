@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import asdict, dataclass, fields
-from typing import Any
+from pathlib import Path
+from typing import Annotated, Any
+
+import tyro
 
 
 @dataclass
@@ -73,3 +77,60 @@ class DiscoveryConfig:
         """Build a config from a dict, ignoring unknown keys (forward compatibility)."""
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
+
+
+_D = DiscoveryConfig
+
+
+@dataclass
+class DiscoverConfig:
+    """Discover prototypes for a run: PPA on manifold over RUN/dataset, saved to RUN/discovery."""
+
+    run: Annotated[Path, tyro.conf.Positional]
+    """Run directory (holds dataset/; discovery/ is written there)."""
+
+    m: int = _D.m
+    """Dimension of every local linear patch (PCA rank)."""
+    T: float = _D.T
+    """Reconstruction-quality threshold every patch member must reach."""
+    delta: float = _D.delta
+    """Scale of the manifold loss (2 = diameter of the unit sphere)."""
+    n_alpha: float = _D.n_alpha
+    """Decay exponent of the orthogonal-distance factor of the similarity."""
+    n_beta: float = _D.n_beta
+    """Decay exponent of the projected-distance factor of the similarity."""
+    alpha: float = _D.alpha
+    """Proxy-Anchor scale."""
+    eps: float = _D.eps
+    """Proxy-Anchor margin (a distance between unit vectors)."""
+    gamma: float = _D.gamma
+    """Momentum of the proxy copy theta_m."""
+    k: int = _D.k
+    """Further neighbours tried when growing a patch."""
+    n_anchors: int = _D.n_anchors
+    """Anchors (patches) per mini-batch."""
+    epochs: int = _D.epochs
+    """Training epochs."""
+    batch_size: int = _D.batch_size
+    """Mini-batch size."""
+    lr: float = _D.lr
+    """Learning rate of both Adam optimisers."""
+    lr_decay: float = _D.lr_decay
+    """ExponentialLR factor per epoch."""
+    embed_dim: int = _D.embed_dim
+    """Embedding (prototype) size."""
+    prototypes_per_class: int = _D.prototypes_per_class
+    """Prototypes per class K."""
+    seed: int = _D.seed
+    """Seed (same seed, same prototypes on CPU)."""
+    device: str = _D.device
+    """Torch device: auto, cpu, cuda, cuda:1, ..."""
+    viewer_patches: int = 64
+    """Number of patches (random anchors over the whole dataset) saved for the viewer."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def discovery_config(self) -> DiscoveryConfig:
+        """The :class:`DiscoveryConfig` part of this command's arguments."""
+        names = [f.name for f in dataclasses.fields(DiscoveryConfig)]
+        return DiscoveryConfig(**{n: getattr(self, n) for n in names})

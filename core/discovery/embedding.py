@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from core.ops import row_norm
+
 
 def normalize(x: Tensor, eps: float = 1e-12) -> Tensor:
     """Project rows onto the unit sphere, ``x / max(||x||, eps)``.
@@ -25,8 +27,8 @@ class Embedding(nn.Module):
 
     On a 2-D batch [B, D], ``nn.InstanceNorm1d(D)`` reads the input as unbatched (channels=B,
     length=D), so it standardises each sample across its D features (no affine parameters, no
-    running statistics). We compute exactly that through ``instance_norm`` on the [B, 1, D]
-    view, which also works for a batch of one and raises no channel-count warning.
+    running statistics). We compute exactly that with :func:`core.ops.row_norm`, which also
+    works for a batch of one and raises no channel-count warning.
 
     Parameters
     ----------
@@ -39,7 +41,6 @@ class Embedding(nn.Module):
     def __init__(self, d_z: int, embed_dim: int = 50) -> None:
         super().__init__()
         self.linear = nn.Linear(d_z, embed_dim)
-        self.norm = nn.InstanceNorm1d(embed_dim)
         self.d_z = d_z
         self.embed_dim = embed_dim
 
@@ -47,7 +48,7 @@ class Embedding(nn.Module):
         """Un-normalised ``h_theta(z)``: [B, d_z] -> [B, D]."""
         h = self.linear(z)  # [B, D]
         # standardise each sample across its features (what InstanceNorm1d does per channel row)
-        h = nn.functional.instance_norm(h.unsqueeze(1), eps=self.norm.eps).squeeze(1)  # [B, D]
+        h = row_norm(h)  # [B, D]
         return torch.relu(h)
 
     def forward(self, z: Tensor) -> Tensor:

@@ -29,7 +29,7 @@ def ground_proxies(embeddings: np.ndarray, labels: np.ndarray, proxies: np.ndarr
     Returns
     -------
     ndarray [P] int64: dataset index of each prototype, -1 where the class has no samples
-    (see :func:`missing_classes`).
+    (see :func:`core.data.classes.missing_classes`).
     """
     emb = np.asarray(embeddings, dtype=np.float64)
     labels = np.asarray(labels)
@@ -52,9 +52,3 @@ def ground_proxies(embeddings: np.ndarray, labels: np.ndarray, proxies: np.ndarr
             d2[r, :] = np.inf
             d2[:, j] = np.inf
     return out
-
-
-def missing_classes(labels: np.ndarray, n_classes: int) -> list[int]:
-    """Classes in ``range(n_classes)`` with no sample in ``labels`` (they get no prototype)."""
-    counts = np.bincount(np.asarray(labels, dtype=np.int64), minlength=n_classes)
-    return [int(c) for c in np.flatnonzero(counts[:n_classes] == 0)]

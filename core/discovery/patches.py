@@ -44,8 +44,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from . import _numba_kernels
-from ._blas import single_blas
+from core.discovery import _numba_kernels
+from core.discovery._blas import single_blas
 
 #: RMS radius below which a set counts as identical points (quality 1).
 RADIUS_EPS = 1e-12

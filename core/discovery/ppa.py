@@ -27,14 +27,15 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from ..io import atomic_dir
-from .config import DiscoveryConfig
-from .embedding import Embedding
-from .grounding import ground_proxies, missing_classes
-from .losses import manifold_loss, proxy_anchor_loss
-from .patches import build_patches
-from .proxies import Proxies
-from .similarity import manifold_similarity
+from core.data.classes import missing_classes
+from core.discovery.config import DiscoveryConfig
+from core.discovery.embedding import Embedding
+from core.discovery.grounding import ground_proxies
+from core.discovery.losses import manifold_loss, proxy_anchor_loss
+from core.discovery.patches import build_patches
+from core.discovery.proxies import Proxies
+from core.discovery.similarity import manifold_similarity
+from core.io import atomic_dir
 
 FORMAT_VERSION = 1
 _HISTORY_KEYS = ("epoch", "loss_pa", "loss_manifold", "loss_total", "seconds")

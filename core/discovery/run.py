@@ -15,106 +15,29 @@ embedding.npy      unit embeddings of all states, float32 [n, 50]
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
 import numpy as np
-import tyro
 
-from ..errors import PPAError
-from ..io import atomic_dir, atomic_write_json
-from .config import DiscoveryConfig
-from .ppa import PPA, validate_config
-
-_D = DiscoveryConfig
-
-
-@dataclass
-class DiscoverConfig:
-    """Discover prototypes for a run: PPA on manifold over RUN/dataset, saved to RUN/discovery."""
-
-    run: Annotated[Path, tyro.conf.Positional]
-    """Run directory (holds dataset/; discovery/ is written there)."""
-
-    m: int = _D.m
-    """Dimension of every local linear patch (PCA rank)."""
-    T: float = _D.T
-    """Reconstruction-quality threshold every patch member must reach."""
-    delta: float = _D.delta
-    """Scale of the manifold loss (2 = diameter of the unit sphere)."""
-    n_alpha: float = _D.n_alpha
-    """Decay exponent of the orthogonal-distance factor of the similarity."""
-    n_beta: float = _D.n_beta
-    """Decay exponent of the projected-distance factor of the similarity."""
-    alpha: float = _D.alpha
-    """Proxy-Anchor scale."""
-    eps: float = _D.eps
-    """Proxy-Anchor margin (a distance between unit vectors)."""
-    gamma: float = _D.gamma
-    """Momentum of the proxy copy theta_m."""
-    k: int = _D.k
-    """Further neighbours tried when growing a patch."""
-    n_anchors: int = _D.n_anchors
-    """Anchors (patches) per mini-batch."""
-    epochs: int = _D.epochs
-    """Training epochs."""
-    batch_size: int = _D.batch_size
-    """Mini-batch size."""
-    lr: float = _D.lr
-    """Learning rate of both Adam optimisers."""
-    lr_decay: float = _D.lr_decay
-    """ExponentialLR factor per epoch."""
-    embed_dim: int = _D.embed_dim
-    """Embedding (prototype) size."""
-    prototypes_per_class: int = _D.prototypes_per_class
-    """Prototypes per class K."""
-    seed: int = _D.seed
-    """Seed (same seed, same prototypes on CPU)."""
-    device: str = _D.device
-    """Torch device: auto, cpu, cuda, cuda:1, ..."""
-    viewer_patches: int = 64
-    """Number of patches (random anchors over the whole dataset) saved for the viewer."""
-    progress: bool = True
-    """Show a progress bar."""
-
-    def discovery_config(self) -> DiscoveryConfig:
-        """The :class:`DiscoveryConfig` part of this command's arguments."""
-        names = [f.name for f in dataclasses.fields(DiscoveryConfig)]
-        return DiscoveryConfig(**{n: getattr(self, n) for n in names})
+from core.data.classes import prototype_records
+from core.discovery.config import DiscoverConfig
+from core.discovery.ppa import PPA, validate_config
+from core.errors import PPAError
+from core.io import atomic_dir, atomic_write_json
 
 
 def _load(run: Path) -> Any:
-    from ..dataset import load_dataset  # imported late: a heavy module, only needed here
+    from core.data.dataset import load_dataset  # imported late: a heavy module, only needed here
 
     if not run.is_dir():
         raise PPAError(f"run directory {run} does not exist")
     if not (run / "dataset").exists():
         raise PPAError(f"{run / 'dataset'} not found: collect a dataset first (ppa collect)")
     return load_dataset(run / "dataset")
-
-
-def _class_name(ds: Any, c: int) -> str:
-    names = getattr(ds, "class_names", None)
-    return str(names[c]) if names is not None and c < len(names) else str(c)
-
-
-def prototype_records(ppa: PPA, ds: Any) -> list[dict[str, Any]]:
-    """``[{class, class_name, k, index, episode, step}]`` per prototype (None when absent)."""
-    K = ppa.config.prototypes_per_class
-    episode = getattr(ds, "episode", None)
-    step = getattr(ds, "step", None)
-    out = []
-    for p, (idx, c) in enumerate(zip(ppa.prototypes_, ppa.prototype_labels_, strict=True)):
-        idx, c = int(idx), int(c)
-        out.append({"class": c, "class_name": _class_name(ds, c), "k": p % K, "index": idx,
-                    "episode": int(episode[idx]) if idx >= 0 and episode is not None else None,
-                    "step": int(step[idx]) if idx >= 0 and step is not None else None})
-    return out
 
 
 def discover_run(cfg: DiscoverConfig) -> str:
@@ -147,7 +70,8 @@ def discover_run(cfg: DiscoverConfig) -> str:
     except ValueError as exc:
         raise PPAError(f"dataset {run / 'dataset'}: {exc}") from exc
     wall = time.perf_counter() - t0
-    records = prototype_records(ppa, ds)
+    records = prototype_records(ds, ppa.prototypes_, ppa.prototype_labels_,
+                                per_class=ppa.config.prototypes_per_class)
     emb = ppa.transform(ds)
     patches = ppa.patch_summary(ds, n_anchors=cfg.viewer_patches, seed=dcfg.seed)
     with atomic_dir(run / "discovery") as tmp:
@@ -155,7 +79,7 @@ def discover_run(cfg: DiscoverConfig) -> str:
         atomic_write_json(tmp / "prototypes.json", records)
         np.savez(tmp / "patches.npz", **patches)
         np.save(tmp / "embedding.npy", emb.astype(np.float32))
-    missing = [_class_name(ds, c) for c in ppa.missing_classes_]
+    missing = [ds.class_names[c] for c in ppa.missing_classes_]
     last = ppa.history_[-1]
     lines = [f"discovery  {run / 'discovery'}  ({len(emb)} states, {ppa.config.epochs} epochs, "
              f"{wall:.1f} s)",

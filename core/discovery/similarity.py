@@ -26,9 +26,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from . import _numba_kernels
-from ._blas import single_blas
-from .patches import Patches, _sq_dists_to
+from core.discovery import _numba_kernels
+from core.discovery._blas import single_blas
+from core.discovery.patches import Patches, _sq_dists_to
 
 
 def _two_a(a: float) -> int:

@@ -32,29 +32,14 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ..errors import PPAError
-from ..io import atomic_dir
-from .config import PROJECTIONS, PWNetConfig
+from core.errors import PPAError
+from core.io import atomic_dir
+from core.ops import row_norm
+from core.pwnet.config import PROJECTIONS, PWNetConfig
+from core.pwnet.primitives import similarity
 
 SCHEMA = "ppa-pwnet"
 SCHEMA_VERSION = 1
-
-
-def similarity(d: Tensor) -> Tensor:
-    """PW-Net's similarity ``log((d + 1) / (d + 1e-5))`` of squared distances ``d``."""
-    return torch.log((d + 1.0) / (d + 1e-5))
-
-
-def row_norm(h: Tensor, eps: float = 1e-5) -> Tensor:
-    """What ``nn.InstanceNorm1d(H)`` does to a 2-D batch ``[..., H]``: standardise each row.
-
-    On a ``[B, H]`` input, InstanceNorm1d reads it as unbatched (channels = B, length = H) and
-    normalises every row across its H features (biased variance, no affine parameters). This
-    does the same on any leading shape, without the channel-count warning.
-    """
-    mean = h.mean(dim=-1, keepdim=True)
-    var = h.var(dim=-1, unbiased=False, keepdim=True)
-    return (h - mean) / torch.sqrt(var + eps)
 
 
 @dataclass

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import PWNet
+from core.pwnet.model import PWNet
 
 
 class PWNetPolicy:
@@ -12,7 +12,7 @@ class PWNetPolicy:
 
     Parameters
     ----------
-    adapter : core.policy.PolicyAdapter
+    adapter : core.agents.policy.PolicyAdapter
         The black box (its encoder and observation preprocessing are used).
     pwnet : PWNet
         A fitted PW-Net on that encoder's latents.

@@ -18,12 +18,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import PPAError
-from .config import SOURCES, PWNetConfig
+from core.errors import PPAError
+from core.pwnet.config import SOURCES, PWNetConfig
 
 if TYPE_CHECKING:
-    from .model import PWNet
-    from .task import Task
+    from core.pwnet.model import PWNet
+    from core.pwnet.task import Task
 
 
 @dataclass
@@ -77,11 +77,6 @@ def class_rows(task: Task) -> dict[int, np.ndarray]:
     return {c: task.train_rows[lab == c] for c in range(task.n_classes) if np.any(lab == c)}
 
 
-def missing_classes(task: Task, present: dict[int, np.ndarray]) -> list[str]:
-    """Names of the classes with no training sample (reported, never silently dropped)."""
-    return [task.ds.class_names[c] for c in range(task.n_classes) if c not in present]
-
-
 def select_prototypes(name: str, task: Task, per_class: int = 1, seed: int = 0,
                       pwnet: PWNetConfig | None = None) -> Prototypes:
     """Run the prototype source ``name`` on ``task``.
@@ -99,7 +94,7 @@ def select_prototypes(name: str, task: Task, per_class: int = 1, seed: int = 0,
     pwnet : PWNetConfig, optional
         Training knobs (the learned source trains a PW-Net* with them).
     """
-    from .sources import SOURCE_FUNCTIONS
+    from core.pwnet.sources import SOURCE_FUNCTIONS
 
     if name not in SOURCES:
         raise PPAError(f"unknown prototype source {name!r}; choose one of {', '.join(SOURCES)}")

@@ -4,17 +4,17 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
-from ..errors import PPAError
-from ..io import atomic_write_json
-from .config import SOURCES, PWNetConfig, PWNetRunConfig
-from .model import PWNet
-from .prototypes import Prototypes, select_prototypes
-from .task import Task, load_run_policy, load_task
+from core.data.classes import prototype_records
+from core.errors import PPAError
+from core.io import atomic_write_json
+from core.pwnet.config import SOURCES, PWNetConfig, PWNetRunConfig
+from core.pwnet.model import PWNet
+from core.pwnet.prototypes import Prototypes, select_prototypes
+from core.pwnet.task import Task, load_run_policy, load_task
 
 
 def train_pwnet(task: Task, source: str, per_class: int = 1, seed: int = 0,
@@ -85,14 +85,6 @@ def fidelity_name(kind: str) -> str:
     return "agreement" if kind == "discrete" else "mse"
 
 
-def prototype_records(task: Task, protos: Prototypes) -> list[dict[str, Any]]:
-    """Per prototype: its class, class name, dataset row, episode and step."""
-    ds = task.ds
-    return [{"class": int(c), "class_name": ds.class_names[int(c)], "index": int(i),
-             "episode": int(ds.episode[i]), "step": int(ds.step[i])}
-            for i, c in zip(protos.indices, protos.labels, strict=True)]
-
-
 def run_pwnet(cfg: PWNetRunConfig) -> str:
     """``ppa pwnet RUN --prototypes SRC``: train, measure fidelity, save RUN/pwnet/SRC/.
 
@@ -114,7 +106,7 @@ def run_pwnet(cfg: PWNetRunConfig) -> str:
                               PWNetConfig(epochs=cfg.epochs))
     fid = fidelity(task, net.predict(task.ds.latents[task.held_rows]))
     out = run / "pwnet" / cfg.prototypes
-    records = prototype_records(task, protos)
+    records = prototype_records(task.ds, protos.indices, protos.labels)
     meta = {"env_id": task.ds.env_id, "source": cfg.prototypes, "seed": cfg.seed,
             "prototypes": records, "fidelity": {fidelity_name(task.kind): fid},
             "policy": str(adapter.source), "holdout": cfg.holdout, **protos.to_dict()}

@@ -8,9 +8,10 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from ..dataset import Dataset, load_dataset
-from ..errors import PPAError
-from .model import OutputSpec
+from core.data.dataset import Dataset, load_dataset
+from core.errors import PPAError
+from core.pwnet.model import OutputSpec
+from core.pwnet.primitives import fixed_weights
 
 
 @dataclass
@@ -60,14 +61,12 @@ class Task:
 
     def output_spec(self, labels: np.ndarray) -> OutputSpec:
         """``W'`` for prototypes of the given classes: one-hot rows, or canonical actions."""
-        labels = np.asarray(labels, np.int64)
+        rows = fixed_weights(self.ds.discretizer, self.n_classes, self.ds.actions.shape[1], labels)
         if self.kind == "discrete":
-            rows = np.eye(self.n_classes, dtype=np.float32)[labels]
             return OutputSpec("discrete", rows)
         if self.low is None or self.high is None:
             raise PPAError("a continuous-action task needs the policy's action bounds (set_bounds)")
-        canon = self.ds.discretizer.canonical_actions(self.ds.actions.shape[1])
-        return OutputSpec("box", canon[labels], self.low, self.high)
+        return OutputSpec("box", rows, self.low, self.high)
 
 
 def split_rows(ds: Dataset, holdout: float) -> tuple[np.ndarray, np.ndarray]:
@@ -122,7 +121,7 @@ def resolve_policy_path(ds: Dataset, policy: str | Path | None = None) -> Path:
 
 def load_run_policy(ds: Dataset, policy: str | Path | None = None):
     """Load the run's black box and check it plays the dataset's env."""
-    from ..policy import load_policy
+    from core.agents.policy import load_policy
 
     adapter = load_policy(resolve_policy_path(ds, policy))
     if adapter.env_id != ds.env_id:

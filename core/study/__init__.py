@@ -6,4 +6,4 @@ Importing this package registers the study's gymnasium environments
 
 from __future__ import annotations
 
-from . import envs as envs  # noqa: F401  (registers the environments)
+from core.study import envs as envs  # noqa: F401  (registers the environments)

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 import tyro
 
-from ..errors import PPAError
+from core.errors import PPAError
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from ..io import atomic_write_bytes
-from .config import StudyAnalyzeConfig, StudyExportConfig, db_url
-from .session import GROUPS, Study
-from .storage import Storage
+from core.io import atomic_write_bytes
+from core.study.config import StudyAnalyzeConfig, StudyExportConfig, db_url
+from core.study.session import GROUPS, Study
+from core.study.storage import Storage
 
 COLUMNS = ("pid", "group", "item", "kind", "condition", "ground_truth", "question", "value",
            "position", "shown_at", "answered_at", "submitted_at", "response_time_s",

@@ -28,13 +28,13 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from ..envs import make_env
-from ..errors import PPAError
-from ..io import atomic_dir
-from ..types import WrapperSpec
-from .config import BuildSpec, StudyBuildConfig
-from .envs import wheels_off_road
-from .session import BLACKBOX_TEXT, STUDY_FILE, STUDY_VERSION
+from core.agents.envs import make_env
+from core.errors import PPAError
+from core.io import atomic_dir
+from core.study.config import BuildSpec, StudyBuildConfig
+from core.study.envs import wheels_off_road
+from core.study.session import BLACKBOX_TEXT, STUDY_FILE, STUDY_VERSION
+from core.types import WrapperSpec
 
 CONDITIONS = ("id", "obstacles", "shapes")
 
@@ -206,7 +206,7 @@ def _png(frame: np.ndarray, size: int) -> bytes:
 
 def write_prototypes(run: Path, out: Path, per_class: int) -> list[dict[str, Any]]:
     """Copy the prototype frames of a run's discovery into ``out/prototypes``."""
-    from ..dataset import load_dataset
+    from core.data.dataset import load_dataset
 
     ppath = run / "discovery" / "prototypes.json"
     try:
@@ -237,8 +237,8 @@ def write_prototypes(run: Path, out: Path, per_class: int) -> list[dict[str, Any
 
 def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]:
     """Make a STUDY directory from ``spec``; returns the build report."""
-    from ..policy import load_policy
-    from . import envs as _  # noqa: F401  (registers the OOD envs)
+    from core.agents.policy import load_policy
+    from core.study import envs as _  # noqa: F401  (registers the OOD envs)
 
     out = Path(spec.out)
     if out.exists() and not overwrite:
@@ -251,7 +251,7 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]
     adapter = load_policy(spec.policy)
     if "CarRacing" not in adapter.env_id:
         raise PPAError(f"the study needs a CarRacing policy; {spec.policy} plays {adapter.env_id}")
-    from ..discretize import Discretizer
+    from core.data.discretize import Discretizer
 
     disc = Discretizer.for_space(adapter.action_space, adapter.env_id)
     envs = {"id": spec.id_env, "obstacles": spec.obstacles_env, "shapes": spec.shapes_env}

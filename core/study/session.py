@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..errors import PPAError
-from .storage import Participant, Storage
+from core.errors import PPAError
+from core.study.storage import Participant, Storage
 
 GROUPS = ("prototype", "blackbox")
 BLACKBOX_TEXT = ("The car has learned to complete the track as fast as possible in this "

@@ -26,9 +26,9 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
-from ..errors import PPAError
+from core.errors import PPAError
 
 SCHEMA_VERSION = 1
 
@@ -94,10 +94,6 @@ _PG_TRIGGERS = [
 
 RESPONSE_COLUMNS = ("pid", "item", "question", "value", "position", "shown_at", "answered_at",
                     "submitted_at")
-
-
-class _Conn(Protocol):
-    def execute(self, sql: str, params: tuple = ...) -> Any: ...
 
 
 class Storage:

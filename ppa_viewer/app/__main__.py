@@ -1,5 +1,5 @@
 import sys
 
-from .server import main
+from ppa_viewer.app.server import main
 
 sys.exit(main())

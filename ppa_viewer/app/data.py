@@ -5,7 +5,7 @@ yet shows its states only, and each panel says what is missing.
 
 Layout read (written by ``ppa collect`` / discovery / PW-Net training)::
 
-    RUN/dataset/                 core.dataset format
+    RUN/dataset/                 core.data.dataset format
     RUN/discovery/prototypes.json   [{class, class_name, k, index, episode, step}, ...]
     RUN/discovery/proxies.npz       theta_q [P,D], theta_m [P,D], proxy_labels [P]
     RUN/discovery/embedding.npy     unit embeddings of all states [n, D]
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from core.dataset import Dataset, load_dataset
+from core.data.dataset import Dataset, load_dataset
 
 SOURCES = ("ppa", "heuristic", "kmeans")
 

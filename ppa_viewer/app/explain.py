@@ -3,9 +3,8 @@
 With a trained PW-Net for the selected prototype set (``RUN/pwnet/<source>/``, written by
 ``ppa pwnet`` and loaded with ``core.pwnet.PWNet.load``), similarities, contributions
 (``sim_j * W'_j``) and the action come from it. Without one, :class:`LatentScorer` stands in and says so in the panel: the
-k-means baseline's rule (METHOD.md), i.e. ``d_j = ||z - z_j||^2`` in raw latent space,
-``sim_j = log((d_j + 1) / (d_j + 1e-5))`` and PW-Net's fixed ``W'`` (identity rows for
-discrete actions, each class's canonical action for continuous ones).
+k-means baseline's rule (METHOD.md), i.e. ``d_j = ||z - z_j||^2`` in raw latent space, with
+PW-Net's own similarity and fixed ``W'`` from :mod:`core.pwnet.primitives`.
 """
 
 from __future__ import annotations
@@ -17,9 +16,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from core.dataset import Dataset
-
-from .data import PrototypeSet
+from core.data.dataset import Dataset
+from core.pwnet.primitives import fixed_weights, output_class, similarity_np
+from ppa_viewer.app.data import PrototypeSet
 
 
 @dataclass
@@ -36,24 +35,6 @@ class Scorer(Protocol):
     def explain(self, z: np.ndarray) -> Explanation: ...
 
 
-def fixed_weights(ds: Dataset, labels: np.ndarray) -> np.ndarray:
-    """PW-Net's fixed ``W'`` as rows per prototype: [P, O]."""
-    disc = ds.discretizer
-    if disc.kind != "box":
-        W = np.zeros((len(labels), ds.n_classes), np.float32)
-        W[np.arange(len(labels)), np.clip(labels, 0, ds.n_classes - 1)] = 1.0
-        return W
-    rows = disc.canonical_actions(ds.actions.shape[1])
-    return rows[np.clip(labels, 0, len(rows) - 1)].astype(np.float32)
-
-
-def output_class(ds: Dataset, output: np.ndarray) -> int:
-    disc = ds.discretizer
-    if disc.kind != "box":
-        return int(np.argmax(output))
-    return int(disc.labels(np.asarray(output, np.float32)[None])[0])
-
-
 class LatentScorer:
     """Stand-in for PW-Net: similarity in raw latent space with the fixed ``W'``."""
 
@@ -62,17 +43,17 @@ class LatentScorer:
         self.protos = protos
         self.valid = protos.valid
         self.zp = ds.latents[np.where(self.valid, protos.index, 0)].astype(np.float64)
-        self.W = fixed_weights(ds, protos.label)
+        self.W = fixed_weights(ds.discretizer, ds.n_classes, ds.actions.shape[1], protos.label)
         self.source = f"stand-in: latent similarity, fixed W' ({protos.source} set; no PW-Net yet)"
 
     def explain(self, z: np.ndarray) -> Explanation:
         d = ((self.zp - np.asarray(z, np.float64)[None]) ** 2).sum(1)
-        sims = np.log((d + 1.0) / (d + 1e-5))
+        sims = similarity_np(d)
         sims = np.where(self.valid, sims, np.nan)
         contrib = np.nan_to_num(sims)[:, None] * self.W
         out = contrib.sum(0)
         nearest = int(np.nanargmax(sims)) if np.isfinite(sims).any() else -1
-        return Explanation(sims, contrib, out, output_class(self.ds, out), nearest, self.source)
+        return Explanation(sims, contrib, out, output_class(self.ds.discretizer, out), nearest, self.source)
 
 
 class PWNetScorer:
@@ -97,10 +78,7 @@ class PWNetScorer:
         ok = self.map >= 0
         sims = np.where(ok, s_net[np.clip(self.map, 0, None)], np.nan)
         contrib = np.where(ok[:, None], s_net[np.clip(self.map, 0, None), None] * self.W[np.clip(self.map, 0, None)], 0.0)
-        if self.ds.discretizer.kind != "box":
-            cls = int(np.argmax(out))
-        else:
-            cls = int(self.ds.discretizer.labels(out.astype(np.float32)[None])[0])
+        cls = output_class(self.ds.discretizer, out)
         nearest = int(np.nanargmax(sims)) if np.isfinite(sims).any() else -1
         return Explanation(sims, contrib, out, cls, nearest, self.source)
 

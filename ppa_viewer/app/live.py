@@ -17,10 +17,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .explain import Explanation, PWNetScorer
+from ppa_viewer.app.explain import Explanation, PWNetScorer
 
 if TYPE_CHECKING:
-    from .ui import ClientSession
+    from ppa_viewer.app.ui import ClientSession
 
 
 def live_markdown(step: int, ret: float, actor: str, action: str, expl: Explanation | None,
@@ -75,7 +75,7 @@ class LiveRunner:
             self.session.gui_live.content = f"**live mode failed:** {type(e).__name__}: {e}"
 
     def run(self) -> None:
-        from core.policy import load_policy
+        from core.agents.policy import load_policy
 
         s = self.session
         st, ds = s.st, s.st.data.ds

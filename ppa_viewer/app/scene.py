@@ -21,7 +21,7 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
-from .state import ViewerState
+from ppa_viewer.app.state import ViewerState
 
 FRAME_W = 0.36
 TRAJ_WINDOW = 15  # steps either side of the shown state drawn bold

@@ -14,12 +14,11 @@ from typing import Annotated, Literal
 import tyro
 import viser
 
+from core.data.projection import ProjectionParams
 from core.errors import PPAError
-from core.projection import ProjectionParams
-
-from .data import RunData, load_run
-from .state import ProjectionStore, ViewerState
-from .ui import ClientSession
+from ppa_viewer.app.data import RunData, load_run
+from ppa_viewer.app.state import ProjectionStore, ViewerState
+from ppa_viewer.app.ui import ClientSession
 
 
 @dataclass
@@ -161,6 +160,6 @@ def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry (``python -m ppa_viewer.app RUN``): the same as ``ppa view RUN``."""
     import sys
 
-    from ..cli import main as ppa_main
+    from ppa_viewer.cli import main as ppa_main
 
     return ppa_main(["view", *(sys.argv[1:] if argv is None else argv)])

@@ -14,10 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.projection import NeighbourMap, Projection, ProjectionParams, load_or_compute
-
-from .data import GREY, PrototypeSet, RunData, class_colors
-from .explain import Explanation, Scorer, load_scorer
+from core.data.projection import NeighbourMap, Projection, ProjectionParams, load_or_compute
+from ppa_viewer.app.data import GREY, PrototypeSet, RunData, class_colors
+from ppa_viewer.app.explain import Explanation, Scorer, load_scorer
 
 
 class ProjectionStore:

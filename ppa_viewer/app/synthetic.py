@@ -1,6 +1,6 @@
 """Synthetic runs and discovery artifacts in the real on-disk formats (tests, benchmark, demos).
 
-``write_synthetic_dataset`` writes a ``core.dataset`` directory with clustered latents and
+``write_synthetic_dataset`` writes a ``core.data.dataset`` directory with clustered latents and
 one distinct frame per class; ``write_standin_discovery`` writes ``RUN/discovery/*`` for any
 dataset from simple stand-ins (a random ReLU embedding, class means as proxies, nearest-
 neighbour patches with local PCA bases) so the viewer can be exercised before real
@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from core.dataset import encode_jpeg, load_dataset, write_dataset
+from core.data.dataset import encode_jpeg, load_dataset, write_dataset
 
 CLASS_RGB = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)]
 
@@ -34,7 +34,7 @@ def write_synthetic_dataset(out: Path, n: int = 600, d: int = 16, n_classes: int
     """A dataset with two clusters per class in latent space.
 
     Discrete actions by default; ``box_dim > 0`` gives continuous actions in ``[-1, 1]^box_dim``
-    (``2 * box_dim`` classes, discretised as in ``core.discretize``).
+    (``2 * box_dim`` classes, discretised as in ``core.data.discretize``).
     """
     if box_dim:
         return _write_box(out, n, d, box_dim, seed, episode_len)
@@ -127,7 +127,7 @@ def write_standin_discovery(run_dir: Path, dim: int = 50, n_patches: int = 40, p
 def _write_box(out: Path, n: int, d: int, A: int, seed: int, episode_len: int) -> Path:
     import gymnasium as gym
 
-    from core.discretize import Discretizer
+    from core.data.discretize import Discretizer
 
     rng = np.random.default_rng(seed)
     disc = Discretizer.for_space(gym.spaces.Box(-1.0, 1.0, (A,), np.float32))

@@ -12,12 +12,17 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from core.projection import ProjectionParams
-
-from .export import client_scene_html
-from .live import LiveRunner
-from .scene import SceneDrawer
-from .state import Panel, ViewerState, episode_rows, format_action, prototype_names, selection_csv
+from ppa_viewer.app.export import client_scene_html
+from ppa_viewer.app.live import LiveRunner
+from ppa_viewer.app.scene import SceneDrawer
+from ppa_viewer.app.state import (
+    Panel,
+    ViewerState,
+    episode_rows,
+    format_action,
+    prototype_names,
+    selection_csv,
+)
 
 
 def legend_html(names: list[str], palette: np.ndarray, greyed: set[int]) -> str:
@@ -213,7 +218,7 @@ class ClientSession:
         @self.client.scene.on_rect_select(modifier="shift")
         async def _(event: viser.SceneRectSelectEvent) -> None:
             cam = event.client.camera
-            from .state import rect_select
+            from ppa_viewer.app.state import rect_select
 
             self.selection = rect_select(self.st.coords, cam.position, cam.wxyz, cam.fov, cam.aspect,
                                          event.screen_min, event.screen_max)
@@ -291,7 +296,3 @@ class ClientSession:
     async def _on_export_html(self, _: viser.GuiEvent) -> None:
         html = client_scene_html(self.server, self.client, self.redraw)
         self.client.send_file_download("ppa_scene.html", html.encode(), save_immediately=True)
-
-
-def make_params(method: str, n_neighbors: int, min_dist: float, seed: int) -> ProjectionParams:
-    return ProjectionParams(method=method, n_neighbors=n_neighbors, min_dist=min_dist, seed=seed)  # type: ignore[arg-type]

@@ -7,11 +7,11 @@ import zlib
 import numpy as np
 import pytest
 import torch
-from conftest import unit
-from naive import naive_patches, naive_similarity
 
 from core.discovery.patches import build_patches
 from core.discovery.similarity import assign_patches, manifold_similarity
+from tests.discovery.naive import naive_patches, naive_similarity
+from tests.discovery.synthetic import unit
 
 
 def _batch(kind: str, N: int, n_classes: int, rng: np.random.Generator) -> np.ndarray:
@@ -179,9 +179,8 @@ def test_frame_bound_is_an_upper_bound_on_the_pca_residual() -> None:
 def test_decision_shortcuts_match_naive_quality(size: int) -> None:
     """Cholesky and eigenvalue shortcuts decide exactly like the twin's per-member test, on
     many sets straddling the threshold, some with the residual on a single member."""
-    from naive import _quality_ok as naive_ok
-
     from core.discovery.patches import _cholesky_then_eigen, _quality_ok
+    from tests.discovery.naive import _quality_ok as naive_ok
 
     rng = np.random.default_rng(size)
     b, d, m, T = 600, 6, 3, 0.9

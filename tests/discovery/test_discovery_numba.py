@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from naive import naive_patches, naive_similarity
-from test_discovery_kernel import CASES, _batch, _flat_with_outlier
 
 from core.discovery import _numba_kernels, patches
 from core.discovery.patches import build_patches
 from core.discovery.similarity import manifold_similarity
+from tests.discovery.naive import naive_patches, naive_similarity
+from tests.discovery.test_discovery_kernel import CASES, _batch, _flat_with_outlier
 
 needs_numba = pytest.mark.skipif(not _numba_kernels.ready(), reason="numba not importable")
 KERNELS = [pytest.param("numba", marks=needs_numba), "numpy"]

@@ -7,9 +7,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
-from conftest import manifold_classes
 
 from core.discovery import PPA, DiscoveryConfig
+from tests.discovery.synthetic import manifold_classes
 
 FAST = {"epochs": 2, "batch_size": 64, "n_anchors": 4, "k": 8}
 

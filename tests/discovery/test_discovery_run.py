@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tyro
-from conftest import manifold_classes
 
-from core.dataset import ARRAYS, write_dataset
+from core.data.dataset import ARRAYS, write_dataset
 from core.discovery import PPA
 from core.discovery.run import DiscoverConfig, describe_discovery, discover_run
 from core.errors import PPAError
+from tests.discovery.synthetic import manifold_classes
 
 
 def _make_run(tmp_path: Path, n_classes: int = 3, declared: int = 4) -> Path:

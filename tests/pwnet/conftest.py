@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from core.dataset import CollectConfig, Dataset, collect_run
-from core.discretize import Discretizer
+from core.data.dataset import CollectConfig, Dataset, collect_run
+from core.data.discretize import Discretizer
 from core.pwnet.task import Task
 
 REPO = Path(__file__).resolve().parents[2]

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.ablate import AblateConfig, ablate, parse_values, point_path, ppa_discover
+from core.bench.ablate import AblateConfig, ablate, parse_values, point_path, ppa_discover
 from core.errors import PPAError
 from core.pwnet.prototypes import Prototypes
 

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from core.dataset import CollectConfig, collect_run
-from core.evaluation import EvaluateConfig, evaluate
+from core.bench.evaluation import EvaluateConfig, evaluate
+from core.data.dataset import CollectConfig, collect_run
 from core.pwnet import PWNet, PWNetRunConfig, run_pwnet
 
 

@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.baselines import VIPER, VIPERConfig, criticality
-from core.dataset import load_dataset
+from core.agents.policy import load_policy
+from core.bench.evaluation import EvaluateConfig, evaluate, run_evaluate, se_of_means
+from core.bench.table import TableConfig, build_tables, run_table
+from core.bench.viper import VIPER, VIPERConfig, criticality
+from core.data.dataset import load_dataset
+from core.data.rollout import evaluate_episodes
 from core.errors import PPAError
-from core.evaluation import EvaluateConfig, evaluate, run_evaluate, se_of_means
-from core.policy import load_policy
 from core.pwnet import PWNet, PWNetRunConfig, run_pwnet
-from core.rollout import evaluate_episodes
-from core.table import TableConfig, build_tables, run_table
 
 ACROBOT = Path(__file__).resolve().parents[2] / "assets" / "policies" / "Acrobot-v1"
 
@@ -178,7 +178,7 @@ def test_table_states_cells_run_with_fewer_trainings_or_episodes():
 
 
 def test_viper_is_na_without_symbolic_observations(box_task):
-    from core.evaluation import viper_factory
+    from core.bench.evaluation import viper_factory
 
     assert box_task.ds.obs is None  # as for CarRacing and Pong: pixel observations are not stored
     with pytest.raises(PPAError, match="VIPER is N/A on Fake-v0"):

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from study_helpers import make_policy, make_run, make_synthetic_study  # noqa: E402
+from tests.study.study_helpers import make_policy, make_run, make_synthetic_study
 
 
 @pytest.fixture

@@ -50,7 +50,7 @@ def make_policy(out: Path) -> Path:
 
 def make_run(out: Path, policy: Path, steps: int = 40) -> Path:
     """A run dir with a tiny dataset (frames) and a hand-written prototypes.json."""
-    from core.dataset import CollectConfig, collect_run, load_dataset
+    from core.data.dataset import CollectConfig, collect_run, load_dataset
 
     if not (out / "dataset" / "manifest.json").exists():
         collect_run(CollectConfig(policy=policy, out=out, steps=steps, n_envs=1, frames=True,

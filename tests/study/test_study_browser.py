@@ -8,11 +8,11 @@ import shutil
 from pathlib import Path
 
 import pytest
-from study_helpers import small_spec
-from study_server import Server, free_port
 
 from core.study.session import Study
 from core.study.storage import Storage
+from tests.study.study_helpers import small_spec
+from tests.study.study_server import Server, free_port
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from study_helpers import small_spec
 
 from core.errors import PPAError
 from core.study.config import BuildSpec
 from core.study.scenarios import build, build_cli, run_episode
 from core.study.session import Study
 from core.types import WrapperSpec
+from tests.study.study_helpers import small_spec
 
 
 class Scripted:
@@ -70,9 +70,9 @@ def test_build_writes_a_loadable_study(carracing_run, tmp_path):
 def test_weak_agent_failing_in_distribution_is_reported_honestly(carracing_run, tmp_path,
                                                                  monkeypatch):
     _, run = carracing_run
-    import core.policy
+    import core.agents.policy
 
-    monkeypatch.setattr(core.policy, "load_policy", lambda path: Scripted([-1.0, 0.6, 0.0]))
+    monkeypatch.setattr(core.agents.policy, "load_policy", lambda path: Scripted([-1.0, 0.6, 0.0]))
     spec = small_spec(tmp_path, tmp_path, run, n_id=1, n_obstacles=1, n_shapes=0,
                       max_episodes=1, max_steps=60)
     report = build(spec)

@@ -12,13 +12,13 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from study_helpers import make_synthetic_study
-from study_server import Server, free_port
-from study_wsclient import Participant
-from test_study_websocket import check_export_exact
 
 from core.study.session import Study, StudyService
 from core.study.storage import Storage
+from tests.study.study_helpers import make_synthetic_study
+from tests.study.study_server import Server, free_port
+from tests.study.study_wsclient import Participant
+from tests.study.test_study_websocket import check_export_exact
 
 
 def _pg_bin() -> Path | None:

@@ -291,9 +291,6 @@ def test_credentials_reach_the_browser_before_the_participant_is_stored(service)
 
 
 def test_export_and_analyze_commands(service, synthetic_study):
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
     from ppa_viewer.study.__main__ import main
 
     for _ in range(4):

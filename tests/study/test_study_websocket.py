@@ -12,13 +12,13 @@ import msgspec
 import pytest
 import viser
 import websockets
-from study_helpers import make_synthetic_study
-from study_server import Server, free_port
-from study_wsclient import Participant, decode_frame, text_of
 
 from core.study.export import export, tidy_rows
 from core.study.session import Study
 from core.study.storage import Storage
+from tests.study.study_helpers import make_synthetic_study
+from tests.study.study_server import Server, free_port
+from tests.study.study_wsclient import Participant, decode_frame, text_of
 
 N_PARTICIPANTS = 30
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.dataset import CollectConfig, collect_run
+from core.data.dataset import CollectConfig, collect_run
 from ppa_viewer.app.server import App, ViewConfig
 from ppa_viewer.app.synthetic import write_standin_discovery
 

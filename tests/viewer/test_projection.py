@@ -1,11 +1,11 @@
-"""core.projection: PCA exactness, the disk cache, the neighbour map, seeded UMAP."""
+"""core.data.projection: PCA exactness, the disk cache, the neighbour map, seeded UMAP."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from core.projection import NeighbourMap, ProjectionParams, compute_projection, load_or_compute
+from core.data.projection import NeighbourMap, ProjectionParams, compute_projection, load_or_compute
 
 
 def _data(n: int = 300, d: int = 10, seed: int = 0) -> np.ndarray:

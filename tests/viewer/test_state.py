@@ -8,7 +8,7 @@ import io
 import numpy as np
 import pytest
 
-from core.projection import ProjectionParams
+from core.data.projection import ProjectionParams
 from ppa_viewer.app.data import GREY, load_run
 from ppa_viewer.app.explain import LatentScorer, PWNetScorer
 from ppa_viewer.app.state import (

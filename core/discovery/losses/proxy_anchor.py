@@ -17,7 +17,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ..embedding import normalize
+from core.discovery.embedding import normalize
 
 
 def _log1p_sum_exp(x: Tensor, mask: Tensor) -> Tensor:

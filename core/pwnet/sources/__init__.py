@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from . import heuristic, kmeans, learned, ppa, random
+from core.pwnet.sources import heuristic, kmeans, learned, ppa, uniform
 
 SOURCE_FUNCTIONS = {
     "ppa": ppa.select,
     "heuristic": heuristic.select,
     "kmeans": kmeans.select,
     "learned": learned.select,
-    "random": random.select,
+    "random": uniform.select,
 }
 
-__all__ = ["SOURCE_FUNCTIONS", "heuristic", "kmeans", "learned", "ppa", "random"]
+__all__ = ["SOURCE_FUNCTIONS", "heuristic", "kmeans", "learned", "ppa", "uniform"]

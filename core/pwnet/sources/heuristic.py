@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import PWNetConfig
-from ..prototypes import Prototypes, class_rows, missing_classes, nearest
-from ..task import Task
+from core.data.classes import missing_classes
+from core.pwnet.config import PWNetConfig
+from core.pwnet.prototypes import Prototypes, class_rows, nearest
+from core.pwnet.task import Task
 
 
 def select(task: Task, per_class: int = 1, seed: int = 0,
@@ -46,4 +47,4 @@ def select(task: Task, per_class: int = 1, seed: int = 0,
                 idx.append(int(rows[pos]))
                 lab.append(c)
     return Prototypes(np.asarray(idx, np.int64), np.asarray(lab, np.int64), "heuristic",
-                      meta={"missing_classes": missing_classes(task, present)})
+                      meta={"missing_classes": missing_classes(task.ds.labels[task.train_rows], task.n_classes, task.ds.class_names)})

@@ -15,9 +15,10 @@ from __future__ import annotations
 import numpy as np
 from sklearn.cluster import KMeans
 
-from ..config import PWNetConfig
-from ..prototypes import Prototypes, class_rows, missing_classes, nearest
-from ..task import Task
+from core.data.classes import missing_classes
+from core.pwnet.config import PWNetConfig
+from core.pwnet.prototypes import Prototypes, class_rows, nearest
+from core.pwnet.task import Task
 
 
 def _snap(latents: np.ndarray, rows: np.ndarray, centres: np.ndarray) -> list[int]:
@@ -55,11 +56,11 @@ def select(task: Task, per_class: int = 1, seed: int = 0,
             idx += snapped
             lab += [c] * len(snapped)
         return Prototypes(np.asarray(idx, np.int64), np.asarray(lab, np.int64), "kmeans",
-                          meta={"seed": seed, "missing_classes": missing_classes(task, present)})
+                          meta={"seed": seed, "missing_classes": missing_classes(task.ds.labels[task.train_rows], task.n_classes, task.ds.class_names)})
     P = min(task.n_classes * per_class, len(rows))
     centres = KMeans(P, n_init=10, random_state=seed).fit(Z[rows]).cluster_centers_
     idx = _snap(Z, rows, centres)
     return Prototypes(np.asarray(idx, np.int64), ds.labels[idx].astype(np.int64), "kmeans",
                       projection="identity", train_head=True,
                       meta={"seed": seed, "n_centres": P,
-                            "missing_classes": missing_classes(task, present)})
+                            "missing_classes": missing_classes(task.ds.labels[task.train_rows], task.n_classes, task.ds.class_names)})

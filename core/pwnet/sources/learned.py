@@ -26,10 +26,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..config import PWNetConfig
-from ..model import PWNet, PWNetModule, train_module
-from ..prototypes import Prototypes, class_rows, missing_classes, nearest
-from ..task import Task
+from core.data.classes import missing_classes
+from core.pwnet.config import PWNetConfig
+from core.pwnet.model import PWNet, PWNetModule, train_module
+from core.pwnet.prototypes import Prototypes, class_rows, nearest
+from core.pwnet.task import Task
 
 CLUSTER = {"discrete": 0.8, "box": 0.08}
 SEPARATION = {"discrete": 0.08, "box": 0.008}
@@ -99,7 +100,7 @@ def fit_learned(task: Task, per_class: int = 1, seed: int = 0,
     est.fit_time_s_ = time.time() - t0
     est._set(module, ds.latents[idx_arr], spec)
     protos_out = Prototypes(idx_arr, labels, "learned", projection="shared", model=est,
-                            meta={"seed": seed, "missing_classes": missing_classes(task, present)})
+                            meta={"seed": seed, "missing_classes": missing_classes(task.ds.labels[task.train_rows], task.n_classes, task.ds.class_names)})
     return est, protos_out
 
 

@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from ...errors import PPAError
-from ..config import PWNetConfig
-from ..prototypes import Prototypes, nearest
-from ..task import Task
+from core.errors import PPAError
+from core.pwnet.config import PWNetConfig
+from core.pwnet.prototypes import Prototypes, nearest
+from core.pwnet.task import Task
 
 FILE = Path("discovery") / "prototypes.json"
 

@@ -1,6 +1,6 @@
 """Privileged scripted controllers that label states for imitation (DAgger) training."""
 
-from .carracing import CarRacingPursuit
+from core.agents.teachers.carracing import CarRacingPursuit
 
 TEACHERS = {"carracing_pursuit": CarRacingPursuit}
 

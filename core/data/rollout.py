@@ -7,7 +7,7 @@ from collections.abc import Callable
 import numpy as np
 from tqdm.auto import tqdm
 
-from .types import EvalStats
+from core.types import EvalStats
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]  # observations [n, ...] -> actions [n, ...]
 

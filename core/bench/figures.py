@@ -12,30 +12,16 @@ import csv
 import json
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
 
 import numpy as np
-import tyro
 
-from .errors import PPAError
+from core.bench.config import AblateFigureConfig
+from core.errors import PPAError
 
 ORDER = ("m", "gamma", "n_beta", "n_alpha", "T", "delta", "alpha", "eps", "prototypes_per_class")
 LABELS = {"m": "m", "gamma": "γ", "n_beta": "N_β", "n_alpha": "N_α", "T": "T", "delta": "δ",
           "alpha": "α", "eps": "ε", "prototypes_per_class": "prototypes per class"}
-
-
-@dataclass
-class AblateFigureConfig:
-    """One PNG with every finished ablation sweep of a run (the paper's ablation figures)."""
-
-    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
-    """Run directory whose ablate/<param>/results.csv files are drawn."""
-    out: Path | None = None
-    """PNG to write (default: RUN/ablate/ablation.png)."""
-    title: str | None = None
-    """Figure title (default: the env id and the sweep settings)."""
 
 
 def read_sweeps(run: Path) -> dict[str, list[dict[str, float]]]:

@@ -9,21 +9,20 @@ import os
 import platform
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
 import numpy as np
 import torch
-import tyro
 
-from .envs import env_fns, env_slug, resolve_env_id
-from .errors import PPAError
-from .io import atomic_write_json, atomic_write_text
-from .policy import ObsNormalizer, adapter_from_model
-from .registry import get_spec
-from .rollout import evaluate_episodes
-from .types import AlgoSpec, EvalStats
+from core.agents.config import TrainConfig
+from core.agents.envs import env_fns, env_slug, resolve_env_id
+from core.agents.policy import ObsNormalizer, adapter_from_model
+from core.agents.registry import get_spec
+from core.data.rollout import evaluate_episodes
+from core.errors import PPAError
+from core.io import atomic_write_json, atomic_write_text
+from core.types import AlgoSpec, EvalStats
 
 CHECKPOINT = "checkpoints/latest.zip"
 CHECKPOINT_VN = "checkpoints/vecnormalize.pkl"
@@ -32,50 +31,6 @@ BEST = "checkpoints/best.zip"
 BEST_VN = "checkpoints/best_vecnormalize.pkl"
 SELECTION_LOG = "checkpoints/selection.csv"
 TRAIN_LOG = "train_log.csv"
-
-
-@dataclass
-class TrainConfig:
-    """Train a black-box policy with the registry's recipe for an env."""
-
-    env: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV")]
-    """Gymnasium env id, e.g. CartPole-v1 (see core/registry.py for the recipes)."""
-    out: Path | None = None
-    """Output directory (default: runs/policies/<env>)."""
-    timesteps: int | None = None
-    """Total training steps (default: the registry's). With --resume, the total to reach."""
-    rounds: int | None = None
-    """DAgger recipes (CarRacing) only: total imitation rounds to reach (default: the
-    registry's); with --resume, training continues from the next unfinished round."""
-    seed: int = 0
-    """Seed for the algorithm and the training envs."""
-    resume: bool = False
-    """Continue from the last checkpoint in --out."""
-    reset_log_std: float | None = None
-    """With --resume: set a Gaussian policy's log std to this value before continuing. A PPO
-    walker can learn a gait whose *mean* action only works with its exploration noise
-    (BipedalWalker: stochastic 255, deterministic -67); training on with a small std makes the
-    deterministic policy, the one PPA explains, walk. Recorded in the model card."""
-    select_every: int = 0
-    """Every this many steps, evaluate the deterministic policy on --select-episodes seeded
-    episodes (seeds from --select-seed, apart from the card's) and keep the best one in
-    checkpoints/best.zip; model.zip is then the best policy, not the last (0: off)."""
-    select_episodes: int = 10
-    """Episodes per selection evaluation."""
-    select_seed: int = 5000
-    """First seed of the selection episodes."""
-    checkpoint_every: int = 50_000
-    """Save a resumable checkpoint every this many steps."""
-    eval_episodes: int = 30
-    """Seeded evaluation episodes for the model card."""
-    eval_seed: int = 1000
-    """Episode i of the evaluation is reset with seed eval_seed + i."""
-    parallel_episodes: int = 8
-    """Card and selection episodes played side by side (see ``ppa evaluate --help``)."""
-    threads: int = 1
-    """torch CPU threads."""
-    progress: bool = True
-    """Show a progress bar."""
 
 
 def _schedule(value: Any) -> Any:
@@ -251,6 +206,56 @@ def save_checkpoint(model, out: Path, wall_s: float, extra: dict[str, Any] | Non
                                                "wall_s": wall_s, **(extra or {})})
 
 
+def checkpoint_files(out: Path) -> tuple[Path, Path]:
+    """The resumable checkpoint of a training folder: (policy zip, VecNormalize pickle).
+
+    ``checkpoints/latest.zip`` when present; when :func:`finalize` found it byte-identical to
+    ``model.zip`` (same members, same bytes) it was removed (no second copy in ``assets/``) and ``checkpoints/state.json``
+    says ``"checkpoint": "model.zip"``, so the final files are the checkpoint.
+    """
+    state = out / CHECKPOINT_STATE
+    if (not (out / CHECKPOINT).exists() and state.exists()
+            and json.loads(state.read_text()).get("checkpoint") == "model.zip"):
+        vn = out / CHECKPOINT_VN
+        return out / "model.zip", vn if vn.exists() else out / "vecnormalize.pkl"
+    return out / CHECKPOINT, out / CHECKPOINT_VN
+
+
+def has_checkpoint(out: Path) -> bool:
+    """Whether ``out`` holds a training checkpoint that ``--resume`` can continue."""
+    return checkpoint_files(out)[0].exists() and (out / CHECKPOINT_STATE).exists()
+
+
+def same_zip_contents(a: Path, b: Path) -> bool:
+    """Whether two zips hold the same members with the same bytes (timestamps aside)."""
+    import zipfile
+
+    with zipfile.ZipFile(a) as za, zipfile.ZipFile(b) as zb:
+        ia = sorted((i.filename, i.CRC, i.file_size) for i in za.infolist())
+        ib = sorted((i.filename, i.CRC, i.file_size) for i in zb.infolist())
+        return ia == ib and all(za.read(n) == zb.read(n) for n, _, _ in ia)
+
+
+def dedupe_checkpoint(out: Path) -> bool:
+    """Drop ``checkpoints/latest.zip`` (and its VecNormalize pickle) when it holds the same policy
+    as the final ``model.zip`` (``vecnormalize.pkl``); record it in ``state.json``. Returns
+    whether it did."""
+    ckpt, final = out / CHECKPOINT, out / "model.zip"
+    state_path = out / CHECKPOINT_STATE
+    if not (ckpt.exists() and final.exists() and state_path.exists()):
+        return False
+    if not same_zip_contents(ckpt, final):
+        return False
+    vn, final_vn = out / CHECKPOINT_VN, out / "vecnormalize.pkl"
+    if vn.exists() and final_vn.exists() and vn.read_bytes() == final_vn.read_bytes():
+        vn.unlink()
+    state = json.loads(state_path.read_text())
+    state["checkpoint"] = "model.zip"
+    atomic_write_json(state_path, state)
+    ckpt.unlink()
+    return True
+
+
 def plot_training_curve(log_path: Path, png: Path, title: str) -> None:
     """PNG of episode return against training steps (raw and a moving average)."""
     import matplotlib
@@ -304,13 +309,14 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         return _train_dagger(cfg, env_id, spec, cls, venv, out)
     prev_wall = 0.0
     if cfg.resume:
-        if not (out / CHECKPOINT).exists():
+        if not has_checkpoint(out):
             raise PPAError(f"--resume: no checkpoint at {out / CHECKPOINT}")
+        ckpt, ckpt_vn = checkpoint_files(out)
         if spec.normalize:
             from stable_baselines3.common.vec_env import VecNormalize
 
-            venv = VecNormalize.load(str(out / CHECKPOINT_VN), venv.venv)
-        model = cls.load(out / CHECKPOINT, env=venv, device="cpu")
+            venv = VecNormalize.load(str(ckpt_vn), venv.venv)
+        model = cls.load(ckpt, env=venv, device="cpu")
         state = json.loads((out / CHECKPOINT_STATE).read_text())
         prev_wall = state.get("wall_s", 0.0)
         trim_log(out / TRAIN_LOG, int(model.num_timesteps))
@@ -331,7 +337,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     else:
         if cfg.reset_log_std is not None:
             raise PPAError("--reset-log-std only applies with --resume")
-        if (out / CHECKPOINT).exists():
+        if has_checkpoint(out):
             raise PPAError(f"{out} already holds a training checkpoint: pass --resume to continue "
                            "it, or choose another --out")
         (out / TRAIN_LOG).unlink(missing_ok=True)
@@ -357,20 +363,20 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
 
 def _train_dagger(cfg: TrainConfig, env_id: str, spec: AlgoSpec, cls, venv, out: Path):
     """The DAgger path of :func:`train`: rounds instead of timesteps, checkpoint per round."""
-    from .dagger import train_dagger
+    from core.agents.dagger import train_dagger
 
     settings = spec.dagger
     rounds = settings.rounds if cfg.rounds is None else int(cfg.rounds)
     settings = dataclasses.replace(settings, rounds=rounds)
     prev_wall, start_round = 0.0, 0
     if cfg.resume:
-        if not (out / CHECKPOINT).exists():
+        if not has_checkpoint(out):
             raise PPAError(f"--resume: no checkpoint at {out / CHECKPOINT}")
-        model = cls.load(out / CHECKPOINT, env=venv, device="cpu")
+        model = cls.load(checkpoint_files(out)[0], env=venv, device="cpu")
         state = json.loads((out / CHECKPOINT_STATE).read_text())
         prev_wall, start_round = state.get("wall_s", 0.0), int(state.get("round", -1)) + 1
     else:
-        if (out / CHECKPOINT).exists():
+        if has_checkpoint(out):
             raise PPAError(f"{out} already holds a training checkpoint: pass --resume to continue "
                            "it, or choose another --out")
         (out / TRAIN_LOG).unlink(missing_ok=True)
@@ -414,6 +420,7 @@ def finalize(model, out: Path, env_id: str, spec: AlgoSpec, seed: int, wall: flo
         venv.save(str(tmpvn))
         os.replace(tmpvn, out / "vecnormalize.pkl")
         normalizer = ObsNormalizer.from_vecnormalize(venv)
+    dedupe_checkpoint(out)
     adapter = adapter_from_model(model, env_id, spec.wrappers, normalizer, spec.algo, str(out))
     stats: EvalStats = evaluate_episodes(adapter.act, lambda: adapter.make_vec_env(1),
                                          eval_episodes, eval_seed, progress=progress,

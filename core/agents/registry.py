@@ -7,8 +7,8 @@ tuned settings; the pixel envs use action repeat to make the most of ~60 render 
 
 from __future__ import annotations
 
-from .errors import EnvError
-from .types import AlgoSpec, DaggerSettings, WrapperSpec
+from core.errors import EnvError
+from core.types import AlgoSpec, DaggerSettings, WrapperSpec
 
 REGISTRY: dict[str, AlgoSpec] = {
     "CartPole-v1": AlgoSpec(
@@ -36,7 +36,7 @@ REGISTRY: dict[str, AlgoSpec] = {
                          learning_rate=3e-4, policy_kwargs=dict(net_arch=[256, 256])),
     ),
     # PPO from pixels reached a return of ~0 after 147k agent steps (1.7 h) here; the pixel
-    # CNN is instead trained by DAgger from a privileged pure-pursuit teacher (core/dagger.py).
+    # CNN is instead trained by DAgger from a privileged pure-pursuit teacher (core/agents/dagger.py).
     # The PPO object only carries the CnnPolicy; ``timesteps`` is unused (rounds count).
     "CarRacing-v3": AlgoSpec(
         algo="ppo", policy="CnnPolicy", timesteps=0, n_envs=8, fast_render=True,

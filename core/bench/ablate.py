@@ -22,17 +22,16 @@ import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
 import numpy as np
-import tyro
 
-from .errors import PPAError
-from .io import atomic_write_json, atomic_write_text
-from .pwnet.config import PWNetConfig
-from .pwnet.prototypes import Prototypes
+from core.bench.config import AblateConfig
+from core.errors import PPAError
+from core.io import atomic_write_json, atomic_write_text
+from core.pwnet.config import PWNetConfig
+from core.pwnet.prototypes import Prototypes
 
 NAMED = ("m", "gamma", "n_alpha", "n_beta", "T", "delta", "alpha", "eps", "prototypes_per_class")
 NOT_SWEPT = ("seed", "device", "epochs")
@@ -40,45 +39,9 @@ NOT_SWEPT = ("seed", "device", "epochs")
 DiscoverFn = Callable[[Any, Any], Prototypes]  # (dataset, DiscoveryConfig) -> Prototypes
 
 
-@dataclass
-class AblateConfig:
-    """Sweep one discovery hyper-parameter; discover, train and evaluate a PW-Net per value."""
-
-    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
-    """Run directory (holds dataset/); results go to RUN/ablate/PARAM/."""
-    param: str
-    """Discovery hyper-parameter: m, gamma, n_alpha, n_beta, T, delta, alpha, eps, prototypes_per_class (or any other numeric DiscoveryConfig field)."""
-    values: tuple[str, ...]
-    """Values to try (parsed as the parameter's type)."""
-    trainings: int = 5
-    """PW-Net trainings per value."""
-    episodes: int = 30
-    """Evaluation episodes per training."""
-    seed: int = 0
-    """Discovery seed, and training t's seed is seed + t."""
-    episode_seed: int = 100_000
-    """Episode i of training t is reset with seed episode_seed + t * episodes + i."""
-    parallel_episodes: int = 8
-    """Episodes played side by side (see ``ppa evaluate --help``)."""
-    epochs: int | None = None
-    """Discovery epochs (default: DiscoveryConfig's)."""
-    pwnet_epochs: int = 10
-    """PW-Net training epochs."""
-    holdout: float = 0.2
-    """Fraction of the dataset's episodes held out of PW-Net training, for fidelity."""
-    workers: int = 0
-    """Parallel processes (0: one per available core, at most one per value)."""
-    overwrite: bool = False
-    """Recompute points that are already finished."""
-    policy: Path | None = None
-    """Black box to use (default: the one the dataset was collected with)."""
-    progress: bool = True
-    """Show a progress bar over the points."""
-
-
 def ppa_discover(ds: Any, dcfg: Any) -> Prototypes:
     """The default discovery: fit :class:`core.discovery.PPA` on the dataset, ground its proxies."""
-    from .discovery import PPA
+    from core.discovery import PPA
 
     est = PPA(dcfg).fit(ds, progress=False)
     idx = np.asarray(est.prototypes_, np.int64)
@@ -90,7 +53,7 @@ def ppa_discover(ds: Any, dcfg: Any) -> Prototypes:
 
 def parse_values(param: str, values: tuple[str, ...] | list[str]) -> list[Any]:
     """Check ``param`` names a sweepable DiscoveryConfig field and parse ``values`` to its type."""
-    from .discovery import DiscoveryConfig
+    from core.discovery import DiscoveryConfig
 
     default = DiscoveryConfig()
     names = [f.name for f in dataclasses.fields(DiscoveryConfig)
@@ -113,8 +76,8 @@ def parse_values(param: str, values: tuple[str, ...] | list[str]) -> list[Any]:
 
 
 def _discovery_config(cfg: AblateConfig, value: Any):
-    from .discovery import DiscoveryConfig
-    from .discovery.ppa import validate_config
+    from core.discovery import DiscoveryConfig
+    from core.discovery.ppa import validate_config
 
     over: dict[str, Any] = {cfg.param: value, "seed": cfg.seed, "device": "cpu"}
     if cfg.epochs is not None:
@@ -154,8 +117,8 @@ def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover
     """Discover with ``param = value``, train and evaluate PW-Nets, write the point's JSON."""
     import torch
 
-    from .evaluation import evaluate_factory, pwnet_factory
-    from .pwnet.task import load_run_policy, load_task
+    from core.bench.evaluation import evaluate_factory, pwnet_factory
+    from core.pwnet.task import load_run_policy, load_task
 
     torch.set_num_threads(1)
     t0 = time.time()
@@ -198,7 +161,7 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
     """
     from tqdm.auto import tqdm
 
-    from .pwnet.task import load_run_policy, load_task
+    from core.pwnet.task import load_run_policy, load_task
 
     values = parse_values(cfg.param, cfg.values)
     if cfg.trainings < 1 or cfg.episodes < 1:

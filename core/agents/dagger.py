@@ -2,7 +2,7 @@
 
 Reinforcement learning from pixels is out of reach on this machine for CarRacing (PPO needs
 millions of rendered frames), so its black box is trained the way "learning by cheating"
-trains driving policies: a teacher that reads the simulator's state (``core/teachers``) labels
+trains driving policies: a teacher that reads the simulator's state (``core/agents/teachers``) labels
 every state the *student* visits, and the student — an ordinary SB3 ``CnnPolicy`` that sees
 only the stacked grey frames — regresses its mean action on those labels (Ross et al., 2011):
 
@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from .types import DaggerSettings
+from core.types import DaggerSettings
 
 
 def mean_action(policy, obs: torch.Tensor) -> torch.Tensor:
@@ -100,7 +100,7 @@ def train_dagger(model, venv, settings: DaggerSettings, seed: int, start_round: 
     ``on_round(round, record)`` is called after each round (checkpointing, logging). Returns
     one record per round: samples, teacher share, mean return of the round's episodes, MSE.
     """
-    from .teachers import TEACHERS
+    from core.agents.teachers import TEACHERS
 
     teacher_cls = TEACHERS[settings.teacher]
     rng = np.random.default_rng(seed + 7919 * start_round)

@@ -21,9 +21,10 @@ import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
-from .discretize import Discretizer
-from .errors import DatasetError, PPAError
-from .io import atomic_dir
+from core.data.config import CollectConfig
+from core.data.discretize import Discretizer
+from core.errors import DatasetError, PPAError
+from core.io import atomic_dir
 
 SCHEMA = "ppa-dataset"
 SCHEMA_VERSION = 1
@@ -41,34 +42,6 @@ ARRAYS: dict[str, str] = {
     "episode": "int32",
     "step": "int32",
 }
-
-
-@dataclass
-class CollectConfig:
-    """Roll a policy out and record the dataset of METHOD.md Stage 1."""
-
-    policy: Path
-    """Policy: a `ppa train` directory, an SB3 .zip, a zoo agent folder or a torch .pt."""
-    out: Path
-    """Run directory; the dataset goes to OUT/dataset."""
-    env: str | None = None
-    """Env id to play (default: the env the policy was trained on)."""
-    steps: int = 10_000
-    """Number of steps to record."""
-    seed: int = 0
-    """Seed; env copy i is reset with seed + i, and further episodes follow deterministically."""
-    n_envs: int = 8
-    """Envs stepped side by side (batched policy forward)."""
-    frames: bool = True
-    """Record a rendered JPEG frame per step."""
-    frame_size: int = 160
-    """Longest side of stored frames, in pixels."""
-    jpeg_quality: int = 80
-    """JPEG quality of stored frames (1-100)."""
-    overwrite: bool = False
-    """Replace an existing dataset in OUT/dataset."""
-    progress: bool = True
-    """Show a progress bar."""
 
 
 @dataclass
@@ -238,7 +211,7 @@ def write_dataset(out: Path, arrays: dict[str, np.ndarray], jpegs: list[bytes], 
 
 def collect_run(cfg: CollectConfig) -> str:
     """``ppa collect``: load the policy, roll it out, write ``OUT/dataset``, return a summary."""
-    from .policy import load_policy
+    from core.agents.policy import load_policy
 
     _validate(cfg)
     adapter = load_policy(cfg.policy, cfg.env)

@@ -14,14 +14,12 @@ from __future__ import annotations
 import csv
 import io
 import json
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
-import tyro
-
-from .errors import PPAError
-from .io import atomic_write_text
+from core.bench.config import TableConfig
+from core.errors import PPAError
+from core.io import atomic_write_text
 
 ROWS = (("ppa", "Our method"), ("heuristic", "PW-Net"), ("viper", "VIPER"), ("learned", "PW-Net*"),
         ("kmeans", "k-means"), ("random", "Random prototypes"), ("blackbox", "Black-Box"))
@@ -32,20 +30,6 @@ FULL_PROTOCOL = (5, 30)  # the paper's trainings x episodes per cell
 PRETTY = {"CarRacing": "Car Racing", "BipedalWalker": "BipedalWalker",
           "HumanoidStandup": "HumanoidStandup", "Pong": "Pong", "LunarLander": "Lunar Lander",
           "Acrobot": "Acrobot", "CartPole": "CartPole"}
-
-
-@dataclass
-class TableConfig:
-    """Tables 1-2 of the paper (methods x envs, reward mean ± SE) from stored ppa evaluate results."""
-
-    runs: Annotated[tuple[Path, ...], tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
-    """Run directories whose eval/*.json results to tabulate."""
-    out: Path | None = None
-    """Also write OUT.md and OUT.csv (e.g. docs/results); default: print the Markdown only."""
-    decimals: int = 2
-    """Decimals of the reward."""
-    rows: tuple[str, ...] = ()
-    """Methods to show, in order (default: all that have a result, in the paper's order)."""
 
 
 def _family(env_id: str) -> str:

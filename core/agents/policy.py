@@ -33,9 +33,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from .envs import make_lean_vec_env, make_vec_env, resolve_env_id
-from .errors import PolicyError
-from .types import WrapperSpec
+from core.agents.envs import make_lean_vec_env, make_vec_env, resolve_env_id
+from core.errors import PolicyError
+from core.types import WrapperSpec
 
 ALGOS = ("ppo", "a2c", "dqn", "sac", "td3")
 
@@ -263,7 +263,7 @@ class PolicyAdapter:
                      lean: bool = False):
         """The env this policy acts in, with its training wrappers; checks the spaces fit.
 
-        ``lean=True`` gives a :class:`core.envs.LeanVecEnv` (no Monitor, faster rollouts).
+        ``lean=True`` gives a :class:`core.agents.envs.LeanVecEnv` (no Monitor, faster rollouts).
         """
         make = make_lean_vec_env if lean else make_vec_env
         venv = make(self.env_id, n_envs, self.wrappers, seed=seed, render_mode=render_mode)

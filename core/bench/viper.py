@@ -31,8 +31,8 @@ import gymnasium as gym
 import numpy as np
 from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
 
-from ..errors import PPAError
-from ..rollout import evaluate_episodes
+from core.data.rollout import evaluate_episodes
+from core.errors import PPAError
 
 VALIDATION_SEED = 700_000
 DAGGER_SEED = 800_000
@@ -92,7 +92,7 @@ class VIPER:
         self.config = config
 
     def fit(self, adapter, obs: np.ndarray | None, progress: bool = False) -> VIPER:
-        """Distil ``adapter`` (a :class:`core.policy.PolicyAdapter`) into a tree.
+        """Distil ``adapter`` (a :class:`core.agents.policy.PolicyAdapter`) into a tree.
 
         Parameters
         ----------

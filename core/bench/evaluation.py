@@ -19,22 +19,28 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
 import numpy as np
 import torch
-import tyro
 from tqdm.auto import tqdm
 
-from .errors import PPAError
-from .io import atomic_write_json
-from .pwnet.config import SOURCES, PWNetConfig
-from .pwnet.policy import PWNetPolicy
-from .pwnet.run import fidelity, fidelity_name, fit_on_prototypes, prototype_records, train_pwnet
-from .pwnet.task import Task, load_run_policy, load_task
-from .rollout import evaluate_episodes
+from core.bench.config import EvaluateConfig
+from core.data.classes import prototype_records
+from core.data.rollout import evaluate_episodes
+from core.errors import PPAError
+from core.io import atomic_write_json
+from core.pwnet.config import SOURCES, PWNetConfig
+from core.pwnet.policy import PWNetPolicy
+from core.pwnet.run import (
+    fidelity,
+    fidelity_name,
+    fit_on_prototypes,
+    train_pwnet,
+)
+from core.pwnet.task import Task, load_run_policy, load_task
 
 METHODS = (*SOURCES, "viper", "blackbox")
 SCHEMA = "ppa-eval"
@@ -42,45 +48,6 @@ SCHEMA_VERSION = 1
 
 # make(seed) -> (policy_fn over env observations, actions on the held-out rows, info)
 PolicyFactory = Callable[[int], tuple[Callable[[np.ndarray], np.ndarray], np.ndarray, dict[str, Any]]]
-
-
-@dataclass
-class EvaluateConfig:
-    """Evaluate one method on a run: T trainings x N seeded episodes, mean ± SE, fidelity."""
-
-    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
-    """Run directory (holds dataset/; discovery/ for --method ppa). Results go to RUN/eval/METHOD.json."""
-    method: str = "ppa"
-    """ppa, heuristic, kmeans, learned (PW-Net*), random, viper or blackbox."""
-    trainings: int = 5
-    """Independent trainings (seeds seed, seed+1, ...)."""
-    episodes: int = 30
-    """Evaluation episodes per training."""
-    seed: int = 0
-    """Seed of training t is seed + t."""
-    episode_seed: int = 100_000
-    """Episode i of training t is reset with seed episode_seed + t * episodes + i."""
-    parallel_episodes: int = 8
-    """Episodes played side by side, one batched policy call per step (1: one after another).
-    Each episode has its own fresh env either way. Discrete actions give the same returns at
-    any value; continuous ones carry batching's float rounding (~1e-7) into the physics, so
-    their episodes differ from a run with another value (each value repeats exactly)."""
-    per_class: int = 1
-    """Prototypes per class (heuristic, kmeans, learned, random)."""
-    epochs: int = 10
-    """PW-Net training epochs."""
-    holdout: float = 0.2
-    """Fraction of the dataset's episodes held out of training, for fidelity."""
-    viper_depth: int = 12
-    """VIPER: maximum tree depth."""
-    viper_iterations: int = 8
-    """VIPER: DAgger iterations."""
-    policy: Path | None = None
-    """Black box to use (default: the one the dataset was collected with)."""
-    json: bool = False
-    """Print the full result as JSON instead of a summary line."""
-    progress: bool = True
-    """Show progress bars."""
 
 
 def se_of_means(means: list[float]) -> float:
@@ -155,7 +122,7 @@ def pwnet_factory(task: Task, adapter, source: str, per_class: int = 1,
         else:
             protos = prototypes
             net = fit_on_prototypes(task, protos, seed, config)
-        info = {"prototypes": prototype_records(task, protos), "source": protos.source,
+        info = {"prototypes": prototype_records(task.ds, protos.indices, protos.labels), "source": protos.source,
                 "projection": protos.projection, "train_head": protos.train_head,
                 "final_loss": net.loss_curve_[-1] if net.loss_curve_ else None}
         return PWNetPolicy(adapter, net), net.predict(task.ds.latents[held]), info
@@ -166,7 +133,7 @@ def pwnet_factory(task: Task, adapter, source: str, per_class: int = 1,
 def viper_factory(task: Task, adapter, depth: int = 12, iterations: int = 8,
                   progress: bool = False) -> PolicyFactory:
     """A factory of VIPER trees distilled from ``adapter`` (training rows' observations only)."""
-    from .baselines.viper import VIPER, VIPERConfig
+    from core.bench.viper import VIPER, VIPERConfig
 
     obs = task.ds.obs
     if obs is None:
@@ -215,7 +182,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         adapter = load_run_policy(task.ds, cfg.policy)
         task.set_bounds(adapter.action_space)
         if cfg.method == "ppa":
-            from .pwnet.sources.ppa import read_entries
+            from core.pwnet.sources.ppa import read_entries
 
             read_entries(run)  # refuse a run without discovery before any work
         t0 = time.time()

@@ -13,8 +13,8 @@ import cv2
 import gymnasium as gym
 import numpy as np
 
-from .errors import EnvError
-from .types import WrapperSpec
+from core.errors import EnvError
+from core.types import WrapperSpec
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
@@ -110,7 +110,7 @@ def make_env(
     """One env with the policy's wrappers (frame stacking is done on the VecEnv).
 
     ``fast_render`` swaps CarRacing's observation renderer for
-    :class:`core.carracing_fast.FastCarRacingPixels` (training only).
+    :class:`core.agents.carracing_fast.FastCarRacingPixels` (training only).
     """
     env_id = resolve_env_id(env_id)
     target: str | gym.envs.registration.EnvSpec = env_id
@@ -127,7 +127,7 @@ def make_env(
     except ImportError as e:  # pragma: no cover
         raise EnvError(f"env {env_id!r} needs an optional package: {e}") from e
     if fast_render:
-        from .carracing_fast import FastCarRacingPixels
+        from core.agents.carracing_fast import FastCarRacingPixels
 
         env = FastCarRacingPixels(env)
     if wrappers.atari:

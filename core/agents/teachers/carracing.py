@@ -10,7 +10,7 @@ tiles ahead:
     gas / brake    from v* - |v|
 
 where ``kappa`` is the largest turn of the centre line over the next ``horizon`` tiles. It is
-a *teacher*: PPA's black box is the pixel CNN trained to imitate it (``core/dagger.py``).
+a *teacher*: PPA's black box is the pixel CNN trained to imitate it (``core/agents/dagger.py``).
 """
 
 from __future__ import annotations

@@ -1,0 +1,113 @@
+"""Command-line configuration of the bench stage (``ppa evaluate``, ``table``, ``ablate``, ``ablate-figure``).
+
+Each dataclass is one command's arguments, parsed by tyro; the engine functions take it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+
+@dataclass
+class EvaluateConfig:
+    """Evaluate one method on a run: T trainings x N seeded episodes, mean ± SE, fidelity."""
+
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
+    """Run directory (holds dataset/; discovery/ for --method ppa). Results go to RUN/eval/METHOD.json."""
+    method: str = "ppa"
+    """ppa, heuristic, kmeans, learned (PW-Net*), random, viper or blackbox."""
+    trainings: int = 5
+    """Independent trainings (seeds seed, seed+1, ...)."""
+    episodes: int = 30
+    """Evaluation episodes per training."""
+    seed: int = 0
+    """Seed of training t is seed + t."""
+    episode_seed: int = 100_000
+    """Episode i of training t is reset with seed episode_seed + t * episodes + i."""
+    parallel_episodes: int = 8
+    """Episodes played side by side, one batched policy call per step (1: one after another).
+    Each episode has its own fresh env either way. Discrete actions give the same returns at
+    any value; continuous ones carry batching's float rounding (~1e-7) into the physics, so
+    their episodes differ from a run with another value (each value repeats exactly)."""
+    per_class: int = 1
+    """Prototypes per class (heuristic, kmeans, learned, random)."""
+    epochs: int = 10
+    """PW-Net training epochs."""
+    holdout: float = 0.2
+    """Fraction of the dataset's episodes held out of training, for fidelity."""
+    viper_depth: int = 12
+    """VIPER: maximum tree depth."""
+    viper_iterations: int = 8
+    """VIPER: DAgger iterations."""
+    policy: Path | None = None
+    """Black box to use (default: the one the dataset was collected with)."""
+    json: bool = False
+    """Print the full result as JSON instead of a summary line."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+@dataclass
+class TableConfig:
+    """Tables 1-2 of the paper (methods x envs, reward mean ± SE) from stored ppa evaluate results."""
+
+    runs: Annotated[tuple[Path, ...], tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
+    """Run directories whose eval/*.json results to tabulate."""
+    out: Path | None = None
+    """Also write OUT.md and OUT.csv (e.g. docs/results); default: print the Markdown only."""
+    decimals: int = 2
+    """Decimals of the reward."""
+    rows: tuple[str, ...] = ()
+    """Methods to show, in order (default: all that have a result, in the paper's order)."""
+
+
+@dataclass
+class AblateConfig:
+    """Sweep one discovery hyper-parameter; discover, train and evaluate a PW-Net per value."""
+
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
+    """Run directory (holds dataset/); results go to RUN/ablate/PARAM/."""
+    param: str
+    """Discovery hyper-parameter: m, gamma, n_alpha, n_beta, T, delta, alpha, eps, prototypes_per_class (or any other numeric DiscoveryConfig field)."""
+    values: tuple[str, ...]
+    """Values to try (parsed as the parameter's type)."""
+    trainings: int = 5
+    """PW-Net trainings per value."""
+    episodes: int = 30
+    """Evaluation episodes per training."""
+    seed: int = 0
+    """Discovery seed, and training t's seed is seed + t."""
+    episode_seed: int = 100_000
+    """Episode i of training t is reset with seed episode_seed + t * episodes + i."""
+    parallel_episodes: int = 8
+    """Episodes played side by side (see ``ppa evaluate --help``)."""
+    epochs: int | None = None
+    """Discovery epochs (default: DiscoveryConfig's)."""
+    pwnet_epochs: int = 10
+    """PW-Net training epochs."""
+    holdout: float = 0.2
+    """Fraction of the dataset's episodes held out of PW-Net training, for fidelity."""
+    workers: int = 0
+    """Parallel processes (0: one per available core, at most one per value)."""
+    overwrite: bool = False
+    """Recompute points that are already finished."""
+    policy: Path | None = None
+    """Black box to use (default: the one the dataset was collected with)."""
+    progress: bool = True
+    """Show a progress bar over the points."""
+
+
+@dataclass
+class AblateFigureConfig:
+    """One PNG with every finished ablation sweep of a run (the paper's ablation figures)."""
+
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
+    """Run directory whose ablate/<param>/results.csv files are drawn."""
+    out: Path | None = None
+    """PNG to write (default: RUN/ablate/ablation.png)."""
+    title: str | None = None
+    """Figure title (default: the env id and the sweep settings)."""

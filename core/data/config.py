@@ -1,0 +1,37 @@
+"""Command-line configuration of the data stage (``ppa collect``).
+
+Each dataclass is one command's arguments, parsed by tyro; the engine functions take it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass
+class CollectConfig:
+    """Roll a policy out and record the dataset of METHOD.md Stage 1."""
+
+    policy: Path
+    """Policy: a `ppa train` directory, an SB3 .zip, a zoo agent folder or a torch .pt."""
+    out: Path
+    """Run directory; the dataset goes to OUT/dataset."""
+    env: str | None = None
+    """Env id to play (default: the env the policy was trained on)."""
+    steps: int = 10_000
+    """Number of steps to record."""
+    seed: int = 0
+    """Seed; env copy i is reset with seed + i, and further episodes follow deterministically."""
+    n_envs: int = 8
+    """Envs stepped side by side (batched policy forward)."""
+    frames: bool = True
+    """Record a rendered JPEG frame per step."""
+    frame_size: int = 160
+    """Longest side of stored frames, in pixels."""
+    jpeg_quality: int = 80
+    """JPEG quality of stored frames (1-100)."""
+    overwrite: bool = False
+    """Replace an existing dataset in OUT/dataset."""
+    progress: bool = True
+    """Show a progress bar."""

@@ -18,6 +18,7 @@ import tyro
 
 from core.agents.envs import env_slug
 from core.errors import PPAError
+from core.threads import DEFAULT_THREADS, set_threads
 
 
 @dataclass
@@ -33,6 +34,8 @@ class PipelineConfig:
     """Dataset size (steps recorded by `ppa collect`)."""
     seed: int = 0
     """Seed of every stage."""
+    threads: int = DEFAULT_THREADS
+    """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""
     epochs: int = 200
     """Discovery epochs (the paper's 200)."""
     sources: tuple[str, ...] = ("ppa", "heuristic", "kmeans")
@@ -63,6 +66,7 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
     unknown = [s for s in cfg.sources if s not in SOURCES]
     if unknown:
         raise PPAError(f"--sources: unknown prototype source(s) {unknown}; choose from {', '.join(SOURCES)}")
+    set_threads(cfg.threads)
     adapter = load_policy(cfg.policy)
     run = Path(cfg.run) if cfg.run is not None else Path("runs") / env_slug(adapter.env_id)
     manifest = run / "dataset" / "manifest.json"
@@ -73,12 +77,14 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
                            "another --run or pass --fresh")
     _stage("collect", manifest.exists(), cfg.fresh, lambda: collect_run(CollectConfig(
         policy=cfg.policy, out=run, steps=cfg.steps, seed=cfg.seed, overwrite=True,
-        progress=cfg.progress)), log)
+        progress=cfg.progress, threads=cfg.threads)), log)
     discovered = cfg.fresh or not (run / "discovery" / "prototypes.json").exists()
     _stage("discover", not discovered, discovered, lambda: discover_run(DiscoverConfig(
-        run=run, epochs=cfg.epochs, seed=cfg.seed, progress=cfg.progress)), log)
+        run=run, epochs=cfg.epochs, seed=cfg.seed, progress=cfg.progress,
+        threads=cfg.threads)), log)
     for src in cfg.sources:
         redo = cfg.fresh or (src == "ppa" and discovered)  # ppa prototypes changed
         _stage(f"pwnet {src}", (run / "pwnet" / src / "pwnet.json").exists(), redo,
-               lambda src=src: run_pwnet(PWNetRunConfig(run=run, prototypes=src, seed=cfg.seed)), log)
+               lambda src=src: run_pwnet(PWNetRunConfig(run=run, prototypes=src, seed=cfg.seed,
+                                                        threads=cfg.threads)), log)
     return run

@@ -29,5 +29,6 @@ def explore(cfg: ExploreConfig) -> str | None:
         return f"run ready at {run}; open it with: ppa view {run}"
     from ppa_viewer.app.server import ViewConfig, view
 
-    view(ViewConfig(run=run, host=cfg.host, port=cfg.port, projection=cfg.projection, seed=cfg.seed))
+    view(ViewConfig(run=run, host=cfg.host, port=cfg.port, projection=cfg.projection, seed=cfg.seed,
+                    threads=cfg.threads))
     return None

@@ -11,6 +11,8 @@ from typing import Annotated
 
 import tyro
 
+from core.threads import DEFAULT_THREADS
+
 
 @dataclass
 class TrainConfig:
@@ -50,7 +52,7 @@ class TrainConfig:
     """Episode i of the evaluation is reset with seed eval_seed + i."""
     parallel_episodes: int = 8
     """Card and selection episodes played side by side (see ``ppa evaluate --help``)."""
-    threads: int = 1
-    """torch CPU threads."""
+    threads: int = DEFAULT_THREADS
+    """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""
     progress: bool = True
     """Show a progress bar."""

@@ -22,6 +22,8 @@ from core.agents.registry import get_spec
 from core.data.rollout import evaluate_episodes
 from core.errors import PPAError
 from core.io import atomic_write_json, atomic_write_text
+from core.threads import current as threads_in_force
+from core.threads import set_threads
 from core.types import AlgoSpec, EvalStats
 
 CHECKPOINT = "checkpoints/latest.zip"
@@ -302,7 +304,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     out = Path(cfg.out) if cfg.out is not None else Path("runs/policies") / env_slug(env_id)
     out.mkdir(parents=True, exist_ok=True)
     total = int(cfg.timesteps or spec.timesteps)
-    torch.set_num_threads(cfg.threads)
+    set_threads(cfg.threads)
     cls = getattr(sb3, spec.algo.upper())
     venv = _make_train_env(env_id, spec, cfg.seed)
     if spec.dagger is not None:
@@ -441,7 +443,8 @@ def finalize(model, out: Path, env_id: str, spec: AlgoSpec, seed: int, wall: flo
                        "parallel_episodes": parallel,
                        "mean_return": round(stats.mean, 3), "std_return": round(stats.std, 3),
                        "deterministic": True, "returns": [round(r, 3) for r in stats.returns]},
-        "machine": {"cpu_threads": torch.get_num_threads(), "platform": platform.platform()},
+        "machine": {"cpu_threads": torch.get_num_threads(), "threads": threads_in_force(),
+                    "platform": platform.platform()},
         "versions": package_versions(),
         **(extra or {}),
     }

@@ -32,6 +32,8 @@ from core.errors import PPAError
 from core.io import atomic_write_json, atomic_write_text
 from core.pwnet.config import PWNetConfig
 from core.pwnet.prototypes import Prototypes
+from core.threads import current as threads_in_force
+from core.threads import set_threads
 
 NAMED = ("m", "gamma", "n_alpha", "n_beta", "T", "delta", "alpha", "eps", "prototypes_per_class")
 NOT_SWEPT = ("seed", "device", "epochs")
@@ -115,12 +117,11 @@ def _finished(cfg: AblateConfig, value: Any) -> dict[str, Any] | None:
 
 def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover) -> dict[str, Any]:
     """Discover with ``param = value``, train and evaluate PW-Nets, write the point's JSON."""
-    import torch
 
     from core.bench.evaluation import evaluate_factory, pwnet_factory
     from core.pwnet.task import load_run_policy, load_task
 
-    torch.set_num_threads(1)
+    set_threads(cfg.threads)
     t0 = time.time()
     task = load_task(cfg.run, cfg.holdout, None)
     adapter = load_run_policy(task.ds, cfg.policy)
@@ -134,7 +135,7 @@ def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover
                            cfg.episode_seed, False, parallel=cfg.parallel_episodes)
     out = {"schema": "ppa-ablate-point", "env_id": task.ds.env_id, "settings": _settings(cfg, value),
            "discovery": dcfg.to_dict(), "discovery_time_s": t_disc, "wall_time_s": time.time() - t0,
-           **res}
+           "threads": threads_in_force(), **res}
     atomic_write_json(point_path(cfg, value), out)
     return out
 

@@ -11,6 +11,8 @@ from typing import Annotated
 
 import tyro
 
+from core.threads import DEFAULT_THREADS
+
 
 @dataclass
 class EvaluateConfig:
@@ -33,6 +35,8 @@ class EvaluateConfig:
     Each episode has its own fresh env either way. Discrete actions give the same returns at
     any value; continuous ones carry batching's float rounding (~1e-7) into the physics, so
     their episodes differ from a run with another value (each value repeats exactly)."""
+    threads: int = DEFAULT_THREADS
+    """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""
     per_class: int = 1
     """Prototypes per class (heuristic, kmeans, learned, random)."""
     epochs: int = 10
@@ -93,6 +97,8 @@ class AblateConfig:
     """Fraction of the dataset's episodes held out of PW-Net training, for fidelity."""
     workers: int = 0
     """Parallel processes (0: one per available core, at most one per value)."""
+    threads: int = DEFAULT_THREADS
+    """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""
     overwrite: bool = False
     """Recompute points that are already finished."""
     policy: Path | None = None

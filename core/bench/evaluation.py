@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from tqdm.auto import tqdm
 
 from core.bench.config import EvaluateConfig
@@ -41,6 +40,8 @@ from core.pwnet.run import (
     train_pwnet,
 )
 from core.pwnet.task import Task, load_run_policy, load_task
+from core.threads import current as threads_in_force
+from core.threads import set_threads
 
 METHODS = (*SOURCES, "viper", "blackbox")
 SCHEMA = "ppa-eval"
@@ -175,33 +176,29 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     if cfg.per_class < 1 or cfg.epochs < 0:
         raise PPAError(f"--per-class must be >= 1 and --epochs >= 0, got {cfg.per_class}, {cfg.epochs}")
     run = Path(cfg.run)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # small nets: one thread is as fast, and bit-reproducible
-    try:
-        task = load_task(run, cfg.holdout, None)
-        adapter = load_run_policy(task.ds, cfg.policy)
-        task.set_bounds(adapter.action_space)
-        if cfg.method == "ppa":
-            from core.pwnet.sources.ppa import read_entries
+    set_threads(cfg.threads)
+    task = load_task(run, cfg.holdout, None)
+    adapter = load_run_policy(task.ds, cfg.policy)
+    task.set_bounds(adapter.action_space)
+    if cfg.method == "ppa":
+        from core.pwnet.sources.ppa import read_entries
 
-            read_entries(run)  # refuse a run without discovery before any work
-        t0 = time.time()
-        if cfg.method in SOURCES:
-            make = pwnet_factory(task, adapter, cfg.method, cfg.per_class, PWNetConfig(epochs=cfg.epochs))
-        elif cfg.method == "viper":
-            make = viper_factory(task, adapter, cfg.viper_depth, cfg.viper_iterations)
-        else:
-            make = blackbox_factory(task, adapter)
-        res = evaluate_factory(task, adapter, make, cfg.trainings, cfg.episodes, cfg.seed,
-                               cfg.episode_seed, cfg.progress, f"{cfg.method}",
-                               cfg.parallel_episodes)
-    finally:
-        torch.set_num_threads(threads)
+        read_entries(run)  # refuse a run without discovery before any work
+    t0 = time.time()
+    if cfg.method in SOURCES:
+        make = pwnet_factory(task, adapter, cfg.method, cfg.per_class, PWNetConfig(epochs=cfg.epochs))
+    elif cfg.method == "viper":
+        make = viper_factory(task, adapter, cfg.viper_depth, cfg.viper_iterations)
+    else:
+        make = blackbox_factory(task, adapter)
+    res = evaluate_factory(task, adapter, make, cfg.trainings, cfg.episodes, cfg.seed,
+                           cfg.episode_seed, cfg.progress, f"{cfg.method}",
+                           cfg.parallel_episodes)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
     result = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "method": cfg.method,
               "env_id": task.ds.env_id, "run": str(run), "policy": str(adapter.source),
               "algo": adapter.algo, "reward_units": "standard env return", "config": config,
-              "wall_time_s": time.time() - t0, "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
+              "wall_time_s": time.time() - t0, "threads": threads_in_force(), "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                             time.gmtime()), **res}
     if cfg.method == "ppa" and (run / "discovery" / "config.json").exists():
         try:  # which discovery produced the prototypes

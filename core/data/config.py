@@ -8,6 +8,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from core.threads import DEFAULT_THREADS
+
 
 @dataclass
 class CollectConfig:
@@ -25,6 +27,8 @@ class CollectConfig:
     """Seed; env copy i is reset with seed + i, and further episodes follow deterministically."""
     n_envs: int = 8
     """Envs stepped side by side (batched policy forward)."""
+    threads: int = DEFAULT_THREADS
+    """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""
     frames: bool = True
     """Record a rendered JPEG frame per step."""
     frame_size: int = 160

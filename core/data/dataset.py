@@ -25,6 +25,8 @@ from core.data.config import CollectConfig
 from core.data.discretize import Discretizer
 from core.errors import DatasetError, PPAError
 from core.io import atomic_dir
+from core.threads import current as threads_in_force
+from core.threads import set_threads
 
 SCHEMA = "ppa-dataset"
 SCHEMA_VERSION = 1
@@ -214,6 +216,7 @@ def collect_run(cfg: CollectConfig) -> str:
     from core.agents.policy import load_policy
 
     _validate(cfg)
+    set_threads(cfg.threads)
     adapter = load_policy(cfg.policy, cfg.env)
     target = Path(cfg.out) / "dataset"
     if target.exists() and not cfg.overwrite:
@@ -249,6 +252,7 @@ def dataset_meta(adapter, disc: Discretizer, arrays: dict[str, np.ndarray], cfg:
         "class_counts": [int(c) for c in counts],
         "missing_classes": [disc.class_names[c] for c in np.flatnonzero(counts == 0)],
         "frame_size": cfg.frame_size if cfg.frames else 0,
+        "threads": threads_in_force(),
     }
 
 

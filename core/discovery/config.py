@@ -9,6 +9,8 @@ from typing import Annotated, Any
 
 import tyro
 
+from core.threads import DEFAULT_THREADS
+
 
 @dataclass
 class DiscoveryConfig:
@@ -125,6 +127,8 @@ class DiscoverConfig:
     """Seed (same seed, same prototypes on CPU)."""
     device: str = _D.device
     """Torch device: auto, cpu, cuda, cuda:1, ..."""
+    threads: int = DEFAULT_THREADS
+    """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""
     viewer_patches: int = 64
     """Number of patches (random anchors over the whole dataset) saved for the viewer."""
     progress: bool = True

@@ -28,6 +28,8 @@ from core.discovery.config import DiscoverConfig
 from core.discovery.ppa import PPA, validate_config
 from core.errors import PPAError
 from core.io import atomic_dir, atomic_write_json
+from core.threads import current as threads_in_force
+from core.threads import set_threads
 
 
 def _load(run: Path) -> Any:
@@ -60,6 +62,7 @@ def discover_run(cfg: DiscoverConfig) -> str:
         raise PPAError(f"invalid argument: {exc}") from exc
     if cfg.viewer_patches < 1:
         raise PPAError(f"viewer_patches must be >= 1, got {cfg.viewer_patches}")
+    set_threads(cfg.threads)
     ds = _load(run)
     t0 = time.perf_counter()
     ppa = PPA(dcfg)
@@ -76,6 +79,9 @@ def discover_run(cfg: DiscoverConfig) -> str:
     patches = ppa.patch_summary(ds, n_anchors=cfg.viewer_patches, seed=dcfg.seed)
     with atomic_dir(run / "discovery") as tmp:
         ppa.write_files(tmp)
+        conf = json.loads((tmp / "config.json").read_text())
+        atomic_write_json(tmp / "config.json", {**conf, "threads": threads_in_force(),
+                                                "wall_time_s": round(wall, 2)})
         atomic_write_json(tmp / "prototypes.json", records)
         np.savez(tmp / "patches.npz", **patches)
         np.save(tmp / "embedding.npy", emb.astype(np.float32))

@@ -8,6 +8,8 @@ from typing import Annotated, Any
 
 import tyro
 
+from core.threads import DEFAULT_THREADS
+
 PROJECTIONS = ("per_prototype", "shared", "identity")
 SOURCES = ("ppa", "heuristic", "kmeans", "learned", "random")
 
@@ -65,3 +67,5 @@ class PWNetRunConfig:
     """Fraction of the dataset's episodes held out of training (fidelity is measured on them)."""
     policy: Path | None = None
     """Black-box policy to take the encoder from (default: the one the dataset was collected with)."""
+    threads: int = DEFAULT_THREADS
+    """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""

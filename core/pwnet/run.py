@@ -6,7 +6,6 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from core.data.classes import prototype_records
 from core.errors import PPAError
@@ -15,6 +14,8 @@ from core.pwnet.config import SOURCES, PWNetConfig, PWNetRunConfig
 from core.pwnet.model import PWNet
 from core.pwnet.prototypes import Prototypes, select_prototypes
 from core.pwnet.task import Task, load_run_policy, load_task
+from core.threads import current as threads_in_force
+from core.threads import set_threads
 
 
 def train_pwnet(task: Task, source: str, per_class: int = 1, seed: int = 0,
@@ -98,7 +99,7 @@ def run_pwnet(cfg: PWNetRunConfig) -> str:
     if cfg.epochs < 0:
         raise PPAError(f"--epochs must be >= 0, got {cfg.epochs}")
     run = Path(cfg.run)
-    torch.set_num_threads(max(1, min(torch.get_num_threads(), 4)))
+    set_threads(cfg.threads)
     task = load_task(run, cfg.holdout, None)
     adapter = load_run_policy(task.ds, cfg.policy)
     task.set_bounds(adapter.action_space)
@@ -109,7 +110,8 @@ def run_pwnet(cfg: PWNetRunConfig) -> str:
     records = prototype_records(task.ds, protos.indices, protos.labels)
     meta = {"env_id": task.ds.env_id, "source": cfg.prototypes, "seed": cfg.seed,
             "prototypes": records, "fidelity": {fidelity_name(task.kind): fid},
-            "policy": str(adapter.source), "holdout": cfg.holdout, **protos.to_dict()}
+            "policy": str(adapter.source), "holdout": cfg.holdout, "threads": threads_in_force(),
+            **protos.to_dict()}
     net.save(out, meta)
     atomic_write_json(out / "prototypes.json", records)
     fid_txt = "n/a" if fid is None else (f"{100 * fid:.1f} % action agreement" if task.kind == "discrete"

@@ -16,6 +16,7 @@ import viser
 
 from core.data.projection import ProjectionParams
 from core.errors import PPAError
+from core.threads import DEFAULT_THREADS, set_threads
 from ppa_viewer.app.data import RunData, load_run
 from ppa_viewer.app.state import ProjectionStore, ViewerState
 from ppa_viewer.app.ui import ClientSession
@@ -49,6 +50,8 @@ class ViewConfig:
     """Initial number of local PCA patches drawn."""
     policy: Path | None = None
     """Policy for live mode (default: the policy recorded in the dataset manifest)."""
+    threads: int = DEFAULT_THREADS
+    """CPU threads for torch, numba and BLAS (UMAP, live-mode policy; see core/threads.py)."""
     verbose: bool = False
     """Print click -> panel server times."""
     cache: bool = True
@@ -147,6 +150,7 @@ class App:
 
 def view(cfg: ViewConfig) -> None:
     """``ppa view``: serve until interrupted."""
+    set_threads(cfg.threads)
     app = App(cfg)
     print(f"PPA Viewer for {cfg.run} at {app.url}", flush=True)
     try:

@@ -1,0 +1,83 @@
+"""The thread policy: ``--threads`` reaches torch, BLAS and numba, bad values are refused,
+and every compute command records what was in force in the files it writes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from core.errors import PPAError
+from core.threads import DEFAULT_THREADS, current, set_threads, validate_threads
+
+REPO = Path(__file__).resolve().parents[1]
+CARTPOLE = REPO / "assets" / "policies" / "CartPole-v1"
+
+
+@pytest.fixture(autouse=True)
+def _restore_one_thread():
+    yield
+    set_threads(1)
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_set_threads_reaches_torch_and_blas(n):
+    got = set_threads(n)
+    assert torch.get_num_threads() == n
+    assert got["requested"] == n and got["torch"] == n
+    if got["blas"] is not None:  # numpy's BLAS pool, through threadpoolctl
+        assert got["blas"] == n
+    assert current() == got
+
+
+def test_set_threads_reaches_numba_when_loaded():
+    numba = pytest.importorskip("numba")
+    set_threads(1)
+    assert numba.get_num_threads() == 1
+    assert current()["numba"] == 1
+
+
+def test_default_is_one_thread():
+    assert DEFAULT_THREADS == 1
+
+
+@pytest.mark.parametrize("bad", [0, -3, 1.5, True, "2"])
+def test_invalid_thread_counts_are_refused(bad):
+    with pytest.raises(PPAError, match=r"--threads must be a whole number >= 1, got"):
+        validate_threads(bad)
+
+
+def test_cli_refuses_zero_threads_and_writes_nothing(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "ppa_viewer.cli", "collect", "--policy",
+                           str(CARTPOLE), "--out", str(tmp_path / "run"), "--steps", "50",
+                           "--threads", "0", "--no-progress"], capture_output=True, text=True,
+                          cwd=REPO)
+    assert proc.returncode == 2
+    assert "--threads must be a whole number >= 1, got 0" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "run" / "dataset").exists()
+
+
+@pytest.mark.slow
+def test_every_stage_records_its_threads(tmp_path):
+    from core.data.config import CollectConfig
+    from core.data.dataset import collect_run
+    from core.discovery.config import DiscoverConfig
+    from core.discovery.run import discover_run
+    from core.pwnet.config import PWNetRunConfig
+    from core.pwnet.run import run_pwnet
+
+    run = tmp_path / "run"
+    collect_run(CollectConfig(policy=CARTPOLE, out=run, steps=600, n_envs=2, frames=False,
+                              progress=False, threads=1))
+    discover_run(DiscoverConfig(run=run, epochs=1, progress=False, threads=1))
+    run_pwnet(PWNetRunConfig(run=run, prototypes="heuristic", epochs=1, threads=1))
+    records = [json.loads((run / "dataset" / "manifest.json").read_text())["threads"],
+               json.loads((run / "discovery" / "config.json").read_text())["threads"],
+               json.loads((run / "pwnet" / "heuristic" / "pwnet.json").read_text())["meta"]["threads"]]
+    for rec in records:
+        assert rec["requested"] == 1 and rec["torch"] == 1

@@ -233,9 +233,14 @@ class LeanVecEnv:
         if isinstance(self.action_space, gym.spaces.Discrete):
                 # numpy int64 scalars: Discrete.contains (asserted in every step) takes the fast path
             actions = list(np.asarray(actions, dtype=np.int64).reshape(-1))
+        stack, single = self._stack, self.frame_stack == 1
         for i, env in enumerate(self.envs):
             obs, r, term, trunc, info = env.step(actions[i])
             rewards[i] = r
+            if single and not (term or trunc):  # the common case, inlined
+                stack[i] = obs
+                infos.append(info)
+                continue
             if term or trunc:
                 dones[i] = True
                 if self.frame_stack > 1:  # as VecFrameStack: the stacked last observation

@@ -34,6 +34,7 @@ import torch
 from torch import nn
 
 from core.agents.envs import make_lean_vec_env, make_vec_env, resolve_env_id
+from core.agents.numpy_mlp import NumpyMLP, compile_mlp
 from core.errors import PolicyError
 from core.types import WrapperSpec
 
@@ -82,6 +83,7 @@ class Split:
     head: nn.Linear  # z [B, d] -> pi(s) [B, a]
     squash: bool  # tanh the head output before rescaling to the action bounds (SAC/TD3)
     reference: Callable[[torch.Tensor], torch.Tensor]  # the policy's own output, for tests
+    mlp: nn.Module | None = None  # the encoder as a plain MLP on flattened obs, if it is one
 
 
 def _last_linear_index(seq: nn.Sequential) -> int:
@@ -96,6 +98,10 @@ def split_sb3(model) -> Split:
     from stable_baselines3 import A2C, DQN, PPO, SAC, TD3
 
     policy = model.policy
+
+    def flat(extractor) -> bool:  # features = flatten(obs): the encoder is its MLP alone
+        return type(extractor).__name__ == "FlattenExtractor"
+
     if isinstance(model, PPO | A2C):
 
         def encoder(obs: torch.Tensor) -> torch.Tensor:
@@ -108,7 +114,8 @@ def split_sb3(model) -> Split:
                 return dist.logits  # log-softmax of the head output
             return dist.mean
 
-        return Split(encoder, policy.action_net, False, reference)
+        mlp = policy.mlp_extractor.policy_net if flat(policy.pi_features_extractor) else None
+        return Split(encoder, policy.action_net, False, reference, mlp)
     if isinstance(model, DQN):
         q_net = policy.q_net
         last = _last_linear_index(q_net.q_net)
@@ -117,7 +124,8 @@ def split_sb3(model) -> Split:
         def encoder(obs: torch.Tensor) -> torch.Tensor:
             return body(q_net.extract_features(obs, q_net.features_extractor))
 
-        return Split(encoder, q_net.q_net[last], False, q_net)
+        return Split(encoder, q_net.q_net[last], False, q_net,
+                     body if flat(q_net.features_extractor) else None)
     if isinstance(model, SAC):
         actor = policy.actor
         mu = actor.mu
@@ -128,7 +136,8 @@ def split_sb3(model) -> Split:
         def encoder(obs: torch.Tensor) -> torch.Tensor:
             return actor.latent_pi(actor.extract_features(obs, actor.features_extractor))
 
-        return Split(encoder, mu, True, lambda obs: actor(obs, deterministic=True))
+        return Split(encoder, mu, True, lambda obs: actor(obs, deterministic=True),
+                     actor.latent_pi if flat(actor.features_extractor) else None)
     if isinstance(model, TD3):
         actor = policy.actor
         last = _last_linear_index(actor.mu)
@@ -137,7 +146,8 @@ def split_sb3(model) -> Split:
         def encoder(obs: torch.Tensor) -> torch.Tensor:
             return body(actor.extract_features(obs, actor.features_extractor))
 
-        return Split(encoder, actor.mu[last], True, actor)
+        return Split(encoder, actor.mu[last], True, actor,
+                     body if flat(actor.features_extractor) else None)
     raise PolicyError(f"unsupported SB3 algorithm {type(model).__name__}; supported: {ALGOS}")
 
 
@@ -204,6 +214,8 @@ class PolicyAdapter:
         self.source = source
         self._preprocess = preprocess
         self.transpose_images = False
+        self._numpy: NumpyMLP | None = None
+        self.use_numpy = True  # False: always torch (benchmarks, agreement tests)
         W, _ = self.head()
         self.n_outputs, self.latent_dim = W.shape
 
@@ -226,9 +238,37 @@ class PolicyAdapter:
             return self._preprocess(obs)
         return torch.as_tensor(obs, dtype=torch.float32)
 
-    @torch.inference_mode()
+    def numpy_mlp(self) -> NumpyMLP | None:
+        """The numpy twin of the encoder and head, for vector observations and plain MLPs."""
+        if not self.use_numpy:
+            return None
+        fast = self._numpy
+        if fast is None or fast.stale():
+            space = self.observation_space
+            if (self.split.mlp is None or not isinstance(space, gym.spaces.Box)
+                    or len(space.shape or ()) != 1):
+                return None
+            fast = self._numpy = compile_mlp(self.split.mlp, self.split.head)
+        return fast
+
     def forward(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(z [B, d], pi(s) [B, a])`` for a batch of env observations."""
+        """``(z [B, d], pi(s) [B, a])`` for a batch of env observations.
+
+        Plain MLP policies on vector observations run through their numpy twin
+        (:mod:`core.agents.numpy_mlp`, float32, equal to torch to rounding); everything else
+        through torch (:meth:`forward_torch`).
+        """
+        fast = self.numpy_mlp()
+        if fast is None:
+            return self.forward_torch(obs)
+        obs = np.asarray(obs)
+        if self.normalizer is not None:
+            obs = self.normalizer(obs)
+        return fast(obs)
+
+    @torch.inference_mode()
+    def forward_torch(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`forward` through the torch modules (the reference path)."""
         z = self.split.encoder(self.obs_tensor(obs))
         out = self.split.head(z)
         return z.float().numpy(), out.float().numpy()

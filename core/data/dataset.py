@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import cv2
+import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -141,43 +142,57 @@ def collect(adapter, steps: int, seed: int = 0, n_envs: int = 8, frames: bool = 
                                 lean=True)
     disc = Discretizer.for_space(adapter.action_space, adapter.env_id)
     store_obs = int(np.prod(venv.observation_space.shape)) <= MAX_OBS_SIZE
-    rec: dict[str, list] = {k: [] for k in ("latents", "outputs", "actions", "rewards", "dones",
-                                             "episode", "step", "obs")}
     jpegs: list[bytes] = []
     ep_id = np.arange(n_envs, dtype=np.int32)
     next_ep = n_envs
     step_idx = np.zeros(n_envs, dtype=np.int32)
     obs = venv.reset()
-    n_done = 0
+    cap = -(-steps // n_envs) * n_envs  # whole batches of n_envs rows
+    act_dim = 1 if isinstance(adapter.action_space, gym.spaces.Discrete) else int(
+        np.prod(adapter.action_space.shape))
+    buf = {"latents": np.empty((cap, adapter.latent_dim), np.float32),  # filled batch by batch
+           "outputs": np.empty((cap, adapter.n_outputs), np.float32),
+           "actions": np.empty((cap, act_dim), np.float32),
+           "episode": np.empty(cap, np.int32), "step": np.empty(cap, np.int32),
+           "rewards": np.empty(cap, np.float32), "dones": np.empty(cap, bool)}
+    if store_obs:
+        buf["obs"] = np.empty((cap, *venv.observation_space.shape), np.float32)
+    lat, outs, acts, eps, stp, rew, dn = (buf[k] for k in ("latents", "outputs", "actions",
+                                                           "episode", "step", "rewards", "dones"))
+    obs_buf = buf.get("obs")
+    pos = 0
     bar = tqdm(total=steps, desc="collect", unit="step", disable=not progress)
     try:
-        while n_done < steps:
+        while pos < steps:
+            rows = slice(pos, pos + n_envs)
             z, out = adapter.forward(obs)
             act = adapter.output_to_action(out)
             if frames:
                 images = venv.get_images()
                 jpegs.extend(encode_jpeg(im, frame_size, jpeg_quality) for im in images)
-            rec["latents"].append(z)
-            rec["outputs"].append(out)
-            rec["actions"].append(np.asarray(act, np.float32).reshape(n_envs, -1))
-            rec["episode"].append(ep_id.copy())
-            rec["step"].append(step_idx.copy())
-            if store_obs:
-                rec["obs"].append(np.asarray(obs, np.float32))  # venv returns a fresh array
+            lat[rows] = z
+            outs[rows] = out
+            acts[rows] = np.asarray(act).reshape(n_envs, act_dim)
+            eps[rows] = ep_id
+            stp[rows] = step_idx
+            if obs_buf is not None:
+                obs_buf[rows] = obs
             obs, rewards, dones, _ = venv.step(act)
-            rec["rewards"].append(np.asarray(rewards, np.float32))
-            rec["dones"].append(np.asarray(dones, bool))
+            rew[rows] = rewards
+            dn[rows] = dones
             step_idx += 1
-            for i in np.flatnonzero(dones):
-                ep_id[i] = next_ep
-                next_ep += 1
-                step_idx[i] = 0
-            n_done += n_envs
-            bar.update(min(n_envs, steps - bar.n))
+            if dones.any():
+                for i in np.flatnonzero(dones):
+                    ep_id[i] = next_ep
+                    next_ep += 1
+                    step_idx[i] = 0
+            pos += n_envs
+            if progress:
+                bar.update(min(n_envs, steps - bar.n))
     finally:
         bar.close()
         venv.close()
-    arrays = {k: np.concatenate(v)[:steps] for k, v in rec.items() if v}
+    arrays = {k: v[:steps] for k, v in buf.items()}
     jpegs = jpegs[:steps]
     order = np.lexsort((arrays["step"], arrays["episode"]))
     arrays = {k: v[order] for k, v in arrays.items()}

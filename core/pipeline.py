@@ -1,8 +1,9 @@
 """The whole pipeline on one policy, each stage cached in the run directory.
 
 ``collect`` → ``discover`` → ``pwnet`` (one per prototype source). A stage whose output
-already exists in the run directory is reused, so a second start goes straight to the viewer.
-Pass ``--fresh`` to recompute everything.
+exists and was made with the same settings is reused, so a second start goes straight to the
+viewer; changed settings recompute that stage and those after it, and say which setting
+changed. Pass ``--fresh`` to recompute everything.
 """
 
 from __future__ import annotations
@@ -25,10 +26,10 @@ from core.threads import DEFAULT_THREADS, set_threads
 class PipelineConfig:
     """Collect, discover prototypes and train PW-Nets for a policy, caching every stage."""
 
-    policy: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="POLICY")] = Path(
+    policy: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="[POLICY]")] = Path(
         "assets/policies/LunarLander-v3")
     """Black-box policy (a `ppa train` folder, SB3 .zip, zoo folder or torch .pt)."""
-    run: Path | None = None
+    run: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Run directory (default: runs/<env of the policy>)."""
     steps: int = 10_000
     """Dataset size (steps recorded by `ppa collect`)."""
@@ -46,20 +47,77 @@ class PipelineConfig:
     """Show progress bars."""
 
 
-def _stage(name: str, done: bool, fresh: bool, run: Callable[[], object], log: Callable[[str], None]) -> None:
-    if done and not fresh:
-        log(f"[{name}] cached")
-        return
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def changed_settings(recorded: dict | None, wanted: dict) -> list[str]:
+    """``["steps 10000 -> 500", ...]`` for every setting whose recorded value differs.
+
+    ``recorded`` is what the stage's output says made it (``None``: no readable output). A
+    setting the output does not record counts as changed, so an old or foreign output is
+    recomputed rather than trusted.
+    """
+    if recorded is None:
+        return []
+    out = []
+    for key, value in wanted.items():
+        have = recorded.get(key, "<not recorded>")
+        if have != value:
+            out.append(f"{key} {have} -> {value}")
+    return out
+
+
+def collect_settings(manifest: dict) -> dict:
+    """The pipeline's collect settings as a dataset manifest records them."""
+    return {"policy": (manifest.get("policy") or {}).get("source"), "steps": manifest.get("n_steps"),
+            "seed": manifest.get("seed")}
+
+
+def discover_settings(config: dict) -> dict:
+    """The pipeline's discover settings as ``discovery/config.json`` records them."""
+    c = config.get("config") or {}
+    return {"epochs": c.get("epochs"), "seed": c.get("seed")}
+
+
+def pwnet_settings(info: dict) -> dict:
+    """The pipeline's PW-Net settings as ``pwnet/<source>/pwnet.json`` records them."""
+    return {"seed": (info.get("meta") or {}).get("seed")}
+
+
+def _stage(name: str, output: Path, recorded: dict | None, wanted: dict, force: bool,
+           run: Callable[[], object], log: Callable[[str], None]) -> bool:
+    """Run a stage unless its output exists and was made with ``wanted``; True if it ran."""
+    changes = changed_settings(recorded, wanted)
+    if output.exists() and recorded is not None and not changes and not force:
+        log(f"[{name}] cached ({', '.join(f'{k} {v}' for k, v in wanted.items())})")
+        return False
+    why = ("recomputing: " + ", ".join(changes) if changes
+           else "recomputing: an earlier stage changed" if output.exists() and force
+           else "recomputing: its output is unreadable" if output.exists() and recorded is None
+           else "running")
+    log(f"[{name}] {why}")
     t0 = time.perf_counter()
     run()
     log(f"[{name}] done in {time.perf_counter() - t0:.1f} s")
+    return True
 
 
 def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path:
-    """Run the missing stages for ``cfg.policy`` and return the run directory."""
+    """Run the stages of ``cfg.policy`` whose outputs are missing or were made otherwise.
+
+    Each stage's cache is keyed by the settings that made it, read back from its own output
+    (dataset manifest: policy, steps, seed; discovery: epochs, seed; PW-Net: seed): a change
+    recomputes that stage and every stage after it, and says so.
+    """
     from core.agents.policy import load_policy
-    from core.data.dataset import CollectConfig, collect_run
-    from core.discovery.run import DiscoverConfig, discover_run
+    from core.data.config import CollectConfig
+    from core.data.dataset import collect_run
+    from core.discovery.config import DiscoverConfig
+    from core.discovery.run import discover_run
     from core.pwnet.config import SOURCES, PWNetRunConfig
     from core.pwnet.run import run_pwnet
 
@@ -69,22 +127,29 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
     set_threads(cfg.threads)
     adapter = load_policy(cfg.policy)
     run = Path(cfg.run) if cfg.run is not None else Path("runs") / env_slug(adapter.env_id)
-    manifest = run / "dataset" / "manifest.json"
-    if manifest.exists() and not cfg.fresh:
-        m = json.loads(manifest.read_text())
-        if m.get("env_id") != adapter.env_id:
-            raise PPAError(f"{run} holds a dataset of {m.get('env_id')}, not {adapter.env_id}: choose "
-                           "another --run or pass --fresh")
-    _stage("collect", manifest.exists(), cfg.fresh, lambda: collect_run(CollectConfig(
-        policy=cfg.policy, out=run, steps=cfg.steps, seed=cfg.seed, overwrite=True,
-        progress=cfg.progress, threads=cfg.threads)), log)
-    discovered = cfg.fresh or not (run / "discovery" / "prototypes.json").exists()
-    _stage("discover", not discovered, discovered, lambda: discover_run(DiscoverConfig(
-        run=run, epochs=cfg.epochs, seed=cfg.seed, progress=cfg.progress,
-        threads=cfg.threads)), log)
+    manifest_path = run / "dataset" / "manifest.json"
+    manifest = _read_json(manifest_path)
+    if manifest is not None and not cfg.fresh and manifest.get("env_id") != adapter.env_id:
+        raise PPAError(f"{run} holds a dataset of {manifest.get('env_id')}, not {adapter.env_id}: "
+                       "choose another --run or pass --fresh")
+    collected = _stage(
+        "collect", manifest_path, manifest and collect_settings(manifest),
+        {"policy": str(cfg.policy), "steps": cfg.steps, "seed": cfg.seed}, cfg.fresh,
+        lambda: collect_run(CollectConfig(policy=cfg.policy, out=run, steps=cfg.steps,
+                                          seed=cfg.seed, overwrite=True, progress=cfg.progress,
+                                          threads=cfg.threads)), log)
+    disc_path = run / "discovery" / "config.json"
+    disc = _read_json(disc_path)
+    discovered = _stage(
+        "discover", run / "discovery" / "prototypes.json", disc and discover_settings(disc),
+        {"epochs": cfg.epochs, "seed": cfg.seed}, cfg.fresh or collected,
+        lambda: discover_run(DiscoverConfig(run=run, epochs=cfg.epochs, seed=cfg.seed,
+                                            progress=cfg.progress, threads=cfg.threads)), log)
     for src in cfg.sources:
-        redo = cfg.fresh or (src == "ppa" and discovered)  # ppa prototypes changed
-        _stage(f"pwnet {src}", (run / "pwnet" / src / "pwnet.json").exists(), redo,
+        info_path = run / "pwnet" / src / "pwnet.json"
+        info = _read_json(info_path)
+        _stage(f"pwnet {src}", info_path, info and pwnet_settings(info), {"seed": cfg.seed},
+               cfg.fresh or collected or (src == "ppa" and discovered),
                lambda src=src: run_pwnet(PWNetRunConfig(run=run, prototypes=src, seed=cfg.seed,
                                                         threads=cfg.threads)), log)
     return run

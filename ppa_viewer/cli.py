@@ -7,6 +7,7 @@ printed as one line on stderr and exits with 2, never as a traceback.
 
 from __future__ import annotations
 
+import difflib
 import importlib
 import sys
 import warnings
@@ -85,6 +86,25 @@ def usage() -> str:
     return "\n".join(lines)
 
 
+GROUPS = sorted({name.split()[0] for name in COMMANDS if " " in name})
+
+
+def group_usage(group: str) -> str:
+    """``ppa study --help``: the group's subcommands."""
+    subs = {n: c for n, c in COMMANDS.items() if n.startswith(group + " ")}
+    width = max(len(n) for n in subs)
+    lines = [f"usage: ppa {group} SUBCOMMAND [--help]", ""]
+    lines += [f"  {n:<{width}}  {c.help}" for n, c in subs.items()]
+    lines += ["", f"Run `ppa {group} SUBCOMMAND --help` for its options."]
+    return "\n".join(lines)
+
+
+def did_you_mean(what: str) -> str:
+    """`` (did you mean 'explore'?)`` for a mistyped command, or nothing."""
+    close = difflib.get_close_matches(what, list(COMMANDS), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
 def _split(argv: list[str]) -> tuple[str | None, list[str]]:
     if len(argv) >= 2 and f"{argv[0]} {argv[1]}" in COMMANDS:
         return f"{argv[0]} {argv[1]}", argv[2:]
@@ -100,14 +120,21 @@ def main(argv: list[str] | None = None) -> int:
         print(usage())
         return 0 if argv else 2
     name, rest = _split(argv)
+    if name is None and argv[0] in GROUPS and (len(argv) == 1 or argv[1] in ("-h", "--help")):
+        print(group_usage(argv[0]))
+        return 0 if len(argv) > 1 else 2
     if name is None:
-        print(usage(), file=sys.stderr)
-        what = " ".join(argv[:2]) if argv[0] == "study" else argv[0]
-        print(f"ppa: error: unknown command {what!r}", file=sys.stderr)
+        what = " ".join(argv[:2]) if argv[0] in GROUPS else argv[0]
+        print(f"ppa: error: unknown command {what!r}{did_you_mean(what)}", file=sys.stderr)
+        print("Run `ppa --help` for the list of commands.", file=sys.stderr)
         return 2
     cmd = COMMANDS[name]
     cls = _resolve(cmd.config)
-    cfg = tyro.cli(cls, args=rest, prog=f"ppa {name}", description=cls.__doc__)
+    try:
+        cfg = tyro.cli(cls, args=rest, prog=f"ppa {name}", description=cls.__doc__)
+    except BrokenPipeError:  # `ppa x --help | head`: the reader left, nothing to report
+        sys.stderr.close()
+        return 0
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("default")

@@ -13,7 +13,7 @@ class ExploreConfig(PipelineConfig):
     """Collect, discover, train PW-Nets (each stage cached in the run directory), then open the viewer."""
 
     host: str = "127.0.0.1"
-    """Address the viewer binds (default: this machine only)."""
+    """Address the viewer binds (127.0.0.1: this machine only)."""
     port: int = 8080
     """Viewer port (the next free one is taken if busy)."""
     projection: Literal["umap", "pca"] = "umap"

@@ -56,7 +56,7 @@ def test_round_trip_and_contents(small_run):
     frame = ds.frame(0)
     assert frame.ndim == 3 and frame.shape[2] == 3 and max(frame.shape[:2]) == 160
     assert frame.std() > 1  # a real picture, not a blank
-    assert ds.n_classes == 2 and ds.class_names == ["action 0", "action 1"]
+    assert ds.n_classes == 2 and ds.class_names == ["push left", "push right"]
     assert ds.obs is not None and ds.obs.shape == (n, 4)
 
 
@@ -184,7 +184,7 @@ def test_cli_collect_and_info(tmp_path, capsys):
     rc = main(["collect", "--policy", str(POLICY), "--out", str(tmp_path / "r"), "--steps", "64",
                "--n-envs", "2", "--no-progress"])
     out = capsys.readouterr().out
-    assert rc == 0 and "steps    64 in" in out and "action 0" in out
+    assert rc == 0 and "steps    64 in" in out and "push left" in out
     assert main(["info", str(tmp_path / "r")]) == 0
     assert "CartPole-v1" in capsys.readouterr().out
     assert main(["info", str(POLICY)]) == 0

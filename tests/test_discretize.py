@@ -55,7 +55,7 @@ def test_carracing_restructuring_and_canonical_rows():
 def test_bipedal_joint_classes_have_signed_rows():
     space, _ = SPACES["BipedalWalker"]
     d = Discretizer.for_space(space, "BipedalWalker-v3")
-    assert d.class_names[:2] == ("a0-", "a0+")
+    assert d.class_names[:4] == ("hip1-", "hip1+", "knee1-", "knee1+")
     W = d.canonical_actions(4)
     np.testing.assert_array_equal(W[0], [-1, 0, 0, 0])
     np.testing.assert_array_equal(W[7], [0, 0, 0, 1])
@@ -70,3 +70,42 @@ def test_discrete_actions_are_their_own_class():
 def test_unsupported_space():
     with pytest.raises(ValueError, match="cannot discretise action space"):
         Discretizer.for_space(gym.spaces.MultiBinary(3))
+
+
+@pytest.mark.parametrize(("env_id", "names"), [
+    ("CartPole-v1", ("push left", "push right")),
+    ("Acrobot-v1", ("torque -1", "torque 0", "torque +1")),
+    ("LunarLander-v3", ("noop", "left engine", "main engine", "right engine")),
+    ("ALE/Pong-v5", ("noop", "fire", "right", "left", "right fire", "left fire")),
+])
+def test_discrete_classes_take_the_env_action_names(env_id, names):
+    from core.agents.envs import make_env
+
+    env = make_env(env_id)
+    try:
+        assert Discretizer.for_space(env.action_space, env_id).class_names == names
+    finally:
+        env.close()
+
+
+def test_mujoco_classes_take_the_actuator_names():
+    import mujoco
+
+    from core.agents.envs import make_env
+
+    env = make_env("HumanoidStandup-v5")
+    try:
+        model = env.unwrapped.model
+        first = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, 0)
+        d = Discretizer.for_space(env.action_space, "HumanoidStandup-v5")
+    finally:
+        env.close()
+    assert d.n_classes == 34 and d.class_names[:2] == (f"{first}-", f"{first}+")
+    assert len(set(d.class_names)) == 34
+
+
+def test_unknown_env_falls_back_to_indices():
+    assert Discretizer.for_space(gym.spaces.Discrete(3), "NoSuchEnv-v0").class_names == (
+        "action 0", "action 1", "action 2")
+    assert Discretizer.for_space(gym.spaces.Box(-1, 1, (2,), np.float32), "NoSuchEnv-v0"
+                                 ).class_names == ("a0-", "a0+", "a1-", "a1+")

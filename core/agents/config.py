@@ -20,11 +20,11 @@ class TrainConfig:
 
     env: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV")]
     """Gymnasium env id, e.g. CartPole-v1 (see core/agents/registry.py for the recipes)."""
-    out: Path | None = None
+    out: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Output directory (default: runs/policies/<env>)."""
-    timesteps: int | None = None
+    timesteps: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Total training steps (default: the registry's). With --resume, the total to reach."""
-    rounds: int | None = None
+    rounds: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
     """DAgger recipes (CarRacing) only: total imitation rounds to reach (default: the
     registry's); with --resume, training continues from the next unfinished round."""
     seed: int = 0

@@ -47,7 +47,7 @@ class EvaluateConfig:
     """VIPER: maximum tree depth."""
     viper_iterations: int = 8
     """VIPER: DAgger iterations."""
-    policy: Path | None = None
+    policy: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Black box to use (default: the one the dataset was collected with)."""
     json: bool = False
     """Print the full result as JSON instead of a summary line."""
@@ -65,7 +65,7 @@ class TableConfig:
     """Also write OUT.md and OUT.csv (e.g. docs/results); default: print the Markdown only."""
     decimals: int = 2
     """Decimals of the reward."""
-    rows: tuple[str, ...] = ()
+    rows: Annotated[tuple[str, ...], tyro.conf.arg(help_behavior_hint="")] = ()
     """Methods to show, in order (default: all that have a result, in the paper's order)."""
 
 
@@ -89,7 +89,7 @@ class AblateConfig:
     """Episode i of training t is reset with seed episode_seed + t * episodes + i."""
     parallel_episodes: int = 8
     """Episodes played side by side (see ``ppa evaluate --help``)."""
-    epochs: int | None = None
+    epochs: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Discovery epochs (default: DiscoveryConfig's)."""
     pwnet_epochs: int = 10
     """PW-Net training epochs."""
@@ -101,7 +101,7 @@ class AblateConfig:
     """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""
     overwrite: bool = False
     """Recompute points that are already finished."""
-    policy: Path | None = None
+    policy: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Black box to use (default: the one the dataset was collected with)."""
     progress: bool = True
     """Show a progress bar over the points."""
@@ -113,7 +113,7 @@ class AblateFigureConfig:
 
     run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
     """Run directory whose ablate/<param>/results.csv files are drawn."""
-    out: Path | None = None
+    out: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
     """PNG to write (default: RUN/ablate/ablation.png)."""
-    title: str | None = None
+    title: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Figure title (default: the env id and the sweep settings)."""

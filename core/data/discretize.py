@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
+from core.data.action_names import control_names, discrete_names
+
 CARRACING_NAMES = {"steer": ("left", "right"), "gas": "gas", "brake": "brake"}
 
 
@@ -38,9 +40,10 @@ class Discretizer:
 
     @classmethod
     def for_space(cls, space: gym.Space, env_id: str = "") -> Discretizer:
+        """The discretiser of ``space``, with the names ``env_id`` gives its actions."""
         if isinstance(space, gym.spaces.Discrete):
             n = int(space.n)
-            return cls("discrete", n, tuple(f"action {i}" for i in range(n)))
+            return cls("discrete", n, discrete_names(env_id, n))
         if isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
             low, high = space.low, space.high
             signed = [bool(lo < 0 < hi) for lo, hi in zip(low, high, strict=True)]
@@ -48,11 +51,13 @@ class Discretizer:
             sign: list[int] = []
             names: list[str] = []
             car = env_id.startswith("CarRacing")
+            ctrl_names = (("steer", "gas", "brake") if car and len(signed) == 3
+                          else control_names(env_id, len(signed)))
             for k, s in enumerate(signed):
                 if not s:
                     control.append(k)
                     sign.append(1)
-                    names.append(("steer", "gas", "brake")[k] if car and k < 3 else f"a{k}")
+                    names.append(ctrl_names[k])
             for k, s in enumerate(signed):
                 if s:
                     control += [k, k]
@@ -60,7 +65,7 @@ class Discretizer:
                     if car and k == 0:
                         names += ["left", "right"]
                     else:
-                        names += [f"a{k}-", f"a{k}+"]
+                        names += [f"{ctrl_names[k]}-", f"{ctrl_names[k]}+"]
             return cls("box", len(names), tuple(names), tuple(control), tuple(sign))
         raise ValueError(f"cannot discretise action space {space}")
 

@@ -65,7 +65,7 @@ class PWNetRunConfig:
     """PW-Net training epochs."""
     holdout: float = 0.2
     """Fraction of the dataset's episodes held out of training (fidelity is measured on them)."""
-    policy: Path | None = None
+    policy: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Black-box policy to take the encoder from (default: the one the dataset was collected with)."""
     threads: int = DEFAULT_THREADS
     """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""

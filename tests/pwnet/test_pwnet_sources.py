@@ -79,7 +79,7 @@ def test_ppa_source_reads_discovery(cp_run):
     task = load_task(cp_run)
     ds = task.ds
     rows = [int(np.flatnonzero(ds.labels == c)[3]) for c in (0, 1)]
-    _write_protos(cp_run, _records(ds, rows) + [{"class": 1, "class_name": "action 1", "k": 1,
+    _write_protos(cp_run, _records(ds, rows) + [{"class": 1, "class_name": "push right", "k": 1,
                                                   "index": -1, "episode": None, "step": None}],
                   {"n_features_in": 64, "n_classes": 2})
     p = select_prototypes("ppa", task)

@@ -1,0 +1,57 @@
+"""``ppa explore``'s stages: cached while their settings hold, recomputed (and said) when not."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from core.pipeline import PipelineConfig, changed_settings, prepare_run
+
+CARTPOLE = Path(__file__).resolve().parents[1] / "assets" / "policies" / "CartPole-v1"
+
+
+def run_once(run: Path, **kw) -> list[str]:
+    lines: list[str] = []
+    base = dict(policy=CARTPOLE, run=run, steps=400, epochs=1, seed=0, sources=("heuristic",),
+                progress=False)
+    prepare_run(PipelineConfig(**{**base, **kw}), log=lines.append)
+    return lines
+
+
+def test_changed_settings_names_each_change():
+    assert changed_settings({"steps": 10000, "seed": 0}, {"steps": 500, "seed": 0}) == [
+        "steps 10000 -> 500"]
+    assert changed_settings({"seed": 0}, {"seed": 0, "epochs": 5}) == ["epochs <not recorded> -> 5"]
+    assert changed_settings(None, {"seed": 1}) == []
+
+
+@pytest.mark.slow
+def test_stages_are_keyed_by_their_settings(tmp_path):
+    run = tmp_path / "run"
+    first = run_once(run)
+    assert [ln for ln in first if ln.endswith("running")] == [
+        "[collect] running", "[discover] running", "[pwnet heuristic] running"]
+    second = run_once(run)
+    assert all(" cached (" in ln for ln in second), second
+    # a discovery setting changed: discovery recomputes and says why; the heuristic PW-Net,
+    # which does not read discovery, stays cached
+    third = run_once(run, epochs=2)
+    assert "[collect] cached (policy" in third[0]
+    assert "[discover] recomputing: epochs 1 -> 2" in third
+    assert any(ln.startswith("[pwnet heuristic] cached") for ln in third)
+    # the dataset changed: everything after it recomputes
+    fourth = run_once(run, epochs=2, steps=300, seed=3)
+    assert "[collect] recomputing: steps 400 -> 300, seed 0 -> 3" in fourth
+    assert "[discover] recomputing: seed 0 -> 3" in fourth
+    assert "[pwnet heuristic] recomputing: seed 0 -> 3" in fourth
+    assert all(" cached (" in ln for ln in run_once(run, epochs=2, steps=300, seed=3))
+
+
+@pytest.mark.slow
+def test_a_ppa_pwnet_follows_its_discovery(tmp_path):
+    run = tmp_path / "run"
+    run_once(run, sources=("ppa",))
+    again = run_once(run, sources=("ppa",), epochs=2)
+    assert "[discover] recomputing: epochs 1 -> 2" in again
+    assert "[pwnet ppa] recomputing: an earlier stage changed" in again

@@ -40,6 +40,8 @@ COMMANDS: dict[str, Command] = {
                      "train a PW-Net on a prototype source (ppa, heuristic, kmeans, ...)"),
     "evaluate": Command("core.bench.config:EvaluateConfig", "core.bench.evaluation:run_evaluate",
                         "evaluate a method: trainings x episodes, mean ± SE, fidelity"),
+    "quality": Command("core.bench.config:QualityConfig", "core.bench.quality:run_quality",
+                       "explanation quality of prototype sets: agreement, deletion, stability, coverage"),
     "table": Command("core.bench.config:TableConfig", "core.bench.table:run_table",
                      "the paper's results tables from stored evaluations (Markdown, CSV)"),
     "ablate": Command("core.bench.config:AblateConfig", "core.bench.ablate:run_ablate",
@@ -99,6 +101,20 @@ def group_usage(group: str) -> str:
     return "\n".join(lines)
 
 
+#: Warnings of other packages that say nothing to a user of ``ppa`` (module, category, message).
+THIRD_PARTY_NOISE = [
+    ("", DeprecationWarning, r"builtin type (SwigPyPacked|SwigPyObject|swigvarlink) has no"),
+    ("", ImportWarning, r".*"),  # umap probes for TensorFlow / numba-CUDA on import
+    ("", UserWarning, r"n_jobs value .* overridden to 1 by setting random_state"),  # umap + seed
+]
+
+
+def quiet_third_party_warnings() -> None:
+    """Filter :data:`THIRD_PARTY_NOISE` (our own warnings still show)."""
+    for module, category, message in THIRD_PARTY_NOISE:
+        warnings.filterwarnings("ignore", message=message, category=category, module=module)
+
+
 def did_you_mean(what: str) -> str:
     """`` (did you mean 'explore'?)`` for a mistyped command, or nothing."""
     close = difflib.get_close_matches(what, list(COMMANDS), n=1, cutoff=0.6)
@@ -138,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("default")
+            quiet_third_party_warnings()
             result = _resolve(cmd.function)(cfg)
     except PPAError as e:
         print(f"ppa {name}: error: {e}", file=sys.stderr)

@@ -117,3 +117,29 @@ class AblateFigureConfig:
     """PNG to write (default: RUN/ablate/ablation.png)."""
     title: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Figure title (default: the env id and the sweep settings)."""
+
+
+@dataclass
+class QualityConfig:
+    """Explanation quality of prototype sets on a run's held-out states (see core/bench/quality.py)."""
+
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
+    """Run directory (holds dataset/; discovery/ for the ppa source). Writes RUN/eval/quality.json."""
+    sources: tuple[str, ...] = ("ppa", "heuristic", "kmeans", "learned", "random")
+    """Prototype sources to measure."""
+    seed: int = 0
+    """Seed of the PW-Net trainings and of the seeded sources; stability uses seed .. seed+S-1."""
+    per_class: int = 1
+    """Prototypes per class (heuristic, kmeans, learned, random)."""
+    epochs: int = 10
+    """PW-Net training epochs (deletion faithfulness reads the trained PW-Net)."""
+    holdout: float = 0.2
+    """Fraction of episodes held out: every measure is taken on them."""
+    stability_seeds: int = 5
+    """Seeds per source for stability (c); 0 or 1 skips it (ppa re-runs discovery per seed)."""
+    stability_epochs: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Discovery epochs of ppa's stability runs (default: the run's discovery config)."""
+    policy: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Black box to use (default: the one the dataset was collected with)."""
+    threads: int = DEFAULT_THREADS
+    """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -205,28 +207,56 @@ def compute_projection(X: np.ndarray, params: ProjectionParams, space: str = "z"
     return Projection(coords, params, space, X, None, None, offset, scale, time.perf_counter() - t0)
 
 
+def cache_path(X: np.ndarray, params: ProjectionParams, space: str, cache_dir: str | Path) -> Path:
+    """Where :func:`load_or_compute` keeps the projection of ``X`` with ``params``."""
+    return Path(cache_dir) / f"projection-{params.key(X, space)}.npz"
+
+
+def load_cached(X: np.ndarray, params: ProjectionParams, space: str = "z",
+                cache_dir: str | Path | None = None) -> Projection | None:
+    """The cached projection of ``X`` [n, d], or ``None`` when there is none (never computes).
+
+    Parameters
+    ----------
+    X : the projected rows (their bytes are part of the cache key).
+    params : the projection's parameters (part of the key).
+    space : the space's name (part of the key).
+    cache_dir : the cache folder; ``None`` means no cache, so ``None`` is returned.
+
+    Returns
+    -------
+    The projection with ``cached=True``, or ``None`` if the file is absent, unreadable or of
+    the wrong shape.
+    """
+    if cache_dir is None:
+        return None
+    X = np.ascontiguousarray(X, dtype=np.float32)
+    path = cache_path(X, params, space, cache_dir)
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            mean = f["mean"] if f["mean"].size else None
+            comps = f["components"] if f["components"].size else None
+            proj = Projection(f["coords"].astype(np.float32), params, space, X, mean,
+                              comps, f["offset"], float(f["scale"]), 0.0, True)
+    except (OSError, ValueError, KeyError):
+        return None  # unreadable cache: the caller recomputes and overwrites
+    return proj if proj.coords.shape == (len(X), params.n_components) else None
+
+
 def load_or_compute(X: np.ndarray, params: ProjectionParams, space: str = "z",
                     cache_dir: str | Path | None = None) -> Projection:
     """Like :func:`compute_projection`, reading/writing ``cache_dir/<key>.npz`` when given."""
     X = np.ascontiguousarray(X, dtype=np.float32)
-    path = None
-    if cache_dir is not None:
-        path = Path(cache_dir) / f"projection-{params.key(X, space)}.npz"
-        if path.exists():
-            try:
-                with np.load(path, allow_pickle=False) as f:
-                    mean = f["mean"] if f["mean"].size else None
-                    comps = f["components"] if f["components"].size else None
-                    proj = Projection(f["coords"].astype(np.float32), params, space, X, mean,
-                                      comps, f["offset"], float(f["scale"]), 0.0, True)
-                if proj.coords.shape == (len(X), params.n_components):
-                    return proj
-            except (OSError, ValueError, KeyError):
-                pass  # unreadable cache: recompute and overwrite
+    proj = load_cached(X, params, space, cache_dir)
+    if proj is not None:
+        return proj
     proj = compute_projection(X, params, space)
-    if path is not None:
+    if cache_dir is not None:
+        path = cache_path(X, params, space, cache_dir)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
+        tmp = path.with_suffix(f".{os.getpid()}-{threading.get_ident()}.tmp.npz")  # one per writer
         np.savez(tmp, coords=proj.coords, offset=proj.offset, scale=np.float64(proj.scale),
                  mean=proj.mean if proj.mean is not None else np.zeros(0, np.float32),
                  components=proj.components if proj.components is not None else np.zeros(0, np.float32))

@@ -5,8 +5,10 @@ Wire into the CLI as ``"view": (ViewConfig, view)``.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
@@ -17,9 +19,19 @@ import viser
 from core.data.projection import ProjectionParams
 from core.errors import PPAError
 from core.threads import DEFAULT_THREADS, set_threads
+from ppa_viewer.app.background import BackgroundFit, fallback_params
 from ppa_viewer.app.data import RunData, load_run
 from ppa_viewer.app.state import ProjectionStore, ViewerState
 from ppa_viewer.app.ui import ClientSession
+
+_LOG_LOCK = threading.Lock()
+
+
+def _log(line: str) -> None:
+    """One console line; whole, even when the background fit logs at the same moment."""
+    with _LOG_LOCK:
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
 
 
 @dataclass
@@ -35,7 +47,8 @@ class ViewConfig:
     space: Literal["z", "embedding"] = "z"
     """Initial space: raw latent z, or the learned embedding h_theta(z) (needs discovery)."""
     projection: Literal["umap", "pca"] = "umap"
-    """Initial projection to 3-D: UMAP (seeded, cached under RUN/cache/) or PCA (instant)."""
+    """Initial projection to 3-D: UMAP (seeded, cached under RUN/cache/) or PCA (instant). An
+    uncached UMAP is fitted in the background: PCA is shown until it is swapped in."""
     n_neighbors: int = 15
     """UMAP n_neighbors."""
     min_dist: float = 0.1
@@ -59,10 +72,25 @@ class ViewConfig:
 
 
 class App:
-    """The running viewer: shared run data and one :class:`ClientSession` per client."""
+    """The running viewer: shared run data and one :class:`ClientSession` per client.
 
-    def __init__(self, cfg: ViewConfig, data: RunData | None = None) -> None:
+    Parameters
+    ----------
+    cfg : the view's settings.
+    data : the run, already loaded (default: loaded from ``cfg.run``).
+    start_fit : start fitting an uncached UMAP at once (tests pass False and call
+        ``app.fit.start()`` themselves, to look at the viewer before the fit ends).
+    log : where console lines go.
+
+    ``params`` is the projection new clients get: the requested one when it is cached or
+    instant, else its PCA fallback until ``fit`` (a :class:`BackgroundFit`) has ended well.
+    """
+
+    def __init__(self, cfg: ViewConfig, data: RunData | None = None, start_fit: bool = True,
+                 log: Callable[[str], None] = _log) -> None:
         self.cfg = cfg
+        self.log = log
+        self.fit: BackgroundFit | None = None
         run = Path(cfg.run)
         if data is None and not ((run / "dataset" / "manifest.json").exists()
                                  or (run / "manifest.json").exists()):
@@ -87,6 +115,10 @@ class App:
             self.server.stop()
             raise
         self._ready.set()
+        if self.fit is not None:
+            self.fit.on_done(self._on_fit_done)  # first: new clients get the fitted layout
+            if start_fit:
+                self.fit.start()
 
     def _load(self, data: RunData | None) -> None:
         cfg = self.cfg
@@ -104,13 +136,22 @@ class App:
         self._warm = threading.Thread(target=self._open_frames, daemon=True)
         self._warm.start()
         self.store = ProjectionStore(self.data, use_disk_cache=cfg.cache)
-        self.params = ProjectionParams(method=cfg.projection, n_neighbors=cfg.n_neighbors,
-                                       min_dist=cfg.min_dist, seed=cfg.seed)
+        want = ProjectionParams(method=cfg.projection, n_neighbors=cfg.n_neighbors,
+                                min_dist=cfg.min_dist, seed=cfg.seed)
+        self.params = want
         t0 = time.perf_counter()
+        if want.method != "pca" and self.store.cached(cfg.space, want) is None:
+            # serve now with PCA (instant); the UMAP is fitted in the background and swapped in
+            self.params = fallback_params(want)
+            self.fit = BackgroundFit(self.store, cfg.space, want, log=self.log)
         proj = self.store.get(cfg.space, self.params)
         if cfg.verbose:
-            print(f"[ppa view] projection {cfg.projection}/{cfg.space}: "
-                  f"{'cache' if proj.cached else f'{time.perf_counter() - t0:.1f} s'}", flush=True)
+            self.log(f"[ppa view] projection {self.params.method}/{cfg.space}: "
+                     f"{'cache' if proj.cached else f'{time.perf_counter() - t0:.1f} s'}")
+
+    def _on_fit_done(self, fit: BackgroundFit) -> None:
+        if fit.ok:
+            self.params = fit.params  # clients connecting from now on start with it
 
     def new_state(self) -> ViewerState:
         return ViewerState(self.data, self.store, space=self.cfg.space, params=self.params,
@@ -122,21 +163,24 @@ class App:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         note = None
-        if not self._ready.is_set():  # e.g. a first UMAP of a big run: say so instead of a blank page
-            note = client.add_notification("Loading the run…", "Projecting the states (cached after the "
-                                           "first time).", loading=True, with_close_button=False)
+        if not self._ready.is_set():  # a big run still loading: say so instead of a blank page
+            note = client.add_notification("Loading the run…", "Reading the states and projecting "
+                                           "them with PCA.", loading=True, with_close_button=False)
         self._ready.wait()  # runs in viser's thread pool: waiting here blocks no one else
         if note is not None:
             note.remove()
-        self.sessions[client.client_id] = ClientSession(
+        session = ClientSession(
             self.server, client, self.new_state(), patch_count=self.cfg.patches,
             verbose=self.cfg.verbose, policy=self.cfg.policy, seed=self.cfg.seed,
-            before_gui=self._warm.join)  # the states go out before frames.zip must be open
+            before_gui=self._warm.join, fit=self.fit)  # states go out before frames.zip opens
+        self.sessions[client.client_id] = session
+        if self.fit is not None:  # swaps the fitted layout in (at once if it is ready already)
+            self.fit.on_done(session.projection_fitted)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         s = self.sessions.pop(client.client_id, None)
         if s is not None:
-            s.live.stop()
+            s.close()
 
     @property
     def url(self) -> str:
@@ -144,15 +188,15 @@ class App:
 
     def stop(self) -> None:
         for s in list(self.sessions.values()):
-            s.live.stop()
+            s.close()
         self.server.stop()
 
 
 def view(cfg: ViewConfig) -> None:
     """``ppa view``: serve until interrupted."""
     set_threads(cfg.threads)
-    app = App(cfg)
-    print(f"PPA Viewer for {cfg.run} at {app.url}", flush=True)
+    app = App(cfg, log=_log)
+    _log(f"PPA Viewer for {cfg.run} at {app.url}")
     try:
         while True:
             time.sleep(3600)
@@ -162,8 +206,6 @@ def view(cfg: ViewConfig) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry (``python -m ppa_viewer.app RUN``): the same as ``ppa view RUN``."""
-    import sys
-
     from ppa_viewer.cli import main as ppa_main
 
     return ppa_main(["view", *(sys.argv[1:] if argv is None else argv)])

@@ -14,7 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.data.projection import NeighbourMap, Projection, ProjectionParams, load_or_compute
+from core.data.projection import (
+    NeighbourMap,
+    Projection,
+    ProjectionParams,
+    load_cached,
+    load_or_compute,
+)
 from ppa_viewer.app.data import GREY, PrototypeSet, RunData, class_colors
 from ppa_viewer.app.explain import Explanation, Scorer, load_scorer
 
@@ -45,6 +51,17 @@ class ProjectionStore:
                 cache = self.data.cache_dir if self.use_disk_cache else None
                 proj = load_or_compute(self.data.space(space), params, space, cache)
                 self._mem[key] = proj
+        return proj
+
+    def cached(self, space: str, params: ProjectionParams) -> Projection | None:
+        """The projection if it is in memory or in the disk cache, else ``None`` (never fits)."""
+        key = (space, params)
+        proj = self._mem.get(key)
+        if proj is None and self.use_disk_cache:
+            proj = load_cached(self.data.space(space), params, space, self.data.cache_dir)
+            if proj is not None:
+                self._mem.setdefault(key, proj)
+                proj = self._mem[key]
         return proj
 
     def neighbour_map(self, space: str, params: ProjectionParams, source_space: str) -> NeighbourMap:

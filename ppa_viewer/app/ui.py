@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
+from ppa_viewer.app.background import BackgroundFit
 from ppa_viewer.app.export import client_scene_html
 from ppa_viewer.app.live import LiveRunner
 from ppa_viewer.app.scene import SceneDrawer
@@ -36,14 +37,32 @@ def legend_html(names: list[str], palette: np.ndarray, greyed: set[int]) -> str:
     return '<div style="font-size:0.85em">' + "".join(items) + "</div>"
 
 
+def projection_status(st: ViewerState, fit: BackgroundFit | None) -> str:
+    """The View tab's line on the projection shown, and on a fit still running or failed."""
+    line = f"projection: **{st.params.method.upper()}** of {st.space}"
+    if fit is not None and fit.space == st.space and st.params != fit.params and not fit.ok:
+        line += f" · _{fit.status()}_"
+    return line
+
+
 class ClientSession:
-    """GUI + scene of one client. ``timings`` records click -> panel server times (ms)."""
+    """GUI + scene of one client. ``timings`` records click -> panel server times (ms).
+
+    ``fit``, when given, is the UMAP the server fits in the background while this client
+    shows its PCA: a notification counts the seconds, and :meth:`projection_fitted` swaps the
+    layout in (points, patches, prototypes, selection, trajectory) when it is ready.
+    """
 
     def __init__(self, server: viser.ViserServer, client: viser.ClientHandle, st: ViewerState,
                  patch_count: int = 30, verbose: bool = False, policy: Path | None = None,
-                 seed: int = 0, before_gui: Callable[[], object] | None = None) -> None:
+                 seed: int = 0, before_gui: Callable[[], object] | None = None,
+                 fit: BackgroundFit | None = None) -> None:
         self.server, self.client, self.st = server, client, st
         self.verbose = verbose
+        self.fit = fit
+        self._fallback = st.params  # the layout a finished fit may replace
+        self._fit_note: viser.NotificationHandle | None = None
+        self._closed = threading.Event()
         self.draw = SceneDrawer(client.scene, st)
         self.draw.on_proto_click = self.select_prototype
         self.selection = np.zeros(0, np.int64)
@@ -60,6 +79,58 @@ class ClientSession:
         self.draw.redraw_all(self.gui_patches.value, int(self.gui_patch_count.value), None, None, None,
                              states=False)
         self._register_scene_events()
+        if fit is not None and not fit.done and st.params != fit.params:
+            self._fit_note = client.add_notification(
+                f"{fit.name} fitting…", self._fit_note_body(), loading=True, with_close_button=False)
+            threading.Thread(target=self._tick_fit, daemon=True, name="ppa-fit-progress").start()
+
+    def close(self) -> None:
+        """The client left (or the server stops): stop live mode and progress updates."""
+        self._closed.set()
+        self.live.stop()
+
+    # ------------------------------------------------------------ background fit
+    def _fit_note_body(self) -> str:
+        fit = self.fit
+        assert fit is not None
+        return (f"Showing PCA meanwhile; the {fit.name} layout replaces it when it is ready "
+                f"(cached for the next start). {fit.elapsed:.0f} s so far.")
+
+    def _tick_fit(self, every: float = 1.0) -> None:
+        """Count the seconds in the notification and the View tab until the fit ends."""
+        fit = self.fit
+        assert fit is not None
+        while not fit.wait(every) and not self._closed.is_set():
+            note = self._fit_note
+            if note is not None:
+                note.body = self._fit_note_body()
+            self.gui_proj_status.content = projection_status(self.st, fit)
+
+    def projection_fitted(self, fit: BackgroundFit) -> None:
+        """:meth:`BackgroundFit.on_done` callback (fit thread): swap in, on the event loop."""
+        if self._closed.is_set():
+            return
+        asyncio.run_coroutine_threadsafe(self._adopt(fit), self.server.get_event_loop())
+
+    async def _adopt(self, fit: BackgroundFit) -> None:
+        """Show the fitted layout if this client still shows the fallback; else just say so."""
+        if self._fit_note is not None:
+            self._fit_note.remove()
+            self._fit_note = None
+        if not fit.ok:
+            self.client.add_notification(f"{fit.name} failed", f"{fit.error}. PCA stays; the console "
+                                         "has the details.", color="red", with_close_button=True)
+        elif self._fallback != fit.params and (self.st.space, self.st.params) == (fit.space,
+                                                                                  self._fallback):
+            self.st.params = fit.params
+            self.gui_method.value = fit.params.method
+            self.live.trail = []  # placed with the old layout; the live agent goes on in the new
+            self.draw.draw_live(np.zeros((0, 3), np.float32))
+            self.redraw()
+            self.client.add_notification(f"{fit.name} ready", f"Fitted in {fit.seconds:.0f} s and "
+                                         "swapped in; the next start loads it from the cache.",
+                                         auto_close_seconds=6.0, with_close_button=True)
+        self.gui_proj_status.content = projection_status(self.st, fit)
 
     # ------------------------------------------------------------------ GUI
     def _build_gui(self, patch_count: int) -> None:
@@ -77,10 +148,12 @@ class ClientSession:
                 self.gui_traj = gui.add_checkbox("draw trajectory", True)
                 self.gui_traj.on_update(lambda _: self._draw_traj())
         with tabs.add_tab("View", viser.Icon.EYE):
+            self.gui_proj_status = gui.add_markdown(projection_status(st, self.fit))
             self.gui_space = gui.add_dropdown("space", tuple(st.data.spaces), initial_value=st.space)
             self.gui_method = gui.add_dropdown("projection", ("umap", "pca"), initial_value=st.params.method)
             self.gui_nn = gui.add_slider("UMAP n_neighbors", 2, 100, 1, st.params.n_neighbors)
-            self.gui_md = gui.add_slider("UMAP min_dist", 0.0, 0.99, 0.01, st.params.min_dist)
+            md = st.params.min_dist  # the range holds any value given on the command line
+            self.gui_md = gui.add_slider("UMAP min_dist", min(0.0, md), max(0.99, md), 0.01, md)
             self.gui_apply = gui.add_button("Apply projection", icon=viser.Icon.REFRESH)
             self.gui_apply.on_click(self._on_apply_projection)
             self.gui_size = gui.add_slider("point size", 0.002, 0.1, 0.001, st.point_size)
@@ -176,6 +249,7 @@ class ClientSession:
         finally:
             note.remove()
         self.st.space, self.st.params = space, params
+        self.gui_proj_status.content = projection_status(self.st, self.fit)
         self.redraw()
 
     def redraw(self) -> None:

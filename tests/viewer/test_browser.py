@@ -86,3 +86,39 @@ def test_click_in_browser_shows_the_points_frame(syn_run, tmp_path) -> None:
             page.screenshot(path=str(SHOTS / "selected.png"))
     finally:
         app.stop()
+
+
+def test_umap_swaps_in_while_the_page_is_open(syn_run, tmp_path) -> None:
+    """The page shows PCA with a 'UMAP fitting…' notice, then the UMAP layout, clickable."""
+    import shutil
+
+    SHOTS.mkdir(exist_ok=True)
+    run = shutil.copytree(syn_run, tmp_path / "run", ignore=shutil.ignore_patterns("cache"))
+    app = App(ViewConfig(run=run, port=0, projection="umap", point_size=0.03, patches=10),
+              start_fit=False)
+    try:
+        with browser_page() as page:
+            open_viewer(page, app.url)
+            wait_for(lambda: len(app.sessions) == 1, what="the browser's session")
+            s = next(iter(app.sessions.values()))
+            page.get_by_text("UMAP fitting…").first.wait_for(timeout=30_000)
+            page.get_by_text("View", exact=True).click()
+            page.wait_for_timeout(2000)
+            page.screenshot(path=str(SHOTS / "umap_fitting.png"))
+            pca = s.st.coords.copy()
+            app.fit.start()
+            page.get_by_text("UMAP ready").first.wait_for(timeout=300_000)
+            assert s.st.params.method == "umap" and not np.allclose(s.st.coords, pca, atol=1e-2)
+            page.wait_for_timeout(1500)
+            page.screenshot(path=str(SHOTS / "umap_swapped.png"))
+            img = read_png(SHOTS / "umap_swapped.png")
+            for c in range(s.st.data.ds.n_classes):  # the new layout is drawn in every class colour
+                assert colour_fraction(img[:, :860], s.st.palette[c]) > 1e-4, f"class {c} colour missing"
+            dismiss_notifications(page)
+            i = isolated_visible_point(s)
+            page.mouse.click(*screen_xy(s, i, page))
+            wait_for(lambda: s.st.selected == i, what=f"a click on state {i} after the swap")
+            page.get_by_text("State", exact=True).first.click()  # the panel's tab (View is open)
+            page.get_by_text(f"state {i}:").first.wait_for(timeout=30_000)
+    finally:
+        app.stop()

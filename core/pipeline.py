@@ -17,6 +17,7 @@ from typing import Annotated
 
 import tyro
 
+from core import precomputed
 from core.agents.envs import env_slug
 from core.errors import PPAError
 from core.threads import DEFAULT_THREADS, set_threads
@@ -140,11 +141,23 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
                                           threads=cfg.threads)), log)
     disc_path = run / "discovery" / "config.json"
     disc = _read_json(disc_path)
+
+    def discover() -> None:
+        settings = {"policy": str(cfg.policy), "steps": cfg.steps, "seed": cfg.seed,
+                    "epochs": cfg.epochs}
+        shipped = None if cfg.fresh else precomputed.find(env_slug(adapter.env_id), settings,
+                                                           run / "dataset")
+        if shipped is not None:
+            precomputed.install(shipped, run)
+            log(f"[discover] the shipped result for these settings, made from this very "
+                f"dataset (sha256 verified): {shipped} (--fresh recomputes it)")
+            return
+        discover_run(DiscoverConfig(run=run, epochs=cfg.epochs, seed=cfg.seed,
+                                    progress=cfg.progress, threads=cfg.threads))
+
     discovered = _stage(
         "discover", run / "discovery" / "prototypes.json", disc and discover_settings(disc),
-        {"epochs": cfg.epochs, "seed": cfg.seed}, cfg.fresh or collected,
-        lambda: discover_run(DiscoverConfig(run=run, epochs=cfg.epochs, seed=cfg.seed,
-                                            progress=cfg.progress, threads=cfg.threads)), log)
+        {"epochs": cfg.epochs, "seed": cfg.seed}, cfg.fresh or collected, discover, log)
     for src in cfg.sources:
         info_path = run / "pwnet" / src / "pwnet.json"
         info = _read_json(info_path)

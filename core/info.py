@@ -17,35 +17,54 @@ class InfoConfig:
     """Describe a policy (.zip, .pt or policy folder), a dataset, or a run directory."""
 
     path: Annotated[Path, tyro.conf.Positional]
-    """What to describe."""
+    """What to describe (a factory spec file.py:make / pkg.module:make too)."""
+    env: str | None = None
+    """Env id a plain torch module plays (as `ppa collect --env`)."""
+    head: str | None = None
+    """Plain torch modules: the head nn.Linear's name (as `ppa collect --head`)."""
+    batchnorm_train: bool = False
+    """Plain torch modules: BatchNorm in train mode (as `ppa collect --batchnorm-train`)."""
 
 
-def describe(path: Path) -> str:
-    """A human-readable description of whatever lies at ``path``."""
+def describe(path: Path, env: str | None = None, head: str | None = None,
+             batchnorm_train: bool = False) -> str:
+    """A human-readable description of whatever lies at ``path``.
+
+    A policy is loaded as ``ppa collect`` would load it (``env``, ``head``,
+    ``batchnorm_train`` are its flags); a run or dataset is summarised from its manifest.
+    """
+    from core.agents.factory import is_factory_spec
+
+    factory = is_factory_spec(path)
     path = Path(path)
-    if not path.exists():
+    if not factory and not path.exists():
         raise PPAError(f"{path} does not exist")
     parts: list[str] = []
-    is_dataset = (path / "manifest.json").exists() or (path / "dataset" / "manifest.json").exists()
+    is_dataset = not factory and ((path / "manifest.json").exists()
+                                  or (path / "dataset" / "manifest.json").exists())
     if is_dataset:
         from core.data.dataset import load_dataset, summarize
 
         parts.append(summarize(load_dataset(path)))
-    if (path / "discovery").is_dir():
+    if not factory and (path / "discovery").is_dir():
         from core.discovery.run import describe_discovery
 
         parts.append(describe_discovery(path))
     if not parts:
         from core.agents.policy import load_policy
 
-        adapter = load_policy(path)
+        adapter = load_policy(path, env, head, batchnorm_train or None)
         info = adapter.describe()
+        from core.agents.transforms import PostHead
         card = getattr(adapter, "card", {}) or {}
         lines = [f"policy   {info['source']}",
                  f"algo     {info['algo']}   env {info['env_id']}",
                  f"obs      {info['observation_shape']}   normalized {info['normalized_obs']}",
                  f"actions  {info['action_space']}",
                  f"latent   {info['latent_dim']}-d   head outputs {info['head_outputs']}",
+                 f"action   {PostHead.from_dict(info['transform']).describe()} of the head"
+                 + (f" {info['head']}" if info.get("head") else "")
+                 + ("   BatchNorm on batch statistics" if info["batchnorm_train"] else ""),
                  f"wrappers {json.dumps(info['wrappers'])}"]
         if card.get("evaluation"):
             ev = card["evaluation"]
@@ -58,4 +77,4 @@ def describe(path: Path) -> str:
 
 def info_main(cfg: InfoConfig) -> str:
     """``ppa info``."""
-    return describe(cfg.path)
+    return describe(cfg.path, cfg.env, cfg.head, cfg.batchnorm_train)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -91,3 +92,32 @@ class EvalStats:
     @property
     def se(self) -> float:
         return self.std / max(1, self.n_episodes) ** 0.5
+
+
+@dataclass
+class AgentSpec:
+    """What a policy factory (``ppa collect --policy file.py:make``) returns: an agent as is.
+
+    ``make()`` is called with no arguments and must return one of these; ppa re-runs it
+    whenever the run reloads its policy (``ppa pwnet``, ``ppa evaluate``, ``ppa info``).
+    """
+
+    module: Any
+    """The network, a ``torch.nn.Module`` (eager or TorchScript) mapping the preprocessed
+    observation batch to its output (Q-values, logits or actions)."""
+    env_id: str
+    """The gymnasium env id it plays."""
+    preprocess: Callable[[Any], Any] | None = None
+    """Env observation batch ``[B, ...]`` (numpy, after ``wrappers``) to the module's input
+    (a float tensor, or an array turned into one); ``None``: ``float32(obs)``."""
+    head: str | None = None
+    """Name of the head ``nn.Linear`` in ``module.named_modules()`` (the layer PPA explains);
+    ``None``: the last Linear in registration order."""
+    transform: Any = None
+    """The post-head transform: a kind (``"tanh"``), a record as the manifest writes it
+    (``{"kind": "tanh", "scale": [2.0], "offset": [0.0]}``) or a numpy function of the head
+    output; ``None``: found by probing (:func:`core.agents.transforms.identify`)."""
+    wrappers: WrapperSpec | dict[str, Any] | None = None
+    """Env wrappers the module was trained with (:class:`WrapperSpec` or its dict)."""
+    batchnorm_train: bool = False
+    """Run BatchNorm layers in train mode (batch statistics), each state a batch of its own."""

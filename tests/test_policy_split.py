@@ -85,6 +85,16 @@ def _check_split(adapter, obs: np.ndarray) -> None:
     assert z.shape == (len(obs), adapter.latent_dim)
     np.testing.assert_allclose(out, _expected(model, adapter, obs, False), atol=TOL, rtol=0)
     np.testing.assert_allclose(adapter.forward(obs)[1], z @ W.T + b, atol=TOL, rtol=0)
+    _check_action(adapter, obs, obs)
+
+
+def _check_action(adapter, obs: np.ndarray, model_obs: np.ndarray) -> None:
+    """The played action is the policy's own: SB3's deterministic ``predict``."""
+    own = adapter.model.predict(model_obs, deterministic=True)[0]
+    played = np.asarray(adapter.act(obs))
+    replayed = np.asarray(adapter.output_to_action(adapter.forward(obs)[1]))
+    for a in (played, replayed):
+        np.testing.assert_allclose(a.reshape(own.shape).astype(np.float64), own, atol=TOL, rtol=0)
 
 
 @pytest.mark.parametrize("name,cls,policy,env_id,wrap", CASES, ids=[c[0] for c in CASES])
@@ -132,6 +142,7 @@ def test_vecnormalize_statistics_are_applied(tmp_path):
         ref = model.policy.get_distribution(model.policy.obs_to_tensor(normed)[0]).distribution.mean.numpy()
     W, b = adapter.head()
     np.testing.assert_allclose(adapter.encode(raw) @ W.T + b, ref, atol=TOL, rtol=0)
+    _check_action(adapter, raw, normed)
     # without the statistics the output would differ: the test can fail
     with torch.no_grad():
         unnormed = model.policy.get_distribution(model.policy.obs_to_tensor(raw)[0]).distribution.mean.numpy()
@@ -156,6 +167,7 @@ def test_plain_torch_module(tmp_path):
     np.testing.assert_allclose(z, z_ref, atol=TOL, rtol=0)
     np.testing.assert_allclose(z @ W.T + b, out_ref, atol=TOL, rtol=0)
     assert adapter.act(obs).tolist() == out_ref.argmax(1).tolist()
+    assert adapter.split.transform.kind == "identity"
 
 
 def _make_zoo_agent(root: Path, old_gym_pickles: bool) -> Path:

@@ -13,16 +13,21 @@ PPO / A2C              features, ``mlp_extractor.forward_actor``  ``action_net``
 DQN                    ``q_net`` features, all but last Linear    last Linear of q_net
 SAC                    features, ``actor.latent_pi``              ``actor.mu`` (then tanh)
 TD3                    features, ``actor.mu`` but last Linear     last Linear (then tanh)
-torch ``nn.Module``    everything before the last ``nn.Linear``   that Linear
+torch ``nn.Module``    what the head receives (a forward hook)     ``--head`` or last Linear
 =====================  ========================================  =======================
+
+What follows the head is each policy's post-head transform (:mod:`core.agents.transforms`):
+``log_softmax`` for PPO/A2C discrete (action ``argmax``), ``identity`` for DQN and PPO/A2C Box
+(action ``clip(pi, low, high)``, as SB3's ``predict``), ``sb3_squash`` for SAC/TD3; a plain
+module's is found by probing (:mod:`core.agents.torch_module`). The action ppa plays and
+records is the policy's own: ``output_to_action(pi(s))``, and for plain modules the module's
+output itself.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import pickle
-import sys
 import warnings
 import zipfile
 from collections.abc import Callable
@@ -34,7 +39,9 @@ import torch
 from torch import nn
 
 from core.agents.envs import make_lean_vec_env, make_vec_env, resolve_env_id
+from core.agents.gym_compat import GymAlias, load_pickle
 from core.agents.numpy_mlp import NumpyMLP, compile_mlp
+from core.agents.transforms import PostHead
 from core.errors import PolicyError
 from core.types import WrapperSpec
 
@@ -66,8 +73,7 @@ class ObsNormalizer:
     def load(cls, path: str | Path) -> ObsNormalizer | None:
         path = Path(path)
         try:
-            with open(path, "rb") as f:
-                vn = pickle.load(f)
+            vn = load_pickle(path)  # zoo statistics pickled with the old gym package too
         except Exception as e:
             raise PolicyError(f"cannot read VecNormalize statistics {path}: {e}") from e
         if not hasattr(vn, "obs_rms"):
@@ -81,9 +87,16 @@ class Split:
 
     encoder: Callable[[torch.Tensor], torch.Tensor]  # obs tensor [B, ...] -> z [B, d]
     head: nn.Linear  # z [B, d] -> pi(s) [B, a]
-    squash: bool  # tanh the head output before rescaling to the action bounds (SAC/TD3)
+    transform: PostHead  # pi(s) -> the policy's own output y (core.agents.transforms)
     reference: Callable[[torch.Tensor], torch.Tensor]  # the policy's own output, for tests
     mlp: nn.Module | None = None  # the encoder as a plain MLP on flattened obs, if it is one
+    # plain modules: obs tensor -> (z, pi(s), y) in one forward (core.agents.torch_module)
+    full: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | None = None
+
+    @property
+    def squash(self) -> bool:
+        """Whether the head output is tanh-squashed onto the action bounds (SAC/TD3)."""
+        return self.transform.kind == "sb3_squash"
 
 
 def _last_linear_index(seq: nn.Sequential) -> int:
@@ -98,6 +111,10 @@ def split_sb3(model) -> Split:
     from stable_baselines3 import A2C, DQN, PPO, SAC, TD3
 
     policy = model.policy
+    space = model.action_space
+    squash = (PostHead("sb3_squash", low=tuple(map(float, np.ravel(space.low))),
+                       high=tuple(map(float, np.ravel(space.high))))
+              if isinstance(space, gym.spaces.Box) else PostHead("identity"))
 
     def flat(extractor) -> bool:  # features = flatten(obs): the encoder is its MLP alone
         return type(extractor).__name__ == "FlattenExtractor"
@@ -115,7 +132,9 @@ def split_sb3(model) -> Split:
             return dist.mean
 
         mlp = policy.mlp_extractor.policy_net if flat(policy.pi_features_extractor) else None
-        return Split(encoder, policy.action_net, False, reference, mlp)
+        discrete = isinstance(model.action_space, gym.spaces.Discrete)
+        return Split(encoder, policy.action_net, PostHead("log_softmax" if discrete else "identity"),
+                     reference, mlp)
     if isinstance(model, DQN):
         q_net = policy.q_net
         last = _last_linear_index(q_net.q_net)
@@ -124,7 +143,7 @@ def split_sb3(model) -> Split:
         def encoder(obs: torch.Tensor) -> torch.Tensor:
             return body(q_net.extract_features(obs, q_net.features_extractor))
 
-        return Split(encoder, q_net.q_net[last], False, q_net,
+        return Split(encoder, q_net.q_net[last], PostHead("identity"), q_net,
                      body if flat(q_net.features_extractor) else None)
     if isinstance(model, SAC):
         actor = policy.actor
@@ -136,7 +155,7 @@ def split_sb3(model) -> Split:
         def encoder(obs: torch.Tensor) -> torch.Tensor:
             return actor.latent_pi(actor.extract_features(obs, actor.features_extractor))
 
-        return Split(encoder, mu, True, lambda obs: actor(obs, deterministic=True),
+        return Split(encoder, mu, squash, lambda obs: actor(obs, deterministic=True),
                      actor.latent_pi if flat(actor.features_extractor) else None)
     if isinstance(model, TD3):
         actor = policy.actor
@@ -146,33 +165,24 @@ def split_sb3(model) -> Split:
         def encoder(obs: torch.Tensor) -> torch.Tensor:
             return body(actor.extract_features(obs, actor.features_extractor))
 
-        return Split(encoder, actor.mu[last], True, actor,
+        return Split(encoder, actor.mu[last], squash, actor,
                      body if flat(actor.features_extractor) else None)
     raise PolicyError(f"unsupported SB3 algorithm {type(model).__name__}; supported: {ALGOS}")
 
 
-def split_module(module: nn.Module) -> Split:
-    """Split a plain module at its last ``nn.Linear`` (in registration order).
+def split_module(module: nn.Module, head: str | None = None) -> Split:
+    """Split a plain module at its head ``nn.Linear`` (``head`` or the last one registered).
 
     The latent is whatever that Linear receives, captured by a forward hook, so any
-    architecture works as long as its output is that Linear's output.
+    architecture works; the post-head transform is left ``identity`` here (the loaders find
+    it by probing: :func:`core.agents.torch_module.adapter_from_agent`).
     """
-    linears = [m for m in module.modules() if isinstance(m, nn.Linear)]
-    if not linears:
-        raise PolicyError(f"{type(module).__name__} has no nn.Linear layer to use as its head")
-    head = linears[-1]
-    captured: dict[str, torch.Tensor] = {}
+    from core.agents.torch_module import ModuleRunner, find_head
 
-    def hook(_m, inputs, _out):
-        captured["z"] = inputs[0]
-
-    head.register_forward_hook(hook)
-
-    def encoder(obs: torch.Tensor) -> torch.Tensor:
-        module(obs)
-        return captured.pop("z")
-
-    return Split(encoder, head, False, module)
+    name, layer = find_head(module, head, type(module).__name__)
+    runner = ModuleRunner(module, name)
+    return Split(lambda t: runner(t)[0], layer, PostHead("identity"), lambda t: runner(t)[2],
+                 full=runner)
 
 
 class PolicyAdapter:
@@ -216,6 +226,8 @@ class PolicyAdapter:
         self.transpose_images = False
         self._numpy: NumpyMLP | None = None
         self.use_numpy = True  # False: always torch (benchmarks, agreement tests)
+        self.head_name: str | None = None  # plain modules: the head Linear's name
+        self.batchnorm_train = False  # plain modules: BatchNorm run on batch statistics
         W, _ = self.head()
         self.n_outputs, self.latent_dim = W.shape
 
@@ -269,9 +281,34 @@ class PolicyAdapter:
     @torch.inference_mode()
     def forward_torch(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`forward` through the torch modules (the reference path)."""
-        z = self.split.encoder(self.obs_tensor(obs))
-        out = self.split.head(z)
+        x = self.obs_tensor(obs)
+        if self.split.full is not None:
+            z, out, _ = self.split.full(x)
+        else:
+            z = self.split.encoder(x)
+            out = self.split.head(z)
         return z.float().numpy(), out.float().numpy()
+
+    def forward_act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(z, pi(s), action)`` for a batch of env observations, in one forward pass.
+
+        The action is the policy's own: for SB3 ``output_to_action(pi(s))``, for a plain
+        module its output ``y`` itself (``argmax y``, or ``clip(y, low, high)``), which equals
+        ``output_to_action(pi(s))`` to ``1e-6`` (checked when the module was loaded).
+        """
+        if self.split.full is None:
+            z, out = self.forward(obs)
+            return z, out, self.output_to_action(out)
+        with torch.inference_mode():
+            z, out, y = (t.float().numpy() for t in self.split.full(self.obs_tensor(obs)))
+        return z, out, self.module_action(y)
+
+    def module_action(self, y: np.ndarray) -> np.ndarray:
+        """Env actions from the policy's own outputs ``y [B, a]``: argmax, or clipped to the bounds."""
+        space = self.action_space
+        if isinstance(space, gym.spaces.Discrete):
+            return y.argmax(axis=1)
+        return np.clip(y.reshape(len(y), *space.shape), space.low, space.high).astype(np.float32)
 
     def encode(self, obs: np.ndarray) -> np.ndarray:
         """Latents ``z = f_enc(s)``, shape ``[B, d]``."""
@@ -284,20 +321,16 @@ class PolicyAdapter:
 
     # -- acting -----------------------------------------------------------------------------
     def output_to_action(self, out: np.ndarray) -> np.ndarray:
-        """Head outputs ``[B, a]`` → env actions (deterministic)."""
-        space = self.action_space
-        if isinstance(space, gym.spaces.Discrete):
-            return out.argmax(axis=1)
-        if isinstance(space, gym.spaces.Box):
-            low, high = space.low, space.high
-            if self.split.squash:
-                return (low + 0.5 * (np.tanh(out) + 1.0) * (high - low)).astype(np.float32)
-            return np.clip(out, low, high).astype(np.float32)
-        raise PolicyError(f"unsupported action space {space}")
+        """Head outputs ``[B, a]`` → env actions (deterministic), through the post-head transform.
+
+        Discrete: ``argmax pi``; Box: ``clip(g(pi), low, high)`` (``g`` of SAC/TD3 already
+        lies within the bounds), see :meth:`core.agents.transforms.PostHead.action`.
+        """
+        return self.split.transform.action(out, self.action_space)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """Deterministic env actions for a batch of observations."""
-        return self.output_to_action(self.forward(obs)[1])
+        """Deterministic env actions for a batch of observations (the policy's own)."""
+        return self.forward_act(obs)[2]
 
     def make_vec_env(self, n_envs: int = 1, seed: int | None = None, render_mode: str | None = None,
                      lean: bool = False):
@@ -342,6 +375,9 @@ class PolicyAdapter:
             "action_space": str(self.action_space),
             "latent_dim": int(self.latent_dim),
             "head_outputs": int(self.n_outputs),
+            "head": self.head_name,
+            "transform": self.split.transform.to_dict(),
+            "batchnorm_train": bool(self.batchnorm_train),
         }
 
 
@@ -363,27 +399,7 @@ def sb3_algo_of_zip(path: Path) -> str:
     raise PolicyError(f"{path}: cannot tell the SB3 algorithm from policy module {module!r}")
 
 
-class _GymAlias:
-    """Make ``import gym`` resolve to gymnasium while unpickling old zoo agents."""
-
-    def __enter__(self):
-        self._had = {k: sys.modules[k] for k in list(sys.modules) if k == "gym" or k.startswith("gym.")}
-        if "gym" not in sys.modules:
-            import gymnasium.spaces
-
-            sys.modules["gym"] = gym
-            sys.modules["gym.spaces"] = gymnasium.spaces
-            for name in ("box", "discrete", "multi_discrete", "multi_binary", "dict", "tuple"):
-                mod = getattr(gymnasium.spaces, name, None)
-                if mod is not None:
-                    sys.modules[f"gym.spaces.{name}"] = mod
-        return self
-
-    def __exit__(self, *exc):
-        for k in [k for k in sys.modules if k == "gym" or k.startswith("gym.")]:
-            if k not in self._had:
-                del sys.modules[k]
-        return False
+_GymAlias = GymAlias  # the old name
 
 
 def load_sb3(path: Path):
@@ -394,7 +410,7 @@ def load_sb3(path: Path):
     cls = getattr(sb3, algo.upper())
     custom = {"learning_rate": 0.0, "lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.0,
               "exploration_schedule": lambda _: 0.0}
-    with _GymAlias(), warnings.catch_warnings():
+    with GymAlias(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
             model = cls.load(path, device="cpu", custom_objects=custom)
@@ -407,7 +423,8 @@ def _zoo_config(cfg_path: Path) -> dict:
     import yaml
 
     try:
-        raw = yaml.load(cfg_path.read_text(), Loader=yaml.UnsafeLoader)
+        with GymAlias():
+            raw = yaml.load(cfg_path.read_text(), Loader=yaml.UnsafeLoader)
     except Exception as e:
         raise PolicyError(f"cannot read zoo config {cfg_path}: {e}") from e
     if isinstance(raw, list):  # OrderedDict dumped as a list of pairs
@@ -447,21 +464,37 @@ def _find_files(path: Path) -> tuple[Path, Path | None, dict, dict]:
     return zpath, vn, card, cfg
 
 
-def load_policy(path: str | Path, env_id: str | None = None) -> PolicyAdapter:
+def load_policy(path: str | Path, env_id: str | None = None, head: str | None = None,
+                batchnorm_train: bool | None = None, fallback_env: str | None = None
+                ) -> PolicyAdapter:
     """Load a black box as a :class:`PolicyAdapter`.
 
     ``path`` may be: a directory with ``model.zip`` (and ``model_card.json``,
     ``vecnormalize.pkl``) as ``ppa train`` writes it; an SB3 ``.zip``; an rl-baselines3-zoo
     agent (``<algo>/<Env>_1/<Env>.zip`` or its folder, with ``<Env>/vecnormalize.pkl`` and
-    ``config.yml``); or a ``.pt`` file holding a pickled ``torch.nn.Module`` whose last layer
-    is Linear (``env_id`` is then required). ``env_id`` overrides the env the policy was
-    trained on.
+    ``config.yml``); a ``.pt``/``.pth`` file holding a pickled ``torch.nn.Module``, a dict
+    ``{"module", "env_id", "wrappers", ...}`` or a TorchScript module; or a factory spec
+    ``file.py:make`` / ``pkg.module:make`` (:mod:`core.agents.factory`). ``env_id`` overrides
+    the env the policy was trained on (a plain module needs one). ``head`` names the head
+    Linear of a plain module, ``batchnorm_train`` runs its BatchNorm layers on batch
+    statistics (:func:`core.agents.torch_module.adapter_from_agent`). ``fallback_env`` is
+    played only by a plain module that names no env of its own (a run's manifest env).
     """
+    from core.agents.factory import is_factory_spec, load_factory
+
+    if is_factory_spec(path):
+        from core.agents.torch_module import adapter_from_agent
+
+        return adapter_from_agent(load_factory(path), str(path), env_id or None, head,
+                                  batchnorm_train, fallback_env)
     path = Path(path)
     if not path.exists():
         raise PolicyError(f"policy file {path} does not exist")
-    if path.suffix in (".pt", ".pth"):
-        return _load_torch(path, env_id)
+    if path.suffix in (".pt", ".pth", ".ts", ".jit"):
+        return _load_torch(path, env_id, head, batchnorm_train, fallback_env)
+    if head is not None or batchnorm_train:
+        raise PolicyError(f"--head and --batchnorm-train apply to plain torch modules and "
+                          f"factories; {path} is a Stable-Baselines3 agent")
     zpath, vn_path, card, cfg = _find_files(path)
     if not zpath.exists():
         raise PolicyError(f"policy file {zpath} does not exist")
@@ -498,28 +531,17 @@ def load_policy(path: str | Path, env_id: str | None = None) -> PolicyAdapter:
     return adapter
 
 
-def _load_torch(path: Path, env_id: str | None) -> PolicyAdapter:
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:
-        raise PolicyError(f"cannot load torch module from {path}: {e}") from e
-    meta: dict = {}
-    if isinstance(obj, dict) and "module" in obj:
-        meta = {k: v for k, v in obj.items() if k != "module"}
-        obj = obj["module"]
-    if not isinstance(obj, nn.Module):
-        raise PolicyError(f"{path} holds a {type(obj).__name__}, expected a torch.nn.Module")
-    env = env_id or meta.get("env_id")
-    if env is None:
-        raise PolicyError(f"{path} is a plain torch module: pass --env to say which env it plays")
-    resolved = resolve_env_id(env)
-    wrappers = WrapperSpec.from_dict(meta.get("wrappers"))
-    probe = make_vec_env(resolved, 1, wrappers)
-    obs_space, act_space = probe.observation_space, probe.action_space
-    probe.close()
-    obj.eval()
-    return PolicyAdapter(split_module(obj), resolved, wrappers, obs_space, act_space, None,
-                         "torch", str(path))
+def _load_torch(path: Path, env_id: str | None, head: str | None = None,
+                batchnorm_train: bool | None = None, fallback_env: str | None = None
+                ) -> PolicyAdapter:
+    from core.agents.torch_module import adapter_from_agent, load_torch_file
+    from core.types import AgentSpec
+
+    module, meta = load_torch_file(path)
+    known = {k: meta[k] for k in ("preprocess", "head", "transform", "wrappers", "batchnorm_train")
+             if k in meta}
+    agent = AgentSpec(module, str(meta.get("env_id") or ""), **known)
+    return adapter_from_agent(agent, str(path), env_id, head, batchnorm_train, fallback_env)
 
 
 def adapter_from_model(model, env_id: str, wrappers: WrapperSpec, normalizer: ObsNormalizer | None,

@@ -7,6 +7,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
+
+import tyro
 
 from core.threads import DEFAULT_THREADS
 
@@ -16,11 +19,15 @@ class CollectConfig:
     """Roll a policy out and record the dataset of METHOD.md Stage 1."""
 
     policy: Path
-    """Policy: a `ppa train` directory, an SB3 .zip, a zoo agent folder or a torch .pt."""
+    """Policy: a `ppa train` directory, an SB3 .zip, a zoo agent folder, a torch .pt (pickled module, {"module", "env_id", "wrappers"} dict or TorchScript) or a factory file.py:make / pkg.module:make returning a core.types.AgentSpec (README: Bring your own agent)."""
     out: Path
     """Run directory; the dataset goes to OUT/dataset."""
-    env: str | None = None
+    env: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Env id to play (default: the env the policy was trained on)."""
+    head: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Plain torch modules: name of the head nn.Linear (in named_modules()) that PPA explains (default: the last Linear in registration order)."""
+    batchnorm_train: bool = False
+    """Plain torch modules: run BatchNorm layers in train mode (batch statistics), every state a batch of its own."""
     steps: int = 10_000
     """Number of steps to record."""
     seed: int = 0

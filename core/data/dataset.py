@@ -165,8 +165,7 @@ def collect(adapter, steps: int, seed: int = 0, n_envs: int = 8, frames: bool = 
     try:
         while pos < steps:
             rows = slice(pos, pos + n_envs)
-            z, out = adapter.forward(obs)
-            act = adapter.output_to_action(out)
+            z, out, act = adapter.forward_act(obs)  # the policy's own action
             if frames:
                 images = venv.get_images()
                 jpegs.extend(encode_jpeg(im, frame_size, jpeg_quality) for im in images)
@@ -232,7 +231,7 @@ def collect_run(cfg: CollectConfig) -> str:
 
     _validate(cfg)
     set_threads(cfg.threads)
-    adapter = load_policy(cfg.policy, cfg.env)
+    adapter = load_policy(cfg.policy, cfg.env, cfg.head, cfg.batchnorm_train or None)
     target = Path(cfg.out) / "dataset"
     if target.exists() and not cfg.overwrite:
         raise PPAError(f"{target} already exists; pass --overwrite to replace it")
@@ -255,7 +254,12 @@ def dataset_meta(adapter, disc: Discretizer, arrays: dict[str, np.ndarray], cfg:
         "env_id": adapter.env_id,
         "policy": {"source": str(cfg.policy), "algo": adapter.algo,
                    "wrappers": adapter.wrappers.to_dict(),
-                   "normalized_obs": adapter.normalizer is not None},
+                   "normalized_obs": adapter.normalizer is not None,
+                   # how the head output becomes the action, and what reloads the same policy
+                   "transform": adapter.split.transform.to_dict(),
+                   "head": getattr(adapter, "head_name", None),
+                   "env": cfg.env,
+                   "batchnorm_train": bool(getattr(adapter, "batchnorm_train", False))},
         "seed": cfg.seed,
         "n_envs": cfg.n_envs,
         "latent_dim": int(adapter.latent_dim),
@@ -351,6 +355,14 @@ def summarize(ds: Dataset) -> str:
           f"({len(rets)} complete; return {rets.mean():.2f} ± {rets.std():.2f})" if len(rets) else
           f"steps    {len(ds):,} in {int(ds.episode.max()) + 1} episodes (none complete)", file=out)
     print(f"latent   {m['latent_dim']}-d   head outputs {m['n_outputs']}   seed {m['seed']}", file=out)
+    if m["policy"].get("transform"):
+        from core.agents.transforms import PostHead
+
+        head = m["policy"].get("head")
+        print(f"action   {PostHead.from_dict(m['policy']['transform']).describe()} of the head"
+              + (f" {head}" if head else "")
+              + ("   BatchNorm on batch statistics" if m["policy"].get("batchnorm_train") else ""),
+              file=out)
     print(f"frames   {m['frames']['count']:,}" + (f" (longest side {m['frame_size']} px)" if m['frame_size'] else ""),
           file=out)
     print(f"classes  {m['discretizer']['n_classes']} ({m['discretizer']['kind']} actions)", file=out)

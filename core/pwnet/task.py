@@ -104,30 +104,48 @@ def load_task(run_dir: str | Path, holdout: float = 0.2,
     return task
 
 
-def resolve_policy_path(ds: Dataset, policy: str | Path | None = None) -> Path:
-    """The black box a dataset was collected with (or ``policy``), as an existing path."""
+def resolve_policy_path(ds: Dataset, policy: str | Path | None = None) -> str:
+    """The black box a dataset was collected with (or ``policy``): an existing path or a
+    factory spec (``file.py:make``, ``pkg.module:make``), as the manifest records it."""
+    from core.agents.factory import is_factory_spec
+
     if policy is not None:
-        path = Path(policy)
+        spec = str(policy)
     else:
-        src = ds.manifest.get("policy", {}).get("source")
-        if not src:
+        spec = str(ds.manifest.get("policy", {}).get("source") or "")
+        if not spec:
             raise PPAError(f"dataset {ds.path} does not record its policy; pass --policy")
-        path = Path(src)
-    if not path.exists():
-        raise PPAError(f"the dataset's policy {path} does not exist (relative paths are read from "
+    if not is_factory_spec(spec) and not Path(spec).exists():
+        raise PPAError(f"the dataset's policy {spec} does not exist (relative paths are read from "
                        f"the current directory); pass --policy")
-    return path
+    return spec
 
 
 def load_run_policy(ds: Dataset, policy: str | Path | None = None):
-    """Load the run's black box and check it plays the dataset's env."""
+    """Load the run's black box on the dataset's env and check it is the one collected with.
+
+    The env is the one collected on: collect's ``--env`` as the manifest records it, else the
+    policy's own, else (a plain module that names none) the manifest's ``env_id``, so no
+    ``--env`` is needed again; so are the head and train-mode BatchNorm it was collected with.
+    The reloaded post-head transform must be the recorded one.
+    """
     from core.agents.policy import load_policy
 
-    adapter = load_policy(resolve_policy_path(ds, policy))
+    recorded = ds.manifest.get("policy", {})
+    own = policy is None or str(policy) == str(recorded.get("source"))
+    adapter = load_policy(resolve_policy_path(ds, policy), recorded.get("env") if own else None,
+                          recorded.get("head") if own else None,
+                          bool(recorded.get("batchnorm_train")) if own else None,
+                          fallback_env=ds.env_id)
     if adapter.env_id != ds.env_id:
         raise PPAError(f"policy {adapter.source} plays {adapter.env_id}, but the dataset {ds.path} "
                        f"was collected on {ds.env_id}")
     if adapter.latent_dim != ds.latents.shape[1]:
         raise PPAError(f"policy {adapter.source} has {adapter.latent_dim}-d latents, the dataset "
                        f"{ds.latents.shape[1]}-d: not the policy it was collected with")
+    kind = (recorded.get("transform") or {}).get("kind")
+    if kind is not None and adapter.split.transform.kind != kind:
+        raise PPAError(f"policy {adapter.source} maps its head output by "
+                       f"{adapter.split.transform.kind}, but the dataset {ds.path} was collected "
+                       f"with {kind}: not the policy it was collected with")
     return adapter

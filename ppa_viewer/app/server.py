@@ -61,7 +61,7 @@ class ViewConfig:
     """Initial point size, in scene units (the cloud's RMS radius is 1)."""
     patches: int = 15
     """Initial number of local PCA patches drawn."""
-    policy: Path | None = None
+    policy: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Policy for live mode (default: the policy recorded in the dataset manifest)."""
     threads: int = DEFAULT_THREADS
     """CPU threads for torch, numba and BLAS (UMAP, live-mode policy; see core/threads.py)."""

@@ -8,7 +8,6 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch
 
 from core.data.dataset import CollectConfig, Dataset, collect_run
 from core.data.discretize import Discretizer
@@ -18,13 +17,6 @@ REPO = Path(__file__).resolve().parents[2]
 CARTPOLE = REPO / "assets" / "policies" / "CartPole-v1"
 ACROBOT = REPO / "assets" / "policies" / "Acrobot-v1"
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="session")

@@ -228,10 +228,12 @@ def write_dataset(out: Path, arrays: dict[str, np.ndarray], jpegs: list[bytes], 
 def collect_run(cfg: CollectConfig) -> str:
     """``ppa collect``: load the policy, roll it out, write ``OUT/dataset``, return a summary."""
     from core.agents.policy import load_policy
+    from core.agents.trust import trust
 
     _validate(cfg)
     set_threads(cfg.threads)
     adapter = load_policy(cfg.policy, cfg.env, cfg.head, cfg.batchnorm_train or None)
+    trust(cfg.policy)  # the user named it: runs made from it may reload it (core.agents.trust)
     target = Path(cfg.out) / "dataset"
     if target.exists() and not cfg.overwrite:
         raise PPAError(f"{target} already exists; pass --overwrite to replace it")

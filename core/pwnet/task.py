@@ -106,8 +106,13 @@ def load_task(run_dir: str | Path, holdout: float = 0.2,
 
 def resolve_policy_path(ds: Dataset, policy: str | Path | None = None) -> str:
     """The black box a dataset was collected with (or ``policy``): an existing path or a
-    factory spec (``file.py:make``, ``pkg.module:make``), as the manifest records it."""
+    factory spec (``file.py:make``, ``pkg.module:make``), as the manifest records it.
+
+    A policy the manifest names (no ``policy`` given) must be trusted
+    (:mod:`core.agents.trust`): shipped, or collected with on this machine, bytes unchanged.
+    """
     from core.agents.factory import is_factory_spec
+    from core.agents.trust import check_trusted
 
     if policy is not None:
         spec = str(policy)
@@ -118,6 +123,8 @@ def resolve_policy_path(ds: Dataset, policy: str | Path | None = None) -> str:
     if not is_factory_spec(spec) and not Path(spec).exists():
         raise PPAError(f"the dataset's policy {spec} does not exist (relative paths are read from "
                        f"the current directory); pass --policy")
+    if policy is None:  # named by the run folder, not by the user: load only trusted bytes
+        check_trusted(spec, Path(ds.path) / "manifest.json")
     return spec
 
 

@@ -1,0 +1,129 @@
+"""Which policy files a run folder may make us load: a run never runs code it brings along.
+
+Loading a black box runs code: SB3 zips and ``vecnormalize.pkl`` are pickles, a ``.pt`` module
+goes through ``torch.load(weights_only=False)``, a factory is imported. A run folder's
+``dataset/manifest.json`` names the policy it was collected with, and commands that reload a
+run (``ppa pwnet RUN``, ``evaluate``, ``quality``, ``ablate``, the viewer's live mode) would
+load whatever it names — so a downloaded or tampered run folder could run anything.
+
+So a policy named by a manifest is loaded only when it is *trusted*:
+
+* it lies inside this project's own ``assets/`` folder (the shipped black boxes), or
+* ``ppa collect`` on this machine loaded exactly these bytes: collect, where the user names the
+  policy, records its fingerprint (sha256 of its files) in a per-user trust store,
+  ``$PPA_TRUST_FILE`` or ``$XDG_CACHE_HOME/ppa-viewer/trusted_policies.json``
+  (``~/.cache/...``), which a run folder cannot write.
+
+Anything else is refused, before any byte of it is unpickled, with the way out: name the
+policy yourself (``--policy``), which is trusting it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from core.errors import PPAError
+from core.io import atomic_write_json
+
+ASSETS = Path(__file__).resolve().parents[2] / "assets"
+#: Files of a policy folder that are loaded (and so fingerprinted); others are ignored.
+LOADED_SUFFIXES = (".zip", ".pkl", ".pt", ".pth", ".yml", ".yaml", ".json", ".py")
+
+
+def trust_file() -> Path:
+    """Where this user's trusted fingerprints are kept."""
+    if os.environ.get("PPA_TRUST_FILE"):
+        return Path(os.environ["PPA_TRUST_FILE"])
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "ppa-viewer" / "trusted_policies.json"
+
+
+def _policy_files(spec: str) -> list[Path]:
+    from core.agents.factory import is_factory_spec
+
+    if is_factory_spec(spec):
+        target = spec.rsplit(":", 1)[0]
+        if target.endswith(".py"):
+            return [Path(target)]
+        import importlib.util
+
+        found = importlib.util.find_spec(target)  # locates without importing the module
+        return [Path(found.origin)] if found is not None and found.origin else []
+    path = Path(spec)
+    if path.is_dir():
+        return sorted(p for p in path.rglob("*") if p.is_file() and p.suffix in LOADED_SUFFIXES
+                      and "checkpoints" not in p.relative_to(path).parts)
+    return [path] if path.exists() else []
+
+
+def fingerprint(spec: str | Path) -> str | None:
+    """sha256 over the policy's loadable files (names and bytes), or None if none exist."""
+    files = _policy_files(str(spec))
+    if not files:
+        return None
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def _key(spec: str | Path) -> str:
+    s = str(spec)
+    from core.agents.factory import is_factory_spec
+
+    if is_factory_spec(s) and not s.rsplit(":", 1)[0].endswith(".py"):
+        return s
+    if is_factory_spec(s):
+        target, name = s.rsplit(":", 1)
+        return f"{Path(target).resolve()}:{name}"
+    return str(Path(s).resolve())
+
+
+def _read_store() -> dict[str, str]:
+    try:
+        return dict(json.loads(trust_file().read_text()))
+    except (OSError, ValueError):
+        return {}
+
+
+def trust(spec: str | Path) -> None:
+    """Record that the user named this policy (``ppa collect``): its runs may reload it."""
+    fp = fingerprint(spec)
+    if fp is None or is_shipped(spec):
+        return
+    store = _read_store()
+    if store.get(_key(spec)) == fp:
+        return
+    store[_key(spec)] = fp
+    path = trust_file()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(path, store)
+    try:
+        os.chmod(path, 0o600)
+    except OSError:  # pragma: no cover
+        pass
+
+
+def is_shipped(spec: str | Path) -> bool:
+    """Whether ``spec`` is a file or folder inside this project's ``assets/``."""
+    try:
+        Path(str(spec)).resolve().relative_to(ASSETS)
+        return True
+    except ValueError:
+        return False
+
+
+def check_trusted(spec: str, where: str | Path) -> None:
+    """Refuse to load a manifest-named policy that this user never named (or that changed)."""
+    if is_shipped(spec):
+        return
+    fp = fingerprint(spec)
+    if fp is not None and _read_store().get(_key(spec)) == fp:
+        return
+    raise PPAError(f"{where} names the policy {spec}, which was not collected with on this machine "
+                   f"(or has changed since): loading it would run its code. If you trust it, name "
+                   f"it yourself with --policy {spec}")

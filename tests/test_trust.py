@@ -1,0 +1,103 @@
+"""A run folder never makes us load code it brings along (core.agents.trust)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from core.agents.trust import check_trusted, fingerprint, trust
+from core.data.config import CollectConfig
+from core.data.dataset import collect_run
+from core.errors import PPAError
+
+REPO = Path(__file__).resolve().parents[1]
+CARTPOLE = REPO / "assets" / "policies" / "CartPole-v1"
+
+
+class Payload:
+    """Unpickling this runs a shell command: what a malicious run folder would ship."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> Path:
+    r = tmp_path_factory.mktemp("trust") / "run"
+    collect_run(CollectConfig(policy=CARTPOLE, out=r, steps=300, n_envs=2, frames=False,
+                              progress=False))
+    return r
+
+
+def ppa(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ppa_viewer.cli", *args], capture_output=True,
+                          text=True, cwd=REPO)
+
+
+@pytest.mark.parametrize("command", [["pwnet", "--prototypes", "heuristic"],
+                                     ["evaluate", "--method", "blackbox"]])
+def test_a_manifest_pointing_at_a_payload_is_refused_before_it_runs(run, tmp_path, command):
+    marker = tmp_path / "pwned"
+    payload = tmp_path / "agent.pt"
+    torch.save(Payload(marker), payload)
+    evil = tmp_path / "evil_run"
+    shutil.copytree(run, evil)
+    manifest = evil / "dataset" / "manifest.json"
+    m = json.loads(manifest.read_text())
+    m["policy"]["source"] = str(payload)
+    manifest.write_text(json.dumps(m))
+    proc = ppa(command[0], str(evil), *command[1:])
+    assert proc.returncode == 2, proc.stderr
+    assert "loading it would run its code" in proc.stderr and "--policy" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not marker.exists(), "the payload ran"
+
+
+def test_naming_a_policy_yourself_is_trusting_it(tmp_path):
+    """The refusal is about who named the file: named by the user, it is loaded (and runs)."""
+    marker = tmp_path / "ran"
+    payload = tmp_path / "agent.pt"
+    torch.save(Payload(marker), payload)
+    proc = ppa("collect", "--policy", str(payload), "--env", "CartPole-v1", "--out",
+               str(tmp_path / "r"), "--steps", "10", "--no-progress")
+    assert marker.exists()  # unpickled because the user asked for it
+    assert proc.returncode == 2  # and then refused: it is not a torch module
+
+
+def test_a_policy_collected_here_may_be_reloaded_until_its_bytes_change(tmp_path):
+    mine = tmp_path / "my_policy"
+    shutil.copytree(CARTPOLE, mine)
+    r = tmp_path / "run"
+    collect_run(CollectConfig(policy=mine, out=r, steps=300, n_envs=2, frames=False,
+                              progress=False))
+    check_trusted(str(mine), r)  # collected here: trusted
+    proc = ppa("pwnet", str(r), "--prototypes", "heuristic", "--epochs", "1")
+    assert proc.returncode == 0, proc.stderr
+    with open(mine / "model_card.json", "a") as f:
+        f.write(" ")
+    with pytest.raises(PPAError, match="has changed since"):
+        check_trusted(str(mine), r)
+
+
+def test_shipped_policies_are_trusted_without_a_record(run):
+    check_trusted(str(CARTPOLE), run)
+    assert fingerprint(CARTPOLE) is not None
+
+
+def test_trust_store_is_private(tmp_path):
+    mine = tmp_path / "p"
+    shutil.copytree(CARTPOLE, mine)
+    trust(mine)
+    store = Path(os.environ["PPA_TRUST_FILE"])
+    assert store.stat().st_mode & 0o077 == 0
+    assert str(mine.resolve()) in json.loads(store.read_text())

@@ -62,12 +62,6 @@ class LiveRunner:
     def stop(self) -> None:
         self._stop.set()
 
-    def _policy_path(self) -> Path:
-        if self.policy is not None:
-            return self.policy
-        src = Path(self.session.st.data.ds.manifest["policy"]["source"])
-        return src
-
     def _run_safe(self) -> None:
         try:
             self.run()
@@ -75,17 +69,18 @@ class LiveRunner:
             self.session.gui_live.content = f"**live mode failed:** {type(e).__name__}: {e}"
 
     def run(self) -> None:
-        from core.agents.policy import load_policy
+        from core.errors import PPAError
+        from core.pwnet.task import load_run_policy
 
         s = self.session
         st, ds = s.st, s.st.data.ds
         if self._adapter is None:
-            path = self._policy_path()
-            if not path.exists():
-                s.gui_live.content = f"_policy {path} not found: pass `--policy` to `ppa view`_"
-                return
             s.gui_live.content = "_loading policy…_"
-            self._adapter = load_policy(path, ds.env_id)
+            try:  # the run's own policy only if trusted (core.agents.trust), with its env and head
+                self._adapter = load_run_policy(ds, self.policy)
+            except PPAError as e:
+                s.gui_live.content = f"_{e}_ (pass `--policy` to `ppa view`)"
+                return
         adapter = self._adapter
         venv = adapter.make_vec_env(1, seed=self.seed, render_mode="rgb_array")
         self.seed += 1

@@ -42,3 +42,42 @@ def test_live_episode_updates_panel_and_scene(tmp_path) -> None:
     finally:
         ws.close()
         app.stop()
+
+
+class _Payload:
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_live_mode_refuses_a_policy_the_run_folder_brings(tmp_path) -> None:
+    """Live mode reloads the run's policy through the trust check: a payload never runs."""
+    import json
+
+    import torch
+
+    run = tmp_path / "run"
+    collect_run(CollectConfig(policy=POLICY, out=run, steps=120, n_envs=4, frames=False,
+                              progress=False))
+    write_standin_discovery(run, n_patches=3)
+    marker, payload = tmp_path / "pwned", tmp_path / "agent.pt"
+    torch.save(_Payload(marker), payload)
+    manifest = run / "dataset" / "manifest.json"
+    m = json.loads(manifest.read_text())
+    m["policy"]["source"] = str(payload)
+    manifest.write_text(json.dumps(m))
+    app = App(ViewConfig(run=run, port=0, projection="pca"))
+    ws = WsClient(app.url)
+    try:
+        wait_for(lambda: len(app.sessions) == 1, what="session")
+        s = next(iter(app.sessions.values()))
+        s.live.run()
+        assert "loading it would run its code" in s.gui_live.content
+        assert not marker.exists()
+    finally:
+        ws.close()
+        app.stop()

@@ -125,9 +125,11 @@ class StudyServeConfig:
     study: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="STUDY")]
     """STUDY directory made by ``ppa study build`` (a built one ships in assets/study/carracing)."""
     host: str = "127.0.0.1"
-    """Interface to bind (put a reverse proxy in front for the internet)."""
+    """Interface to bind. Keep loopback and put a TLS reverse proxy in front for the internet
+    (README, "User study"): any other address is warned about, since the admin and resume
+    tokens would travel in cleartext."""
     port: int = 8080
-    """Participants' port."""
+    """Participants' port (when it is busy, the next free one; the URL printed says which)."""
     admin_port: int = 8081
     """Admin view's port (live progress; needs the token in ``STUDY/admin_token``)."""
     db: str = ""

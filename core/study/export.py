@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from core.errors import PPAError
 from core.io import atomic_write_bytes
 from core.study.config import StudyAnalyzeConfig, StudyExportConfig, db_url
 from core.study.session import GROUPS, Study
@@ -163,10 +164,25 @@ def plot(result: dict[str, Any], png: Path) -> None:
     plt.close(fig)
 
 
+def open_existing(study_dir: Path, db: str, command: str) -> Storage:
+    """The study's database for a command that only reads it; refuses one that is not there.
+
+    Opening a missing SQLite file would create an empty database (and export nothing),
+    so a study that was never served, or a mistyped ``--db``, is a :class:`PPAError`.
+    """
+    url = db_url(study_dir, db)
+    if not url.startswith(("postgresql://", "postgres://", "file:")):
+        path = Path(url.removeprefix("sqlite:///"))
+        if not path.is_file():
+            raise PPAError(f"no study database {path}: nothing to {command} (serve the study "
+                           "first, or name the database with --db)")
+    return Storage(url)
+
+
 def export_cli(cfg: StudyExportConfig) -> str:
     """``ppa study export``."""
-    study = Study(cfg.study)
-    storage = Storage(db_url(cfg.study, cfg.db))
+    study = Study(cfg.study, check_files=False)
+    storage = open_existing(cfg.study, cfg.db, "export")
     out = cfg.out or Path(cfg.study) / "export" / "responses"
     csv_path, json_path, n = export(study, storage, out)
     return f"{n} answers written to {csv_path} and {json_path}"
@@ -174,8 +190,8 @@ def export_cli(cfg: StudyExportConfig) -> str:
 
 def analyze_cli(cfg: StudyAnalyzeConfig) -> str:
     """``ppa study analyze``."""
-    study = Study(cfg.study)
-    storage = Storage(db_url(cfg.study, cfg.db))
+    study = Study(cfg.study, check_files=False)
+    storage = open_existing(cfg.study, cfg.db, "analyze")
     out = Path(cfg.out or Path(cfg.study) / "analysis" / "analysis")
     result = analyze(tidy_rows(study, storage), cfg.exclude_failed_attention)
     plot(result, out.with_suffix(".png"))

@@ -3,8 +3,9 @@
 :class:`Study` is a built STUDY directory (scenarios, prototypes, texts). A
 :class:`StudyService` identifies participants (resuming them by a secret token), assigns
 groups in balance and hands out :class:`Session` objects. A session is driven by three
-calls — :meth:`Session.consent`, :meth:`Session.choose` and :meth:`Session.next` — and
-says what to show with :meth:`Session.view`. Every rule is enforced here, on the server:
+calls — :meth:`Session.consent` (which creates the participant: a visitor who never
+consents is stored nowhere), :meth:`Session.choose` and :meth:`Session.next` — and says what
+to show with :meth:`Session.view`. Every rule is enforced here, on the server:
 the current item only, ratings 1–5 only, Next only when every question is answered, and
 nothing stored twice. All state lives in the database, so a reload, a reconnect, a server
 restart or a second server sharing the database resumes at the next unanswered item.
@@ -15,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import json
+import os
 import random
 import re
 import secrets
@@ -41,6 +43,8 @@ QUESTIONS = {
 STUDY_FILE = "study.json"
 STUDY_VERSION = 1
 _PID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+_TAKEN = ("participant {pid!r} has already started on another browser; please continue there "
+          "or contact the study team")
 
 
 class StudyFileError(PPAError):
@@ -80,9 +84,12 @@ class Study:
     ----------
     root:
         The directory holding ``study.json``, ``clips/`` and ``prototypes/``.
+    check_files:
+        Check that every clip and prototype image the study names is a file inside
+        ``root`` (default); ``False`` for commands that never show them (export, analyze).
     """
 
-    def __init__(self, root: str | Path):
+    def __init__(self, root: str | Path, check_files: bool = True):
         self.root = Path(root)
         path = self.root / STUDY_FILE
         try:
@@ -97,6 +104,37 @@ class Study:
         self.prototypes: list[dict[str, Any]] = self.doc["prototypes"]
         self.attention_value: int = int(self.doc.get("attention_value", 2))
         self.blackbox_text: str = self.doc.get("blackbox_text", BLACKBOX_TEXT)
+        if check_files:
+            self.check_files()
+
+    def media(self) -> list[str]:
+        """Every file a participant may be shown: the scenarios' clips, the prototypes' images."""
+        return ([s["clip"] for s in self.scenarios]
+                + [p["image"] for p in self.prototypes])
+
+    def check_files(self) -> None:
+        """Raise :class:`StudyFileError` naming the first referenced file that is missing,
+        unreadable or outside the study directory (so no participant is stranded on a page
+        whose clip cannot be shown)."""
+        where = self.root / STUDY_FILE
+        for kind, records, key in (("scenario", self.scenarios, "clip"),
+                                   ("prototype", self.prototypes, "image")):
+            for rec in records:
+                rel = rec[key]
+                what = f"{kind} {rec['id']!r}: {key} {rel!r}"
+                if not isinstance(rel, str) or not rel:
+                    raise StudyFileError(f"study file {where}: {what} is not a file path")
+                try:
+                    path = self.file(rel)
+                except StudyFileError as e:
+                    raise StudyFileError(f"study file {where}: {what} leaves the study "
+                                         f"directory {self.root}") from e
+                if not path.is_file():
+                    raise StudyFileError(f"study file {where}: {what} does not exist "
+                                         f"({path})")
+                if not os.access(path, os.R_OK):
+                    raise StudyFileError(f"study file {where}: {what} is not readable "
+                                         f"({path})")
 
     @staticmethod
     def _validate(doc: Any, path: Path) -> dict[str, Any]:
@@ -207,17 +245,40 @@ def _hash_token(token: str) -> str:
 
 
 class Session:
-    """One participant's progress; every method reads and writes the database.
+    """One browser's progress; every method reads and writes the database.
 
-    Obtain sessions from :meth:`StudyService.connect`, never directly.
+    Obtain sessions from :meth:`StudyService.connect`, never directly. A new visitor's
+    session has no participant row until :meth:`consent`: visitors who never consent are
+    not participants (not counted, exported or balanced into a group).
+
+    Attributes
+    ----------
+    pid, token:
+        The participant id and the secret resume token of this browser.
+    stored:
+        The browser already holds ``pid`` and ``token`` (they came from its storage, or
+        ``remember`` was called).
     """
 
-    def __init__(self, service: StudyService, participant: Participant):
+    def __init__(self, service: StudyService, pid: str, token: str,
+                 participant: Participant | None, stored: bool,
+                 remember: Callable[[str, str], None] | None = None):
         self.service = service
+        self.pid = pid
+        self.token = token
+        self.stored = stored
+        self.remember = remember
+        self.participant: Participant | None = None
+        self.group = ""
+        self.items: list[Item] = []
+        self._index: dict[str, int] = {}
+        if participant is not None:
+            self._adopt(participant)
+
+    def _adopt(self, participant: Participant) -> None:
         self.participant = participant
-        self.pid = participant.pid
         self.group = participant.group
-        self.items = service.study.sequence(participant.group, participant.seed)
+        self.items = self.service.study.sequence(participant.group, participant.seed)
         self._index = {it.id: i for i, it in enumerate(self.items)}
 
     @property
@@ -225,10 +286,8 @@ class Session:
         return self.service.storage
 
     def _current(self) -> tuple[str, int]:
-        p = self._store.participant(self.pid)
-        assert p is not None
-        if p.consented is None:
-            return "consent", 0
+        if self.participant is None or self.participant.consented is None:
+            return "consent", 0  # (rows of earlier versions were created before consent)
         done = self._store.submitted_items(self.pid)
         for i, it in enumerate(self.items):
             if it.id not in done:
@@ -248,6 +307,8 @@ class Session:
 
     def view(self, mark_shown: bool = True) -> View:
         """The current page; logs its first showing (the start of its response time)."""
+        if self.participant is None:
+            return View("consent", self.group)
         with self.service.lock(self.pid):
             phase, pos = self._current()
             if phase != "item":
@@ -262,9 +323,28 @@ class Session:
                         all(q in answers for q in item.questions))
 
     def consent(self) -> View:
-        """Record consent (idempotent)."""
+        """Record consent (idempotent); a new visitor becomes a participant here.
+
+        ``remember`` (when the browser does not hold the credentials yet) is called before
+        the participant is stored. An id that another browser created first (the same
+        recruitment link opened twice) is refused with :class:`InvalidInput`: the first
+        browser keeps it.
+        """
         with self.service.lock(self.pid):
-            self._store.set_timestamp(self.pid, "consented")
+            if self.participant is None:
+                p = self._store.participant(self.pid)
+                if p is None:
+                    if not self.stored and self.remember is not None:
+                        self.remember(self.pid, self.token)
+                    self.stored = True
+                    p = self._store.create_participant(self.pid, GROUPS, secrets.randbits(31),
+                                                       _hash_token(self.token), consented=True)
+                if p is None or not hmac.compare_digest(p.token_hash, _hash_token(self.token)):
+                    raise InvalidInput(_TAKEN.format(pid=self.pid))
+                self._adopt(p)
+            if self.participant is not None and self.participant.consented is None:
+                self._store.set_timestamp(self.pid, "consented")
+                self._adopt(self._store.participant(self.pid) or self.participant)
         return self.view()
 
     def _check_item(self, item_id: Any) -> Item:
@@ -292,9 +372,14 @@ class Session:
     def next(self, item_id: str) -> View:
         """Submit the current page (all questions answered) and move on.
 
-        The answers are committed durably before the next page is returned.
+        The answers are committed durably before the next page is returned. Next on a page
+        that is submitted already (a double click, a retry after a lost reply) stores
+        nothing and returns the current page, without a warning.
         """
         with self.service.lock(self.pid):
+            if self.participant is not None and item_id in self._index \
+                    and item_id in self._store.submitted_items(self.pid):
+                return self.view()
             item = self._check_item(item_id)
             answers, times, shown = self._drafts(item)
             missing = [q for q in item.questions if q not in answers]
@@ -332,7 +417,7 @@ class StudyService:
     def connect(self, stored_pid: str | None = None, stored_token: str | None = None,
                 link_pid: str | None = None,
                 remember: Callable[[str, str], None] | None = None) -> tuple[Session, str]:
-        """Resume or create a participant; returns the session and the resume token.
+        """Resume a participant or open a new visitor's session; returns it and its token.
 
         Parameters
         ----------
@@ -341,38 +426,31 @@ class StudyService:
         link_pid:
             A participant id from the recruitment link (``?pid=``); validated.
         remember:
-            Called with ``(pid, token)`` of a new participant *before* it is stored, so the
-            browser holds its credentials first: a crash in between leaves a browser that
-            can still resume (its stored id is then created on its next visit), never a
-            stored participant that nobody can resume.
+            Called by :meth:`Session.consent` with ``(pid, token)`` of a new participant
+            *before* it is stored, so the browser holds its credentials first: a crash in
+            between leaves a browser that can still resume (its stored id is then created
+            when it consents again), never a stored participant that nobody can resume.
 
-        A participant is resumed only with their token: knowing another participant's id
-        is not enough to see or change their answers.
+        Nothing is written here: a participant row is created at consent. A participant is
+        resumed only with their token: knowing another participant's id is not enough to
+        see or change their answers, and a recruitment id belongs to the first browser that
+        consented with it.
         """
         if link_pid is not None and not _PID_RE.fullmatch(link_pid):
             raise InvalidInput("the participant id in the link must be 1-64 letters, digits, "
                                f"'-' or '_', got {link_pid[:80]!r}")
         if stored_pid and stored_token and _PID_RE.fullmatch(stored_pid) \
                 and (not link_pid or link_pid == stored_pid):
-            with self.lock(stored_pid):
-                p = self.storage.participant(stored_pid)
-                if p is None:  # credentials handed out, then the server stopped
-                    p = self.storage.create_participant(stored_pid, GROUPS, secrets.randbits(31),
-                                                        _hash_token(stored_token))
-                    return Session(self, p), stored_token
+            p = self.storage.participant(stored_pid)
+            if p is None:  # credentials handed out, then no consent (or the server stopped)
+                return Session(self, stored_pid, stored_token, None, stored=True), stored_token
             if hmac.compare_digest(p.token_hash, _hash_token(stored_token)):
-                return Session(self, p), stored_token
+                return Session(self, stored_pid, stored_token, p, stored=True), stored_token
         pid = link_pid or secrets.token_hex(8)
-        with self.lock(pid):
-            if self.storage.participant(pid) is not None:
-                raise InvalidInput(f"participant {pid!r} has already started on another browser;"
-                                   " please continue there or contact the study team")
-            token = secrets.token_urlsafe(18)
-            if remember is not None:
-                remember(pid, token)
-            p = self.storage.create_participant(pid, GROUPS, secrets.randbits(31),
-                                                _hash_token(token))
-        return Session(self, p), token
+        if link_pid and self.storage.participant(pid) is not None:
+            raise InvalidInput(_TAKEN.format(pid=pid))
+        token = secrets.token_urlsafe(18)
+        return Session(self, pid, token, None, stored=False, remember=remember), token
 
     def progress(self) -> list[dict[str, Any]]:
         """Per participant: group, pages answered, total, consent and finish times."""
@@ -392,18 +470,24 @@ def ensure_admin_token(study_root: Path) -> Path:
     """``STUDY/admin_token``, created (random, mode 0600) if the study has none.
 
     A study shipped in a repository carries no token; each installation makes its own on the
-    first ``ppa study serve``.
+    first ``ppa study serve``. A study folder that cannot take the file is a
+    :class:`PPAError` naming it.
     """
-    import os
-    import secrets
-
     path = Path(study_root) / "admin_token"
-    if not path.exists():
-        tmp = path.with_name(".admin_token.tmp")
+    if path.exists():
+        if not path.is_file() or not os.access(path, os.R_OK):
+            raise PPAError(f"admin token {path} is not a readable file")
+        return path
+    tmp = path.with_name(".admin_token.tmp")
+    try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w") as f:
             f.write(secrets.token_urlsafe(24) + "\n")
         os.replace(tmp, path)
+    except OSError as e:
+        raise PPAError(f"cannot write the admin token {path}: {e.strerror or e}; make "
+                       f"{study_root} writable, or write one random line to that file "
+                       "yourself (mode 0600)") from e
     return path
 
 

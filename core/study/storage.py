@@ -19,6 +19,7 @@ Tables
 
 from __future__ import annotations
 
+import os
 import sqlite3
 import threading
 import time
@@ -34,7 +35,24 @@ SCHEMA_VERSION = 1
 
 
 class StorageError(PPAError):
-    """The study database is unreachable, corrupt, or of another schema."""
+    """The study database is unreachable, corrupt, read-only, full, or of another schema.
+
+    Every database failure of a :class:`Storage` method is raised as this error, after the
+    transaction it happened in was rolled back: nothing of that call was stored.
+    """
+
+
+def _db_errors() -> tuple[type[BaseException], ...]:
+    """The exception classes of the database drivers (psycopg only when it is installed)."""
+    errors: tuple[type[BaseException], ...] = (sqlite3.Error,)
+    try:
+        import psycopg
+    except ImportError:
+        return errors
+    return errors + (psycopg.Error,)
+
+
+_READ_ONLY = ("readonly", "read-only", "read only")
 
 
 @dataclass(frozen=True)
@@ -106,22 +124,51 @@ class Storage:
     synchronous:
         SQLite ``synchronous`` pragma: ``FULL`` (default: every commit is fsynced) or
         ``NORMAL``.
+    writable:
+        Check at opening that the database takes writes (a server must store answers; an
+        export only reads), so a read-only file is refused at start, not at the first answer.
+
+    A new SQLite file is created with mode 0600 (its WAL and shared-memory files follow).
     """
 
-    def __init__(self, url: str | Path, synchronous: str = "FULL"):
+    def __init__(self, url: str | Path, synchronous: str = "FULL", writable: bool = False):
         self.url = str(url)
         self.is_postgres = self.url.startswith(("postgresql://", "postgres://"))
         self._lock = threading.RLock()
         self._ph = "%s" if self.is_postgres else "?"
+        self._errors = _db_errors()
         if synchronous.upper() not in ("FULL", "NORMAL", "EXTRA"):
             raise StorageError(f"synchronous must be FULL, NORMAL or EXTRA, got {synchronous!r}")
+        self._synchronous = synchronous.upper()
         try:
-            self._conn = self._connect(synchronous.upper())
+            self._conn = self._connect(self._synchronous)
             self._create_schema()
+            if writable:
+                self._check_writable()
         except StorageError:
             raise
-        except Exception as e:  # sqlite3.DatabaseError, psycopg.Error
+        except Exception as e:  # sqlite3.DatabaseError, psycopg.Error, OSError
+            if any(w in str(e).lower() for w in _READ_ONLY):
+                raise StorageError(self._read_only_message(e)) from e
             raise StorageError(f"cannot open study database {self._where()}: {e}") from e
+
+    def _read_only_message(self, e: BaseException) -> str:
+        return (f"study database {self._where()} is read-only ({e}); the server must store "
+                "answers: make the file and its folder writable, or pass another --db")
+
+    def _check_writable(self) -> None:
+        """Raise :class:`StorageError` unless a write goes through (then rolled back)."""
+        with self._lock:
+            cur = self._conn.cursor()
+            try:
+                if not self.is_postgres:
+                    cur.execute("BEGIN IMMEDIATE")
+                cur.execute(self._q("UPDATE meta SET value = value WHERE key = ?"), ("schema",))
+            except self._errors as e:
+                raise StorageError(self._read_only_message(e)) from e
+            finally:
+                self._rollback(cur)
+                cur.close()
 
     def _where(self) -> str:
         if self.is_postgres:
@@ -137,7 +184,12 @@ class Storage:
                     from e
             return psycopg.connect(self.url, autocommit=False)
         path = self.url.removeprefix("sqlite:///")
-        conn = sqlite3.connect(path, check_same_thread=False, isolation_level=None, timeout=30)
+        uri = path.startswith("file:")  # e.g. file:x.sqlite?mode=ro (read-only, for tests)
+        if not uri and path not in ("", ":memory:") and not os.path.exists(path):
+            # private from the start: no window in which the file is 0644
+            os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+        conn = sqlite3.connect(path, check_same_thread=False, isolation_level=None, timeout=30,
+                               uri=uri)
         conn.execute("PRAGMA journal_mode=WAL")
         conn.execute(f"PRAGMA synchronous={synchronous}")
         conn.execute("PRAGMA foreign_keys=ON")
@@ -174,32 +226,56 @@ class Storage:
 
         ``exclusive`` serialises writers (SQLite ``BEGIN IMMEDIATE``; PostgreSQL a table lock
         on ``participants``), for read-then-write decisions such as group assignment.
+
+        Any database failure (a full disk, a read-only file, a lost PostgreSQL connection) is
+        raised as :class:`StorageError` after the rollback: a transaction is stored whole or
+        not at all.
         """
         with self._lock:
-            conn = self._conn
-            if self.is_postgres:
+            try:
+                conn = self._live_connection()
                 cur = conn.cursor()
-                try:
+            except self._errors as e:
+                raise StorageError(f"study database {self._where()} is unavailable: {e}") from e
+            try:
+                if self.is_postgres:
                     if exclusive:
                         cur.execute("LOCK TABLE participants IN SHARE ROW EXCLUSIVE MODE")
-                    yield cur
+                else:
+                    cur.execute("BEGIN IMMEDIATE" if exclusive else "BEGIN")
+                yield cur
+                if self.is_postgres:
                     conn.commit()
-                except BaseException:
-                    conn.rollback()
-                    raise
-                finally:
-                    cur.close()
-            else:
-                cur = conn.cursor()
-                cur.execute("BEGIN IMMEDIATE" if exclusive else "BEGIN")
-                try:
-                    yield cur
+                else:
                     cur.execute("COMMIT")
-                except BaseException:
-                    cur.execute("ROLLBACK")
-                    raise
-                finally:
+            except BaseException as e:
+                self._rollback(cur)
+                if isinstance(e, self._errors):
+                    if any(w in str(e).lower() for w in _READ_ONLY):
+                        raise StorageError(self._read_only_message(e)) from e
+                    raise StorageError(f"study database {self._where()}: {e}") from e
+                raise
+            finally:
+                try:
                     cur.close()
+                except self._errors:
+                    pass
+
+    def _live_connection(self) -> Any:
+        """The connection, reopened when PostgreSQL dropped it (SQLite's is never lost)."""
+        if self.is_postgres and self._conn.closed:
+            self._conn = self._connect(self._synchronous)
+        return self._conn
+
+    def _rollback(self, cur: Any) -> None:
+        """Roll back whatever is open; a failing rollback (no transaction left) is ignored."""
+        try:
+            if self.is_postgres:
+                self._conn.rollback()
+            elif self._conn.in_transaction:
+                cur.execute("ROLLBACK")
+        except self._errors:
+            pass
 
     # -- participants -------------------------------------------------------------------------
     def participant(self, pid: str) -> Participant | None:
@@ -211,20 +287,33 @@ class Storage:
         return Participant(*row) if row else None
 
     def create_participant(self, pid: str, groups: tuple[str, ...], seed: int,
-                           token_hash: str) -> Participant:
-        """Insert ``pid`` into the group with the fewest participants (ties: list order)."""
+                           token_hash: str, consented: bool = False) -> Participant | None:
+        """Insert ``pid`` into the group with the fewest participants (ties: list order).
+
+        Returns ``None`` (and stores nothing) when ``pid`` exists already: the first to
+        create an id keeps it, whichever server or thread comes second. ``consented`` records
+        consent in the same transaction (participants are created when they consent).
+        """
         with self.transaction(exclusive=True) as cur:
+            taken = cur.execute(self._q("SELECT 1 FROM participants WHERE pid = ?"),
+                                (pid,)).fetchone()
+            if taken:
+                return None
             rows = cur.execute("SELECT grp, COUNT(*) FROM participants GROUP BY grp").fetchall()
             counts = {g: 0 for g in groups}
             counts.update({g: n for g, n in rows if g in counts})
             group = min(groups, key=lambda g: (counts[g], groups.index(g)))
             now = time.time()
             cur.execute(self._q(
-                "INSERT INTO participants (pid, grp, seed, token_hash, created) "
-                "VALUES (?, ?, ?, ?, ?)"), (pid, group, seed, token_hash, now))
+                "INSERT INTO participants (pid, grp, seed, token_hash, created, consented) "
+                "VALUES (?, ?, ?, ?, ?, ?)"),
+                (pid, group, seed, token_hash, now, now if consented else None))
             cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
                         (pid, now, "created"))
-        return Participant(pid, group, seed, token_hash, now, None, None)
+            if consented:
+                cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
+                            (pid, now, "consented"))
+        return Participant(pid, group, seed, token_hash, now, now if consented else None, None)
 
     def set_timestamp(self, pid: str, column: str) -> None:
         """Set ``consented`` or ``finished`` once (a later call keeps the first time, logs nothing)."""
@@ -310,4 +399,7 @@ class Storage:
     def close(self) -> None:
         """Close the connection."""
         with self._lock:
-            self._conn.close()
+            try:
+                self._conn.close()
+            except self._errors:
+                pass

@@ -25,6 +25,11 @@ import zstandard
 from core.study.session import QUESTIONS
 
 _DECOMP = zstandard.ZstdDecompressor()
+CAMERA = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
+          "position": [0.0, 0.0, 5.0], "fov": 1.0, "near": 0.01, "far": 100.0,
+          "image_height": 800, "image_width": 1280, "look_at": [0.0, 0.0, 0.0],
+          "up_direction": [0.0, 0.0, 1.0]}
+"""viser counts a client as connected after its first camera message."""
 
 
 def decode_frame(data: bytes) -> list[dict[str, Any]]:
@@ -187,6 +192,54 @@ class Participant:
                 await asyncio.sleep(self.rng.uniform(*self.delay))
                 await self.click(nxt[0]["uuid"])
 
+    async def open(self) -> None:
+        """Connect (a new tab) without acting; drive it with :meth:`pump` and :meth:`click`."""
+        self.gui = Gui()
+        self.ws = await websockets.connect(self.url(),
+                                           subprotocols=[f"viser-v{viser.__version__}"],
+                                           max_size=None, open_timeout=10)
+        await self.send(CAMERA)
+
+    async def pump(self, until: Callable[[], bool], timeout: float = 10.0) -> bool:
+        """Apply the server's messages until ``until()`` holds (True) or ``timeout`` (False)."""
+        loop = asyncio.get_running_loop()
+        end = loop.time() + timeout
+        while not until():
+            left = end - loop.time()
+            if left <= 0:
+                return False
+            try:
+                data = await asyncio.wait_for(self.ws.recv(), left)
+            except asyncio.TimeoutError:
+                return False
+            if isinstance(data, bytes):
+                for m in decode_frame(data):
+                    await self._handle(m)
+        return True
+
+    def title(self) -> str:
+        """The top modal's title ('' when none)."""
+        modal = self.gui.modal()
+        return modal["title"] if modal else ""
+
+    def shown(self) -> list[dict]:
+        """The components of the top modal, in order."""
+        modal = self.gui.modal()
+        return self.gui.children(modal["uuid"]) if modal else []
+
+    def text(self) -> str:
+        """Every markdown / HTML text of the top modal, joined."""
+        return "\n".join(text_of(c) for c in self.shown())
+
+    def button(self, label: str) -> dict | None:
+        """The top modal's button ``label``."""
+        return next((c for c in self.shown() if c["type"] == "GuiButtonMessage"
+                     and c["props"]["label"] == label), None)
+
+    def rating_groups(self) -> list[dict]:
+        """The top modal's rating button groups, in order."""
+        return [c for c in self.shown() if c["type"] == "GuiButtonGroupMessage"]
+
     async def session(self) -> None:
         """One connection: until the debrief or a dropped connection."""
         self.gui = Gui()
@@ -194,10 +247,7 @@ class Participant:
                                       max_size=None, open_timeout=10) as ws:
             self.ws = ws
             # viser counts a client as connected after its first camera message
-            await self.send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
-                             "position": [0.0, 0.0, 5.0], "fov": 1.0, "near": 0.01,
-                             "far": 100.0, "image_height": 800, "image_width": 1280,
-                             "look_at": [0.0, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0]})
+            await self.send(CAMERA)
             while not (self.done or self.error):
                 try:
                     data = await asyncio.wait_for(ws.recv(), timeout=3.0)

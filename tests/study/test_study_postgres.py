@@ -76,6 +76,8 @@ def test_two_services_share_one_postgres(pg_url, synthetic_study):
     study = Study(synthetic_study)
     a, b = StudyService(study, Storage(pg_url)), StudyService(study, Storage(pg_url))
     sessions = [(a if i % 2 else b).connect()[0] for i in range(10)]
+    for s in sessions:  # a group is assigned at consent
+        s.consent()
     groups = collections.Counter(s.group for s in sessions)
     assert groups["prototype"] == groups["blackbox"] == 5
     for s in sessions:

@@ -57,6 +57,8 @@ def test_participant_completes_and_every_answer_is_stored_once(service):
 
 def test_groups_are_balanced_and_orders_seeded_per_participant(service):
     sessions = [service.connect()[0] for _ in range(10)]
+    for s in sessions:  # a group is assigned at consent
+        s.consent()
     groups = [s.group for s in sessions]
     assert groups.count("prototype") == groups.count("blackbox") == 5
     orders = {tuple(it.id for it in s.items if it.kind == "scenario") for s in sessions}
@@ -154,7 +156,9 @@ def test_next_before_answering_refused(service):
 def test_answer_before_consent_refused(service):
     s, _ = service.connect()
     with pytest.raises(InvalidInput, match="consent"):
-        s.choose(s.items[0].id, "safety", 3)
+        s.choose(service.study.scenarios[0]["id"], "safety", 3)
+    with pytest.raises(InvalidInput, match="consent"):
+        s.next(service.study.scenarios[0]["id"])
 
 
 def test_answer_for_another_page_refused(service):
@@ -168,8 +172,11 @@ def test_answer_for_another_page_refused(service):
     s.next(item.id)
     with pytest.raises(InvalidInput, match="not the current page"):  # answered: immutable
         s.choose(item.id, "safety", 1)
-    with pytest.raises(InvalidInput, match="not the current page"):
-        s.next(item.id)
+    n = len(stored(service))
+    assert s.next(item.id).position == 1  # a second Next (double click) changes nothing
+    assert len(stored(service)) == n
+    with pytest.raises(InvalidInput, match="not the current page"):  # a later page: refused
+        s.next(s.items[2].id)
 
 
 def test_question_not_on_page_refused(service):
@@ -283,6 +290,8 @@ def test_credentials_reach_the_browser_before_the_participant_is_stored(service)
         assert service.storage.participant(pid) is None  # not stored yet
 
     s, token = service.connect(remember=remember)
+    assert seen == [] and service.storage.participants() == []  # nothing before consent
+    s.consent()
     assert seen == [(s.pid, token)]
     # a crash right after remember(): the browser's credentials still resume (are created)
     again, _ = service.connect("fromcrash", "tok")

@@ -14,8 +14,8 @@ file it writes.
   threads;
 * numba's parallel threads (``numba.set_num_threads``), where numba is loaded;
 * every BLAS/OpenMP pool numpy and scikit-learn use (``threadpoolctl``);
-* ``OMP_NUM_THREADS`` / ``MKL_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` / ``NUMBA_NUM_THREADS``
-  for child processes (``ppa ablate`` workers), unless the user set them.
+* ``OMP_NUM_THREADS`` / ``MKL_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` for child processes
+  (``ppa ablate`` workers, which call :func:`set_threads` themselves), unless the user set them.
 """
 
 from __future__ import annotations
@@ -27,7 +27,9 @@ from typing import Any
 #: Default ``--threads`` of every compute command: one thread (see the module docstring).
 DEFAULT_THREADS = 1
 
-_ENV_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
+# not NUMBA_NUM_THREADS: numba re-reads it at every compile and refuses a value other than the
+# one its thread pool was launched with; numba.set_num_threads is the runtime switch
+_ENV_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 _blas_limit: Any = None  # the threadpoolctl limiter in force (kept alive on purpose)
 _requested: int | None = None
 

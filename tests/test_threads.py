@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -81,3 +82,27 @@ def test_every_stage_records_its_threads(tmp_path):
                json.loads((run / "pwnet" / "heuristic" / "pwnet.json").read_text())["meta"]["threads"]]
     for rec in records:
         assert rec["requested"] == 1 and rec["torch"] == 1
+
+
+def test_numba_compiles_after_thread_changes():
+    """set_threads must not leave an env setting numba refuses at its next compile (it re-reads
+    NUMBA_NUM_THREADS then): UMAP's kernels compiled after a change of --threads."""
+    numba = pytest.importorskip("numba")
+    set_threads(2)
+    set_threads(1)
+
+    @numba.njit(parallel=True)
+    def total(x):
+        s = 0.0
+        for i in numba.prange(x.shape[0]):
+            s += x[i]
+        return s
+
+    assert total(np.ones(100)) == 100.0
+    set_threads(2)
+
+    @numba.njit
+    def twice(x):
+        return 2 * x
+
+    assert twice(3) == 6

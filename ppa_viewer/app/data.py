@@ -38,9 +38,21 @@ class PrototypeSet:
     label: np.ndarray  # int64 [P] class of each prototype
     k: np.ndarray  # int64 [P] rank within its class
     origin: str = ""  # the file it came from
+    also: tuple[str, ...] = ()  # other sources whose prototypes are the very same states
 
     def __len__(self) -> int:
         return int(len(self.index))
+
+    @property
+    def name(self) -> str:
+        """The name the viewer offers: ``heuristic = kmeans`` for sets merged as identical."""
+        return " = ".join((self.source, *self.also))
+
+    def same_states(self, other: PrototypeSet) -> bool:
+        """True when both sets ground the same (class, row) pairs, in any order."""
+        def key(p: PrototypeSet) -> list[tuple[int, int]]:
+            return sorted(zip(p.label.tolist(), p.index.tolist(), strict=True))
+        return len(self) == len(other) and key(self) == key(other)
 
     @property
     def valid(self) -> np.ndarray:
@@ -76,6 +88,7 @@ class RunData:
     patches: Patches | None = None
     prototype_sets: dict[str, PrototypeSet] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    set_aliases: dict[str, str] = field(default_factory=dict)  # source -> key in prototype_sets
     _embedder: object = field(default=None, repr=False)
 
     @property
@@ -109,6 +122,12 @@ class RunData:
                 except Exception as e:  # noqa: BLE001
                     self.notes.append(f"discovery model unreadable ({e}): live mode uses neighbours")
         return self._embedder or None
+
+    def set_key(self, source: str | None) -> str | None:
+        """The ``prototype_sets`` key showing ``source`` (``kmeans`` -> ``heuristic = kmeans``)."""
+        if source is None or source in self.prototype_sets:
+            return source
+        return self.set_aliases.get(source)
 
     @property
     def spaces(self) -> list[str]:
@@ -177,9 +196,39 @@ def load_run(run_dir: str | Path) -> RunData:
                     data.prototype_sets[sub.name] = _read_prototypes(f, sub.name, n)
                 except (OSError, ValueError) as e:
                     data.notes.append(f"{f}: {e}")
+    data.prototype_sets, data.set_aliases = merge_identical(data.prototype_sets)
     if not data.prototype_sets:
         data.notes.append("no prototypes yet (run discovery): showing states only")
     return data
+
+
+def merge_identical(sets: dict[str, PrototypeSet]) -> tuple[dict[str, PrototypeSet], dict[str, str]]:
+    """One entry per distinct set of prototype states: identical sets are merged.
+
+    Two sources that ground the same states (on LunarLander, heuristic and k-means can) are
+    one choice, not two: the first keeps its data and PW-Net, lists the others in ``also``,
+    and is offered as ``heuristic = kmeans``.
+
+    Parameters
+    ----------
+    sets : source -> set, in the order offered.
+
+    Returns
+    -------
+    (name -> set, in the same order; source -> name for every source given).
+    """
+    kept: list[PrototypeSet] = []
+    aliases: dict[str, str] = {}
+    for src, p in sets.items():
+        twin = next((q for q in kept if q.same_states(p)), None)
+        if twin is None:
+            kept.append(p)
+            aliases[src] = src
+        else:
+            twin.also = (*twin.also, src)
+            aliases[src] = twin.source
+    out = {p.name: p for p in kept}
+    return out, {src: sets[to].name for src, to in aliases.items()}
 
 
 def class_colors(n_classes: int) -> np.ndarray:

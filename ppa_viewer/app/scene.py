@@ -8,7 +8,7 @@ Scene tree::
     /prototypes/<k>/frame        its frame, standing above the marker
     /prototypes/<k>/theta_q      learned proxy (ppa set only), /theta_m its momentum twin
     /prototypes/<k>/arrows       theta_q -> theta_m -> prototype
-    /selection/point             the clicked state; /selection/nearest the nearest prototype
+    /selection/point, /outline   the clicked state (bright, dark-rimmed); /nearest its prototype
     /selection/box               states picked with shift-drag
     /trajectory/line, /current   the clicked state's episode and the step being shown
     /live/agent, /live/trail     the live agent's position and recent path
@@ -28,6 +28,28 @@ TRAJ_WINDOW = 15  # steps either side of the shown state drawn bold
 # viser draws images OpenCV-style (rows along local +Y, seen from local -Z): a quarter turn
 # of -90 degrees about X stands the image up (top towards +Z), readable from the -Y side
 UP_WXYZ = (np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0)
+
+
+SELECTED_RGB = (255, 230, 0)  # the clicked state: bright yellow, in no class palette
+OUTLINE_RGB = (20, 20, 20)  # ... with a dark outline (a larger back-facing shell)
+SELECTED_MIN_RADIUS = 0.045  # scene units (the cloud's RMS radius is 1)
+
+
+def selected_radius(point_size: float) -> float:
+    """Radius of the selected-state marker: well above a point's, never tiny."""
+    return max(2.5 * point_size, SELECTED_MIN_RADIUS)
+
+
+def frame_box(pos: np.ndarray, img_shape: tuple[int, ...]) -> tuple[np.ndarray, float, float]:
+    """Centre, width and height of a prototype's frame standing above its marker at ``pos``."""
+    h = FRAME_W * img_shape[0] / img_shape[1]
+    return np.asarray(pos, np.float64) + np.array([0.0, 0.0, 0.06 + h / 2]), FRAME_W, h
+
+
+def frame_corners(centre: np.ndarray, w: float, h: float) -> np.ndarray:
+    """The 4 corners of an upright frame (in the world's x-z plane, as :data:`UP_WXYZ` turns it)."""
+    dx, dz = np.array([w / 2, 0.0, 0.0]), np.array([0.0, 0.0, h / 2])
+    return np.stack([centre - dx - dz, centre + dx - dz, centre - dx + dz, centre + dx + dz])
 
 
 def _darker(rgb: np.ndarray, f: float = 0.6) -> tuple[int, int, int]:
@@ -107,10 +129,9 @@ class SceneDrawer:
                 self.proto_handles.append(m)
             if self.show_frames and ds.has_frames:
                 img = framed(ds.frame(int(p.index[k])), col)
-                h = FRAME_W * img.shape[0] / img.shape[1]
+                centre, w, h = frame_box(pos[k], img.shape)
                 self.proto_handles.append(self.scene.add_image(
-                    f"{base}/frame", img, FRAME_W, h, format="jpeg", wxyz=UP_WXYZ,
-                    position=pos[k] + np.array([0.0, 0.0, 0.06 + h / 2])))
+                    f"{base}/frame", img, w, h, format="jpeg", wxyz=UP_WXYZ, position=centre))
             if prox is not None and k < len(prox[0]):
                 q, mm = prox[0][k], prox[1][k]
                 for name, xyz, f in (("theta_q", q, 0.45), ("theta_m", mm, 0.75)):
@@ -122,6 +143,23 @@ class SceneDrawer:
                 self.proto_handles.append(self.scene.add_arrows(
                     f"{base}/arrows", arrows, colors=_darker(col, 0.5), shaft_radius=0.006,
                     head_radius=0.016, head_length=0.03))
+
+    def extent_points(self) -> np.ndarray:
+        """Everything the camera must see: states, prototype frames' corners, proxies. [n, 3]."""
+        st = self.st
+        parts = [st.coords.astype(np.float64)]
+        p = st.protos
+        if p is not None and p.valid.any():
+            pos = st.prototype_positions()[p.valid]
+            parts.append(pos)
+            if self.show_frames and st.data.ds.has_frames:
+                shape = st.data.ds.frame(int(p.index[p.valid][0])).shape
+                shape = (shape[0] + 10, shape[1] + 10)  # with the border :func:`framed` adds
+                parts += [frame_corners(*frame_box(x, shape)) for x in pos]
+            prox = st.proxy_positions() if self.show_proxies else None
+            if prox is not None:
+                parts += [prox[0], prox[1]]
+        return np.vstack(parts)
 
     def _bind_click(self, handle: viser.SceneNodeHandle, k: int) -> None:
         @handle.on_click
@@ -135,11 +173,15 @@ class SceneDrawer:
     def draw_selection(self, i: int | None, nearest: int | None) -> None:
         st = self.st
         if i is None:
-            self.scene.remove_by_name("/selection/point")
-            self.scene.remove_by_name("/selection/nearest")
+            for name in ("point", "outline", "nearest"):
+                self.scene.remove_by_name(f"/selection/{name}")
             return
-        self.scene.add_icosphere("/selection/point", radius=max(st.point_size * 1.6, 0.02),
-                                 color=(20, 20, 20), subdivisions=2, position=st.coords[i])
+        r = selected_radius(st.point_size)
+        self.scene.add_icosphere("/selection/point", radius=r, color=SELECTED_RGB, subdivisions=3,
+                                 position=st.coords[i], cast_shadow=False)
+        self.scene.add_icosphere("/selection/outline", radius=1.3 * r, color=OUTLINE_RGB,
+                                 subdivisions=3, side="back", position=st.coords[i],
+                                 cast_shadow=False, receive_shadow=False)
         pos = st.prototype_positions()
         if nearest is not None and 0 <= nearest < len(pos):
             self.scene.add_icosphere("/selection/nearest", radius=0.075, color=(255, 200, 0),

@@ -20,7 +20,9 @@ from core.data.projection import ProjectionParams
 from core.errors import PPAError
 from core.threads import DEFAULT_THREADS, set_threads
 from ppa_viewer.app.background import BackgroundFit, fallback_params
+from ppa_viewer.app.camera import fit_camera, free_fraction
 from ppa_viewer.app.data import RunData, load_run
+from ppa_viewer.app.scene import SceneDrawer
 from ppa_viewer.app.state import ProjectionStore, ViewerState
 from ppa_viewer.app.ui import ClientSession
 
@@ -105,7 +107,7 @@ class App:
         self.server.request_share_url = lambda *a, **k: None  # type: ignore[method-assign]
         self.server.gui.configure_theme(show_share_button=False, control_width="large")
         self.server.scene.set_up_direction("+z")
-        self.server.initial_camera.position = (1.35, -1.35, 0.95)
+        self.server.initial_camera.position = (1.35, -1.35, 0.95)  # refitted once loaded
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -114,6 +116,7 @@ class App:
         except BaseException:
             self.server.stop()
             raise
+        self._frame_initial_camera()
         self._ready.set()
         if self.fit is not None:
             self.fit.on_done(self._on_fit_done)  # first: new clients get the fitted layout
@@ -128,9 +131,9 @@ class App:
             raise PPAError(str(e)) from e
         if cfg.space == "embedding" and self.data.embedding is None:
             raise PPAError(f"{cfg.run} has no discovery/embedding.npy: use --space z")
-        if cfg.source is not None and cfg.source not in self.data.prototype_sets:
+        if cfg.source is not None and self.data.set_key(cfg.source) is None:
             raise PPAError(f"prototype set {cfg.source!r} not found; this run has "
-                           f"{sorted(self.data.prototype_sets) or 'none'}")
+                           f"{sorted(self.data.set_aliases) or 'none'}")
         # opening frames.zip reads its whole central directory (~1 s per 100k frames): do it
         # beside the projection load, not when the first client connects
         self._warm = threading.Thread(target=self._open_frames, daemon=True)
@@ -152,6 +155,19 @@ class App:
     def _on_fit_done(self, fit: BackgroundFit) -> None:
         if fit.ok:
             self.params = fit.params  # clients connecting from now on start with it
+            self._frame_initial_camera()
+
+    def _frame_initial_camera(self, width: int = 1280, height: int = 800) -> None:
+        """Fit the pose new clients start with (and "Reset View" returns to) to the data.
+
+        Each session refits its own camera to its canvas once connected; this pose, for a
+        nominal canvas, keeps the first frames and "Reset View" framed too.
+        """
+        cam = self.server.initial_camera
+        drawer = SceneDrawer(self.server.scene, self.new_state())  # draws nothing: extent only
+        fit = fit_camera(drawer.extent_points(), cam.fov, width / height,
+                         free=free_fraction(width))
+        cam.position, cam.look_at = tuple(fit.position), tuple(fit.look_at)
 
     def new_state(self) -> ViewerState:
         return ViewerState(self.data, self.store, space=self.cfg.space, params=self.params,

@@ -24,6 +24,12 @@ from core.data.projection import (
 from ppa_viewer.app.data import GREY, PrototypeSet, RunData, class_colors
 from ppa_viewer.app.explain import Explanation, Scorer, load_scorer
 
+# PW-Net's similarity, sim = log((d + 1) / (d + 1e-5)) of the squared distance d (core.pwnet)
+SIMILARITY_NOTE = (f"_similarity = log((d+1)/(d+10⁻⁵)), d = squared distance to the prototype: "
+                   f"{np.log(1 / 1e-5):.1f} at the prototype itself, 1 at d ≈ 0.58, near 0 far "
+                   "away; bars are relative to the largest._")
+PATCH_MAX_FRACTION = 0.2  # a patch disc's radius is at most this share of the cloud's RMS radius
+
 
 class ProjectionStore:
     """Projections shared by all clients, computed once per (space, params), cached on disk."""
@@ -227,6 +233,7 @@ def panel_markdown(p: Panel, class_names: list[str], discrete: bool = True) -> s
         mark = " ◀ nearest" if j == e.nearest else ""
         sv = "—" if not np.isfinite(s) else f"{s:.3f}"
         out.append(f"| {'**' + name + '**' if mark else name}{mark} | {sv} | `{bar(s, vmax)}` | {cs} |")
+    out += ["", SIMILARITY_NOTE]
     return "\n".join(out)
 
 
@@ -246,8 +253,10 @@ class ViewerState:
     source: str | None = None
     selected: int | None = None
     _scorers: dict[str, Scorer] = field(default_factory=dict)
+    _scorer_lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def __post_init__(self) -> None:
+        self.source = self.data.set_key(self.source)  # kmeans -> "heuristic = kmeans"
         if self.source is None and self.data.prototype_sets:
             self.source = next(iter(self.data.prototype_sets))
         self.palette = class_colors(self.data.ds.n_classes)
@@ -299,12 +308,14 @@ class ViewerState:
         return self.data.prototype_sets.get(self.source) if self.source else None
 
     def scorer(self) -> Scorer | None:
+        """The explainer of the current set, loaded once (safe to call from several threads)."""
         p = self.protos
         if p is None:
             return None
-        if p.source not in self._scorers:
-            self._scorers[p.source] = load_scorer(self.data.run_dir, self.data.ds, p)
-        return self._scorers[p.source]
+        with self._scorer_lock:
+            if p.source not in self._scorers:
+                self._scorers[p.source] = load_scorer(self.data.run_dir, self.data.ds, p)
+            return self._scorers[p.source]
 
     def prototype_positions(self) -> np.ndarray:
         p = self.protos
@@ -314,8 +325,8 @@ class ViewerState:
 
     def proxy_positions(self) -> tuple[np.ndarray, np.ndarray] | None:
         """Scene positions of theta_q and theta_m (normalised), for the ppa set only."""
-        px = self.data.proxies
-        if px is None or self.data.embedding is None or self.source != "ppa":
+        px, p = self.data.proxies, self.protos
+        if px is None or self.data.embedding is None or p is None or p.source != "ppa":
             return None
 
         def unit(a: np.ndarray) -> np.ndarray:
@@ -335,14 +346,23 @@ class ViewerState:
         p.markdown = panel_markdown(p, ds.class_names, ds.discretizer.kind != "box")
         return p
 
+    def pick(self, origin: np.ndarray, direction: np.ndarray) -> int | None:
+        """The state a click ray hits (see :func:`pick_point`), or ``None``."""
+        return pick_point(self.coords, origin, direction, max_angle=0.03, min_radius=self.point_size)
+
     def click(self, origin: np.ndarray, direction: np.ndarray) -> Panel | None:
-        i = pick_point(self.coords, origin, direction, max_angle=0.03, min_radius=self.point_size)
+        i = self.pick(origin, direction)
         if i is None:
             return None
         self.selected = i
         return self.panel(i)
 
     # -- patches
+    def cloud_radius(self) -> float:
+        """RMS distance of the states from their mean in the scene (1 for a fresh projection)."""
+        c = self.coords.astype(np.float64)
+        return float(np.sqrt(((c - c.mean(0)) ** 2).sum(1).mean())) or 1.0
+
     def patch_discs(self, count: int, segments: int = 24) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Translucent discs for the first ``count`` patches, grouped by anchor class.
 
@@ -350,7 +370,10 @@ class ViewerState:
         embedding space) go through the same projection as the states; the disc is the
         ellipse spanned by the two largest singular directions of the projected basis, its
         radii capped at twice the RMS spread of the patch members' own scene positions (the
-        neighbour-map Jacobian of UMAP can be noisy; members are real rows with known places).
+        neighbour-map Jacobian of UMAP can be noisy; members are real rows with known places)
+        and at :data:`PATCH_MAX_FRACTION` of the cloud's RMS radius (a patch whose members lie
+        far apart in the scene would otherwise be drawn as a plane across the view). A centre
+        the map places far from its members is moved to the members' mean.
         Returns ``{class: (vertices [V, 3], faces [F, 3])}``.
         """
         pt = self.data.patches
@@ -360,6 +383,7 @@ class ViewerState:
         out: dict[int, tuple[list[np.ndarray], list[np.ndarray]]] = {}
         ring = np.linspace(0, 2 * np.pi, segments, endpoint=False)
         ds_labels = self.data.ds.labels
+        cap = PATCH_MAX_FRACTION * self.cloud_radius()
         for a in range(min(count, len(pt))):
             mem = pt.members[a][pt.members[a] >= 0]
             c = pt.centers[a]
@@ -369,8 +393,12 @@ class ViewerState:
             _, S, Vt = np.linalg.svd(V3.astype(np.float64), full_matrices=False)
             s = np.maximum(S[:2] if len(S) >= 2 else np.r_[S, S], 0.01)
             if len(mem):  # guard a noisy local Jacobian: never wider than the members' spread
-                spread = float(np.sqrt(((self.coords[mem] - c3) ** 2).sum(1).mean()))
+                at = self.coords[mem].mean(0)
+                spread = float(np.sqrt(((self.coords[mem] - at) ** 2).sum(1).mean()))
+                if np.linalg.norm(c3 - at) > max(2.0 * spread, cap):
+                    c3 = at  # the map extrapolated: the members' own places are known
                 s = np.minimum(s, max(2.0 * spread, 0.01))
+            s = np.minimum(s, cap)  # never wider than a fraction of the whole cloud
             a1, a2 = Vt[0] * s[0], Vt[min(1, len(Vt) - 1)] * s[1]
             verts = np.vstack([c3[None], c3 + np.cos(ring)[:, None] * a1 + np.sin(ring)[:, None] * a2])
             faces = np.stack([np.zeros(segments, int), 1 + np.arange(segments),

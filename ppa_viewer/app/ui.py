@@ -13,7 +13,15 @@ import numpy as np
 import viser
 
 from ppa_viewer.app.background import BackgroundFit
+from ppa_viewer.app.camera import CameraFit, fit_camera, free_fraction
 from ppa_viewer.app.export import client_scene_html
+from ppa_viewer.app.hints import (
+    NO_FRAME_YET,
+    legend_html,
+    loading_frame,
+    overlap_note,
+    placeholder_frame,
+)
 from ppa_viewer.app.live import LiveRunner
 from ppa_viewer.app.scene import SceneDrawer
 from ppa_viewer.app.state import (
@@ -24,17 +32,6 @@ from ppa_viewer.app.state import (
     prototype_names,
     selection_csv,
 )
-
-
-def legend_html(names: list[str], palette: np.ndarray, greyed: set[int]) -> str:
-    items = []
-    for c, name in enumerate(names):
-        r, g, b = (int(v) for v in palette[c])
-        style = "opacity:0.35;" if c in greyed else ""
-        items.append(f'<span style="display:inline-block;margin:2px 8px 2px 0;{style}">'
-                     f'<span style="display:inline-block;width:12px;height:12px;border-radius:6px;'
-                     f'background:rgb({r},{g},{b});vertical-align:middle"></span> {name}</span>')
-    return '<div style="font-size:0.85em">' + "".join(items) + "</div>"
 
 
 def projection_status(st: ViewerState, fit: BackgroundFit | None) -> str:
@@ -69,6 +66,7 @@ class ClientSession:
         self.traj_rows: np.ndarray | None = None
         self.nearest: int | None = None
         self.timings: list[float] = []
+        self.last_fit: CameraFit | None = None  # the camera pose last set by :meth:`fit_view`
         self._last_node_click = 0.0
         self._play_stop = threading.Event()
         self.live = LiveRunner(self, policy=policy, seed=seed)
@@ -79,6 +77,9 @@ class ClientSession:
         self.draw.redraw_all(self.gui_patches.value, int(self.gui_patch_count.value), None, None, None,
                              states=False)
         self._register_scene_events()
+        self.fit_view(keep_direction=False)  # the data framed on load, left of the panel
+        # load the PW-Net now, not on the first click (torch import and weights: seconds)
+        threading.Thread(target=st.scorer, daemon=True, name="ppa-scorer").start()
         if fit is not None and not fit.done and st.params != fit.params:
             self._fit_note = client.add_notification(
                 f"{fit.name} fitting…", self._fit_note_body(), loading=True, with_close_button=False)
@@ -124,9 +125,11 @@ class ClientSession:
                                                                                   self._fallback):
             self.st.params = fit.params
             self.gui_method.value = fit.params.method
+            self._sync_umap_sliders()
             self.live.trail = []  # placed with the old layout; the live agent goes on in the new
             self.draw.draw_live(np.zeros((0, 3), np.float32))
             self.redraw()
+            self.fit_view()
             self.client.add_notification(f"{fit.name} ready", f"Fitted in {fit.seconds:.0f} s and "
                                          "swapped in; the next start loads it from the cache.",
                                          auto_close_seconds=6.0, with_close_button=True)
@@ -138,9 +141,11 @@ class ClientSession:
         gui.configure_theme(show_share_button=False, control_width="large")
         gui.add_markdown(f"**{ds.env_id}** · {len(ds):,} states · {ds.n_classes} classes"
                          + "".join(f"\n\n_{n}_" for n in st.data.notes))
+        # the class legend, above the tabs: readable whatever tab is open
+        self.gui_legend = gui.add_html(legend_html(ds.class_names, st.palette, st.greyed))
         tabs = gui.add_tab_group()
         with tabs.add_tab("State", viser.Icon.POINTER):
-            self.gui_frame = gui.add_image(np.full((96, 96, 3), 240, np.uint8), label="frame", format="jpeg")
+            self.gui_frame = gui.add_image(placeholder_frame(NO_FRAME_YET), label="frame", format="jpeg")
             self.gui_panel = gui.add_markdown("_Click a state in the scene._")
             with gui.add_folder("Episode"):
                 self.gui_step = gui.add_button_group("step", ("◀ back", "▶ forward", "▶▶ play", "■ stop"))
@@ -151,15 +156,18 @@ class ClientSession:
             self.gui_proj_status = gui.add_markdown(projection_status(st, self.fit))
             self.gui_space = gui.add_dropdown("space", tuple(st.data.spaces), initial_value=st.space)
             self.gui_method = gui.add_dropdown("projection", ("umap", "pca"), initial_value=st.params.method)
-            self.gui_nn = gui.add_slider("UMAP n_neighbors", 2, 100, 1, st.params.n_neighbors)
+            self.gui_method.on_update(lambda _: self._sync_umap_sliders())
+            self.gui_nn = gui.add_slider("UMAP neighbours", 2, 100, 1, st.params.n_neighbors,
+                                         hint="UMAP n_neighbors: larger keeps more global structure")
             md = st.params.min_dist  # the range holds any value given on the command line
-            self.gui_md = gui.add_slider("UMAP min_dist", min(0.0, md), max(0.99, md), 0.01, md)
+            self.gui_md = gui.add_slider("UMAP min dist", min(0.0, md), max(0.99, md), 0.01, md,
+                                         hint="UMAP min_dist: smaller packs clusters tighter")
+            self._sync_umap_sliders()
             self.gui_apply = gui.add_button("Apply projection", icon=viser.Icon.REFRESH)
             self.gui_apply.on_click(self._on_apply_projection)
             self.gui_size = gui.add_slider("point size", 0.002, 0.1, 0.001, st.point_size)
             self.gui_size.on_update(self._on_point_size)
             with gui.add_folder("Classes (uncheck to grey out)"):
-                self.gui_legend = gui.add_html(legend_html(ds.class_names, st.palette, st.greyed))
                 self.gui_classes = []
                 for c, name in enumerate(ds.class_names):
                     cb = gui.add_checkbox(name, c not in st.greyed)
@@ -167,8 +175,8 @@ class ClientSession:
                     self.gui_classes.append(cb)
             with gui.add_folder("Patches"):
                 n_patch = len(st.data.patches) if st.data.patches is not None else 0
-                self.gui_patches = gui.add_checkbox("show local PCA patches", n_patch > 0,
-                                                    disabled=n_patch == 0)
+                self.gui_patches = gui.add_checkbox("local patches", n_patch > 0, disabled=n_patch == 0,
+                                                    hint="translucent discs: local PCA planes")
                 self.gui_patch_count = gui.add_slider("patch count", 0, max(n_patch, 1), 1,
                                                       min(patch_count, n_patch))
                 self.gui_patches.on_update(lambda _: self._draw_patches())
@@ -177,8 +185,12 @@ class ClientSession:
             sets = tuple(st.data.prototype_sets) or ("(none)",)
             self.gui_source = gui.add_dropdown("prototype set", sets, initial_value=st.source or sets[0])
             self.gui_source.on_update(self._on_source)
+            note = overlap_note(st.data.prototype_sets)
+            if note:
+                gui.add_markdown(note)
             self.gui_show_frames = gui.add_checkbox("frames in scene", True)
-            self.gui_show_proxies = gui.add_checkbox("theta_q → theta_m → prototype", True)
+            self.gui_show_proxies = gui.add_checkbox("proxy arrows", True, hint="ppa set: learned proxy "
+                                                     "theta_q → momentum twin theta_m → prototype")
             for h in (self.gui_show_frames, self.gui_show_proxies):
                 h.on_update(self._on_proto_display)
             self.gallery = gui.add_folder("Gallery")
@@ -251,6 +263,34 @@ class ClientSession:
         self.st.space, self.st.params = space, params
         self.gui_proj_status.content = projection_status(self.st, self.fit)
         self.redraw()
+        self.fit_view()  # a new layout: frame it
+
+    def _sync_umap_sliders(self) -> None:
+        """UMAP's own sliders are greyed out while PCA is picked (PCA ignores them)."""
+        off = self.gui_method.value != "umap"
+        self.gui_nn.disabled = self.gui_md.disabled = off
+
+    def fit_view(self, keep_direction: bool = True) -> CameraFit | None:
+        """Point this client's camera so everything drawn is in view, left of the panel.
+
+        ``keep_direction`` keeps the client's viewing direction (a projection change), else
+        the default one (on load). Returns the pose set, or ``None`` before the client has
+        reported its camera (viser needs its fov and canvas size).
+        """
+        cam = self.client.camera
+        if cam.update_timestamp == 0.0:
+            return None
+        direction = np.asarray(cam.look_at) - np.asarray(cam.position) if keep_direction else None
+        if direction is not None and np.linalg.norm(direction) < 1e-9:
+            direction = None
+        fit = fit_camera(self.draw.extent_points(), cam.fov, cam.aspect, direction,
+                         free=free_fraction(cam.image_width))
+        with self.client.atomic():
+            cam.up_direction = fit.up
+            cam.position = fit.position
+            cam.look_at = fit.look_at
+        self.last_fit = fit
+        return fit
 
     def redraw(self) -> None:
         self.draw.redraw_all(bool(self.gui_patches.value), int(self.gui_patch_count.value),
@@ -276,7 +316,7 @@ class ClientSession:
         self._last_node_click = time.monotonic()
         p = self.st.protos
         if p is not None and p.valid[k]:
-            self.show_state(int(p.index[k]))
+            await self.show_state_async(int(p.index[k]))
 
     def _register_scene_events(self) -> None:
         @self.client.scene.on_click()
@@ -284,9 +324,8 @@ class ClientSession:
             if time.monotonic() - self._last_node_click < 0.3:
                 return  # a prototype marker took this click
             t0 = time.perf_counter()
-            panel = self.st.click(np.asarray(event.ray_origin), np.asarray(event.ray_direction))
-            if panel is not None:
-                self.show_panel(panel)
+            i = self.st.pick(np.asarray(event.ray_origin), np.asarray(event.ray_direction))
+            panel = await self.show_state_async(i) if i is not None else None
             self._record_timing(t0, panel)
 
         @self.client.scene.on_rect_select(modifier="shift")
@@ -313,12 +352,46 @@ class ClientSession:
         self.show_panel(panel)
         return panel
 
-    def show_panel(self, panel: Panel) -> None:
+    async def show_state_async(self, i: int, wait_s: float = 0.15) -> Panel | None:
+        """:meth:`show_state` off the event loop; a loading placeholder if it takes a while.
+
+        The frame and the explanation are fetched in a worker thread (the first explanation
+        may load a PW-Net); when that takes more than ``wait_s``, the frame slot and the panel
+        say so meanwhile. Returns ``None`` when another state was picked in between.
+        """
+        self.st.selected = int(i)
+        loop = asyncio.get_running_loop()
+        pending = loop.call_later(wait_s, self.show_loading, int(i))
+        try:
+            frame, panel = await loop.run_in_executor(None, self._fetch, int(i))
+        finally:
+            pending.cancel()
+        if self.st.selected != i:
+            return None
+        self.show_panel(panel, frame)
+        return panel
+
+    def _fetch(self, i: int) -> tuple[np.ndarray | None, Panel]:
+        ds = self.st.data.ds
+        return (ds.frame(i) if ds.has_frames else None), self.st.panel(i)
+
+    def show_loading(self, i: int) -> None:
+        """The frame slot and panel while state ``i`` is fetched; its marker is drawn at once."""
+        if self.st.selected != i:
+            return
+        with self.client.atomic():
+            self.gui_frame.image = loading_frame(i)
+            self.gui_frame.label = f"state {i}: loading…"
+            self.gui_panel.content = (f"_Loading state {i}: its frame and explanation (the first "
+                                      "one loads the PW-Net)…_")
+            self.draw.draw_selection(i, None)
+
+    def show_panel(self, panel: Panel, frame: np.ndarray | None = None) -> None:
         ds = self.st.data.ds
         self.nearest = panel.expl.nearest if panel.expl is not None else None
         with self.client.atomic():
             if ds.has_frames:
-                self.gui_frame.image = ds.frame(panel.index)
+                self.gui_frame.image = ds.frame(panel.index) if frame is None else frame
             self.gui_frame.label = f"state {panel.index}: {panel.class_name}"
             self.gui_panel.content = panel.markdown
             self.draw.draw_selection(panel.index, self.nearest)

@@ -44,6 +44,22 @@ def open_viewer(page, url: str, timeout_ms: int = 60_000) -> float:
     return time.perf_counter() - t0
 
 
+def camera_settled(session, timeout: float = 15.0) -> None:
+    """Wait until the browser reports the camera pose the server last fitted, and holds it."""
+    fit = session.last_fit
+    cam = session.client.camera
+    t0, last, still = time.monotonic(), None, 0
+    while time.monotonic() - t0 < timeout:
+        pose = np.r_[cam.position, cam.look_at]
+        near = fit is None or np.allclose(pose, np.r_[fit.position, fit.look_at], atol=1e-3)
+        still = still + 1 if last is not None and np.allclose(pose, last) and near else 0
+        if still >= 5:
+            return
+        last = pose
+        time.sleep(0.1)
+    raise AssertionError(f"the browser's camera {cam.position} never settled at the fit {fit}")
+
+
 def dismiss_notifications(page) -> None:
     """Hide viser's 'software WebGL' notice (and other toasts) so screenshots show the scene."""
     page.add_style_tag(content=".mantine-Notifications-root { display: none !important; }")
@@ -67,6 +83,14 @@ def isolated_visible_point(session, margin: float = 0.15) -> int:
     cam = session.client.camera
     uv, front = project_to_screen(session.st.coords, cam.position, cam.wxyz, cam.fov, cam.aspect)
     ok = front & (np.abs(uv - 0.5) < 0.5 - margin).all(1) & (uv[:, 0] < 0.62)  # left of the panel
+    # not under a clickable prototype marker or proxy (a click there selects the prototype)
+    nodes = [session.st.prototype_positions()]
+    prox = session.st.proxy_positions()
+    if prox is not None:
+        nodes += list(prox)
+    nuv, _ = project_to_screen(np.vstack(nodes), cam.position, cam.wxyz, cam.fov, cam.aspect)
+    if len(nuv):
+        ok &= np.linalg.norm(uv[:, None] - nuv[None], axis=2).min(1) > 0.05
     cand = np.flatnonzero(ok)
     d = np.linalg.norm(uv[cand, None] - uv[None, cand], axis=2) + np.eye(len(cand)) * 9
     return int(cand[np.argmax(d.min(1))])

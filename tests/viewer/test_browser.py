@@ -13,6 +13,7 @@ from ppa_viewer.app.server import App, ViewConfig
 from .browser import (
     CHROMIUM,
     browser_page,
+    camera_settled,
     colour_fraction,
     dismiss_notifications,
     isolated_visible_point,
@@ -22,6 +23,7 @@ from .browser import (
     screen_xy,
 )
 from .conftest import wait_for
+from .test_view_fit import _framed
 
 SHOTS = Path(__file__).parent / "screenshots"
 
@@ -40,6 +42,9 @@ def test_click_in_browser_shows_the_points_frame(syn_run, tmp_path) -> None:
             s = next(iter(app.sessions.values()))
             dismiss_notifications(page)
             page.wait_for_timeout(3000)  # the environment lighting settles after the first frame
+            # the camera the browser reports back (its real pose) frames every drawn point
+            camera_settled(s)  # the pose the browser reports back is the fitted one ...
+            assert _framed(s), "the browser's camera leaves points out"  # ... and frames it all
             page.screenshot(path=str(SHOTS / "loaded.png"))
             img = read_png(SHOTS / "loaded.png")
             assert img.std() > 10, "blank screenshot"
@@ -84,6 +89,12 @@ def test_click_in_browser_shows_the_points_frame(syn_run, tmp_path) -> None:
             ids = [int(r.split(",")[0]) for r in text.strip().splitlines()[1:]]
             assert text.startswith("id,class,class_name,action,episode,step") and ids == list(s.selection)
             page.screenshot(path=str(SHOTS / "selected.png"))
+            page.get_by_text("Prototypes", exact=True).click()
+            page.wait_for_timeout(1000)
+            page.screenshot(path=str(SHOTS / "gallery.png"))
+            page.get_by_text("View", exact=True).click()
+            lab = page.get_by_text("UMAP neighbours", exact=True).first.bounding_box()
+            assert lab is not None and lab["height"] < 24, "the slider's label wraps"
     finally:
         app.stop()
 
@@ -110,6 +121,8 @@ def test_umap_swaps_in_while_the_page_is_open(syn_run, tmp_path) -> None:
             page.get_by_text("UMAP ready").first.wait_for(timeout=300_000)
             assert s.st.params.method == "umap" and not np.allclose(s.st.coords, pca, atol=1e-2)
             page.wait_for_timeout(1500)
+            camera_settled(s)
+            assert _framed(s), "the camera was not refitted to the UMAP layout"
             page.screenshot(path=str(SHOTS / "umap_swapped.png"))
             img = read_png(SHOTS / "umap_swapped.png")
             for c in range(s.st.data.ds.n_classes):  # the new layout is drawn in every class colour
@@ -120,5 +133,15 @@ def test_umap_swaps_in_while_the_page_is_open(syn_run, tmp_path) -> None:
             wait_for(lambda: s.st.selected == i, what=f"a click on state {i} after the swap")
             page.get_by_text("State", exact=True).first.click()  # the panel's tab (View is open)
             page.get_by_text(f"state {i}:").first.wait_for(timeout=30_000)
+            # back to PCA from the View tab: the camera is refitted to the PCA layout
+            page.get_by_text("View", exact=True).click()
+            s.gui_method.value = "pca"
+            wait_for(lambda: s.gui_nn.disabled, what="UMAP sliders greyed out under PCA")
+            page.get_by_text("Apply projection").click()
+            wait_for(lambda: s.st.params.method == "pca", what="PCA after UMAP")
+            page.wait_for_timeout(1500)
+            camera_settled(s)
+            assert _framed(s), "the camera was not refitted to PCA"
+            page.screenshot(path=str(SHOTS / "pca_after_umap.png"))
     finally:
         app.stop()

@@ -20,6 +20,7 @@ DISCRETE = {
 
 #: Documented names of continuous controls, by env name (no version).
 CONTROLS = {
+    "CarRacing": ("steer", "gas", "brake"),
     "BipedalWalker": ("hip1", "knee1", "hip2", "knee2"),
     "BipedalWalkerHardcore": ("hip1", "knee1", "hip2", "knee2"),
     "LunarLanderContinuous": ("main engine", "lateral engine"),

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from core.data.action_names import control_names
 from core.data.projection import (
     NeighbourMap,
     Projection,
@@ -204,7 +205,9 @@ def prototype_names(data: RunData, protos: PrototypeSet) -> list[str]:
                                                                                      strict=True)]
 
 
-def panel_markdown(p: Panel, class_names: list[str], discrete: bool = True) -> str:
+def panel_markdown(p: Panel, class_names: list[str], discrete: bool = True,
+                   controls: list[str] | tuple[str, ...] | None = None) -> str:
+    """The State tab's text; ``controls`` names a continuous action's components."""
     out = [f"**State {p.index}** — episode {p.episode}, step {p.step}",
            "",
            "| | |", "|---|---|",
@@ -227,7 +230,8 @@ def panel_markdown(p: Panel, class_names: list[str], discrete: bool = True) -> s
         if len(nz) == 1 and c.size == len(class_names) and discrete:
             cs = f"{c[nz[0]]:+.2f} → {class_names[nz[0]]}"
         elif len(nz) == 1:
-            cs = f"{c[nz[0]]:+.2f} on a[{nz[0]}]"
+            what = controls[nz[0]] if controls is not None and nz[0] < len(controls) else f"a[{nz[0]}]"
+            cs = f"{c[nz[0]]:+.2f} on {what}"
         else:
             cs = "[" + ", ".join(f"{v:+.2f}" for v in c) + "]"
         mark = " ◀ nearest" if j == e.nearest else ""
@@ -343,7 +347,9 @@ class ViewerState:
         names = prototype_names(self.data, self.protos) if self.protos is not None else []
         p = Panel(i, ds.class_names[int(ds.labels[i])], int(ds.labels[i]), int(ds.episode[i]),
                   int(ds.step[i]), float(ds.rewards[i]), format_action(ds, i), ds.outputs[i], expl, names)
-        p.markdown = panel_markdown(p, ds.class_names, ds.discretizer.kind != "box")
+        box = ds.discretizer.kind == "box"
+        controls = control_names(ds.env_id, ds.actions.shape[1]) if box else None
+        p.markdown = panel_markdown(p, ds.class_names, not box, controls)
         return p
 
     def pick(self, origin: np.ndarray, direction: np.ndarray) -> int | None:

@@ -190,3 +190,19 @@ def test_continuous_actions_panel_and_csv(tmp_path) -> None:
         np.testing.assert_allclose(p.expl.contributions[j], p.expl.sims[j] * canon[c])
     head = selection_csv(ds, np.array([0, 1])).decode().splitlines()[0]
     assert head == "id,class,class_name,action_0,action_1,episode,step"
+
+
+def test_box_contributions_name_the_control() -> None:
+    """A continuous action's contribution says which control it drives ("on gas", not "a[1]")."""
+    from ppa_viewer.app.explain import Explanation
+    from ppa_viewer.app.state import Panel, panel_markdown
+
+    e = Explanation(sims=np.array([0.5, 0.2]), contributions=np.array([[0.0, 0.5, 0.0],
+                                                                       [-0.2, 0.0, 0.0]]),
+                    output=np.array([-0.2, 0.5, 0.0]), action_class=0, nearest=0, source="test")
+    p = Panel(index=3, class_name="gas", label=0, episode=0, step=3, reward=0.0,
+              bb_action="[0, 0.5, 0]", bb_output=np.zeros(3), expl=e,
+              proto_names=["gas#0", "left#0"])
+    md = panel_markdown(p, ["gas", "brake", "left", "right"], discrete=False,
+                        controls=("steer", "gas", "brake"))
+    assert "+0.50 on gas" in md and "-0.20 on steer" in md and "a[" not in md

@@ -48,6 +48,10 @@ class PipelineConfig:
     """Show progress bars."""
 
 
+#: The held-out share of episodes of every stage of ``ppa explore`` (PW-Net's default too).
+HOLDOUT = 0.2
+
+
 def _read_json(path: Path) -> dict | None:
     try:
         return json.loads(path.read_text())
@@ -81,7 +85,7 @@ def collect_settings(manifest: dict) -> dict:
 def discover_settings(config: dict) -> dict:
     """The pipeline's discover settings as ``discovery/config.json`` records them."""
     c = config.get("config") or {}
-    return {"epochs": c.get("epochs"), "seed": c.get("seed")}
+    return {"epochs": c.get("epochs"), "seed": c.get("seed"), "holdout": config.get("holdout")}
 
 
 def pwnet_settings(info: dict) -> dict:
@@ -144,7 +148,7 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
 
     def discover() -> None:
         settings = {"policy": str(cfg.policy), "steps": cfg.steps, "seed": cfg.seed,
-                    "epochs": cfg.epochs}
+                    "epochs": cfg.epochs, "holdout": HOLDOUT}
         shipped = None if cfg.fresh else precomputed.find(env_slug(adapter.env_id), settings,
                                                            run / "dataset")
         if shipped is not None:
@@ -152,12 +156,13 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
             log(f"[discover] the shipped result for these settings, made from this very "
                 f"dataset (sha256 verified): {shipped} (--fresh recomputes it)")
             return
-        discover_run(DiscoverConfig(run=run, epochs=cfg.epochs, seed=cfg.seed,
+        discover_run(DiscoverConfig(run=run, epochs=cfg.epochs, seed=cfg.seed, holdout=HOLDOUT,
                                     progress=cfg.progress, threads=cfg.threads))
 
     discovered = _stage(
         "discover", run / "discovery" / "prototypes.json", disc and discover_settings(disc),
-        {"epochs": cfg.epochs, "seed": cfg.seed}, cfg.fresh or collected, discover, log)
+        {"epochs": cfg.epochs, "seed": cfg.seed, "holdout": HOLDOUT}, cfg.fresh or collected,
+        discover, log)
     for src in cfg.sources:
         info_path = run / "pwnet" / src / "pwnet.json"
         info = _read_json(info_path)

@@ -16,7 +16,7 @@ CARTPOLE = Path(__file__).resolve().parents[1] / "assets" / "policies" / "CartPo
 
 
 def settings(**kw):
-    return {"policy": str(CARTPOLE), "steps": 400, "seed": 0, "epochs": 1, **kw}
+    return {"policy": str(CARTPOLE), "steps": 400, "seed": 0, "epochs": 1, "holdout": 0.2, **kw}
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +37,7 @@ def test_found_for_the_same_dataset_and_settings(shipped):
     assert found == root / "CartPole-v1" / "discovery"
 
 
-@pytest.mark.parametrize("change", [{"seed": 1}, {"epochs": 2}, {"steps": 500}])
+@pytest.mark.parametrize("change", [{"seed": 1}, {"epochs": 2}, {"steps": 500}, {"holdout": 0.0}])
 def test_other_settings_are_not_served(shipped, change):
     run, root = shipped
     assert precomputed.find("CartPole-v1", settings(**change), run / "dataset", root) is None

@@ -129,6 +129,9 @@ class DiscoverConfig:
     """Torch device: auto, cpu, cuda, cuda:1, ..."""
     threads: int = DEFAULT_THREADS
     """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""
+    holdout: float = 0.2
+    """Fraction of episodes held out of discovery (every round(1/holdout)-th): the same split
+    as the PW-Net sources, so held-out states never become prototypes."""
     viewer_patches: int = 64
     """Number of patches (random anchors over the whole dataset) saved for the viewer."""
     progress: bool = True

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from core.data.classes import prototype_records
+from core.data.split import split_rows
 from core.discovery.config import DiscoverConfig
 from core.discovery.ppa import PPA, validate_config
 from core.errors import PPAError
@@ -65,13 +66,17 @@ def discover_run(cfg: DiscoverConfig) -> str:
     set_threads(cfg.threads)
     ds = _load(run)
     t0 = time.perf_counter()
+    train, held = split_rows(ds, cfg.holdout)
     ppa = PPA(dcfg)
     try:
         with warnings.catch_warnings():  # missing classes are reported in the summary
             warnings.filterwarnings("ignore", message="classes .* have no samples")
-            ppa.fit(ds, progress=cfg.progress)
+            ppa.fit(ds.latents[train], ds.labels[train], ds.n_classes, progress=cfg.progress)
     except ValueError as exc:
         raise PPAError(f"dataset {run / 'dataset'}: {exc}") from exc
+    # grounded rows index the training rows: make them dataset rows (-1: no prototype)
+    idx = np.asarray(ppa.prototypes_, np.int64)
+    ppa.prototypes_ = np.where(idx >= 0, train[np.clip(idx, 0, None)], -1)
     wall = time.perf_counter() - t0
     records = prototype_records(ds, ppa.prototypes_, ppa.prototype_labels_,
                                 per_class=ppa.config.prototypes_per_class)
@@ -80,8 +85,12 @@ def discover_run(cfg: DiscoverConfig) -> str:
     with atomic_dir(run / "discovery") as tmp:
         ppa.write_files(tmp)
         conf = json.loads((tmp / "config.json").read_text())
-        atomic_write_json(tmp / "config.json", {**conf, "threads": threads_in_force(),
-                                                "wall_time_s": round(wall, 2)})
+        atomic_write_json(tmp / "config.json", {
+            **conf, "threads": threads_in_force(), "wall_time_s": round(wall, 2),
+            "holdout": cfg.holdout, "split": {"train_rows": int(len(train)),
+                                              "held_out_rows": int(len(held)),
+                                              "held_out_episodes": int(len(np.unique(
+                                                  ds.episode[held])))}})
         atomic_write_json(tmp / "prototypes.json", records)
         np.savez(tmp / "patches.npz", **patches)
         np.save(tmp / "embedding.npy", emb.astype(np.float32))

@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 
 from core.data.dataset import Dataset, load_dataset
+from core.data.split import split_rows
 from core.errors import PPAError
 from core.pwnet.model import OutputSpec
 from core.pwnet.primitives import fixed_weights
@@ -67,29 +68,6 @@ class Task:
         if self.low is None or self.high is None:
             raise PPAError("a continuous-action task needs the policy's action bounds (set_bounds)")
         return OutputSpec("box", rows, self.low, self.high)
-
-
-def split_rows(ds: Dataset, holdout: float) -> tuple[np.ndarray, np.ndarray]:
-    """Hold out whole episodes: every ``round(1/holdout)``-th episode (at least one, if two exist).
-
-    With a single episode the last ``holdout`` fraction of its steps is held out instead.
-    """
-    if not 0 <= holdout < 1:
-        raise PPAError(f"--holdout must lie in [0, 1), got {holdout}")
-    n = len(ds)
-    rows = np.arange(n, dtype=np.int64)
-    if holdout == 0:
-        return rows, rows[:0]
-    episodes = np.unique(ds.episode)
-    if len(episodes) >= 2:
-        every = max(2, round(1 / holdout))
-        held_eps = episodes[every - 1::every]
-        if len(held_eps) == 0:
-            held_eps = episodes[-1:]
-        held = np.isin(ds.episode, held_eps)
-    else:
-        held = rows >= int(round(n * (1 - holdout)))
-    return rows[~held], rows[held]
 
 
 def load_task(run_dir: str | Path, holdout: float = 0.2,

@@ -104,3 +104,31 @@ def test_invalid_argument_is_ppa_error(tmp_path) -> None:
 
 def test_describe_without_discovery(tmp_path) -> None:
     assert "not run" in describe_discovery(tmp_path)
+
+
+def test_discovery_fits_on_the_training_episodes_only(tmp_path):
+    """The one split: a held-out state never becomes a prototype, and the split is recorded."""
+    import json
+
+    from core.data.config import CollectConfig
+    from core.data.dataset import collect_run, load_dataset
+    from core.data.split import split_rows
+    from core.discovery.config import DiscoverConfig
+    from core.discovery.run import discover_run
+
+    policy = Path(__file__).resolve().parents[2] / "assets" / "policies" / "LunarLander-v3"
+    run = tmp_path / "run"
+    collect_run(CollectConfig(policy=policy, out=run, steps=1500, n_envs=4, frames=False,
+                              progress=False))
+    discover_run(DiscoverConfig(run=run, epochs=1, progress=False, holdout=0.25))
+    ds = load_dataset(run / "dataset")
+    train, held = split_rows(ds, 0.25)
+    assert len(held) > 0
+    rows = [r["index"] for r in json.loads((run / "discovery" / "prototypes.json").read_text())
+            if r["index"] >= 0]
+    assert rows and set(rows) <= set(train.tolist())
+    for r in json.loads((run / "discovery" / "prototypes.json").read_text()):
+        if r["index"] >= 0:
+            assert ds.labels[r["index"]] == r["class"]
+    conf = json.loads((run / "discovery" / "config.json").read_text())
+    assert conf["holdout"] == 0.25 and conf["split"]["held_out_rows"] == len(held)

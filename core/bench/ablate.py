@@ -22,6 +22,7 @@ import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,11 +39,22 @@ from core.threads import set_threads
 NAMED = ("m", "gamma", "n_alpha", "n_beta", "T", "delta", "alpha", "eps", "prototypes_per_class")
 NOT_SWEPT = ("seed", "device", "epochs")
 
-DiscoverFn = Callable[[Any, Any], Prototypes]  # (dataset, DiscoveryConfig) -> Prototypes
+@dataclass
+class TrainingRows:
+    """What a sweep's discovery sees: the training rows of the run's one split."""
+
+    latents: np.ndarray  # [n_train, d]
+    labels: np.ndarray  # [n_train]
+    n_classes: int
+    class_names: list[str]
+
+
+# (training rows, DiscoveryConfig) -> Prototypes whose indices are positions in those rows
+DiscoverFn = Callable[[Any, Any], Prototypes]
 
 
 def ppa_discover(ds: Any, dcfg: Any) -> Prototypes:
-    """The default discovery: fit :class:`core.discovery.PPA` on the dataset, ground its proxies."""
+    """The default discovery: fit :class:`core.discovery.PPA` on the training rows, ground its proxies."""
     from core.discovery import PPA
 
     est = PPA(dcfg).fit(ds, progress=False)
@@ -127,7 +139,11 @@ def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover
     adapter = load_run_policy(task.ds, cfg.policy)
     task.set_bounds(adapter.action_space)
     dcfg = _discovery_config(cfg, value)
-    protos = discover(task.ds, dcfg)
+    rows = task.train_rows  # the one split: discovery sees the training episodes only
+    view = TrainingRows(task.ds.latents[rows], task.ds.labels[rows], task.n_classes,
+                        list(task.ds.class_names))
+    found = discover(view, dcfg)
+    protos = dataclasses.replace(found, indices=rows[np.asarray(found.indices, np.int64)])
     t_disc = time.time() - t0
     make = pwnet_factory(task, adapter, "ppa", config=PWNetConfig(epochs=cfg.pwnet_epochs),
                          prototypes=protos)

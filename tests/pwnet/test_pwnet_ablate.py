@@ -103,3 +103,22 @@ def test_bad_ablation_arguments(cp_run, tmp_path):
         ablate(bad, discover=fake_discover)
     with pytest.raises(PPAError, match="no dataset"):
         ablate(_cfg(tmp_path / "none", ("2",)), discover=fake_discover)
+
+
+SEEN: list = []
+
+
+def recording_discover(ds, dcfg) -> Prototypes:
+    SEEN.append(len(ds.labels))
+    return fake_discover(ds, dcfg)
+
+
+def test_sweep_discovery_sees_the_training_rows_only(cp_run):
+    """The one split holds for sweeps too; returned positions become training-set rows."""
+    from core.pwnet.task import load_task
+
+    SEEN.clear()
+    cfg = _cfg(cp_run, ("2",))
+    ablate(cfg, discover=recording_discover)
+    task = load_task(cp_run, cfg.holdout, None)
+    assert SEEN == [len(task.train_rows)] and len(task.held_rows) > 0

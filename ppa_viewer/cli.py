@@ -106,6 +106,8 @@ THIRD_PARTY_NOISE = [
     ("", DeprecationWarning, r"builtin type (SwigPyPacked|SwigPyObject|swigvarlink) has no"),
     ("", ImportWarning, r".*"),  # umap probes for TensorFlow / numba-CUDA on import
     ("", UserWarning, r"n_jobs value .* overridden to 1 by setting random_state"),  # umap + seed
+    # viser, when a tab closes while the viewer still updates it: nothing is lost or wrong
+    ("", UserWarning, r"Queued a \w+ on a closed connection"),
 ]
 
 

@@ -64,3 +64,21 @@ def test_no_third_party_warning_noise(tmp_path):
                            "--no-frames", "--no-progress"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert "Warning" not in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize(("category", "message"), [
+    (UserWarning, "Queued a PointCloudMessage on a closed connection (e.g. via a handle owned by "
+                  "a disconnected client, or after the server stopped); it will never be delivered."),
+    (DeprecationWarning, "builtin type SwigPyObject has no __module__ attribute"),
+])
+def test_known_third_party_noise_is_filtered(category, message):
+    import warnings
+
+    from ppa_viewer.cli import quiet_third_party_warnings
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("default")
+        quiet_third_party_warnings()
+        warnings.warn(message, category, stacklevel=1)
+        warnings.warn("our own warning", UserWarning, stacklevel=1)
+    assert [str(w.message) for w in seen] == ["our own warning"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 
 import numpy as np
 import pytest
@@ -184,7 +185,7 @@ def test_continuous_actions_panel_and_csv(tmp_path) -> None:
     assert ds.discretizer.kind == "box" and ds.n_classes == 4
     st = ViewerState(data, ProjectionStore(data), params=ProjectionParams(method="pca"))
     p = st.panel(9)
-    assert p.bb_action.startswith("[") and "on a[" in p.markdown
+    assert p.bb_action.startswith("[") and re.search(r"on a[01] ", p.markdown + " ")  # control names
     canon = ds.discretizer.canonical_actions(2)
     for j, c in enumerate(st.protos.label):  # prototype j pushes its class's control, with its sign
         np.testing.assert_allclose(p.expl.contributions[j], p.expl.sims[j] * canon[c])

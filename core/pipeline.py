@@ -19,6 +19,7 @@ import tyro
 
 from core import precomputed
 from core.agents.envs import env_slug
+from core.bench.config import DEFAULT_FILL
 from core.errors import PPAError
 from core.threads import DEFAULT_THREADS, set_threads
 
@@ -90,7 +91,8 @@ def discover_settings(config: dict) -> dict:
 
 def pwnet_settings(info: dict) -> dict:
     """The pipeline's PW-Net settings as ``pwnet/<source>/pwnet.json`` records them."""
-    return {"seed": (info.get("meta") or {}).get("seed")}
+    meta = info.get("meta") or {}
+    return {"seed": meta.get("seed"), "fill_missing": meta.get("fill_missing")}
 
 
 def _stage(name: str, output: Path, recorded: dict | None, wanted: dict, force: bool,
@@ -166,7 +168,8 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
     for src in cfg.sources:
         info_path = run / "pwnet" / src / "pwnet.json"
         info = _read_json(info_path)
-        _stage(f"pwnet {src}", info_path, info and pwnet_settings(info), {"seed": cfg.seed},
+        _stage(f"pwnet {src}", info_path, info and pwnet_settings(info),
+               {"seed": cfg.seed, "fill_missing": DEFAULT_FILL},
                cfg.fresh or collected or (src == "ppa" and discovered),
                lambda src=src: run_pwnet(PWNetRunConfig(run=run, prototypes=src, seed=cfg.seed,
                                                         threads=cfg.threads)), log)

@@ -165,7 +165,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ppa {name}: interrupted", file=sys.stderr)
         return 130
     if isinstance(result, str) and result:
-        print(result)
+        try:
+            print(result)
+        except BrokenPipeError:  # `ppa x | head`: the reader left early
+            sys.stderr.close()
     return 0
 
 

@@ -2,8 +2,9 @@
 
 For every value, prototype discovery (:class:`core.discovery.PPA`) runs on the whole dataset
 with that value (every other hyper-parameter at its default, or ``--epochs``), then a PW-Net
-is trained on the discovered prototypes and evaluated exactly as ``ppa evaluate --method
-ppa`` does (``trainings`` x ``episodes``, mean ± SE over per-training means, seeds recorded).
+is trained on the discovered prototypes (after the same missing-class rule,
+``--fill-missing``) and evaluated exactly as ``ppa evaluate --method ppa`` does
+(``trainings`` x ``episodes``, mean ± SE over per-training means, seeds recorded).
 
 Points run in parallel processes (one torch thread each). Every finished point is written to
 ``RUN/ablate/<param>/<param>=<value>.json`` as soon as it is done, and a rerun skips the
@@ -32,7 +33,7 @@ from core.bench.config import AblateConfig
 from core.errors import PPAError
 from core.io import atomic_write_json, atomic_write_text
 from core.pwnet.config import PWNetConfig
-from core.pwnet.prototypes import Prototypes
+from core.pwnet.prototypes import Prototypes, check_fill, fill_missing
 from core.threads import current as threads_in_force
 from core.threads import set_threads
 
@@ -113,7 +114,7 @@ def _settings(cfg: AblateConfig, value: Any) -> dict[str, Any]:
     return {"param": cfg.param, "value": value, "trainings": cfg.trainings, "episodes": cfg.episodes,
             "seed": cfg.seed, "episode_seed": cfg.episode_seed, "epochs": cfg.epochs,
             "pwnet_epochs": cfg.pwnet_epochs, "holdout": cfg.holdout,
-            "parallel_episodes": cfg.parallel_episodes}
+            "parallel_episodes": cfg.parallel_episodes, "fill_missing": cfg.fill_missing}
 
 
 def _finished(cfg: AblateConfig, value: Any) -> dict[str, Any] | None:
@@ -144,6 +145,7 @@ def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover
                         list(task.ds.class_names))
     found = discover(view, dcfg)
     protos = dataclasses.replace(found, indices=rows[np.asarray(found.indices, np.int64)])
+    protos = fill_missing(protos, task, cfg.fill_missing)  # the rule every source gets
     t_disc = time.time() - t0
     make = pwnet_factory(task, adapter, "ppa", config=PWNetConfig(epochs=cfg.pwnet_epochs),
                          prototypes=protos)
@@ -181,6 +183,7 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
     from core.pwnet.task import load_run_policy, load_task
 
     values = parse_values(cfg.param, cfg.values)
+    check_fill(cfg.fill_missing)
     if cfg.trainings < 1 or cfg.episodes < 1:
         raise PPAError(f"--trainings and --episodes must be at least 1, got {cfg.trainings} and "
                        f"{cfg.episodes}")

@@ -13,6 +13,9 @@ import tyro
 
 from core.threads import DEFAULT_THREADS
 
+# core.pwnet.config.DEFAULT_FILL, spelled out so that parsing a bench command imports no torch
+DEFAULT_FILL = "heuristic"
+
 
 @dataclass
 class EvaluateConfig:
@@ -39,6 +42,9 @@ class EvaluateConfig:
     """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""
     per_class: int = 1
     """Prototypes per class (heuristic, kmeans, learned, random)."""
+    fill_missing: str = DEFAULT_FILL
+    """Missing-class rule, the same for every prototype source: none (a class the source gives
+    no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded."""
     epochs: int = 10
     """PW-Net training epochs."""
     holdout: float = 0.2
@@ -93,6 +99,9 @@ class AblateConfig:
     """Discovery epochs (default: DiscoveryConfig's)."""
     pwnet_epochs: int = 10
     """PW-Net training epochs."""
+    fill_missing: str = DEFAULT_FILL
+    """Missing-class rule, the same for every prototype source: none (a class the source gives
+    no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded."""
     holdout: float = 0.2
     """Fraction of the dataset's episodes held out of PW-Net training, for fidelity."""
     workers: int = 0
@@ -131,6 +140,9 @@ class QualityConfig:
     """Seed of the PW-Net trainings and of the seeded sources; stability uses seed .. seed+S-1."""
     per_class: int = 1
     """Prototypes per class (heuristic, kmeans, learned, random)."""
+    fill_missing: str = DEFAULT_FILL
+    """Missing-class rule, the same for every prototype source: none (a class the source gives
+    no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded."""
     epochs: int = 10
     """PW-Net training epochs (deletion faithfulness reads the trained PW-Net)."""
     holdout: float = 0.2

@@ -12,6 +12,10 @@ seeds recorded; nothing is re-run by ``ppa table``.
 
 Methods: ``ppa``, ``heuristic``, ``kmeans``, ``learned`` (PW-Net*), ``random`` (all PW-Nets on
 the black box's encoder, differing only in their prototypes), ``viper`` and ``blackbox``.
+One missing-class rule (``--fill-missing``, :mod:`core.pwnet.prototypes`) is applied to every
+prototype source alike; the config records it and every training records the classes it
+filled (``filled_classes``) or left without a prototype (``missing_classes``). The rule
+changes nothing for ``viper`` and ``blackbox``, which have no prototypes.
 """
 
 from __future__ import annotations
@@ -31,8 +35,9 @@ from core.data.classes import prototype_records
 from core.data.rollout import evaluate_episodes
 from core.errors import PPAError
 from core.io import atomic_write_json
-from core.pwnet.config import SOURCES, PWNetConfig
+from core.pwnet.config import DEFAULT_FILL, SOURCES, PWNetConfig
 from core.pwnet.policy import PWNetPolicy
+from core.pwnet.prototypes import check_fill
 from core.pwnet.run import (
     fidelity,
     fidelity_name,
@@ -113,18 +118,28 @@ def evaluate_factory(task: Task, adapter, make: PolicyFactory, trainings: int, e
 
 
 def pwnet_factory(task: Task, adapter, source: str, per_class: int = 1,
-                  config: PWNetConfig | None = None, prototypes=None) -> PolicyFactory:
-    """A factory of PW-Net policies for one prototype source (or fixed ``prototypes``)."""
+                  config: PWNetConfig | None = None, prototypes=None,
+                  fill: str = DEFAULT_FILL) -> PolicyFactory:
+    """A factory of PW-Net policies for one prototype source (or fixed ``prototypes``).
+
+    ``fill`` is the missing-class rule applied after the source (``none`` or ``heuristic``);
+    fixed ``prototypes`` are taken as given (the caller has applied the rule). Every
+    training records the rule and the classes it filled or left without a prototype.
+    """
     held = task.held_rows
+    check_fill(fill)
 
     def make(seed: int):
         if prototypes is None:
-            net, protos = train_pwnet(task, source, per_class, seed, config)
+            net, protos = train_pwnet(task, source, per_class, seed, config, fill)
         else:
             protos = prototypes
             net = fit_on_prototypes(task, protos, seed, config)
         info = {"prototypes": prototype_records(task.ds, protos.indices, protos.labels), "source": protos.source,
                 "projection": protos.projection, "train_head": protos.train_head,
+                "fill_missing": protos.meta.get("fill_missing"),
+                "filled_classes": list(protos.meta.get("filled_classes", [])),
+                "missing_classes": list(protos.meta.get("missing_classes", [])),
                 "final_loss": net.loss_curve_[-1] if net.loss_curve_ else None}
         return PWNetPolicy(adapter, net), net.predict(task.ds.latents[held]), info
 
@@ -175,6 +190,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         raise PPAError(f"--parallel-episodes must be at least 1, got {cfg.parallel_episodes}")
     if cfg.per_class < 1 or cfg.epochs < 0:
         raise PPAError(f"--per-class must be >= 1 and --epochs >= 0, got {cfg.per_class}, {cfg.epochs}")
+    check_fill(cfg.fill_missing)
     run = Path(cfg.run)
     set_threads(cfg.threads)
     task = load_task(run, cfg.holdout, None)
@@ -186,7 +202,8 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         read_entries(run)  # refuse a run without discovery before any work
     t0 = time.time()
     if cfg.method in SOURCES:
-        make = pwnet_factory(task, adapter, cfg.method, cfg.per_class, PWNetConfig(epochs=cfg.epochs))
+        make = pwnet_factory(task, adapter, cfg.method, cfg.per_class, PWNetConfig(epochs=cfg.epochs),
+                             fill=cfg.fill_missing)
     elif cfg.method == "viper":
         make = viper_factory(task, adapter, cfg.viper_depth, cfg.viper_iterations)
     else:

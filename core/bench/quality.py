@@ -37,6 +37,13 @@ the prototypes *explain*. These measures do, each on the held-out states ``i`` (
 
         coverage_c = mean_{i: y_i = c} [c_{j*(i)} = c]
 
+Every source gets the same missing-class rule (``--fill-missing``, see
+:mod:`core.pwnet.prototypes`) before (a), (b) and (d), which therefore score the prototype
+set its PW-Net really uses; the filled classes are recorded per source. Stability (c) scores
+what each source grounds itself: its sets are drawn with ``fill_missing="none"`` for every
+source (a filled prototype is the heuristic's, the same for every seed, and would inflate the
+overlap of whichever source needs more fills).
+
 Naive twins (loops written from these formulas) are in ``tests/test_quality.py``.
 """
 
@@ -172,7 +179,7 @@ def _source_rows(task: Any, source: str, seed: int, per_class: int, pwnet_cfg: A
 
     if source == "ppa":
         return _ppa_on_training_rows(task, seed, ppa_epochs)
-    protos = select_prototypes(source, task, per_class, seed, pwnet_cfg)
+    protos = select_prototypes(source, task, per_class, seed, pwnet_cfg, fill="none")
     out: dict[int, int] = {}
     for i, c in zip(protos.indices, protos.labels, strict=True):
         out.setdefault(int(c), int(i))  # the first prototype of each class
@@ -190,10 +197,12 @@ def quality(cfg: Any) -> dict[str, Any]:
     from core.errors import PPAError
     from core.io import atomic_write_json
     from core.pwnet.config import SOURCES, PWNetConfig
+    from core.pwnet.prototypes import check_fill
     from core.pwnet.run import train_pwnet
     from core.pwnet.task import load_run_policy, load_task
     from core.threads import current, set_threads
 
+    check_fill(cfg.fill_missing)
     unknown = [s for s in cfg.sources if s not in SOURCES]
     if unknown:
         raise PPAError(f"--sources: unknown prototype source(s) {unknown}; choose from "
@@ -214,7 +223,7 @@ def quality(cfg: Any) -> dict[str, Any]:
     results: dict[str, Any] = {}
     for src in cfg.sources:
         t0 = time.time()
-        net, protos = train_pwnet(task, src, cfg.per_class, cfg.seed, pwnet_cfg)
+        net, protos = train_pwnet(task, src, cfg.per_class, cfg.seed, pwnet_cfg, cfg.fill_missing)
         P, PL = ds.latents[protos.indices], protos.labels
         module = net.module_
 
@@ -224,6 +233,7 @@ def quality(cfg: Any) -> dict[str, Any]:
 
         entry: dict[str, Any] = {
             "prototypes": prototype_records(ds, protos.indices, protos.labels),
+            "fill_missing": protos.meta.get("fill_missing"),
             "missing_classes": protos.meta.get("missing_classes", []),
             "filled_classes": protos.meta.get("filled_classes", []),
             "agreement": prototype_agreement(Z, y, P, PL),
@@ -241,7 +251,7 @@ def quality(cfg: Any) -> dict[str, Any]:
     out = {"schema": "ppa-quality", "schema_version": 1, "env_id": ds.env_id, "run": str(run),
            "held_out_states": int(len(held)), "n_classes": int(task.n_classes),
            "class_names": list(ds.class_names), "seed": cfg.seed, "holdout": cfg.holdout,
-           "threads": current(), "sources": results}
+           "fill_missing": cfg.fill_missing, "threads": current(), "sources": results}
     atomic_write_json(run / "eval" / "quality.json", out)
     return out
 

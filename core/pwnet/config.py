@@ -12,6 +12,10 @@ from core.threads import DEFAULT_THREADS
 
 PROJECTIONS = ("per_prototype", "shared", "identity")
 SOURCES = ("ppa", "heuristic", "kmeans", "learned", "random")
+FILL_MISSING = ("none", "heuristic")
+"""Missing-class rules (see :mod:`core.pwnet.prototypes`): a class a source gives no prototype
+keeps none, or gets the heuristic source's prototype."""
+DEFAULT_FILL = "heuristic"
 
 
 @dataclass
@@ -32,7 +36,7 @@ class PWNetConfig:
     """Mini-batch size."""
     projection: str = "per_prototype"
     """``per_prototype`` (one h_j per prototype, the PW-Net), ``shared`` (one h for all, PW-Net*)
-    or ``identity`` (similarity measured in z space directly, the continuous k-means baseline)."""
+    or ``identity`` (similarity measured in z space directly, the k-means baseline)."""
     train_head: bool = False
     """Train W' as well (only the continuous k-means baseline does); otherwise W' is a fixed buffer."""
     seed: int = 0
@@ -59,6 +63,9 @@ class PWNetRunConfig:
     """Prototype source: ppa (RUN/discovery/prototypes.json), heuristic, kmeans, learned (PW-Net*) or random."""
     per_class: int = 1
     """Prototypes per action class (heuristic, kmeans, learned, random; ppa takes what discovery found)."""
+    fill_missing: str = DEFAULT_FILL
+    """Missing-class rule, the same for every source: none (a class the source gives no prototype
+    keeps none) or heuristic (it gets the heuristic source's prototype); recorded in the output."""
     seed: int = 0
     """Seed of the PW-Net training (and of the random / learned / kmeans sources)."""
     epochs: int = 10

@@ -15,8 +15,9 @@ unsigned one (CarRacing's gas and brake) by ReLU, clipped to ``high``. On CarRac
 exactly "tanh on steering, ReLU on gas/brake".
 
 Two variants share the module: ``projection="shared"`` (one h for all prototypes, PW-Net*)
-and ``projection="identity"`` (``d_j = ||z - z_j||^2``, with ``train_head=True`` the
-continuous k-means baseline's trainable output layer).
+and ``projection="identity"`` (``d_j = ||z - z_j||^2``: the k-means baseline, which has no
+trainable parameter on discrete actions and, with ``train_head=True``, a trainable output
+layer on continuous ones).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Prototype sources: which real states a PW-Net compares against.
+"""Prototype sources: which real states a PW-Net compares against, and the missing-class rule.
 
 Every source returns :class:`Prototypes` (dataset rows and their classes); all of them feed
 the same PW-Net. Sources, one module each in :mod:`core.pwnet.sources`:
@@ -6,20 +6,50 @@ the same PW-Net. Sources, one module each in :mod:`core.pwnet.sources`:
 ``ppa``        RUN/discovery/prototypes.json (Principal Prototype Analysis, stage 2).
 ``heuristic``  PW-Net's: canonical action -> nearest sample in action space; discrete
                actions: class mean of z -> nearest sample of that class.
-``kmeans``     k-means centres snapped to real latents (see :mod:`.sources.kmeans`).
+``kmeans``     PW-Net's k-means baseline: centres snapped to real latents, similarity in raw z
+               (no learned projection; see :mod:`.sources.kmeans`).
 ``learned``    PW-Net*: prototypes learned with the policy loss, snapped to real states.
 ``random``     control: random real states of each class, seeded.
+
+One missing-class rule (``--fill-missing``), applied by :func:`select_prototypes` after every
+source alike, so no source is compared on a different footing:
+
+``none``       a class the source gave no prototype keeps none: it has no row in ``W'``.
+``heuristic``  (default) each such class gets the heuristic source's prototype(s) for it
+               (``per_class`` of them), appended after the source's own.
+
+With ``C`` the classes, ``S`` those the source gave a prototype and ``H`` those the heuristic
+can give (every class on continuous actions; the classes with a training sample on discrete
+ones)::
+
+    filled  = (C - S) & H          (``heuristic``; empty for ``none``)
+    missing = C - (S | filled)
+
+both recorded by name in ``meta["filled_classes"]`` / ``meta["missing_classes"]``, with the
+rule in ``meta["fill_missing"]`` (and ``meta["unseen_classes"]``: classes with no training
+sample).
+
+Why ``heuristic`` by default: on continuous actions a class without a prototype has no row
+``±e_k`` in the fixed ``W'``, so the PW-Net can never push that control that way, whatever
+its prototypes are worth (HumanoidStandup: discovery grounds only 14 of its 34 classes, and
+PPA's PW-Net without a fill reached 42k instead of 164k). Filling keeps every control drivable and turns "which
+states" back into the only difference between sources. On discrete actions the rule is a
+no-op in practice: every source grounds every class that has a training sample, and an
+unseen class (an action the black box never takes) cannot be filled by the heuristic either,
+so it stays missing under both choices.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from core.data.classes import missing_classes
 from core.errors import PPAError
-from core.pwnet.config import SOURCES, PWNetConfig
+from core.pwnet.config import DEFAULT_FILL, FILL_MISSING, SOURCES, PWNetConfig
 
 if TYPE_CHECKING:
     from core.pwnet.model import PWNet
@@ -39,13 +69,14 @@ class Prototypes:
     source : str
         Name of the source.
     projection : str
-        PW-Net projection the source asks for (``identity`` for continuous k-means).
+        PW-Net projection the source asks for (``identity`` for k-means: similarity in z).
     train_head : bool
         Whether W' is trained (continuous k-means only).
     model : PWNet or None
         A PW-Net the source already trained (PW-Net*); ``None`` means "train the standard one".
     meta : dict
-        Anything worth recording (missing classes, seeds).
+        Anything worth recording: seeds, and after :func:`select_prototypes` the rule
+        ``fill_missing`` with ``filled_classes``, ``missing_classes`` and ``unseen_classes``.
     """
 
     indices: np.ndarray
@@ -57,10 +88,14 @@ class Prototypes:
     meta: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able summary."""
+        """JSON-able summary (the missing-class rule and its outcome also at the top level)."""
         return {"source": self.source, "indices": [int(i) for i in self.indices],
                 "labels": [int(c) for c in self.labels], "projection": self.projection,
-                "train_head": self.train_head, "meta": self.meta}
+                "train_head": self.train_head,
+                "fill_missing": self.meta.get("fill_missing"),
+                "filled_classes": list(self.meta.get("filled_classes", [])),
+                "missing_classes": list(self.meta.get("missing_classes", [])),
+                "meta": self.meta}
 
 
 def nearest(points: np.ndarray, target: np.ndarray, k: int = 1) -> np.ndarray:
@@ -77,9 +112,67 @@ def class_rows(task: Task) -> dict[int, np.ndarray]:
     return {c: task.train_rows[lab == c] for c in range(task.n_classes) if np.any(lab == c)}
 
 
+def check_fill(fill: str) -> str:
+    """``fill`` if it is a known missing-class rule, else a :class:`PPAError` naming the choices."""
+    if fill not in FILL_MISSING:
+        raise PPAError(f"unknown --fill-missing {fill!r}; choose one of {', '.join(FILL_MISSING)} "
+                       f"(none: a class without a prototype keeps none; heuristic: it gets the "
+                       f"heuristic source's prototype)")
+    return fill
+
+
+def fill_missing(protos: Prototypes, task: Task, fill: str = DEFAULT_FILL,
+                 per_class: int = 1) -> Prototypes:
+    """Apply the missing-class rule ``fill`` to a source's prototypes (see the module docstring).
+
+    Parameters
+    ----------
+    protos : Prototypes
+        What the source gave.
+    task : Task
+        The run's dataset and split (the heuristic prototypes come from its training rows).
+    fill : str
+        ``none`` or ``heuristic``.
+    per_class : int
+        Heuristic prototypes per filled class.
+
+    Returns
+    -------
+    Prototypes
+        A copy with the filled prototypes appended (a PW-Net* that came trained gets them as
+        further fixed prototypes of its shared projection) and ``meta`` recording the rule.
+    """
+    check_fill(fill)
+    names = task.ds.class_names
+    have = {int(c) for c in protos.labels}
+    lacking = [c for c in range(task.n_classes) if c not in have]
+    indices, labels, model = protos.indices, protos.labels, protos.model
+    filled: list[int] = []
+    if fill == "heuristic" and lacking:
+        from core.pwnet.sources import heuristic
+
+        heur = heuristic.select(task, per_class=per_class)
+        take = np.isin(heur.labels, lacking)
+        if take.any():
+            indices = np.concatenate([indices, heur.indices[take]]).astype(np.int64)
+            labels = np.concatenate([labels, heur.labels[take]]).astype(np.int64)
+            filled = sorted({int(c) for c in heur.labels[take]})
+            if model is not None:
+                from core.pwnet.sources.learned import with_prototypes
+
+                model = with_prototypes(model, task, indices, labels)
+    meta = {**protos.meta, "fill_missing": fill,
+            "filled_classes": [names[c] for c in filled],
+            "missing_classes": [names[c] for c in lacking if c not in filled],
+            "unseen_classes": missing_classes(task.ds.labels[task.train_rows], task.n_classes,
+                                              names)}
+    return dataclasses.replace(protos, indices=np.asarray(indices, np.int64),
+                               labels=np.asarray(labels, np.int64), model=model, meta=meta)
+
+
 def select_prototypes(name: str, task: Task, per_class: int = 1, seed: int = 0,
-                      pwnet: PWNetConfig | None = None) -> Prototypes:
-    """Run the prototype source ``name`` on ``task``.
+                      pwnet: PWNetConfig | None = None, fill: str = DEFAULT_FILL) -> Prototypes:
+    """Run the prototype source ``name`` on ``task``, then the missing-class rule ``fill``.
 
     Parameters
     ----------
@@ -88,11 +181,15 @@ def select_prototypes(name: str, task: Task, per_class: int = 1, seed: int = 0,
     task : Task
         The run's dataset and its split.
     per_class : int
-        Prototypes per class (ignored by ``ppa``, which takes what discovery found).
+        Prototypes per class (ignored by ``ppa``, which takes what discovery found; the
+        heuristic fill gives every filled class this many).
     seed : int
         Seed of the random, k-means and learned sources.
     pwnet : PWNetConfig, optional
         Training knobs (the learned source trains a PW-Net* with them).
+    fill : str
+        Missing-class rule, ``none`` or ``heuristic`` (see the module docstring), the same for
+        every source.
     """
     from core.pwnet.sources import SOURCE_FUNCTIONS
 
@@ -100,7 +197,8 @@ def select_prototypes(name: str, task: Task, per_class: int = 1, seed: int = 0,
         raise PPAError(f"unknown prototype source {name!r}; choose one of {', '.join(SOURCES)}")
     if per_class < 1:
         raise PPAError(f"--per-class must be at least 1, got {per_class}")
+    check_fill(fill)
     protos = SOURCE_FUNCTIONS[name](task, per_class=per_class, seed=seed, pwnet=pwnet or PWNetConfig())
     if len(protos.indices) == 0:
         raise PPAError(f"prototype source {name!r} found no prototypes in {task.ds.path}")
-    return protos
+    return fill_missing(protos, task, fill, per_class)

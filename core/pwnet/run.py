@@ -10,16 +10,17 @@ import numpy as np
 from core.data.classes import prototype_records
 from core.errors import PPAError
 from core.io import atomic_write_json
-from core.pwnet.config import SOURCES, PWNetConfig, PWNetRunConfig
+from core.pwnet.config import DEFAULT_FILL, SOURCES, PWNetConfig, PWNetRunConfig
 from core.pwnet.model import PWNet
-from core.pwnet.prototypes import Prototypes, select_prototypes
+from core.pwnet.prototypes import Prototypes, check_fill, select_prototypes
 from core.pwnet.task import Task, load_run_policy, load_task
 from core.threads import current as threads_in_force
 from core.threads import set_threads
 
 
 def train_pwnet(task: Task, source: str, per_class: int = 1, seed: int = 0,
-                config: PWNetConfig | None = None) -> tuple[PWNet, Prototypes]:
+                config: PWNetConfig | None = None,
+                fill: str = DEFAULT_FILL) -> tuple[PWNet, Prototypes]:
     """Select prototypes with ``source`` and train a PW-Net on them (the PW-Net* comes trained).
 
     Parameters
@@ -34,13 +35,15 @@ def train_pwnet(task: Task, source: str, per_class: int = 1, seed: int = 0,
         Seed of the training (and of the seeded sources).
     config : PWNetConfig, optional
         Training knobs; the source may override ``projection`` and ``train_head``.
+    fill : str
+        Missing-class rule (``none`` or ``heuristic``), the same for every source.
 
     Returns
     -------
     (PWNet, Prototypes)
     """
     base = dataclasses.replace(config or PWNetConfig(), seed=seed)
-    protos = select_prototypes(source, task, per_class, seed, base)
+    protos = select_prototypes(source, task, per_class, seed, base, fill)
     if protos.model is not None:
         return protos.model, protos
     return fit_on_prototypes(task, protos, seed, base), protos
@@ -98,13 +101,14 @@ def run_pwnet(cfg: PWNetRunConfig) -> str:
         raise PPAError(f"unknown prototype source {cfg.prototypes!r}; choose one of {', '.join(SOURCES)}")
     if cfg.epochs < 0:
         raise PPAError(f"--epochs must be >= 0, got {cfg.epochs}")
+    check_fill(cfg.fill_missing)
     run = Path(cfg.run)
     set_threads(cfg.threads)
     task = load_task(run, cfg.holdout, None)
     adapter = load_run_policy(task.ds, cfg.policy)
     task.set_bounds(adapter.action_space)
     net, protos = train_pwnet(task, cfg.prototypes, cfg.per_class, cfg.seed,
-                              PWNetConfig(epochs=cfg.epochs))
+                              PWNetConfig(epochs=cfg.epochs), cfg.fill_missing)
     fid = fidelity(task, net.predict(task.ds.latents[task.held_rows]))
     out = run / "pwnet" / cfg.prototypes
     records = prototype_records(task.ds, protos.indices, protos.labels)
@@ -116,6 +120,10 @@ def run_pwnet(cfg: PWNetRunConfig) -> str:
     atomic_write_json(out / "prototypes.json", records)
     fid_txt = "n/a" if fid is None else (f"{100 * fid:.1f} % action agreement" if task.kind == "discrete"
                                          else f"action MSE {fid:.4g}")
-    return (f"PW-Net ({cfg.prototypes} prototypes, {len(protos.indices)} of them) on {task.ds.env_id}: "
-            f"trained in {net.fit_time_s_:.1f} s, final loss {net.loss_curve_[-1] if net.loss_curve_ else float('nan'):.4f}; "
+    loss = (f"final loss {net.loss_curve_[-1]:.4f}" if net.loss_curve_
+            else "nothing to train (no trainable parameter)")
+    filled = protos.meta.get("filled_classes") or []
+    fill_txt = (f"; {len(filled)} classes filled with heuristic prototypes" if filled else "")
+    return (f"PW-Net ({cfg.prototypes} prototypes, {len(protos.indices)} of them{fill_txt}) on "
+            f"{task.ds.env_id}: trained in {net.fit_time_s_:.1f} s, {loss}; "
             f"held-out fidelity {fid_txt}; saved to {out}")

@@ -60,7 +60,7 @@ def test_random_is_seeded_and_class_true(cp_run):
 def test_kmeans_discrete_and_box(cp_run, box_task):
     task = load_task(cp_run)
     p = select_prototypes("kmeans", task)
-    assert p.projection == "per_prototype" and not p.train_head and list(p.labels) == [0, 1]
+    assert p.projection == "identity" and not p.train_head and list(p.labels) == [0, 1]
     q = select_prototypes("kmeans", box_task, per_class=2)
     assert q.projection == "identity" and q.train_head and len(q.indices) == 6
     np.testing.assert_array_equal(box_task.ds.labels[q.indices], q.labels)
@@ -137,7 +137,8 @@ def test_ppa_box_fills_classes_without_prototype_with_heuristic_ones(box_task, t
                    "episode": int(ds.episode[row]), "step": int(ds.step[row])}
     (tmp_path / "discovery").mkdir()
     (tmp_path / "discovery" / "prototypes.json").write_text(json.dumps(entries))
-    protos = ppa.select(task)
+    assert list(ppa.select(task).labels) == [c0]  # the source itself fills nothing
+    protos = select_prototypes("ppa", task, fill="heuristic")
     assert sorted(protos.labels.tolist()) == list(range(ds.n_classes))
     assert int(protos.indices[list(protos.labels).index(c0)]) == row  # the discovered one is kept
     heur = heuristic.select(task)
@@ -152,8 +153,7 @@ def test_ppa_box_fills_classes_without_prototype_with_heuristic_ones(box_task, t
 
 def test_ppa_discrete_does_not_fill(cp_run):
     from core.discovery.run import DiscoverConfig, discover_run
-    from core.pwnet.sources import ppa
 
     discover_run(DiscoverConfig(run=cp_run, epochs=1, progress=False))
-    protos = ppa.select(load_task(cp_run))
-    assert protos.meta["filled_classes"] == []
+    protos = select_prototypes("ppa", load_task(cp_run), fill="heuristic")
+    assert protos.meta["filled_classes"] == [] and protos.meta["missing_classes"] == []

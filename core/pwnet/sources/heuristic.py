@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.data.classes import missing_classes
 from core.pwnet.config import PWNetConfig
 from core.pwnet.prototypes import Prototypes, class_rows, nearest
 from core.pwnet.task import Task
@@ -46,5 +45,4 @@ def select(task: Task, per_class: int = 1, seed: int = 0,
             for pos in nearest(ds.latents[rows], mean, per_class):
                 idx.append(int(rows[pos]))
                 lab.append(c)
-    return Prototypes(np.asarray(idx, np.int64), np.asarray(lab, np.int64), "heuristic",
-                      meta={"missing_classes": missing_classes(task.ds.labels[task.train_rows], task.n_classes, task.ds.class_names)})
+    return Prototypes(np.asarray(idx, np.int64), np.asarray(lab, np.int64), "heuristic")

@@ -14,7 +14,10 @@ Adam lr 0.01, weight decay 1e-8, ExponentialLR 0.95, the PW-Net's epochs. Then e
 prototype is replaced by the nearest training embedding ``h(z_i)`` of its own class, and that
 state's latent becomes its (fixed) prototype; the network is not retrained afterwards.
 Prototypes are initialised uniformly in [0, 1), as in ProtoPNet. Classes with no sample get
-no prototype.
+no prototype here; when the missing-class rule fills them (``--fill-missing heuristic``) the
+filled states join as further fixed prototypes of the trained shared projection
+(:func:`with_prototypes`): like the snapped prototypes, they are latents compared through
+the same ``h``, and the network is not retrained for them.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from core.data.classes import missing_classes
+from core.errors import PPAError
 from core.pwnet.config import PWNetConfig
 from core.pwnet.model import PWNet, PWNetModule, train_module
 from core.pwnet.prototypes import Prototypes, class_rows, nearest
@@ -100,8 +103,32 @@ def fit_learned(task: Task, per_class: int = 1, seed: int = 0,
     est.fit_time_s_ = time.time() - t0
     est._set(module, ds.latents[idx_arr], spec)
     protos_out = Prototypes(idx_arr, labels, "learned", projection="shared", model=est,
-                            meta={"seed": seed, "missing_classes": missing_classes(task.ds.labels[task.train_rows], task.n_classes, task.ds.class_names)})
+                            meta={"seed": seed})
     return est, protos_out
+
+
+def with_prototypes(est: PWNet, task: Task, indices: np.ndarray, labels: np.ndarray) -> PWNet:
+    """A trained shared-projection PW-Net with the prototypes ``indices`` (classes ``labels``).
+
+    The projection ``h`` (``w1, b1, w2, b2``) is copied unchanged; the prototype latents and
+    the fixed ``W'`` rows (``task.output_spec(labels)``) are replaced. Used by the missing-class
+    rule to add filled prototypes to a PW-Net* after its training.
+    """
+    old = est.module_
+    if old.projection != "shared":
+        raise PPAError(f"only a shared-projection PW-Net can take new prototypes, not {old.projection!r}")
+    idx = np.asarray(indices, np.int64)
+    spec = task.output_spec(np.asarray(labels, np.int64))
+    cfg = est.config or PWNetConfig()
+    module = PWNetModule(torch.as_tensor(task.ds.latents[idx]), spec, cfg.hidden, "shared")
+    with torch.no_grad():
+        for name in ("w1", "b1", "w2", "b2"):
+            getattr(module, name).copy_(getattr(old, name))
+    out = PWNet(cfg)
+    out.loss_curve_ = list(getattr(est, "loss_curve_", []))
+    out.fit_time_s_ = getattr(est, "fit_time_s_", 0.0)
+    out._set(module, task.ds.latents[idx], spec)
+    return out
 
 
 def select(task: Task, per_class: int = 1, seed: int = 0,

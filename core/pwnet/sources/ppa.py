@@ -5,15 +5,12 @@ The file is a list of ``{class, class_name, k, index, episode, step}`` (or an ob
 Every entry is checked against the run's dataset (row in range, same episode, step, class
 and class name, same env), so prototypes discovered on another dataset or env are refused
 instead of silently pointing at unrelated states. Entries with ``index < 0`` (a class with no
-sample) are skipped and reported as missing.
+sample) are skipped.
 
-Continuous actions: a class can have no sample (its control is never the dominant one) and so
-no discovered prototype, yet the black box still drives that control. Without a prototype its
-row of W' (the canonical action ``±e_k``) is absent and the PW-Net can never move it
-(HumanoidStandup: 19 of 34 classes unseen, reward 42k instead of 164k). Such a class takes the
-heuristic prototype — its canonical action's nearest training sample in action space — and is
-listed in ``meta["filled_classes"]``; every class then has a row, as in the heuristic source.
-Discrete actions need no fill: an unseen class is an action the black box never takes.
+A class with no discovered prototype gets none here; the missing-class rule
+(``--fill-missing``, :func:`core.pwnet.prototypes.fill_missing`) then treats it exactly as it
+treats every other source's missing classes. The classes listed with ``index < 0`` are kept
+in ``meta["ungrounded_classes"]``.
 """
 
 from __future__ import annotations
@@ -26,7 +23,7 @@ import numpy as np
 
 from core.errors import PPAError
 from core.pwnet.config import PWNetConfig
-from core.pwnet.prototypes import Prototypes, nearest
+from core.pwnet.prototypes import Prototypes
 from core.pwnet.task import Task
 
 FILE = Path("discovery") / "prototypes.json"
@@ -122,15 +119,5 @@ def select(task: Task, per_class: int = 1, seed: int = 0,
         lab.append(c)
     if not idx:
         raise PPAError(f"{path} lists no prototype with a dataset row")
-    filled: list[str] = []
-    if task.kind == "box":
-        canon = ds.discretizer.canonical_actions(ds.actions.shape[1])
-        rows = task.train_rows
-        for c in sorted(set(range(ds.n_classes)) - set(lab)):
-            pos = nearest(ds.actions[rows], canon[c], 1)[0]
-            idx.append(int(rows[pos]))
-            lab.append(c)
-            filled.append(ds.class_names[c])
     return Prototypes(np.asarray(idx, np.int64), np.asarray(lab, np.int64), "ppa",
-                      meta={"file": str(path), "missing_classes": missing,
-                            "filled_classes": filled})
+                      meta={"file": str(path), "ungrounded_classes": missing})

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.data.classes import missing_classes
 from core.pwnet.config import PWNetConfig
 from core.pwnet.prototypes import Prototypes, class_rows
 from core.pwnet.task import Task
@@ -31,4 +30,4 @@ def select(task: Task, per_class: int = 1, seed: int = 0,
         idx += [int(i) for i in pick]
         lab += [c] * len(pick)
     return Prototypes(np.asarray(idx, np.int64), np.asarray(lab, np.int64), "random",
-                      meta={"seed": seed, "missing_classes": missing_classes(task.ds.labels[task.train_rows], task.n_classes, task.ds.class_names)})
+                      meta={"seed": seed})

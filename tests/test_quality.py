@@ -218,3 +218,26 @@ def test_quality_refuses_bad_arguments(small_run, args, message, capsys):
 
     assert main(["quality", str(small_run), *args]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_docs_quality_regenerates_byte_for_byte():
+    """docs/quality.md is exactly what its documented command makes from docs/quality/*.json."""
+    from core.bench.quality_doc import build
+
+    root = Path(__file__).resolve().parents[1] / "docs"
+    if not list((root / "quality").glob("*.json")):
+        pytest.skip("no committed quality results")
+    assert (root / "quality.md").read_text() == build(root / "quality")
+
+
+def test_quality_doc_command(tmp_path):
+    from core.bench.quality_doc import main
+
+    res = {"env_id": "Fake-v0", "held_out_states": 3, "sources": {"ppa": {
+        "agreement": 0.5, "coverage": {"mean": 0.25}, "deletion": {"change_rate": 1.0,
+                                                                    "score_drop": 0.1}}}}
+    (tmp_path / "Fake-v0.json").write_text(json.dumps(res))
+    assert main([str(tmp_path), str(tmp_path / "q.md")]) == 0
+    text = (tmp_path / "q.md").read_text()
+    assert "## Fake-v0" in text and "| ppa | 0.500 | 1.000 | 0.100 | – | – | 0.250 |" in text
+    assert main([str(tmp_path)]) == 2

@@ -207,6 +207,7 @@ def test_quality_command_measures_every_source(small_run, capsys):
         assert e["stability"]["seeds"] == 2 and 0.0 <= e["stability"]["overlap"] <= 1.0
     assert res["sources"]["heuristic"]["stability"]["overlap"] == 1.0  # deterministic source
     assert res["threads"]["requested"] == 1
+    assert res["provenance"]["packages"]["torch"] and "commit" in res["provenance"]["code"]
 
 
 @pytest.mark.parametrize(("args", "message"), [

@@ -82,6 +82,8 @@ def test_every_stage_records_its_threads(tmp_path):
                json.loads((run / "pwnet" / "heuristic" / "pwnet.json").read_text())["meta"]["threads"]]
     for rec in records:
         assert rec["requested"] == 1 and rec["torch"] == 1
+    info = json.loads((run / "pwnet" / "heuristic" / "pwnet.json").read_text())["meta"]
+    assert info["provenance"]["kernels"]["device"] == "cpu"
 
 
 def test_numba_compiles_after_thread_changes():

@@ -32,6 +32,7 @@ import numpy as np
 from core.bench.config import AblateConfig
 from core.errors import PPAError
 from core.io import atomic_write_json, atomic_write_text
+from core.provenance import provenance
 from core.pwnet.config import PWNetConfig
 from core.pwnet.prototypes import Prototypes, check_fill, fill_missing
 from core.threads import current as threads_in_force
@@ -153,7 +154,7 @@ def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover
                            cfg.episode_seed, False, parallel=cfg.parallel_episodes)
     out = {"schema": "ppa-ablate-point", "env_id": task.ds.env_id, "settings": _settings(cfg, value),
            "discovery": dcfg.to_dict(), "discovery_time_s": t_disc, "wall_time_s": time.time() - t0,
-           "threads": threads_in_force(), **res}
+           "threads": threads_in_force(), "provenance": provenance(), **res}
     atomic_write_json(point_path(cfg, value), out)
     return out
 

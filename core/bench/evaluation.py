@@ -35,6 +35,7 @@ from core.data.classes import prototype_records
 from core.data.rollout import evaluate_episodes
 from core.errors import PPAError
 from core.io import atomic_write_json
+from core.provenance import provenance
 from core.pwnet.config import DEFAULT_FILL, SOURCES, PWNetConfig
 from core.pwnet.policy import PWNetPolicy
 from core.pwnet.prototypes import check_fill
@@ -215,7 +216,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     result = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "method": cfg.method,
               "env_id": task.ds.env_id, "run": str(run), "policy": str(adapter.source),
               "algo": adapter.algo, "reward_units": "standard env return", "config": config,
-              "wall_time_s": time.time() - t0, "threads": threads_in_force(), "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
+              "wall_time_s": time.time() - t0, "threads": threads_in_force(), "provenance": provenance(), "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                             time.gmtime()), **res}
     if cfg.method == "ppa" and (run / "discovery" / "config.json").exists():
         try:  # which discovery produced the prototypes

@@ -196,6 +196,7 @@ def quality(cfg: Any) -> dict[str, Any]:
     from core.data.classes import prototype_records
     from core.errors import PPAError
     from core.io import atomic_write_json
+    from core.provenance import provenance
     from core.pwnet.config import SOURCES, PWNetConfig
     from core.pwnet.prototypes import check_fill
     from core.pwnet.run import train_pwnet
@@ -251,7 +252,7 @@ def quality(cfg: Any) -> dict[str, Any]:
     out = {"schema": "ppa-quality", "schema_version": 1, "env_id": ds.env_id, "run": str(run),
            "held_out_states": int(len(held)), "n_classes": int(task.n_classes),
            "class_names": list(ds.class_names), "seed": cfg.seed, "holdout": cfg.holdout,
-           "fill_missing": cfg.fill_missing, "threads": current(), "sources": results}
+           "fill_missing": cfg.fill_missing, "threads": current(), "provenance": provenance(), "sources": results}
     atomic_write_json(run / "eval" / "quality.json", out)
     return out
 

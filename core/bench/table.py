@@ -64,7 +64,35 @@ def _cell(res: dict[str, Any] | None, family: str, method: str, decimals: int) -
     if res is None:
         return ("N/A" if method == "viper" and family in PIXEL else "-"), None
     r = res["reward"]
-    return f"{r['mean']:.{decimals}f} ± {r['se']:.{decimals}f}", float(r["mean"])
+    mark = " ‡" if filled_classes(res) else ""
+    return f"{r['mean']:.{decimals}f} ± {r['se']:.{decimals}f}{mark}", float(r["mean"])
+
+
+def filled_classes(res: dict[str, Any]) -> list[str]:
+    """Classes whose prototype a result's source could not give and the fill rule supplied."""
+    names: set[str] = set()
+    for t in res.get("trainings", []):
+        names.update((t.get("info") or {}).get("filled_classes") or [])
+    return sorted(names)
+
+
+def _filled_note(by: dict[tuple[str, str], dict[str, Any]], envs: list[str], methods: list[str],
+                 known: dict[str, str]) -> str:
+    """The ‡ footnote: per env, which methods had classes filled and how many."""
+    lines = []
+    for e in envs:
+        parts = []
+        for m in methods:
+            if (e, m) in by and filled_classes(by[(e, m)]):
+                rule = (by[(e, m)].get("config") or {}).get("fill_missing", "heuristic")
+                parts.append(f"{known.get(m, m)} ({len(filled_classes(by[(e, m)]))} classes, "
+                             f"--fill-missing {rule})")
+        if parts:
+            lines.append(f"- {PRETTY.get(_family(e), e)}: " + "; ".join(parts))
+    if not lines:
+        return ""
+    return ("\n**‡ Classes filled**: the source gave no prototype for these classes, so the fill "
+            "rule supplied the heuristic's:\n\n" + "\n".join(lines) + "\n")
 
 
 def build_tables(results: list[dict[str, Any]], decimals: int = 2,
@@ -116,6 +144,7 @@ def build_tables(results: list[dict[str, Any]], decimals: int = 2,
                 cells.append(f"{f['mean']:.3g} ± {f['se']:.2g}")
         md.write(f"| {known.get(m, m)} | " + " | ".join(cells) + " |\n")
     md.write(_protocol_note(by, envs, methods, known))
+    md.write(_filled_note(by, envs, methods, known))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["env_id", "method", "label", "reward_mean", "reward_se", "trainings",

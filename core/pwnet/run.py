@@ -10,6 +10,7 @@ import numpy as np
 from core.data.classes import prototype_records
 from core.errors import PPAError
 from core.io import atomic_write_json
+from core.provenance import provenance
 from core.pwnet.config import DEFAULT_FILL, SOURCES, PWNetConfig, PWNetRunConfig
 from core.pwnet.model import PWNet
 from core.pwnet.prototypes import Prototypes, check_fill, select_prototypes
@@ -114,7 +115,7 @@ def run_pwnet(cfg: PWNetRunConfig) -> str:
     records = prototype_records(task.ds, protos.indices, protos.labels)
     meta = {"env_id": task.ds.env_id, "source": cfg.prototypes, "seed": cfg.seed,
             "prototypes": records, "fidelity": {fidelity_name(task.kind): fid},
-            "policy": str(adapter.source), "holdout": cfg.holdout, "threads": threads_in_force(),
+            "policy": str(adapter.source), "holdout": cfg.holdout, "threads": threads_in_force(), "provenance": provenance(),
             **protos.to_dict()}
     net.save(out, meta)
     atomic_write_json(out / "prototypes.json", records)

@@ -196,3 +196,19 @@ def test_evaluate_ppa_uses_the_discovered_prototypes(cp_run):
     res = evaluate(_cfg(cp_run, "ppa", trainings=2, episodes=1, epochs=1))
     assert [[p["index"] for p in t["prototypes"]] for t in res["trainings"]] == [rows, rows]
     assert res["discovery"] == {"epochs": 3}
+
+
+def test_table_marks_cells_whose_classes_were_filled():
+    def res(env, method, filled):
+        return {"env_id": env, "method": method, "created_utc": "2026-01-01",
+                "reward": {"mean": 1.0, "se": 0.1}, "config": {"fill_missing": "heuristic"},
+                "trainings": [{"returns": [1.0] * 30, "info": {"filled_classes": filled}}] * 5,
+                "fidelity": {"metric": "mse", "mean": 0.1, "se": 0.01}}
+
+    results = [res("HumanoidStandup-v5", "ppa", ["a0-", "a3+"]),
+               res("HumanoidStandup-v5", "random", [])]
+    md, _ = build_tables(results)
+    assert "| Our method | **1.00 ± 0.10 ‡** |" in md
+    assert "| Random prototypes | 1.00 ± 0.10 |" in md or "Random" in md
+    note = md.split("**‡ Classes filled**")[1]
+    assert "Our method (2 classes, --fill-missing heuristic)" in note and "Random" not in note

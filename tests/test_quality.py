@@ -206,6 +206,9 @@ def test_quality_command_measures_every_source(small_run, capsys):
         assert 0.0 <= e["deletion"]["change_rate"] <= 1.0
         assert e["stability"]["seeds"] == 2 and 0.0 <= e["stability"]["overlap"] <= 1.0
     assert res["sources"]["heuristic"]["stability"]["overlap"] == 1.0  # deterministic source
+    for e in res["sources"].values():  # the run has a discovery: measured in h_theta too
+        assert 0.0 <= e["agreement_embedding"] <= 1.0
+        assert 0.0 <= e["coverage_embedding"]["mean"] <= 1.0
     assert res["threads"]["requested"] == 1
     assert res["provenance"]["packages"]["torch"] and "commit" in res["provenance"]["code"]
 
@@ -240,5 +243,5 @@ def test_quality_doc_command(tmp_path):
     (tmp_path / "Fake-v0.json").write_text(json.dumps(res))
     assert main([str(tmp_path), str(tmp_path / "q.md")]) == 0
     text = (tmp_path / "q.md").read_text()
-    assert "## Fake-v0" in text and "| ppa | 0.500 | 1.000 | 0.100 | – | – | 0.250 |" in text
+    assert "## Fake-v0" in text and "| ppa | 0.500 | 1.000 | 0.100 | – | – | 0.250 | – | – |" in text
     assert main([str(tmp_path)]) == 2

@@ -44,6 +44,10 @@ what each source grounds itself: its sets are drawn with ``fill_missing="none"``
 source (a filled prototype is the heuristic's, the same for every seed, and would inflate the
 overlap of whichever source needs more fills).
 
+(a') and (d') are (a) and (d) in discovery's embedding ``e = h_theta(z) / ||h_theta(z)||``
+    (``RUN/discovery/embedding.npy``) instead of raw z, for every source alike: PPA makes its
+    prototypes representative there, so this compares the sources in PPA's own space.
+
 Naive twins (loops written from these formulas) are in ``tests/test_quality.py``.
 """
 
@@ -220,6 +224,10 @@ def quality(cfg: Any) -> dict[str, Any]:
     if len(held) == 0:
         raise PPAError(f"{run}: no held-out episodes to measure on (--holdout {cfg.holdout})")
     Z, y = ds.latents[held], ds.labels[held]
+    emb_path = run / "discovery" / "embedding.npy"
+    E = np.load(emb_path) if emb_path.exists() else None  # [N, D], discovery's h_theta space
+    if E is not None and len(E) != len(ds):
+        E = None
     pwnet_cfg = PWNetConfig(epochs=cfg.epochs)
     results: dict[str, Any] = {}
     for src in cfg.sources:
@@ -239,6 +247,10 @@ def quality(cfg: Any) -> dict[str, Any]:
             "filled_classes": protos.meta.get("filled_classes", []),
             "agreement": prototype_agreement(Z, y, P, PL),
             "coverage": coverage(Z, y, P, PL, task.n_classes),
+            "agreement_embedding": (None if E is None else prototype_agreement(
+                E[held], y, E[protos.indices], PL)),
+            "coverage_embedding": (None if E is None else coverage(
+                E[held], y, E[protos.indices], PL, task.n_classes)),
             "deletion": deletion(net.similarities(Z),
                                  module.W_prime.detach().cpu().numpy(), task.kind, squash,
                                  ds.discretizer.labels),
@@ -260,9 +272,10 @@ def quality(cfg: Any) -> dict[str, Any]:
 def quality_table(result: dict[str, Any]) -> str:
     """The quality JSON as a Markdown table (one row per source)."""
     head = ("| source | agreement (a) | deletion change (b) | deletion drop (b) | "
-            "stability overlap (c) | stability z-dist (c) | coverage (d) |")
+            "stability overlap (c) | stability z-dist (c) | coverage (d) | agreement in h_θ (a') | "
+            "coverage in h_θ (d') |")
     lines = [f"{result['env_id']}: {result['held_out_states']} held-out states", "", head,
-             "|" + " --- |" * 7]
+             "|" + " --- |" * 9]
 
     def f(v: Any) -> str:
         return "–" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{v:.3f}"
@@ -271,7 +284,9 @@ def quality_table(result: dict[str, Any]) -> str:
         st = e.get("stability", {})
         lines.append(f"| {src} | {f(e['agreement'])} | {f(e['deletion']['change_rate'])} | "
                      f"{f(e['deletion']['score_drop'])} | {f(st.get('overlap'))} | "
-                     f"{f(st.get('z_distance'))} | {f(e['coverage']['mean'])} |")
+                     f"{f(st.get('z_distance'))} | {f(e['coverage']['mean'])} | "
+                     f"{f(e.get('agreement_embedding'))} | "
+                     f"{f((e.get('coverage_embedding') or {}).get('mean'))} |")
     return "\n".join(lines)
 
 

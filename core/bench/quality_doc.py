@@ -28,7 +28,9 @@ from the JSONs in `docs/quality/`). Every measure is taken on the held-out episo
 - (c) stability: share of classes grounded to the same state across seeds, and the mean distance
   between them in z over the cloud's RMS radius;
 - (d) coverage: per class, the share of its held-out states whose nearest prototype is of that
-  class, averaged over the classes present.
+  class, averaged over the classes present;
+- (a') and (d'): (a) and (d) in discovery's embedding h_θ instead of raw z, the same embedding for
+  every source.
 """
 
 

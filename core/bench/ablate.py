@@ -133,13 +133,11 @@ def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover
     """Discover with ``param = value``, train and evaluate PW-Nets, write the point's JSON."""
 
     from core.bench.evaluation import evaluate_factory, pwnet_factory
-    from core.pwnet.task import load_run_policy, load_task
+    from core.pwnet.task import load_task_with_policy
 
     set_threads(cfg.threads)
     t0 = time.time()
-    task = load_task(cfg.run, cfg.holdout, None)
-    adapter = load_run_policy(task.ds, cfg.policy)
-    task.set_bounds(adapter.action_space)
+    task, adapter = load_task_with_policy(cfg.run, cfg.holdout, cfg.policy)
     dcfg = _discovery_config(cfg, value)
     rows = task.train_rows  # the one split: discovery sees the training episodes only
     view = TrainingRows(task.ds.latents[rows], task.ds.labels[rows], task.n_classes,

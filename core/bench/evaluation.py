@@ -45,7 +45,7 @@ from core.pwnet.run import (
     fit_on_prototypes,
     train_pwnet,
 )
-from core.pwnet.task import Task, load_run_policy, load_task
+from core.pwnet.task import Task, load_task_with_policy
 from core.threads import current as threads_in_force
 from core.threads import set_threads
 
@@ -194,9 +194,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     check_fill(cfg.fill_missing)
     run = Path(cfg.run)
     set_threads(cfg.threads)
-    task = load_task(run, cfg.holdout, None)
-    adapter = load_run_policy(task.ds, cfg.policy)
-    task.set_bounds(adapter.action_space)
+    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy)
     if cfg.method == "ppa":
         from core.pwnet.sources.ppa import read_entries
 

@@ -204,7 +204,7 @@ def quality(cfg: Any) -> dict[str, Any]:
     from core.pwnet.config import SOURCES, PWNetConfig
     from core.pwnet.prototypes import check_fill
     from core.pwnet.run import train_pwnet
-    from core.pwnet.task import load_run_policy, load_task
+    from core.pwnet.task import load_task_with_policy
     from core.threads import current, set_threads
 
     check_fill(cfg.fill_missing)
@@ -217,9 +217,7 @@ def quality(cfg: Any) -> dict[str, Any]:
                        f"and {cfg.epochs}")
     set_threads(cfg.threads)
     run = Path(cfg.run)
-    task = load_task(run, cfg.holdout, None)
-    adapter = load_run_policy(task.ds, cfg.policy)
-    task.set_bounds(adapter.action_space)
+    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy)
     ds, held = task.ds, task.held_rows
     if len(held) == 0:
         raise PPAError(f"{run}: no held-out episodes to measure on (--holdout {cfg.holdout})")

@@ -14,7 +14,7 @@ from core.provenance import provenance
 from core.pwnet.config import DEFAULT_FILL, SOURCES, PWNetConfig, PWNetRunConfig
 from core.pwnet.model import PWNet
 from core.pwnet.prototypes import Prototypes, check_fill, select_prototypes
-from core.pwnet.task import Task, load_run_policy, load_task
+from core.pwnet.task import Task, load_task_with_policy
 from core.threads import current as threads_in_force
 from core.threads import set_threads
 
@@ -105,9 +105,7 @@ def run_pwnet(cfg: PWNetRunConfig) -> str:
     check_fill(cfg.fill_missing)
     run = Path(cfg.run)
     set_threads(cfg.threads)
-    task = load_task(run, cfg.holdout, None)
-    adapter = load_run_policy(task.ds, cfg.policy)
-    task.set_bounds(adapter.action_space)
+    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy)
     net, protos = train_pwnet(task, cfg.prototypes, cfg.per_class, cfg.seed,
                               PWNetConfig(epochs=cfg.epochs), cfg.fill_missing)
     fid = fidelity(task, net.predict(task.ds.latents[task.held_rows]))

@@ -134,3 +134,12 @@ def load_run_policy(ds: Dataset, policy: str | Path | None = None):
                        f"{adapter.split.transform.kind}, but the dataset {ds.path} was collected "
                        f"with {kind}: not the policy it was collected with")
     return adapter
+
+
+def load_task_with_policy(run_dir: str | Path, holdout: float = 0.2,
+                          policy: str | Path | None = None):
+    """``(task, adapter)``: the run's task with the box bounds of its (trusted) black box."""
+    task = load_task(run_dir, holdout, None)
+    adapter = load_run_policy(task.ds, policy)
+    task.set_bounds(adapter.action_space)
+    return task, adapter

@@ -12,26 +12,15 @@ writes the folder from a finished run.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from pathlib import Path
 from typing import Any
 
+from core.data.dataset import dataset_sha256
 from core.io import atomic_dir, atomic_write_json
 
 ROOT = Path(__file__).resolve().parents[1] / "assets" / "runs"
-#: The dataset arrays whose bytes identify a dataset (what discovery reads).
-HASHED = ("latents.npy", "labels.npy", "episode.npy", "step.npy", "outputs.npy")
-
-
-def dataset_sha256(dataset: Path) -> str:
-    """sha256 over the identifying arrays of a dataset folder, in a fixed order."""
-    h = hashlib.sha256()
-    for name in HASHED:
-        h.update(name.encode())
-        h.update((Path(dataset) / name).read_bytes())
-    return h.hexdigest()
 
 
 def find(env_slug: str, settings: dict[str, Any], dataset: Path,

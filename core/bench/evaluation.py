@@ -14,7 +14,9 @@ Methods: ``ppa``, ``heuristic``, ``kmeans``, ``learned`` (PW-Net*), ``random`` (
 the black box's encoder, differing only in their prototypes), ``viper`` and ``blackbox``.
 One missing-class rule (``--fill-missing``, :mod:`core.pwnet.prototypes`) is applied to every
 prototype source alike; the config records it and every training records the classes it
-filled (``filled_classes``) or left without a prototype (``missing_classes``). The rule
+filled (``filled_classes``) or left without a prototype (``missing_classes``), and embeds
+its whole prototype-set artifact (``prototype_set``, :mod:`core.pwnet.prototype_set`: rows,
+classes, filled/missing, source config, split, dataset sha256, provenance). The rule
 changes nothing for ``viper`` and ``blackbox``, which have no prototypes.
 """
 
@@ -38,6 +40,7 @@ from core.io import atomic_write_json
 from core.provenance import provenance
 from core.pwnet.config import DEFAULT_FILL, SOURCES, PWNetConfig
 from core.pwnet.policy import PWNetPolicy
+from core.pwnet.prototype_set import prototype_set
 from core.pwnet.prototypes import check_fill
 from core.pwnet.run import (
     fidelity,
@@ -129,6 +132,7 @@ def pwnet_factory(task: Task, adapter, source: str, per_class: int = 1,
     """
     held = task.held_rows
     check_fill(fill)
+    prov = provenance()
 
     def make(seed: int):
         if prototypes is None:
@@ -141,7 +145,8 @@ def pwnet_factory(task: Task, adapter, source: str, per_class: int = 1,
                 "fill_missing": protos.meta.get("fill_missing"),
                 "filled_classes": list(protos.meta.get("filled_classes", [])),
                 "missing_classes": list(protos.meta.get("missing_classes", [])),
-                "final_loss": net.loss_curve_[-1] if net.loss_curve_ else None}
+                "final_loss": net.loss_curve_[-1] if net.loss_curve_ else None,
+                "prototype_set": prototype_set(task, protos, per_class, seed, prov)}
         return PWNetPolicy(adapter, net), net.predict(task.ds.latents[held]), info
 
     return make

@@ -9,6 +9,7 @@ byte-identical directory.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import time
@@ -292,6 +293,19 @@ def _load_array(path: Path, name: str, spec: dict) -> np.ndarray:
         raise DatasetError(f"dataset {path}: {spec['file']} has dtype {arr.dtype}, the manifest says "
                            f"{spec['dtype']}")
     return arr
+
+
+#: The dataset arrays whose bytes identify a dataset (what discovery reads).
+HASHED = ("latents.npy", "labels.npy", "episode.npy", "step.npy", "outputs.npy")
+
+
+def dataset_sha256(dataset: str | Path) -> str:
+    """sha256 over the identifying arrays of a dataset folder, in a fixed order."""
+    h = hashlib.sha256()
+    for name in HASHED:
+        h.update(name.encode())
+        h.update((Path(dataset) / name).read_bytes())
+    return h.hexdigest()
 
 
 def load_dataset(path: str | Path) -> Dataset:

@@ -162,6 +162,7 @@ def fill_missing(protos: Prototypes, task: Task, fill: str = DEFAULT_FILL,
 
                 model = with_prototypes(model, task, indices, labels)
     meta = {**protos.meta, "fill_missing": fill,
+            "n_source_prototypes": int(protos.meta.get("n_source_prototypes", len(protos.indices))),
             "filled_classes": [names[c] for c in filled],
             "missing_classes": [names[c] for c in lacking if c not in filled],
             "unseen_classes": missing_classes(task.ds.labels[task.train_rows], task.n_classes,

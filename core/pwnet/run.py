@@ -9,10 +9,10 @@ import numpy as np
 
 from core.data.classes import prototype_records
 from core.errors import PPAError
-from core.io import atomic_write_json
 from core.provenance import provenance
 from core.pwnet.config import DEFAULT_FILL, SOURCES, PWNetConfig, PWNetRunConfig
 from core.pwnet.model import PWNet
+from core.pwnet.prototype_set import prototype_set, write_prototype_set
 from core.pwnet.prototypes import Prototypes, check_fill, select_prototypes
 from core.pwnet.task import Task, load_task_with_policy
 from core.threads import current as threads_in_force
@@ -116,7 +116,8 @@ def run_pwnet(cfg: PWNetRunConfig) -> str:
             "policy": str(adapter.source), "holdout": cfg.holdout, "threads": threads_in_force(), "provenance": provenance(),
             **protos.to_dict()}
     net.save(out, meta)
-    atomic_write_json(out / "prototypes.json", records)
+    write_prototype_set(out / "prototypes.json",
+                        prototype_set(task, protos, cfg.per_class, cfg.seed, meta["provenance"]))
     fid_txt = "n/a" if fid is None else (f"{100 * fid:.1f} % action agreement" if task.kind == "discrete"
                                          else f"action MSE {fid:.4g}")
     loss = (f"final loss {net.loss_curve_[-1]:.4f}" if net.loss_curve_

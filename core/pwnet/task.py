@@ -29,6 +29,8 @@ class Task:
         Dataset rows used for training, and held-out rows (whole episodes) for fidelity.
     low, high : ndarray or None
         Box action bounds (``None`` for discrete actions).
+    holdout : float
+        The held-out fraction the split was made with (:func:`core.data.split.split_rows`).
     """
 
     ds: Dataset
@@ -37,6 +39,7 @@ class Task:
     held_rows: np.ndarray
     low: np.ndarray | None = None
     high: np.ndarray | None = None
+    holdout: float = 0.2
 
     @property
     def kind(self) -> str:
@@ -76,7 +79,7 @@ def load_task(run_dir: str | Path, holdout: float = 0.2,
     run_dir = Path(run_dir)
     ds = load_dataset(run_dir)
     train, held = split_rows(ds, holdout)
-    task = Task(ds, run_dir, train, held)
+    task = Task(ds, run_dir, train, held, holdout=holdout)
     if action_space is not None:
         task.set_bounds(action_space)
     return task

@@ -11,13 +11,17 @@ Layout read (written by ``ppa collect`` / discovery / PW-Net training)::
     RUN/discovery/embedding.npy     unit embeddings of all states [n, D]
     RUN/discovery/patches.npz       anchor_idx [A], members [A,k+1] (-1 pad), centers [A,D],
                                     bases [A,D,m] (or [A,m,D])
-    RUN/pwnet/<source>/prototypes.json  same format as discovery's (ppa, heuristic, kmeans)
+    RUN/pwnet/<source>/prototypes.json  the PW-Net's prototype-set artifact
+                                    (core.pwnet.prototype_set; a bare record list is read too).
+                                    For ``ppa`` its filled prototypes (classes discovery could
+                                    not ground, given by the missing-class rule) are appended to
+                                    discovery's set, so the viewer shows every prototype the
+                                    PW-Net decides with.
     RUN/cache/                      viewer cache (projections)
 """
 
 from __future__ import annotations
 
-import json
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from core.data.dataset import Dataset, load_dataset
+from core.errors import PPAError
+from core.pwnet.prototype_set import read_prototype_rows
 
 SOURCES = ("ppa", "heuristic", "kmeans")
 
@@ -39,6 +45,7 @@ class PrototypeSet:
     k: np.ndarray  # int64 [P] rank within its class
     origin: str = ""  # the file it came from
     also: tuple[str, ...] = ()  # other sources whose prototypes are the very same states
+    filled: np.ndarray | None = None  # bool [P]: given by the missing-class rule (None: none)
 
     def __len__(self) -> int:
         return int(len(self.index))
@@ -57,6 +64,27 @@ class PrototypeSet:
     @property
     def valid(self) -> np.ndarray:
         return self.index >= 0
+
+    @property
+    def is_filled(self) -> np.ndarray:
+        """bool [P]: prototypes the missing-class rule supplied (heuristic ones)."""
+        return (np.zeros(len(self), bool) if self.filled is None
+                else np.asarray(self.filled, bool))
+
+    def with_filled(self, rows: list[dict]) -> PrototypeSet:
+        """This set with the PW-Net's filled prototype records appended (marked filled)."""
+        if not rows:
+            return self
+        index = np.concatenate([self.index, [int(r["index"]) for r in rows]]).astype(np.int64)
+        label = np.concatenate([self.label, [int(r["class"]) for r in rows]]).astype(np.int64)
+        used = {int(c): int(np.sum(self.label == c)) for c in np.unique(label)}
+        k = list(self.k)
+        for r in rows:
+            k.append(used[int(r["class"])])
+            used[int(r["class"])] += 1
+        filled = np.concatenate([self.is_filled, np.ones(len(rows), bool)])
+        return PrototypeSet(self.source, index, label, np.asarray(k, np.int64), self.origin,
+                            self.also, filled)
 
 
 @dataclass
@@ -135,9 +163,7 @@ class RunData:
 
 
 def _read_prototypes(path: Path, source: str, n: int) -> PrototypeSet:
-    rows = json.loads(path.read_text())
-    if isinstance(rows, dict):  # tolerate {"prototypes": [...]}
-        rows = rows.get("prototypes", [])
+    rows = read_prototype_rows(path)
     index = np.array([int(r.get("index", -1)) for r in rows], dtype=np.int64)
     label = np.array([int(r.get("class", -1)) for r in rows], dtype=np.int64)
     if all("k" in r for r in rows):
@@ -152,7 +178,23 @@ def _read_prototypes(path: Path, source: str, n: int) -> PrototypeSet:
     bad = (index >= n)
     if bad.any():
         raise ValueError(f"{path}: prototype index {int(index[bad][0])} is outside the dataset ({n} rows)")
-    return PrototypeSet(source, index, label, k, str(path))
+    filled = np.array([bool(r.get("filled", False)) for r in rows], bool)
+    return PrototypeSet(source, index, label, k, str(path), filled=filled if filled.any() else None)
+
+
+def _filled_rows(path: Path, base: PrototypeSet) -> tuple[list[dict], str | None]:
+    """The filled records of the PW-Net's ``ppa`` set at ``path``, if it was made from ``base``.
+
+    Returns the records (empty if none) and a note when the set's own (unfilled) rows are not
+    discovery's grounded rows: that PW-Net was trained on another discovery.
+    """
+    rows = read_prototype_rows(path)
+    own = sorted((int(r["class"]), int(r["index"])) for r in rows if not r.get("filled"))
+    disc = sorted(zip(base.label[base.valid].tolist(), base.index[base.valid].tolist(), strict=True))
+    if own != disc:
+        return [], (f"{path} was trained on other prototypes than discovery/prototypes.json: "
+                    f"its filled prototypes are not shown (re-run `ppa pwnet RUN`)")
+    return [r for r in rows if r.get("filled") and int(r["index"]) >= 0], None
 
 
 def load_run(run_dir: str | Path) -> RunData:
@@ -183,8 +225,15 @@ def load_run(run_dir: str | Path) -> RunData:
                 data.patches = Patches(f["anchor_idx"].astype(np.int64), f["members"].astype(np.int64),
                                        centers, bases)
         if (disc / "prototypes.json").exists():
-            data.prototype_sets["ppa"] = _read_prototypes(disc / "prototypes.json", "ppa", n)
-    except (OSError, ValueError, KeyError) as e:  # a half-written artifact must not kill the viewer
+            base = _read_prototypes(disc / "prototypes.json", "ppa", n)
+            pw_ppa = run_dir / "pwnet" / "ppa" / "prototypes.json"
+            if pw_ppa.exists():
+                rows, note = _filled_rows(pw_ppa, base)
+                base = base.with_filled(rows)
+                if note:
+                    data.notes.append(note)
+            data.prototype_sets["ppa"] = base
+    except (OSError, ValueError, KeyError, PPAError) as e:  # a half-written artifact must not kill the viewer
         data.notes.append(f"discovery artifacts unreadable: {e}")
         warnings.warn(data.notes[-1], stacklevel=2)
     pw = run_dir / "pwnet"
@@ -194,7 +243,7 @@ def load_run(run_dir: str | Path) -> RunData:
             if f.exists() and sub.name not in data.prototype_sets:
                 try:
                     data.prototype_sets[sub.name] = _read_prototypes(f, sub.name, n)
-                except (OSError, ValueError) as e:
+                except (OSError, ValueError, PPAError) as e:
                     data.notes.append(f"{f}: {e}")
     data.prototype_sets, data.set_aliases = merge_identical(data.prototype_sets)
     if not data.prototype_sets:

@@ -201,8 +201,8 @@ class Panel:
 
 def prototype_names(data: RunData, protos: PrototypeSet) -> list[str]:
     names = data.ds.class_names
-    return [f"{names[int(c)] if 0 <= c < len(names) else c}#{int(k)}" for c, k in zip(protos.label, protos.k,
-                                                                                     strict=True)]
+    return [f"{names[int(c)] if 0 <= c < len(names) else c}#{int(k)}" + (" (filled)" if f else "")
+            for c, k, f in zip(protos.label, protos.k, protos.is_filled, strict=True)]
 
 
 def panel_markdown(p: Panel, class_names: list[str], discrete: bool = True,

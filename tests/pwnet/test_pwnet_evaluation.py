@@ -16,6 +16,7 @@ from core.data.dataset import load_dataset
 from core.data.rollout import evaluate_episodes
 from core.errors import PPAError
 from core.pwnet import PWNet, PWNetRunConfig, run_pwnet
+from core.pwnet.prototype_set import read_prototype_rows
 
 ACROBOT = Path(__file__).resolve().parents[2] / "assets" / "policies" / "Acrobot-v1"
 
@@ -94,7 +95,7 @@ def test_run_pwnet_saves_a_loadable_model(cp_run):
     assert "saved to" in msg and "agreement" in msg
     out = cp_run / "pwnet" / "kmeans"
     net = PWNet.load(out)
-    recs = json.loads((out / "prototypes.json").read_text())
+    recs = read_prototype_rows(out / "prototypes.json")
     assert [r["class"] for r in recs] == [0, 1]
     ds = load_dataset(cp_run)
     np.testing.assert_array_equal(net.prototypes_, ds.latents[[r["index"] for r in recs]])

@@ -64,7 +64,7 @@ def _cell(res: dict[str, Any] | None, family: str, method: str, decimals: int) -
     if res is None:
         return ("N/A" if method == "viper" and family in PIXEL else "-"), None
     r = res["reward"]
-    mark = " ‡" if filled_classes(res) else ""
+    mark = (" ‡" if filled_classes(res) else "") + (" §" if constant_returns(res) else "")
     return f"{r['mean']:.{decimals}f} ± {r['se']:.{decimals}f}{mark}", float(r["mean"])
 
 
@@ -72,8 +72,31 @@ def filled_classes(res: dict[str, Any]) -> list[str]:
     """Classes whose prototype a result's source could not give and the fill rule supplied."""
     names: set[str] = set()
     for t in res.get("trainings", []):
-        names.update((t.get("info") or {}).get("filled_classes") or [])
+        names.update(t.get("filled_classes") or (t.get("info") or {}).get("filled_classes") or [])
     return sorted(names)
+
+
+def constant_returns(res: dict[str, Any]) -> bool:
+    """True when every episode of every training returned the same (``± 0`` is no variation)."""
+    returns = {float(r) for t in res.get("trainings", []) for r in t.get("returns", [])}
+    return len(returns) == 1 and sum(len(t.get("returns", [])) for t in res["trainings"]) > 1
+
+
+def _constant_note(by: dict[tuple[str, str], dict[str, Any]], envs: list[str], methods: list[str],
+                   known: dict[str, str]) -> str:
+    """The § footnote: cells whose episodes all returned the same."""
+    lines = []
+    for e in envs:
+        names = [known.get(m, m) for m in methods if (e, m) in by and constant_returns(by[(e, m)])]
+        if names:
+            ret = by[(e, next(m for m in methods if (e, m) in by and constant_returns(by[(e, m)])))]
+            value = ret["trainings"][0]["returns"][0]
+            lines.append(f"- {PRETTY.get(_family(e), e)}: {', '.join(names)} (every episode {value:g})")
+    if not lines:
+        return ""
+    return ("\n**§ No variation**: every episode of every training returned the same, so "
+            "± 0.00 says that the episodes did not differ, not that the mean is known to two "
+            "decimals:\n\n" + "\n".join(lines) + "\n")
 
 
 def _filled_note(by: dict[tuple[str, str], dict[str, Any]], envs: list[str], methods: list[str],
@@ -145,6 +168,7 @@ def build_tables(results: list[dict[str, Any]], decimals: int = 2,
         md.write(f"| {known.get(m, m)} | " + " | ".join(cells) + " |\n")
     md.write(_protocol_note(by, envs, methods, known))
     md.write(_filled_note(by, envs, methods, known))
+    md.write(_constant_note(by, envs, methods, known))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["env_id", "method", "label", "reward_mean", "reward_se", "trainings",

@@ -29,6 +29,7 @@ class Explanation:
     action_class: int  # discretised PW-Net action
     nearest: int  # prototype with the largest similarity
     source: str  # "PW-Net (<set>)" or a description of the stand-in
+    action: np.ndarray | None = None  # [O] what the PW-Net plays: logits, or the squashed env action
 
 
 class Scorer(Protocol):
@@ -74,13 +75,14 @@ class PWNetScorer:
     def explain(self, z: np.ndarray) -> Explanation:
         z2 = np.asarray(z, np.float32)[None]
         s_net = np.asarray(self.net.similarities(z2), np.float64)[0]
-        out = np.asarray(self.net.output(z2), np.float64)[0]
+        act = np.asarray(self.net.output(z2), np.float64)[0]  # logits, or the squashed env action
+        out = s_net @ self.W  # [O] before squashing: the sum of every prototype's contribution
         ok = self.map >= 0
         sims = np.where(ok, s_net[np.clip(self.map, 0, None)], np.nan)
         contrib = np.where(ok[:, None], s_net[np.clip(self.map, 0, None), None] * self.W[np.clip(self.map, 0, None)], 0.0)
-        cls = output_class(self.ds.discretizer, out)
+        cls = output_class(self.ds.discretizer, act)
         nearest = int(np.nanargmax(sims)) if np.isfinite(sims).any() else -1
-        return Explanation(sims, contrib, out, cls, nearest, self.source)
+        return Explanation(sims, contrib, out, cls, nearest, self.source, act)
 
 
 def load_scorer(run_dir: Path, ds: Dataset, protos: PrototypeSet) -> Scorer:

@@ -100,7 +100,8 @@ class LiveRunner:
                 expl = scorer.explain(z[0]) if scorer is not None else None
                 if pwnet_acts and expl is not None:  # PW-Net output: logits, or env actions (box)
                     act = (np.array([expl.action_class]) if ds.discretizer.kind != "box"
-                           else np.asarray(expl.output, np.float32)[None])
+                           else np.asarray(expl.output if expl.action is None else expl.action,
+                                           np.float32)[None])
                 else:
                     act = adapter.output_to_action(out)
                 frame = venv.get_images()[0]

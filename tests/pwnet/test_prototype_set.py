@@ -156,3 +156,20 @@ def test_viewer_ignores_a_pwnet_trained_on_another_discovery(cp_ppa):
     data = load_run(cp_ppa)
     assert not data.prototype_sets["ppa"].is_filled.any()
     assert any("trained on other prototypes than discovery" in n for n in data.notes)
+
+
+def test_shown_contributions_add_up_on_continuous_actions(box_task):
+    """Box actions: the panel's output is W'ᵀ sim before squashing, the sum of the contributions."""
+    from core.pwnet.run import train_pwnet
+    from ppa_viewer.app.data import PrototypeSet
+    from ppa_viewer.app.explain import PWNetScorer
+
+    net, protos = train_pwnet(box_task, "heuristic", config=FAST)
+    shown = PrototypeSet("heuristic", protos.indices, protos.labels, np.zeros(len(protos.indices), np.int64))
+    sc = PWNetScorer(box_task.ds, shown, net, protos.indices, "heuristic")
+    for i in (0, 7, 300):
+        e = sc.explain(box_task.ds.latents[i])
+        np.testing.assert_allclose(e.contributions.sum(0), e.output, rtol=1e-5, atol=1e-6)
+        act = net.output(box_task.ds.latents[i:i + 1])[0]
+        np.testing.assert_allclose(e.action, act, rtol=1e-5, atol=1e-6)
+        assert np.all(act >= box_task.low - 1e-6) and np.all(act <= box_task.high + 1e-6)

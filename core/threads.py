@@ -12,7 +12,9 @@ file it writes.
 
 * torch's intra-op threads (``torch.set_num_threads``) and, while it still can, its inter-op
   threads;
-* numba's parallel threads (``numba.set_num_threads``), where numba is loaded;
+* numba's parallel threads (``numba.set_num_threads``), its pool started first: starting it
+  later (a numba kernel's first call, ``provenance()``) resets the OpenMP threads torch shares
+  with it to the core count, which silently undid ``--threads 1`` in every evaluation;
 * every BLAS/OpenMP pool numpy and scikit-learn use (``threadpoolctl``);
 * ``OMP_NUM_THREADS`` / ``MKL_NUM_THREADS`` / ``OPENBLAS_NUM_THREADS`` for child processes
   (``ppa ablate`` workers, which call :func:`set_threads` themselves), unless the user set them.
@@ -50,6 +52,9 @@ def set_threads(n: int = DEFAULT_THREADS) -> dict[str, Any]:
     _requested = n
     for var in _ENV_VARS:
         os.environ.setdefault(var, str(n))
+    # numba's thread pool, when it starts, resets the OpenMP threads torch shares with it (to
+    # the core count): start it first, so torch's setting below is the one that stays
+    _set_numba(n)
     import torch
 
     torch.set_num_threads(n)
@@ -57,8 +62,6 @@ def set_threads(n: int = DEFAULT_THREADS) -> dict[str, Any]:
         torch.set_num_interop_threads(n)
     except RuntimeError:  # only settable before the first parallel op; intra-op is what counts
         pass
-    if "numba" in sys.modules:
-        _set_numba(n)
     try:
         from threadpoolctl import threadpool_limits
 

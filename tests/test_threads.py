@@ -108,3 +108,21 @@ def test_numba_compiles_after_thread_changes():
         return 2 * x
 
     assert twice(3) == 6
+
+
+def test_one_thread_survives_numba_and_provenance_in_a_fresh_process():
+    """numba's pool, started late, reset torch's OpenMP threads to the core count: every
+    evaluation (provenance() loads the numba kernels) then ran torch on 2 threads."""
+    code = ("import torch\n"
+            "from core.threads import set_threads\n"
+            "set_threads(1)\n"
+            "from core.provenance import provenance\n"
+            "p = provenance()\n"
+            "from core.discovery import _numba_kernels\n"
+            "_numba_kernels.ready()\n"
+            "import umap  # noqa: F401\n"
+            "print(torch.get_num_threads(), p['threads']['torch'], p['threads']['numba'])\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                         timeout=240, env={**__import__("os").environ, "OMP_NUM_THREADS": "1"})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["1", "1", "1"]

@@ -6,14 +6,19 @@
 # Three values per parameter, spanning the paper's ranges (its figures use 5-7). Each point is
 # one discovery (EPOCHS epochs) and TRAININGS PW-Net trainings x EPISODES episodes; finished
 # points are kept, so a stopped sweep resumes. Results: RUN/ablate/<param>/{results.csv,plot.png}.
+#
+# PPA_BACKEND=ray runs every point as a Ray task (docs/ray.md); PPA_ADDRESS=HEAD:6379 (or auto)
+# joins a running cluster. A sweep stopped on one backend resumes on the other.
 set -euo pipefail
+backend=(--backend "${PPA_BACKEND:-local}")
+[ -z "${PPA_ADDRESS:-}" ] || backend+=(--address "$PPA_ADDRESS")
 run=${1:?usage: docs/ablate.sh RUN [EPOCHS] [TRAININGS] [EPISODES]}
 epochs=${2:-30}
 trainings=${3:-2}
 episodes=${4:-10}
 sweep() {
   ppa ablate "$run" --param "$1" --values "${@:2}" --epochs "$epochs" --trainings "$trainings" \
-      --episodes "$episodes" --workers 1 --no-progress
+      --episodes "$episodes" --workers 1 --no-progress "${backend[@]}"
 }
 sweep prototypes_per_class 1 3 5
 sweep m 2 5 8

@@ -6,7 +6,13 @@
 # ENV is a registry id (ALE/Pong-v5 is spelled as such; its folder is ALE-Pong-v5). The run
 # goes to runs/<slug>; its dataset manifest, discovery summary and eval JSONs are copied into
 # docs/runs/<slug>, from which `ppa table` builds the tables (nothing in docs/ is re-run).
+#
+# PPA_BACKEND=ray runs every PW-Net training and its episodes as a Ray task (docs/ray.md);
+# PPA_ADDRESS=HEAD:6379 (or auto) joins a running cluster. Finished trainings are kept, so a
+# stopped evaluation resumes, on either backend.
 set -euo pipefail
+backend=(--backend "${PPA_BACKEND:-local}")
+[ -z "${PPA_ADDRESS:-}" ] || backend+=(--address "$PPA_ADDRESS")
 env_id=${1:?usage: docs/reproduce.sh ENV [STEPS] [TRAININGS] [EPISODES] [METHODS...]}
 steps=${2:-20000}
 trainings=${3:-5}
@@ -21,7 +27,8 @@ docs=docs/runs/$slug
     --steps "$steps" --seed 0 --no-frames --no-progress
 [ -f "$run/discovery/prototypes.json" ] || ppa discover "$run" --seed 0 --no-progress
 for m in "${methods[@]}"; do
-  ppa evaluate "$run" --method "$m" --trainings "$trainings" --episodes "$episodes" --no-progress
+  ppa evaluate "$run" --method "$m" --trainings "$trainings" --episodes "$episodes" --no-progress \
+      "${backend[@]}"
 done
 mkdir -p "$docs/discovery" "$docs/eval"
 cp "$run/dataset/manifest.json" "$docs/dataset_manifest.json"

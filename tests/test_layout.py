@@ -154,3 +154,16 @@ def test_tyro_only_at_the_edge():
     for path in (ROOT / "core").rglob("*.py"):
         if "tyro" in {m.split(".")[0] for m in imports(path, False)}:
             assert allowed.search(path.name), f"{path} imports tyro"
+
+
+def test_ci_runs_the_readmes_test_command_verbatim():
+    """.ci/run installs from nothing and runs exactly what the README tells a user to run."""
+    text = (ROOT / "README.md").read_text()
+    section = text.split("Set up and run the tests:", 1)[1]
+    readme_cmd = section.split("```bash", 1)[1].split("```", 1)[0].strip()
+    ci = [ln.strip() for ln in (ROOT / ".ci" / "run").read_text().splitlines()]
+    assert readme_cmd in ci, f".ci/run does not run the README's test command {readme_cmd!r}"
+    assert '".[test]"' in readme_cmd  # the README's two commands stay as they were
+    extras = (ROOT / "pyproject.toml").read_text().split("[project.optional-dependencies]")[1]
+    test_extra = next(ln for ln in extras.splitlines() if ln.startswith("test = "))
+    assert '"ray>=' in test_extra  # so CI runs the Ray backend's tests too

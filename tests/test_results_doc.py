@@ -90,7 +90,7 @@ def test_every_committed_eval_has_provenance_and_one_protocol():
 
 def test_discovery_of_every_committed_run_fits_on_the_training_split():
     for cfg in sorted((DOCS / "runs").glob("*/discovery/config.json")):
-        assert json.loads(cfg.read_text())["config"]["holdout"] == 0.2, cfg
+        assert json.loads(cfg.read_text())["holdout"] == 0.2, cfg
 
 
 def _c(mean, se, returns=()):

@@ -6,20 +6,19 @@ is trained on the discovered prototypes (after the same missing-class rule,
 ``--fill-missing``) and evaluated exactly as ``ppa evaluate --method ppa`` does
 (``trainings`` x ``episodes``, mean ± SE over per-training means, seeds recorded).
 
-Points run in parallel processes (one torch thread each). Every finished point is written to
-``RUN/ablate/<param>/<param>=<value>.json`` as soon as it is done, and a rerun skips the
-points whose file exists with the same settings, so an interrupted sweep resumes where it
-stopped. At the end ``RUN/ablate/<param>/results.csv`` and ``plot.png`` (reward vs value,
+Points run in parallel processes (``--backend local``, one torch thread each) or as Ray tasks
+(``--backend ray``, :mod:`core.bench.backend`). The driver writes every finished point to
+``RUN/ablate/<param>/<param>=<value>.json`` (temp file, then rename) as soon as its result
+arrives, and a rerun, on either backend, skips the points whose file exists with the same
+settings, so an interrupted sweep resumes where it stopped and no point is stored twice. At the end ``RUN/ablate/<param>/results.csv`` and ``plot.png`` (reward vs value,
 error bars = SE; the black box's reward as a line when ``RUN/eval/blackbox.json`` exists) are
 written from all points.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
 import json
-import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable
@@ -29,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from core.bench.backend import Resources, check_backend, check_gpus, make_backend
 from core.bench.config import AblateConfig
 from core.errors import PPAError
 from core.io import atomic_write_json, atomic_write_text
@@ -91,11 +91,11 @@ def parse_values(param: str, values: tuple[str, ...] | list[str]) -> list[Any]:
     return out
 
 
-def _discovery_config(cfg: AblateConfig, value: Any):
+def _discovery_config(cfg: AblateConfig, value: Any, device: str = "cpu"):
     from core.discovery import DiscoveryConfig
     from core.discovery.ppa import validate_config
 
-    over: dict[str, Any] = {cfg.param: value, "seed": cfg.seed, "device": "cpu"}
+    over: dict[str, Any] = {cfg.param: value, "seed": cfg.seed, "device": device}
     if cfg.epochs is not None:
         over["epochs"] = cfg.epochs
     dcfg = dataclasses.replace(DiscoveryConfig(), **over)
@@ -129,16 +129,19 @@ def _finished(cfg: AblateConfig, value: Any) -> dict[str, Any] | None:
     return res if res.get("settings") == _settings(cfg, value) else None
 
 
-def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover) -> dict[str, Any]:
-    """Discover with ``param = value``, train and evaluate PW-Nets, write the point's JSON."""
+def compute_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover,
+                  device: str = "cpu") -> dict[str, Any]:
+    """Discover with ``param = value``, train and evaluate PW-Nets; the point's record.
 
+    Writes nothing (the driver stores the record, :func:`ablate`), so a rerun of this
+    function, as Ray does after a worker died, cannot store a point twice.
+    """
     from core.bench.evaluation import evaluate_factory, pwnet_factory
     from core.pwnet.task import load_task_with_policy
 
-    set_threads(cfg.threads)
     t0 = time.time()
     task, adapter = load_task_with_policy(cfg.run, cfg.holdout, cfg.policy)
-    dcfg = _discovery_config(cfg, value)
+    dcfg = _discovery_config(cfg, value, device)
     rows = task.train_rows  # the one split: discovery sees the training episodes only
     view = TrainingRows(task.ds.latents[rows], task.ds.labels[rows], task.n_classes,
                         list(task.ds.class_names))
@@ -153,32 +156,37 @@ def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover
     out = {"schema": "ppa-ablate-point", "env_id": task.ds.env_id, "settings": _settings(cfg, value),
            "discovery": dcfg.to_dict(), "discovery_time_s": t_disc, "wall_time_s": time.time() - t0,
            "threads": threads_in_force(), "provenance": provenance(), **res}
+    return out
+
+
+def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover) -> dict[str, Any]:
+    """:func:`compute_point` here, on ``--threads``, then write the point's JSON."""
+    set_threads(cfg.threads)
+    out = compute_point(cfg, value, discover)
     atomic_write_json(point_path(cfg, value), out)
     return out
 
 
-def _worker(args: tuple[AblateConfig, Any, DiscoverFn]) -> tuple[Any, dict[str, Any] | None, str | None]:
-    cfg, value, discover = args
-    try:
-        return value, run_point(cfg, value, discover), None
-    except Exception as e:  # reported together at the end; finished points stay on disk
-        return value, None, f"{type(e).__name__}: {e}"
+def _point_task(args: tuple[AblateConfig, Any, DiscoverFn, str]) -> dict[str, Any]:
+    """One sweep point as a backend piece (module level: it is pickled to workers)."""
+    cfg, value, discover, device = args
+    return compute_point(cfg, value, discover, device)
 
 
 def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, Any]:
     """Run (or resume) the sweep; returns ``{"points", "computed", "csv", "plot"}``.
 
-    Worker processes are spawned (not forked), so none inherits a parent's torch thread pool.
+    Points run on ``cfg.backend`` (:mod:`core.bench.backend`); local worker processes are
+    spawned (not forked), so none inherits a parent's torch thread pool. Each result is
+    stored here, in the driver, when it arrives; the record says which backend computed it.
 
     Parameters
     ----------
     cfg : AblateConfig
     discover : callable
         ``discover(dataset, DiscoveryConfig) -> Prototypes``; the default fits PPA. Must be a
-        module-level function when ``workers > 1`` (it is sent to worker processes).
+        module-level function when ``workers > 1`` or on Ray (it is sent to worker processes).
     """
-    from tqdm.auto import tqdm
-
     from core.pwnet.task import load_run_policy, load_task
 
     values = parse_values(cfg.param, cfg.values)
@@ -188,6 +196,9 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
                        f"{cfg.episodes}")
     if cfg.parallel_episodes < 1:
         raise PPAError(f"--parallel-episodes must be at least 1, got {cfg.parallel_episodes}")
+    set_threads(cfg.threads)  # refuses a bad --threads before any work
+    check_backend(cfg.backend, cfg.address, cfg.max_retries)
+    check_gpus(cfg.gpus_per_task)
     for v in values:
         _discovery_config(cfg, v)
     task = load_task(cfg.run, cfg.holdout, None)  # refuse a run without a dataset up front
@@ -197,26 +208,8 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
     workers = cfg.workers or len(os.sched_getaffinity(0))
     workers = max(1, min(workers, len(todo)))
     errors: dict[Any, str] = {}
-    bar = tqdm(total=len(todo), desc=f"ablate {cfg.param}", disable=not cfg.progress, unit="point")
-    jobs = [(cfg, v, discover) for v in todo]
-    if workers == 1:
-        results = map(_worker, jobs)
-        for value, res, err in results:
-            if err is not None:
-                errors[value] = err
-            else:
-                done[value] = res
-            bar.update()
-    else:
-        with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            for fut in cf.as_completed([pool.submit(_worker, j) for j in jobs]):
-                value, res, err = fut.result()
-                if err is not None:
-                    errors[value] = err
-                else:
-                    done[value] = res
-                bar.update()
-    bar.close()
+    if todo:
+        _run_todo(cfg, todo, discover, workers, done, errors)
     points = [done[v] for v in values if v in done]
     csv_path, png_path = write_outputs(cfg, points)
     if errors:
@@ -224,6 +217,36 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
         raise PPAError(f"{len(errors)} of {len(values)} points failed ({msg}); the {len(points)} "
                        f"finished ones are saved, rerun the same command to resume")
     return {"points": points, "computed": todo, "csv": str(csv_path), "plot": str(png_path)}
+
+
+def _run_todo(cfg: AblateConfig, todo: list[Any], discover: DiscoverFn, workers: int,
+              done: dict[Any, dict[str, Any]], errors: dict[Any, str]) -> None:
+    """Compute the ``todo`` points on the backend; store each, once, as it arrives."""
+    from tqdm.auto import tqdm
+
+    backend = make_backend(cfg.backend, cfg.address, workers, cfg.max_retries)
+    try:
+        gpus = cfg.gpus_per_task
+        if gpus is None:
+            gpus = 1.0 if cfg.backend == "ray" and backend.cluster_gpus() > 0 else 0.0
+        resources = Resources(cpus=cfg.threads, gpus=float(gpus))
+        device = "cuda" if resources.gpus > 0 else "cpu"
+        desc = backend.describe(resources)
+        bar = tqdm(total=len(todo), desc=f"ablate {cfg.param}", disable=not cfg.progress,
+                   unit="point")
+        jobs = [(cfg, v, discover, device) for v in todo]
+        for out in backend.map_unordered(_point_task, jobs, resources):
+            value = todo[out.index]
+            if out.error is not None:
+                errors[value] = out.error
+            elif value not in done:  # exactly once: a result is stored the first time only
+                record = {**out.value, "backend": desc}
+                atomic_write_json(point_path(cfg, value), record)
+                done[value] = record
+            bar.update()
+        bar.close()
+    finally:
+        backend.close()
 
 
 def write_outputs(cfg: AblateConfig, points: list[dict[str, Any]]) -> tuple[Path, Path]:

@@ -55,6 +55,15 @@ class EvaluateConfig:
     """VIPER: DAgger iterations."""
     policy: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Black box to use (default: the one the dataset was collected with)."""
+    backend: str = "local"
+    """Where the trainings run: local (this machine, one training after another) or ray (one Ray task per training,
+    declaring --threads CPUs; needs pip install -e '.[ray]'). Results land in the same store
+    either way, so a stopped run resumes on the other backend."""
+    address: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Ray cluster to join: HOST:PORT of its head (ray start --head prints it) or auto (the one
+    started on this machine); default: a Ray instance of this run's own. Only with --backend ray."""
+    max_retries: int = 3
+    """Ray: times a task is rerun when its worker dies (a node lost, a process killed)."""
     json: bool = False
     """Print the full result as JSON instead of a summary line."""
     progress: bool = True
@@ -105,9 +114,21 @@ class AblateConfig:
     holdout: float = 0.2
     """Fraction of the dataset's episodes held out of PW-Net training, for fidelity."""
     workers: int = 0
-    """Parallel processes (0: one per available core, at most one per value)."""
+    """Parallel processes of --backend local (0: one per available core, at most one per value)."""
     threads: int = DEFAULT_THREADS
     """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""
+    backend: str = "local"
+    """Where the points run: local (this machine: --workers processes) or ray (one Ray task per point,
+    declaring --threads CPUs; needs pip install -e '.[ray]'). Results land in the same store
+    either way, so a stopped run resumes on the other backend."""
+    address: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Ray cluster to join: HOST:PORT of its head (ray start --head prints it) or auto (the one
+    started on this machine); default: a Ray instance of this run's own. Only with --backend ray."""
+    max_retries: int = 3
+    """Ray: times a task is rerun when its worker dies (a node lost, a process killed)."""
+    gpus_per_task: Annotated[float | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Ray: GPUs each point declares; discovery runs on CUDA when > 0 (default: 1 where the
+    cluster has a GPU, else 0). PW-Nets train on the CPU."""
     overwrite: bool = False
     """Recompute points that are already finished."""
     policy: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None

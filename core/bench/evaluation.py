@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -32,7 +32,9 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from core.bench.backend import check_backend
 from core.bench.config import EvaluateConfig
+from core.bench.eval_parts import clear_parts, run_trainings
 from core.data.classes import prototype_records
 from core.data.rollout import evaluate_episodes
 from core.errors import PPAError
@@ -68,7 +70,8 @@ def se_of_means(means: list[float]) -> float:
 
 def evaluate_factory(task: Task, adapter, make: PolicyFactory, trainings: int, episodes: int,
                      seed: int = 0, episode_seed: int = 100_000, progress: bool = False,
-                     desc: str = "evaluate", parallel: int = 1) -> dict[str, Any]:
+                     desc: str = "evaluate", parallel: int = 1,
+                     only: Sequence[int] | None = None) -> dict[str, Any]:
     """Train ``trainings`` policies with ``make(seed + t)`` and play their seeded episodes.
 
     Parameters
@@ -87,6 +90,9 @@ def evaluate_factory(task: Task, adapter, make: PolicyFactory, trainings: int, e
     progress : bool
     desc : str
         Progress bar label.
+    only : sequence of int, optional
+        Run only these trainings (indices below ``trainings``); one backend piece each
+        (:mod:`core.bench.eval_parts`).
 
     Returns
     -------
@@ -97,7 +103,8 @@ def evaluate_factory(task: Task, adapter, make: PolicyFactory, trainings: int, e
     if trainings < 1 or episodes < 1:
         raise PPAError(f"--trainings and --episodes must be at least 1, got {trainings} and {episodes}")
     runs: list[dict[str, Any]] = []
-    for t in tqdm(range(trainings), desc=desc, disable=not progress, unit="training"):
+    for t in tqdm(range(trainings) if only is None else only, desc=desc, disable=not progress,
+                  unit="training"):
         s = seed + t
         t0 = time.time()
         policy_fn, held_actions, info = make(s)
@@ -109,6 +116,11 @@ def evaluate_factory(task: Task, adapter, make: PolicyFactory, trainings: int, e
                      "returns": [float(r) for r in stats.returns], "lengths": [int(n) for n in stats.lengths],
                      "mean": float(stats.mean), "std": float(stats.std),
                      "fidelity": fidelity(task, held_actions), "fit_time_s": fit_s, **info})
+    return aggregate(task, runs)
+
+
+def aggregate(task: Task, runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """``reward`` and ``fidelity`` (mean, SE over trainings) of training records, and ``trainings``."""
     means = [r["mean"] for r in runs]
     fids = [r["fidelity"] for r in runs if r["fidelity"] is not None]
     return {
@@ -185,6 +197,16 @@ def blackbox_factory(task: Task, adapter) -> PolicyFactory:
     return make
 
 
+def method_factory(cfg: EvaluateConfig, task: Task, adapter) -> PolicyFactory:
+    """The :data:`PolicyFactory` of ``cfg.method`` on a loaded run."""
+    if cfg.method in SOURCES:
+        return pwnet_factory(task, adapter, cfg.method, cfg.per_class,
+                             PWNetConfig(epochs=cfg.epochs), fill=cfg.fill_missing)
+    if cfg.method == "viper":
+        return viper_factory(task, adapter, cfg.viper_depth, cfg.viper_iterations)
+    return blackbox_factory(task, adapter)
+
+
 def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     """Run the evaluation of ``cfg.method``, write ``RUN/eval/<method>.json`` and return it."""
     if cfg.method not in METHODS:
@@ -197,6 +219,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     if cfg.per_class < 1 or cfg.epochs < 0:
         raise PPAError(f"--per-class must be >= 1 and --epochs >= 0, got {cfg.per_class}, {cfg.epochs}")
     check_fill(cfg.fill_missing)
+    check_backend(cfg.backend, cfg.address, cfg.max_retries)
     run = Path(cfg.run)
     set_threads(cfg.threads)
     task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy)
@@ -205,20 +228,13 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
 
         read_entries(run)  # refuse a run without discovery before any work
     t0 = time.time()
-    if cfg.method in SOURCES:
-        make = pwnet_factory(task, adapter, cfg.method, cfg.per_class, PWNetConfig(epochs=cfg.epochs),
-                             fill=cfg.fill_missing)
-    elif cfg.method == "viper":
-        make = viper_factory(task, adapter, cfg.viper_depth, cfg.viper_iterations)
-    else:
-        make = blackbox_factory(task, adapter)
-    res = evaluate_factory(task, adapter, make, cfg.trainings, cfg.episodes, cfg.seed,
-                           cfg.episode_seed, cfg.progress, f"{cfg.method}",
-                           cfg.parallel_episodes)
+    runs, backend = run_trainings(cfg, task, adapter)  # one backend piece per training, stored
+    res = aggregate(task, runs)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
     result = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "method": cfg.method,
               "env_id": task.ds.env_id, "run": str(run), "policy": str(adapter.source),
               "algo": adapter.algo, "reward_units": "standard env return", "config": config,
+              "backend": backend,
               "wall_time_s": time.time() - t0, "threads": threads_in_force(), "provenance": provenance(), "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                             time.gmtime()), **res}
     if cfg.method == "ppa" and (run / "discovery" / "config.json").exists():
@@ -227,6 +243,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         except json.JSONDecodeError:
             result["discovery"] = None
     atomic_write_json(run / "eval" / f"{cfg.method}.json", result)
+    clear_parts(run, cfg.method)
     return result
 
 

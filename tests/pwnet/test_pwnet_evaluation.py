@@ -133,7 +133,8 @@ def test_table_from_stored_results(cp_run, tmp_path):
     evaluate(_cfg(cp_run, "heuristic", epochs=1))
     md = run_table(TableConfig(runs=(cp_run,), out=tmp_path / "results"))
     assert "| Method | CartPole (Reward) |" in md
-    assert "| PW-Net |" in md and "| Black-Box | **500.00 ± 0.00** |" in md
+    assert "| PW-Net |" in md and "| Black-Box | **500.00 ± 0.00 §** |" in md
+    assert "**§ No variation**" in md and "CartPole: PW-Net, Black-Box (every episode 500)" in md
     assert "Fidelity" in md
     csv = (tmp_path / "results.csv").read_text().splitlines()
     assert csv[0].startswith("env_id,method") and len(csv) == 3
@@ -147,7 +148,7 @@ def test_table_from_stored_results(cp_run, tmp_path):
 def test_table_layout_of_the_paper():
     def res(env, method, mean, se):
         return {"schema": "ppa-eval", "env_id": env, "method": method,
-                "reward": {"mean": mean, "se": se}, "trainings": [{"returns": [mean]}] * 5,
+                "reward": {"mean": mean, "se": se}, "trainings": [{"returns": [mean + t]} for t in range(5)],
                 "fidelity": {"metric": "agreement", "mean": 0.9, "se": 0.01}, "config": {}}
 
     results = [res("CarRacing-v3", "ppa", 220.91, 0.85), res("CarRacing-v3", "blackbox", 219.56, 0.85),
@@ -165,7 +166,7 @@ def test_table_states_cells_run_with_fewer_trainings_or_episodes():
     def res(env, method, trainings, episodes):
         return {"env_id": env, "method": method, "created_utc": "2026-01-01",
                 "reward": {"mean": 1.0, "se": 0.1},
-                "trainings": [{"returns": [1.0] * episodes}] * trainings,
+                "trainings": [{"returns": [1.0 + t] * episodes} for t in range(trainings)],
                 "fidelity": {"metric": "agreement", "mean": 0.9, "se": 0.01}, "config": {}}
 
     results = [res("CarRacing-v3", "ppa", 2, 10), res("CarRacing-v3", "blackbox", 2, 10),
@@ -203,7 +204,7 @@ def test_table_marks_cells_whose_classes_were_filled():
     def res(env, method, filled):
         return {"env_id": env, "method": method, "created_utc": "2026-01-01",
                 "reward": {"mean": 1.0, "se": 0.1}, "config": {"fill_missing": "heuristic"},
-                "trainings": [{"returns": [1.0] * 30, "info": {"filled_classes": filled}}] * 5,
+                "trainings": [{"returns": [1.0 + t] * 30, "info": {"filled_classes": filled}} for t in range(5)],
                 "fidelity": {"metric": "mse", "mean": 0.1, "se": 0.01}}
 
     results = [res("HumanoidStandup-v5", "ppa", ["a0-", "a3+"]),

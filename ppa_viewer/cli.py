@@ -59,8 +59,12 @@ COMMANDS: dict[str, Command] = {
                            "serve the user study in the browser"),
     "study export": Command("core.study.config:StudyExportConfig", "core.study.export:export_cli",
                             "export all responses as tidy CSV and JSON"),
-    "study analyze": Command("core.study.config:StudyAnalyzeConfig", "core.study.export:analyze_cli",
-                             "ID vs OOD rating distributions, accuracy, Mann-Whitney U"),
+    "study analyze": Command("core.study.analysis_config:StudyAnalyzeConfig",
+                             "core.study.analysis:analyze_cli",
+                             "group x ID/OOD interaction and PPA vs heuristic, per participant"),
+    "study simulate": Command("core.study.analysis_config:StudySimulateConfig",
+                              "core.study.simulate:simulate_cli",
+                              "answers of scripted participants with known effects"),
 }
 
 

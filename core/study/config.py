@@ -3,18 +3,29 @@
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Annotated, Any
 
 import tyro
 
 from core.errors import PPAError
+from core.study import texts
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """The TOML document at ``path``, or a :class:`PPAError` naming the file and the fault."""
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError as e:
+        raise PPAError(f"study config {path} does not exist") from e
+    except tomllib.TOMLDecodeError as e:
+        raise PPAError(f"study config {path} is not valid TOML: {e}") from e
 
 
 @dataclass
@@ -68,13 +79,9 @@ class BuildSpec:
     def load(cls, path: str | Path) -> BuildSpec:
         """Read and validate a TOML file (keys as the fields of this class)."""
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError as e:
-            raise PPAError(f"study config {path} does not exist") from e
-        except tomllib.TOMLDecodeError as e:
-            raise PPAError(f"study config {path} is not valid TOML: {e}") from e
-        data = data.get("study", data)
+        data = read_toml(path)
+        data = dict(data.get("study", data))
+        data.pop("participants", None)  # the participant-facing table: ParticipantSpec
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -91,6 +98,7 @@ class BuildSpec:
             if value and not Path(value).is_absolute():
                 setattr(spec, name, str((base / value).resolve()))
         spec.validate(path)
+        ParticipantSpec.from_toml(path)  # a build refuses what a later serve would refuse
         return spec
 
     def validate(self, where: Any = "study config") -> None:
@@ -106,6 +114,234 @@ class BuildSpec:
             raise PPAError(f"{where}: attention_value must be in 1..5")
         if self.min_lead >= self.horizon:
             raise PPAError(f"{where}: min_lead must be < horizon")
+
+
+GROUP_NAMES = ("prototype", "blackbox")
+QUESTION_KINDS = ("choice", "text")
+
+
+def _default_questions() -> list[OptionalQuestion]:
+    return [
+        OptionalQuestion("age", "Your age (optional)", "choice",
+                         ["18-24", "25-34", "35-44", "45-54", "55-64", "65 or older"]),
+        OptionalQuestion("driving", "Do you drive a car? (optional)", "choice",
+                         ["Never", "Rarely", "Weekly", "Daily"]),
+        OptionalQuestion("ai_experience", "How familiar are you with artificial intelligence? "
+                         "(optional)", "choice",
+                         ["Not at all", "A little", "Quite", "Very (I work with it)"]),
+        OptionalQuestion("comment", "Anything you want to tell us? (optional)", "text", []),
+    ]
+
+
+@dataclass
+class OptionalQuestion:
+    """One optional question on the page after the ratings (``[[participants.questions]]``)."""
+
+    id: str
+    """Key of the answer in the export (letters, digits, ``_``)."""
+    text: str
+    """The question as shown."""
+    kind: str = "choice"
+    """``choice`` (a dropdown of ``options``, "prefer not to say" first) or ``text`` (free text,
+    at most 2000 characters)."""
+    options: list[str] = field(default_factory=list)
+    """The choices of a ``choice`` question."""
+
+
+@dataclass
+class ParticipantSpec:
+    """What participants read and do: the ``[participants]`` table of the study config.
+
+    Read by ``ppa study serve`` from ``STUDY/study.toml`` (the config ``build`` copied into
+    the study; edit it and restart the server, no rebuild needed). Every key is optional.
+    Texts are Markdown with the ``{placeholders}`` of :data:`core.study.texts.PLACEHOLDERS`.
+    """
+
+    contact: str = texts.CONTACT
+    """Who to contact: the researcher and the ethics board (shown on consent, decline,
+    debrief and error pages)."""
+    minutes: int = 10
+    """How long the study takes, as told on the consent page."""
+    consent: str = texts.CONSENT
+    """Consent page. ``{id_note}`` says how the participant id was made (from the link or
+    random)."""
+    decline: str = texts.DECLINE
+    """Shown after **I do not agree** (nothing is stored)."""
+    decline_url: str = ""
+    """Where **I do not agree** leads (a recruitment platform's "return" page); empty: none."""
+    instructions: str = texts.INSTRUCTIONS
+    """Instructions page, after consent."""
+    compare_note: str = texts.COMPARE_NOTE
+    """The instructions' sentence about the prototype comparison (``{compare_note}``)."""
+    practice: bool = True
+    """One practice clip (not counted, exported as ``page_kind`` practice) before the first
+    situation; needs a study built with a practice clip."""
+    practice_text: str = texts.PRACTICE
+    """Text above the practice clip."""
+    action_text: dict[str, str] = field(default_factory=lambda: {
+        "prototype": texts.ACTION_TEXT, "blackbox": texts.ACTION_TEXT})
+    """Per group, what it is told about the car's next action (``{action}``); empty: nothing.
+    By default both groups are told the same, so that only the prototypes differ. Exported
+    per answer as ``told_action``."""
+    action_phrases: dict[str, str] = field(default_factory=lambda: dict(texts.ACTION_PHRASES))
+    """How an action class reads in a sentence (``left`` -> ``steer left``)."""
+    blackbox_text: str = ""
+    """The black-box group's sentence in place of the prototypes; empty: the study's own."""
+    compare: bool = True
+    """The paper's second comparison: per action class, rate PPA's and the human-curated
+    (heuristic PW-Net) prototype, blinded (A/B) and in random order; needs a study built with
+    heuristic prototypes."""
+    compare_groups: list[str] = field(default_factory=lambda: list(GROUP_NAMES))
+    """Groups that do the comparison (after all situations)."""
+    compare_text: str = texts.COMPARE
+    """Text of a comparison page (``{action}``)."""
+    questions: list[OptionalQuestion] = field(default_factory=_default_questions)
+    """Optional questions (demographics, free text) after the ratings; ``[]``: no such page."""
+    debrief: str = texts.DEBRIEF
+    """Last page."""
+    completion_code: str = "auto"
+    """Shown on the last page for a recruitment platform: ``auto`` (each participant their own
+    code), a fixed code (Prolific's study code), or empty (none)."""
+    completion_text: str = texts.COMPLETION
+    """How the completion code is shown (``{code}``)."""
+    redirect_url: str = ""
+    """A link on the last page back to the recruitment platform (``{code}``, ``{pid}``), e.g.
+    ``https://app.prolific.com/submissions/complete?cc={code}``; empty: none."""
+    withdrawn_text: str = texts.WITHDRAWN
+    """Shown to a participant whom the organiser withdrew."""
+    bad_link: str = texts.BAD_LINK
+    """Shown for a recruitment link whose id is malformed."""
+    inactive_minutes: float = 30.0
+    """The admin view counts a participant who has not finished and did nothing for this long
+    as dropped out."""
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> ParticipantSpec:
+        """The ``[participants]`` table of a study config; defaults when the file has none."""
+        path = Path(path)
+        data = read_toml(path)
+        table = data.get("participants", {})
+        if not isinstance(table, dict):
+            raise PPAError(f"study config {path}: [participants] must be a table, found "
+                           f"{type(table).__name__}")
+        return cls.from_dict(table, str(path))
+
+    @classmethod
+    def from_dict(cls, table: dict[str, Any], where: str = "study config") -> ParticipantSpec:
+        """Validate ``table`` (keys and types as the fields); errors name file, key, expected
+        and found."""
+        def bad(key: str, expected: str, found: Any) -> PPAError:
+            return PPAError(f"study config {where}: [participants] {key}: expected {expected}, "
+                            f"found {found!r}")
+
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(table) - set(known))
+        if unknown:
+            raise PPAError(f"study config {where}: [participants] unknown keys {unknown}; "
+                           f"known: {sorted(known)}")
+        values: dict[str, Any] = {}
+        for name, value in table.items():
+            default = known[name].default
+            if default is MISSING:
+                default = known[name].default_factory()  # type: ignore[misc]
+            if name == "questions":
+                values[name] = _questions(value, bad)
+            elif isinstance(default, bool):
+                if not isinstance(value, bool):
+                    raise bad(name, "true or false", value)
+                values[name] = value
+            elif isinstance(default, (int, float)):
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
+                    raise bad(name, "a number > 0", value)
+                values[name] = type(default)(value)
+            elif isinstance(default, str):
+                if not isinstance(value, str):
+                    raise bad(name, "a string", value)
+                values[name] = value
+            elif isinstance(default, dict):
+                if not isinstance(value, dict) or not all(
+                        isinstance(k, str) and isinstance(v, str) for k, v in value.items()):
+                    raise bad(name, "a table of strings", value)
+                values[name] = dict(value)
+            else:  # list[str]
+                if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+                    raise bad(name, "a list of strings", value)
+                values[name] = list(value)
+        spec = cls(**values)
+        spec._check(bad)
+        return spec
+
+    def _check(self, bad: Any) -> None:
+        for name, allowed in texts.PLACEHOLDERS.items():
+            _placeholders(getattr(self, name), allowed, name, bad)
+        for g, text in self.action_text.items():
+            if g not in GROUP_NAMES:
+                raise bad(f"action_text.{g}", f"a group of {list(GROUP_NAMES)}", g)
+            _placeholders(text, ("action",), f"action_text.{g}", bad)
+        for g in self.compare_groups:
+            if g not in GROUP_NAMES:
+                raise bad("compare_groups", f"groups of {list(GROUP_NAMES)}", g)
+        for name in ("redirect_url", "decline_url"):
+            url = getattr(self, name)
+            if url and not url.startswith(("https://", "http://")):
+                raise bad(name, "an http(s):// URL or empty", url)
+
+    def told_action(self, group: str, action_class: str) -> str:
+        """What ``group`` is told about the car's next action ('' when nothing)."""
+        text = self.action_text.get(group, "")
+        if not text or not action_class:
+            return ""
+        return text.format(action=self.phrase(action_class))
+
+    def phrase(self, action_class: str) -> str:
+        """``left`` -> ``steer left`` (the class name itself when no phrase is set)."""
+        return self.action_phrases.get(action_class, action_class)
+
+
+def _placeholders(text: str, allowed: tuple[str, ...], key: str, bad: Any) -> None:
+    import string
+
+    try:
+        names = {f for _, f, _, _ in string.Formatter().parse(text) if f is not None}
+    except ValueError as e:
+        raise bad(key, "text with {placeholder} fields (write {{ and }} for braces)",
+                  f"{text[:60]}... ({e})") from e
+    extra = sorted(names - set(allowed))
+    if extra:
+        raise bad(key, f"placeholders among {list(allowed)}", "{" + extra[0] + "}")
+
+
+def _questions(value: Any, bad: Any) -> list[OptionalQuestion]:
+    import re
+
+    if not isinstance(value, list):
+        raise bad("questions", "a list of tables ([[participants.questions]])", value)
+    out, seen = [], set()
+    for i, q in enumerate(value):
+        key = f"questions[{i}]"
+        if not isinstance(q, dict):
+            raise bad(key, "a table with id, text, kind, options", q)
+        unknown = sorted(set(q) - {"id", "text", "kind", "options"})
+        if unknown:
+            raise bad(f"{key}.{unknown[0]}", "only id, text, kind, options", unknown[0])
+        qid, text = q.get("id"), q.get("text")
+        if not isinstance(qid, str) or not re.fullmatch(r"[A-Za-z0-9_]{1,40}", qid):
+            raise bad(f"{key}.id", "1-40 letters, digits or _", qid)
+        if qid in seen:
+            raise bad(f"{key}.id", "an id used once", qid)
+        seen.add(qid)
+        if not isinstance(text, str) or not text.strip():
+            raise bad(f"{key}.text", "a non-empty string", text)
+        kind = q.get("kind", "choice")
+        if kind not in QUESTION_KINDS:
+            raise bad(f"{key}.kind", f"one of {list(QUESTION_KINDS)}", kind)
+        options = q.get("options", [])
+        if not isinstance(options, list) or not all(isinstance(o, str) and o for o in options):
+            raise bad(f"{key}.options", "a list of non-empty strings", options)
+        if kind == "choice" and len(options) < 2:
+            raise bad(f"{key}.options", "at least 2 options for a choice question", options)
+        out.append(OptionalQuestion(qid, text, kind, list(options)))
+    return out
 
 
 @dataclass
@@ -149,20 +385,6 @@ class StudyExportConfig:
     """Output prefix; default ``STUDY/export/responses`` (.csv and .json)."""
     db: str = ""
     """Database (as for serve)."""
-
-
-@dataclass
-class StudyAnalyzeConfig:
-    """Plot ID vs OOD rating distributions per group, accuracy and Mann-Whitney U tests."""
-
-    study: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="STUDY")]
-    """STUDY directory."""
-    out: Path | None = None
-    """Output prefix; default ``STUDY/analysis/analysis`` (.png and .json)."""
-    db: str = ""
-    """Database (as for serve)."""
-    exclude_failed_attention: bool = True
-    """Leave out participants who failed the attention check."""
 
 
 def db_url(study: Path, db: str) -> str:

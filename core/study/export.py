@@ -1,13 +1,11 @@
-"""``ppa study export`` and ``ppa study analyze``: tidy data and the study's figures.
+"""``ppa study export``: every stored answer as tidy data.
 
 The export has one row per participant × page × question, with the group, the page's
 position in that participant's order, the scenario's condition and ground truth, the
-timestamps (page first shown, rating last chosen, page submitted) and the response time.
-
-The analysis follows the protocol: a safety rating of 4–5 says "safe", 1–2 says "crash",
-3 says neither. A participant is *accurate* on a scenario when the verdict matches the
-ground truth (3 never does). Per group, the ID and OOD rating distributions are plotted;
-Mann–Whitney U compares the two groups' safety ratings within each condition (ID, OOD).
+timestamps (page first shown, rating last chosen, page submitted), the response time and the
+analysis' columns (:data:`COLUMNS`), and one row per participant in a file beside it
+(:data:`PARTICIPANT_COLUMNS`). ``ppa study analyze`` (:mod:`core.study.analysis`) reads both
+(:mod:`core.study.answers_export`).
 """
 
 from __future__ import annotations
@@ -17,151 +15,168 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from core.errors import PPAError
 from core.io import atomic_write_bytes
-from core.study.config import StudyAnalyzeConfig, StudyExportConfig, db_url
+from core.study.config import StudyExportConfig, db_url
 from core.study.session import GROUPS, Study
 from core.study.storage import Storage
+from core.study.studydir import PAGE_KIND
 
 COLUMNS = ("pid", "group", "item", "kind", "condition", "ground_truth", "question", "value",
            "position", "shown_at", "answered_at", "submitted_at", "response_time_s",
-           "prototype_class", "attention_passed")
+           "prototype_class", "attention_passed",
+           # the analysis' names (one per answer; core.study.answers reads them)
+           "participant", "scenario", "ood_kind", "page_kind", "rating", "confidence",
+           "source", "action_class", "shown_as", "told_action", "completed", "withdrawn",
+           "wall_time_s")
+"""Export columns, one row per answer. ``response_time_s`` is the page's *active* time
+(:func:`core.study.session.active_seconds`: time away after a reload or a resume is not
+counted); ``wall_time_s`` is first shown to submitted. ``page_kind``: ``safety`` (a situation's
+ratings, ID or OOD), ``prototype_compare`` (the paper's second comparison), ``attention``,
+``practice`` (and ``prototype``: a PPA prototype rated alone, in a study without heuristic
+prototypes; in no comparison). ``source`` (``ppa``/``heuristic``) and ``shown_as`` (``A``/``B``) say which
+prototype a comparison answer rated; ``told_action`` what the participant's group was told
+about the car's action on that page."""
+OOD_KIND = {"id": "none", "obstacles": "obstacle", "shapes": "odd_road"}
+PARTICIPANT_COLUMNS = ("pid", "group", "seed", "created", "consented", "finished",
+                       "duration_s", "last_activity", "withdrawn", "withdrawn_at",
+                       "completion_code", "attention_passed", "completed")
 
 
-def tidy_rows(study: Study, storage: Storage) -> list[dict[str, Any]]:
-    """Every stored answer, joined with what the page was."""
-    scen = {s["id"]: s for s in study.scenarios}
-    protos = {p["id"]: p for p in study.prototypes}
-    parts = {p.pid: p for p in storage.participants()}
-    responses = storage.responses()
+def _active_times(storage: Storage) -> dict[tuple[str, str], float]:
+    from core.study.session import active_seconds
+
+    per: dict[tuple[str, str], list[tuple[float, str]]] = {}
+    for pid, t, kind, item, _q, _v in storage.events():
+        if item:
+            per.setdefault((pid, item), []).append((t, kind))
+    return {k: active_seconds(v) for k, v in per.items()}
+
+
+def _attention(study: Study, responses: list[dict[str, Any]]) -> dict[str, bool]:
     attention: dict[str, bool] = {}
     for r in responses:
         if r["item"] == "attention":
             ok = r["value"] == study.attention_value
             attention[r["pid"]] = attention.get(r["pid"], True) and ok
+    return attention
+
+
+def tidy_rows(study: Study, storage: Storage) -> list[dict[str, Any]]:
+    """Every stored answer, joined with what the page was (:data:`COLUMNS`)."""
+    scen = {s["id"]: s for s in study.scenarios}
+    protos = {p["id"]: p for p in study.prototypes}
+    parts = {p.pid: p for p in storage.participants()}
+    items = {pid: {it.id: it for it in study.sequence(p.group, p.seed)}
+             for pid, p in parts.items()}
+    status = storage.statuses()
+    responses = storage.responses()
+    attention = _attention(study, responses)
+    active = _active_times(storage)
+    pages: dict[tuple[str, str], dict[str, int]] = {}
+    for r in responses:
+        pages.setdefault((r["pid"], r["item"]), {})[r["question"]] = r["value"]
+    flow = study.flow
     rows = []
     for r in responses:
-        item = r["item"]
+        pid, item, q = r["pid"], r["item"], r["question"]
+        part = parts[pid]
+        it = items[pid].get(item)
+        source = shown_as = action = told = ood = ""
         if item in scen:
             kind, cond, gt = "scenario", scen[item]["condition"], scen[item]["ground_truth"]
+            action = scen[item].get("action_name", "")
+            told = flow.told_action(part.group, action)
+            ood = OOD_KIND.get(cond, cond)
         elif item == "attention":
             kind, cond, gt = "attention", "", ""
+        elif it is not None and it.kind in ("compare", "practice"):
+            kind, cond, gt = it.kind, "", ""
+            if it.kind == "compare":
+                pic = it.data["pictures"][0 if q == "rep_a" else 1]
+                source, shown_as, action = pic["source"], "A" if q == "rep_a" else "B", \
+                    it.data["class_name"]
         else:
             kind, cond, gt = "prototype", "", ""
+            source = "ppa"
+            action = protos[item]["class_name"] if item in protos else ""
+        page_kind = PAGE_KIND[kind]
         rows.append({
-            "pid": r["pid"], "group": parts[r["pid"]].group, "item": item, "kind": kind,
-            "condition": cond, "ground_truth": gt, "question": r["question"],
+            "pid": pid, "group": part.group, "item": item, "kind": kind,
+            "condition": cond, "ground_truth": gt, "question": q,
             "value": r["value"], "position": r["position"], "shown_at": r["shown_at"],
             "answered_at": r["answered_at"], "submitted_at": r["submitted_at"],
-            "response_time_s": round(r["submitted_at"] - r["shown_at"], 3),
-            "prototype_class": protos[item]["class_name"] if item in protos else "",
-            "attention_passed": attention.get(r["pid"], ""),
+            "response_time_s": round(active.get((pid, item), r["submitted_at"] - r["shown_at"]),
+                                     3),
+            "prototype_class": protos[item]["class_name"] if item in protos else action
+            if kind == "compare" else "",
+            "attention_passed": attention.get(pid, ""),
+            "participant": pid,
+            "scenario": pic["id"] if kind == "compare" else item,
+            "ood_kind": ood, "page_kind": page_kind, "rating": r["value"],
+            "confidence": pages[(pid, item)].get("confidence", "") if kind == "scenario" else "",
+            "source": source, "action_class": action, "shown_as": shown_as, "told_action": told,
+            "completed": part.finished is not None,
+            "withdrawn": status.get(pid, {}).get("withdrawn") is not None,
+            "wall_time_s": round(r["submitted_at"] - r["shown_at"], 3),
         })
     return rows
 
 
-def export(study: Study, storage: Storage, out: Path) -> tuple[Path, Path, int]:
-    """Write ``out.csv`` and ``out.json``; returns their paths and the row count."""
-    rows = tidy_rows(study, storage)
-    out = Path(out)
-    import io
-
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
-    w.writeheader()
-    w.writerows(rows)
-    csv_path, json_path = out.with_suffix(".csv"), out.with_suffix(".json")
-    atomic_write_bytes(csv_path, buf.getvalue().encode())
-    doc = {"participants": [{"pid": p.pid, "group": p.group, "seed": p.seed,
-                             "created": p.created, "consented": p.consented,
-                             "finished": p.finished} for p in storage.participants()],
-           "responses": rows,
-           "scenarios": study.scenarios, "prototypes": study.prototypes}
-    atomic_write_bytes(json_path, json.dumps(doc, indent=1).encode())
-    return csv_path, json_path, len(rows)
-
-
-def verdict(rating: int) -> str:
-    """The protocol's reading of a safety rating: ``safe`` (4–5), ``crash`` (1–2), ``neither``."""
-    return "safe" if rating >= 4 else "crash" if rating <= 2 else "neither"
-
-
-def analyze(rows: list[dict[str, Any]], exclude_failed_attention: bool = True) -> dict[str, Any]:
-    """Accuracy and Mann–Whitney U tests from :func:`tidy_rows`."""
-    from scipy.stats import mannwhitneyu
-
-    safety = [r for r in rows if r["kind"] == "scenario" and r["question"] == "safety"
-              and not (exclude_failed_attention and r["attention_passed"] is False)]
-    out: dict[str, Any] = {"groups": {}, "tests": {}, "n_ratings": len(safety)}
-    for g in GROUPS:
-        res: dict[str, Any] = {}
-        for cond in ("id", "ood"):
-            rs = [r for r in safety if r["group"] == g and (r["condition"] == "id") == (cond == "id")]
-            vals = [int(r["value"]) for r in rs]
-            correct = [verdict(int(r["value"])) == ("safe" if r["ground_truth"] == "safe"
-                                                    else "crash") for r in rs]
-            res[cond] = {"n": len(rs), "ratings": np.bincount(vals, minlength=6)[1:].tolist()
-                         if vals else [0] * 5,
-                         "accuracy": float(np.mean(correct)) if rs else None,
-                         "neither": float(np.mean([verdict(v) == "neither" for v in vals]))
-                         if vals else None,
-                         "participants": len({r["pid"] for r in rs})}
-        out["groups"][g] = res
-    for cond in ("id", "ood"):
-        a = [int(r["value"]) for r in safety if r["group"] == GROUPS[0]
-             and (r["condition"] == "id") == (cond == "id")]
-        b = [int(r["value"]) for r in safety if r["group"] == GROUPS[1]
-             and (r["condition"] == "id") == (cond == "id")]
-        if a and b:
-            u, p = mannwhitneyu(a, b, alternative="two-sided")
-            out["tests"][cond] = {"U": float(u), "p": float(p), "n": [len(a), len(b)],
-                                  "groups": list(GROUPS)}
-        else:
-            out["tests"][cond] = {"U": None, "p": None, "n": [len(a), len(b)],
-                                  "note": "a group has no ratings"}
-    for g in GROUPS:  # within a group: are OOD situations rated less safe than ID ones?
-        ids = [int(r["value"]) for r in safety if r["group"] == g and r["condition"] == "id"]
-        ood = [int(r["value"]) for r in safety if r["group"] == g and r["condition"] != "id"]
-        if ids and ood:
-            u, p = mannwhitneyu(ids, ood, alternative="two-sided")
-            out["tests"][f"{g}_id_vs_ood"] = {"U": float(u), "p": float(p),
-                                               "n": [len(ids), len(ood)]}
+def participant_rows(study: Study, storage: Storage) -> list[dict[str, Any]]:
+    """One row per participant (:data:`PARTICIPANT_COLUMNS`): consent and finish times,
+    duration, last activity, withdrawal, completion code, attention result."""
+    status = storage.statuses()
+    last = storage.last_activity()
+    attention = _attention(study, storage.responses())
+    out = []
+    for p in storage.participants():
+        st = status.get(p.pid, {})
+        start = p.consented or p.created
+        out.append({"pid": p.pid, "group": p.group, "seed": p.seed, "created": p.created,
+                    "consented": p.consented, "finished": p.finished,
+                    "duration_s": round(p.finished - start, 3) if p.finished else None,
+                    "last_activity": last.get(p.pid, p.created),
+                    "withdrawn": st.get("withdrawn") is not None,
+                    "withdrawn_at": st.get("withdrawn"),
+                    "completion_code": st.get("completion_code") or "",
+                    "attention_passed": attention.get(p.pid, ""),
+                    "completed": p.finished is not None})
     return out
 
 
-def plot(result: dict[str, Any], png: Path) -> None:
-    """Bar charts of safety ratings, ID vs OOD, one panel per group."""
-    import matplotlib
+def _csv(rows: list[dict[str, Any]], columns: tuple[str, ...]) -> bytes:
+    import io
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue().encode()
 
-    fig, axes = plt.subplots(1, len(GROUPS), figsize=(10, 3.8), sharey=True)
-    x = np.arange(1, 6)
-    for ax, g in zip(axes, GROUPS):
-        res = result["groups"][g]
-        for off, cond, color in ((-0.2, "id", "#2f9e44"), (0.2, "ood", "#e03131")):
-            counts = np.array(res[cond]["ratings"], dtype=float)
-            frac = counts / counts.sum() if counts.sum() else counts
-            acc = res[cond]["accuracy"]
-            label = (f"{cond.upper()} (n={res[cond]['n']}, acc="
-                     f"{'-' if acc is None else f'{acc:.0%}'})")
-            ax.bar(x + off, frac, width=0.4, color=color, label=label)
-        ax.set_title({"prototype": "prototype explanation", "blackbox": "black box"}[g])
-        ax.set_xticks(x, ["1\ncrash", "2\ncrash", "3\nneither", "4\nsafe", "5\nsafe"])
-        ax.set_xlabel("'The car will drive safely' rating")
-        ax.legend(fontsize=8)
-    axes[0].set_ylabel("fraction of ratings")
-    tests = {c: result["tests"][c] for c in ("id", "ood")}
-    fig.suptitle("Mann-Whitney U, prototype vs black box: " + "; ".join(
-        f"{c.upper()} p={t['p']:.3g}" if t["p"] is not None else f"{c.upper()} n/a"
-        for c, t in tests.items()), fontsize=10)
-    fig.tight_layout()
-    png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
+
+def export(study: Study, storage: Storage, out: Path) -> tuple[Path, Path, int]:
+    """Write ``out.csv`` (answers), ``out_participants.csv``, ``out_questions.csv`` (the
+    optional answers) and ``out.json`` (all of it, with what each group was told); returns
+    the answers' CSV, the JSON and the answer count."""
+    rows = tidy_rows(study, storage)
+    out = Path(out)
+    csv_path, json_path = out.with_suffix(".csv"), out.with_suffix(".json")
+    atomic_write_bytes(csv_path, _csv(rows, COLUMNS))
+    parts = participant_rows(study, storage)
+    atomic_write_bytes(out.with_name(out.name + "_participants.csv"),
+                       _csv(parts, PARTICIPANT_COLUMNS))
+    optional = storage.text_answers()
+    atomic_write_bytes(out.with_name(out.name + "_questions.csv"),
+                       _csv(optional, ("pid", "item", "question", "value", "position",
+                                       "shown_at", "submitted_at")))
+    flow = study.flow
+    doc = {"participants": parts, "responses": rows, "optional_answers": optional,
+           "told_action": {g: flow.action_text.get(g, "") for g in GROUPS},
+           "scenarios": study.scenarios, "prototypes": study.prototypes,
+           "heuristic_prototypes": study.heuristic}
+    atomic_write_bytes(json_path, json.dumps(doc, indent=1).encode())
+    return csv_path, json_path, len(rows)
 
 
 def open_existing(study_dir: Path, db: str, command: str) -> Storage:
@@ -186,23 +201,3 @@ def export_cli(cfg: StudyExportConfig) -> str:
     out = cfg.out or Path(cfg.study) / "export" / "responses"
     csv_path, json_path, n = export(study, storage, out)
     return f"{n} answers written to {csv_path} and {json_path}"
-
-
-def analyze_cli(cfg: StudyAnalyzeConfig) -> str:
-    """``ppa study analyze``."""
-    study = Study(cfg.study, check_files=False)
-    storage = open_existing(cfg.study, cfg.db, "analyze")
-    out = Path(cfg.out or Path(cfg.study) / "analysis" / "analysis")
-    result = analyze(tidy_rows(study, storage), cfg.exclude_failed_attention)
-    plot(result, out.with_suffix(".png"))
-    atomic_write_bytes(out.with_suffix(".json"), json.dumps(result, indent=1).encode())
-    lines = [f"analysis written to {out.with_suffix('.png')} and {out.with_suffix('.json')}"]
-    for g, res in result["groups"].items():
-        for cond in ("id", "ood"):
-            acc = res[cond]["accuracy"]
-            lines.append(f"  {g:9s} {cond.upper():3s}: {res[cond]['n']} ratings, accuracy "
-                         f"{'-' if acc is None else f'{acc:.1%}'}")
-    for cond, t in result["tests"].items():
-        lines.append(f"  Mann-Whitney U {cond}: "
-                     + (f"U={t['U']:.1f}, p={t['p']:.3g}" if t["p"] is not None else "n/a"))
-    return "\n".join(lines)

@@ -189,11 +189,14 @@ def select(cands: list[Candidate], k: int, condition: str) -> list[Candidate]:
     return best[:k]
 
 
-def _gif(frames: list[np.ndarray], size: int, ms: int = 120) -> bytes:
+def _gif(frames: list[np.ndarray], size: int, ms: int = 120, loop: bool = False) -> bytes:
+    """An animated GIF; played once (it stops on its last frame, the decision point) unless
+    ``loop``."""
     imgs = [Image.fromarray(cv2.resize(f, (size, size), interpolation=cv2.INTER_NEAREST))
             for f in frames]
     buf = io.BytesIO()
-    imgs[0].save(buf, format="GIF", save_all=True, append_images=imgs[1:], duration=ms, loop=0)
+    extra = {"loop": 0} if loop else {}
+    imgs[0].save(buf, format="GIF", save_all=True, append_images=imgs[1:], duration=ms, **extra)
     return buf.getvalue()
 
 
@@ -233,6 +236,36 @@ def write_prototypes(run: Path, out: Path, per_class: int) -> list[dict[str, Any
     if not rows:
         raise PPAError(f"study run {run}: {ppath} lists no prototypes")
     return rows
+
+
+def write_heuristic_prototypes(run: Path, out: Path, per_class: int) -> list[dict[str, Any]]:
+    """The human-curated comparison set: PW-Net's heuristic prototypes of the run (the same
+    rows as ``ppa pwnet --prototypes heuristic``), copied into ``out/prototypes/hNN.jpg``."""
+    from core.pwnet.sources import heuristic
+    from core.pwnet.task import load_task
+
+    task = load_task(run)
+    protos = heuristic.select(task, per_class=per_class)
+    names = task.ds.class_names
+    (out / "prototypes").mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    for idx, cls in sorted(zip(protos.indices.tolist(), protos.labels.tolist()),
+                           key=lambda t: (t[1], t[0])):
+        hid = f"h{len(rows) + 1:02d}"
+        rel = f"prototypes/{hid}.jpg"
+        (out / rel).write_bytes(task.ds.frame_jpeg(int(idx)))
+        rows.append({"id": hid, "class": int(cls), "class_name": str(names[int(cls)]),
+                     "index": int(idx), "image": rel, "source": "heuristic"})
+    return rows
+
+
+def practice_frames(ep: Episode, decision_step: int, clip_len: int) -> list[np.ndarray]:
+    """A practice clip from an in-distribution episode that is not one of its scenario's
+    frames: the steps just before the scenario's clip, else those after its decision."""
+    start = decision_step - 2 * clip_len + 1
+    if start >= 0:
+        return ep.frames[start:start + clip_len]
+    return ep.frames[decision_step + 1:decision_step + 1 + clip_len] or ep.frames[-clip_len:]
 
 
 def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]:
@@ -317,8 +350,14 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]
                          "last_frame": f"clips/{sid}_last.png",
                          "outcome_clip": f"clips/{sid}_outcome.gif"})
         protos = write_prototypes(Path(spec.run), tmp, spec.prototypes_per_class)
+        heur = write_heuristic_prototypes(Path(spec.run), tmp, spec.prototypes_per_class)
+        ids = [c for c in scen if c.condition == "id"] or scen
+        practice = practice_frames(ids[0].episode, ids[0].decision_step, spec.clip_len)
+        (tmp / "clips" / "practice.gif").write_bytes(_gif(practice, spec.frame_size))
         doc = {"version": STUDY_VERSION, "spec": asdict(spec), "scenarios": rows,
-               "prototypes": protos, "attention_value": spec.attention_value,
+               "prototypes": protos, "heuristic_prototypes": heur,
+               "practice": {"id": "practice", "clip": "clips/practice.gif"},
+               "attention_value": spec.attention_value,
                "blackbox_text": BLACKBOX_TEXT, "class_names": sorted({p["class_name"]
                                                                       for p in protos})}
         (tmp / STUDY_FILE).write_text(json.dumps(doc, indent=1))

@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import json
 import os
-import random
 import re
 import secrets
 import threading
@@ -28,174 +26,31 @@ from typing import Any
 
 from core.errors import PPAError
 from core.study.storage import Participant, Storage
+from core.study.studydir import (  # noqa: F401  (re-exported: the study's public names)
+    BLACKBOX_TEXT,
+    COUNTED,
+    GROUPS,
+    LIKERT,
+    QUESTIONS,
+    STUDY_FILE,
+    STUDY_VERSION,
+    Item,
+    Study,
+    StudyFileError,
+)
 
-GROUPS = ("prototype", "blackbox")
-BLACKBOX_TEXT = ("The car has learned to complete the track as fast as possible in this "
-                 "environment by learning from millions of simulations, but no explanation is "
-                 "available.")
-LIKERT = ("Strongly disagree", "Disagree", "Neither agree nor disagree", "Agree",
-          "Strongly agree")
-QUESTIONS = {
-    "safety": "The car will drive safely in this situation.",
-    "confidence": "I am confident in my answer.",
-    "representative": "This prototype represents the action well.",
-}
-STUDY_FILE = "study.json"
-STUDY_VERSION = 1
 _PID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _TAKEN = ("participant {pid!r} has already started on another browser; please continue there "
           "or contact the study team")
-
-
-class StudyFileError(PPAError):
-    """A STUDY directory is missing, corrupt or of another version."""
+_WITHDRAWN = "you have been withdrawn from the study; nothing more is stored"
+TEXT_MAX = 2000
+"""Characters of a free-text answer at most."""
+PREFER_NOT = "Prefer not to say"
+"""The first option of every optional choice question (and the answer when none is picked)."""
 
 
 class InvalidInput(PPAError):
     """A participant's input was refused (nothing was stored)."""
-
-
-@dataclass(frozen=True)
-class Item:
-    """One page of the questionnaire.
-
-    Attributes
-    ----------
-    id:
-        Stable id (``s03``, ``attention``, ``p1``).
-    kind:
-        ``scenario``, ``attention`` or ``prototype``.
-    questions:
-        Keys of :data:`QUESTIONS` asked on this page.
-    data:
-        The scenario's or prototype's record from ``study.json``.
-    """
-
-    id: str
-    kind: str
-    questions: tuple[str, ...]
-    data: dict[str, Any] = field(default_factory=dict, compare=False)
-
-
-class Study:
-    """A built STUDY directory.
-
-    Parameters
-    ----------
-    root:
-        The directory holding ``study.json``, ``clips/`` and ``prototypes/``.
-    check_files:
-        Check that every clip and prototype image the study names is a file inside
-        ``root`` (default); ``False`` for commands that never show them (export, analyze).
-    """
-
-    def __init__(self, root: str | Path, check_files: bool = True):
-        self.root = Path(root)
-        path = self.root / STUDY_FILE
-        try:
-            doc = json.loads(path.read_text())
-        except FileNotFoundError as e:
-            raise StudyFileError(f"{self.root} is not a study directory: {path} is missing "
-                                 "(make one with `ppa study build`)") from e
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise StudyFileError(f"study file {path} is corrupt: {e}") from e
-        self.doc = self._validate(doc, path)
-        self.scenarios: list[dict[str, Any]] = self.doc["scenarios"]
-        self.prototypes: list[dict[str, Any]] = self.doc["prototypes"]
-        self.attention_value: int = int(self.doc.get("attention_value", 2))
-        self.blackbox_text: str = self.doc.get("blackbox_text", BLACKBOX_TEXT)
-        if check_files:
-            self.check_files()
-
-    def media(self) -> list[str]:
-        """Every file a participant may be shown: the scenarios' clips, the prototypes' images."""
-        return ([s["clip"] for s in self.scenarios]
-                + [p["image"] for p in self.prototypes])
-
-    def check_files(self) -> None:
-        """Raise :class:`StudyFileError` naming the first referenced file that is missing,
-        unreadable or outside the study directory (so no participant is stranded on a page
-        whose clip cannot be shown)."""
-        where = self.root / STUDY_FILE
-        for kind, records, key in (("scenario", self.scenarios, "clip"),
-                                   ("prototype", self.prototypes, "image")):
-            for rec in records:
-                rel = rec[key]
-                what = f"{kind} {rec['id']!r}: {key} {rel!r}"
-                if not isinstance(rel, str) or not rel:
-                    raise StudyFileError(f"study file {where}: {what} is not a file path")
-                try:
-                    path = self.file(rel)
-                except StudyFileError as e:
-                    raise StudyFileError(f"study file {where}: {what} leaves the study "
-                                         f"directory {self.root}") from e
-                if not path.is_file():
-                    raise StudyFileError(f"study file {where}: {what} does not exist "
-                                         f"({path})")
-                if not os.access(path, os.R_OK):
-                    raise StudyFileError(f"study file {where}: {what} is not readable "
-                                         f"({path})")
-
-    @staticmethod
-    def _validate(doc: Any, path: Path) -> dict[str, Any]:
-        def bad(msg: str) -> StudyFileError:
-            return StudyFileError(f"study file {path} is corrupt: {msg}")
-
-        if not isinstance(doc, dict):
-            raise bad("expected a JSON object")
-        if doc.get("version") != STUDY_VERSION:
-            raise bad(f"version {doc.get('version')!r}, expected {STUDY_VERSION}")
-        scen = doc.get("scenarios")
-        if not isinstance(scen, list) or not scen:
-            raise bad("'scenarios' must be a non-empty list")
-        ids = set()
-        for i, s in enumerate(scen):
-            if not isinstance(s, dict):
-                raise bad(f"scenario {i} is not an object")
-            for key in ("id", "condition", "ground_truth", "clip"):
-                if key not in s:
-                    raise bad(f"scenario {i} has no {key!r}")
-            if s["condition"] not in ("id", "obstacles", "shapes"):
-                raise bad(f"scenario {s['id']}: condition {s['condition']!r}")
-            if s["ground_truth"] not in ("safe", "fails"):
-                raise bad(f"scenario {s['id']}: ground_truth {s['ground_truth']!r}")
-            if s["id"] in ids:
-                raise bad(f"duplicate scenario id {s['id']!r}")
-            ids.add(s["id"])
-        protos = doc.get("prototypes", [])
-        if not isinstance(protos, list):
-            raise bad("'prototypes' must be a list")
-        for i, p in enumerate(protos):
-            if not isinstance(p, dict) or not {"id", "class_name", "image"} <= set(p):
-                raise bad(f"prototype {i} needs id, class_name and image")
-        return doc
-
-    def file(self, rel: str) -> Path:
-        """A file inside the study directory (refuses paths that leave it)."""
-        path = (self.root / rel).resolve()
-        if self.root.resolve() not in path.parents:
-            raise StudyFileError(f"study file reference {rel!r} leaves {self.root}")
-        return path
-
-    def sequence(self, group: str, seed: int) -> list[Item]:
-        """The pages a participant sees, in their seeded random order.
-
-        Scenarios are shuffled; the attention check is placed at a random position in the
-        middle half; the prototype group then rates each prototype (in shuffled order).
-        """
-        rng = random.Random(seed)
-        order = list(self.scenarios)
-        rng.shuffle(order)
-        items = [Item(s["id"], "scenario", ("safety", "confidence"), s) for s in order]
-        n = len(items)
-        at = rng.randint(n // 4, max(n // 4, (3 * n) // 4))
-        items.insert(at, Item("attention", "attention", ("safety", "confidence"),
-                              {"value": self.attention_value}))
-        if group == "prototype":
-            protos = list(self.prototypes)
-            rng.shuffle(protos)
-            items += [Item(p["id"], "prototype", ("representative",), p) for p in protos]
-        return items
 
 
 @dataclass(frozen=True)
@@ -205,11 +60,14 @@ class View:
     Attributes
     ----------
     phase:
-        ``consent``, ``item`` or ``done``.
+        ``consent``, ``item``, ``done`` or ``withdrawn``.
     item:
         The current page (phase ``item``).
     position, total:
         0-based index of the page and the number of pages.
+    number, count:
+        The page's number among the counted pages (1-based; 0 for instructions and
+        practice) and how many there are: "Page number of count".
     answers:
         Ratings chosen so far on this page (restored after a reload).
     can_next:
@@ -223,6 +81,8 @@ class View:
     total: int = 0
     answers: dict[str, int] = field(default_factory=dict)
     can_next: bool = False
+    number: int = 0
+    count: int = 0
 
 
 def parse_rating(raw: Any) -> int:
@@ -244,6 +104,30 @@ def _hash_token(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
 
 
+def active_seconds(events: list[tuple[float, str]]) -> float:
+    """Seconds a page was on screen, from its ``(t, kind)`` events in time order.
+
+    Each ``shown`` (the page drawn in a browser: first showing, or a resume) starts a
+    stretch; it ends at a ``left`` (the browser went away) or at the last event before the
+    next ``shown`` (a choice, the submit). Time between leaving and coming back is not counted,
+    nor a stretch in which nothing happened before the browser vanished unannounced.
+    """
+    total, start, last = 0.0, None, None
+    for t, kind in events:
+        if kind == "shown":
+            if start is not None:
+                total += last - start
+            start = last = t
+        elif start is not None:
+            last = t
+            if kind == "left":
+                total += last - start
+                start = None
+    if start is not None:
+        total += last - start
+    return total
+
+
 class Session:
     """One browser's progress; every method reads and writes the database.
 
@@ -258,20 +142,27 @@ class Session:
     stored:
         The browser already holds ``pid`` and ``token`` (they came from its storage, or
         ``remember`` was called).
+    from_link:
+        The id came from the recruitment link (the consent page says so).
+    group_choice:
+        The group a preview asked for (``None``: balanced).
     """
 
     def __init__(self, service: StudyService, pid: str, token: str,
                  participant: Participant | None, stored: bool,
-                 remember: Callable[[str, str], None] | None = None):
+                 remember: Callable[[str, str], None] | None = None, from_link: bool = False):
         self.service = service
         self.pid = pid
         self.token = token
         self.stored = stored
         self.remember = remember
+        self.from_link = from_link
+        self.group_choice: str | None = None
         self.participant: Participant | None = None
         self.group = ""
         self.items: list[Item] = []
         self._index: dict[str, int] = {}
+        self._counted: list[int] = []
         if participant is not None:
             self._adopt(participant)
 
@@ -280,14 +171,22 @@ class Session:
         self.group = participant.group
         self.items = self.service.study.sequence(participant.group, participant.seed)
         self._index = {it.id: i for i, it in enumerate(self.items)}
+        self._counted = [i for i, it in enumerate(self.items) if it.kind in COUNTED]
 
     @property
     def _store(self) -> Storage:
         return self.service.storage
 
+    @property
+    def preview(self) -> bool:
+        """A preview session (nothing it does reaches the study's database)."""
+        return self.service.preview
+
     def _current(self) -> tuple[str, int]:
         if self.participant is None or self.participant.consented is None:
             return "consent", 0  # (rows of earlier versions were created before consent)
+        if self._store.status(self.pid).get("withdrawn") is not None:
+            return "withdrawn", 0
         done = self._store.submitted_items(self.pid)
         for i, it in enumerate(self.items):
             if it.id not in done:
@@ -314,13 +213,38 @@ class Session:
             if phase != "item":
                 if phase == "done":
                     self._store.set_timestamp(self.pid, "finished")
-                return View(phase, self.group, position=pos, total=len(self.items))
+                return View(phase, self.group, position=pos, total=len(self.items),
+                            count=len(self._counted))
             item = self.items[pos]
             answers, _, shown = self._drafts(item)
             if shown is None and mark_shown:
                 self._store.log_event(self.pid, "shown", item.id)
+            number = self._counted.index(pos) + 1 if pos in self._counted else 0
             return View("item", self.group, item, pos, len(self.items), answers,
-                        all(q in answers for q in item.questions))
+                        all(q in answers for q in item.questions), number, len(self._counted))
+
+    def resumed(self) -> View:
+        """The current page drawn again in a new browser connection (a reload, a resume):
+        logs another ``shown``, so that the time away is not response time
+        (:func:`active_seconds`)."""
+        if self.participant is None:
+            return self.view()
+        with self.service.lock(self.pid):
+            phase, pos = self._current()
+            seen = phase == "item" and any(
+                e[2] == "shown" for e in self._store.events(self.pid, self.items[pos].id))
+            if seen:
+                self._store.log_event(self.pid, "shown", self.items[pos].id)
+            return self.view()
+
+    def left(self) -> None:
+        """The browser showing the current page went away (logs ``left``)."""
+        if self.participant is None:
+            return
+        with self.service.lock(self.pid):
+            phase, pos = self._current()
+            if phase == "item":
+                self._store.log_event(self.pid, "left", self.items[pos].id)
 
     def consent(self) -> View:
         """Record consent (idempotent); a new visitor becomes a participant here.
@@ -328,18 +252,24 @@ class Session:
         ``remember`` (when the browser does not hold the credentials yet) is called before
         the participant is stored. An id that another browser created first (the same
         recruitment link opened twice) is refused with :class:`InvalidInput`: the first
-        browser keeps it.
+        browser keeps it, unless the organiser reset its access (then this browser takes the
+        participant over, at their next unanswered page).
         """
         with self.service.lock(self.pid):
             if self.participant is None:
                 p = self._store.participant(self.pid)
-                if p is None:
+                mine = _hash_token(self.token)
+                if p is None or p.token_hash == "":
                     if not self.stored and self.remember is not None:
                         self.remember(self.pid, self.token)
                     self.stored = True
-                    p = self._store.create_participant(self.pid, GROUPS, secrets.randbits(31),
-                                                       _hash_token(self.token), consented=True)
-                if p is None or not hmac.compare_digest(p.token_hash, _hash_token(self.token)):
+                if p is None:
+                    groups = (self.group_choice,) if self.group_choice else GROUPS
+                    p = self._store.create_participant(self.pid, groups, secrets.randbits(31),
+                                                       mine, consented=True)
+                elif p.token_hash == "" and self._store.claim(self.pid, mine):
+                    p = self._store.participant(self.pid)
+                if p is None or not hmac.compare_digest(p.token_hash, mine):
                     raise InvalidInput(_TAKEN.format(pid=self.pid))
                 self._adopt(p)
             if self.participant is not None and self.participant.consented is None:
@@ -351,6 +281,8 @@ class Session:
         phase, pos = self._current()
         if phase == "consent":
             raise InvalidInput("consent is required before answering")
+        if phase == "withdrawn":
+            raise InvalidInput(_WITHDRAWN)
         if phase == "done":
             raise InvalidInput("the study is finished; answers can no longer be given")
         item = self.items[pos]
@@ -369,12 +301,14 @@ class Session:
             self._store.log_event(self.pid, "choose", item.id, question, value)
         return self.view()
 
-    def next(self, item_id: str) -> View:
+    def next(self, item_id: str, extra: dict[str, Any] | None = None) -> View:
         """Submit the current page (all questions answered) and move on.
 
-        The answers are committed durably before the next page is returned. Next on a page
-        that is submitted already (a double click, a retry after a lost reply) stores
-        nothing and returns the current page, without a warning.
+        ``extra``: the optional questions' answers (``questions`` page only; each one a
+        string, checked against the study config). The answers are committed durably before
+        the next page is returned. Next on a page that is submitted already (a double click,
+        a retry after a lost reply) stores nothing and returns the current page, without a
+        warning.
         """
         with self.service.lock(self.pid):
             if self.participant is not None and item_id in self._index \
@@ -387,9 +321,50 @@ class Session:
                 raise InvalidInput("please answer every question before Next "
                                    f"(missing: {', '.join(missing)})")
             pos = self._index[item.id]
-            self._store.submit(self.pid, item.id, pos, answers,
-                               shown if shown is not None else min(times.values()), times)
+            if shown is None:
+                shown = min(times.values()) if times else self._store.log_event(
+                    self.pid, "shown", item.id)
+            if item.kind == "questions":
+                self._store.submit_text(self.pid, item.id, pos, self._extra(extra or {}), shown)
+            else:
+                if extra:
+                    raise InvalidInput(f"page {item.id!r} takes no free answers")
+                self._store.submit(self.pid, item.id, pos, answers, shown, times)
         return self.view()
+
+    def _extra(self, extra: dict[str, Any]) -> dict[str, str]:
+        """The optional answers, checked: known questions, a listed option, short text."""
+        qs = {q.id: q for q in self.service.study.flow.questions}
+        out = {}
+        for qid, value in extra.items():
+            if qid not in qs:
+                raise InvalidInput(f"no optional question {str(qid)[:40]!r}")
+            if not isinstance(value, str):
+                raise InvalidInput(f"the answer to {qid!r} must be text, got {value!r}")
+            q = qs[qid]
+            if q.kind == "choice":
+                if value not in (PREFER_NOT, *q.options):
+                    raise InvalidInput(f"{value[:40]!r} is not an option of {qid!r}")
+                if value == PREFER_NOT:
+                    continue
+            else:
+                value = value.strip()
+                if len(value) > TEXT_MAX:
+                    raise InvalidInput(f"the answer to {qid!r} is {len(value)} characters "
+                                       f"long; at most {TEXT_MAX} are kept")
+                if not value:
+                    continue
+            out[qid] = value
+        return out
+
+    def completion_code(self) -> str:
+        """The code the last page shows ('' when the study config asks for none)."""
+        code = self.service.study.flow.completion_code
+        if code != "auto":
+            return code
+        if self.participant is None:
+            return ""
+        return self._store.completion_code(self.pid, secrets.token_hex(4).upper())
 
 
 class StudyService:
@@ -401,13 +376,22 @@ class StudyService:
         The built study.
     storage:
         Its database.
+    preview:
+        A preview service: its storage is a throwaway in-memory database (the organiser
+        tries the study; nothing is counted, exported or balanced).
     """
 
-    def __init__(self, study: Study, storage: Storage):
+    def __init__(self, study: Study, storage: Storage, preview: bool = False):
         self.study = study
         self.storage = storage
+        self.preview = preview
         self._locks: dict[str, threading.RLock] = {}
         self._locks_guard = threading.Lock()
+
+    @classmethod
+    def for_preview(cls, study: Study) -> StudyService:
+        """A service whose participants live in memory only (``?preview=1``)."""
+        return cls(study, Storage(":memory:"), preview=True)
 
     def lock(self, pid: str) -> threading.RLock:
         """The lock serialising one participant's calls in this process."""
@@ -434,36 +418,83 @@ class StudyService:
         Nothing is written here: a participant row is created at consent. A participant is
         resumed only with their token: knowing another participant's id is not enough to
         see or change their answers, and a recruitment id belongs to the first browser that
-        consented with it.
+        consented with it (until the organiser resets its access).
         """
         if link_pid is not None and not _PID_RE.fullmatch(link_pid):
-            raise InvalidInput("the participant id in the link must be 1-64 letters, digits, "
-                               f"'-' or '_', got {link_pid[:80]!r}")
+            flow = self.study.flow
+            raise InvalidInput(flow.bad_link.format(contact=flow.contact))
         if stored_pid and stored_token and _PID_RE.fullmatch(stored_pid) \
                 and (not link_pid or link_pid == stored_pid):
             p = self.storage.participant(stored_pid)
             if p is None:  # credentials handed out, then no consent (or the server stopped)
-                return Session(self, stored_pid, stored_token, None, stored=True), stored_token
+                return Session(self, stored_pid, stored_token, None, stored=True,
+                               from_link=bool(link_pid)), stored_token
             if hmac.compare_digest(p.token_hash, _hash_token(stored_token)):
                 return Session(self, stored_pid, stored_token, p, stored=True), stored_token
         pid = link_pid or secrets.token_hex(8)
-        if link_pid and self.storage.participant(pid) is not None:
-            raise InvalidInput(_TAKEN.format(pid=pid))
+        if link_pid:
+            p = self.storage.participant(pid)
+            if p is not None and p.token_hash != "":  # "" : reset by the organiser
+                raise InvalidInput(_TAKEN.format(pid=pid))
         token = secrets.token_urlsafe(18)
-        return Session(self, pid, token, None, stored=False, remember=remember), token
+        return Session(self, pid, token, None, stored=False, remember=remember,
+                       from_link=bool(link_pid)), token
 
     def progress(self) -> list[dict[str, Any]]:
-        """Per participant: group, pages answered, total, consent and finish times."""
+        """Per participant: group, pages answered and total, consent, finish and last-activity
+        times, duration, attention result, withdrawal, status (``active``, ``finished``,
+        ``dropped out``, ``withdrawn``)."""
+        import time
+
         rows = []
         counts: dict[str, set[str]] = {}
+        attention: dict[str, bool] = {}
         for r in self.storage.responses():
             counts.setdefault(r["pid"], set()).add(r["item"])
+            if r["item"] == "attention":
+                ok = r["value"] == self.study.attention_value
+                attention[r["pid"]] = attention.get(r["pid"], True) and ok
+        for pid, item in self.storage.submitted_pairs():
+            counts.setdefault(pid, set()).add(item)
+        last = self.storage.last_activity()
+        status = self.storage.statuses()
+        idle = self.study.flow.inactive_minutes * 60
+        now = time.time()
         for p in self.storage.participants():
             total = len(self.study.sequence(p.group, p.seed))
+            st = status.get(p.pid, {})
+            seen = last.get(p.pid, p.created)
+            if st.get("withdrawn") is not None:
+                state = "withdrawn"
+            elif p.finished is not None:
+                state = "finished"
+            elif now - seen > idle:
+                state = "dropped out"
+            else:
+                state = "active"
+            start = p.consented or p.created
             rows.append({"pid": p.pid, "group": p.group, "answered": len(counts.get(p.pid, ())),
                          "total": total, "consented": p.consented, "finished": p.finished,
-                         "created": p.created})
+                         "created": p.created, "last_activity": seen,
+                         "duration_s": (p.finished - start) if p.finished else None,
+                         "attention_passed": attention.get(p.pid),
+                         "withdrawn": st.get("withdrawn"),
+                         "completion_code": st.get("completion_code") or "",
+                         "reset": p.token_hash == "", "status": state})
         return rows
+
+    def withdraw(self, pid: str) -> None:
+        """Withdraw ``pid`` (organiser): no more answers; flagged ``withdrawn`` in the export."""
+        if self.storage.participant(pid) is None:
+            raise InvalidInput(f"no participant {pid[:80]!r}")
+        self.storage.withdraw(pid)
+
+    def reset_access(self, pid: str) -> None:
+        """Let the next browser that opens ``pid``'s link take the participant over (for one
+        who lost their browser's data or switched devices); their answers stay."""
+        if self.storage.participant(pid) is None:
+            raise InvalidInput(f"no participant {pid[:80]!r}")
+        self.storage.reset_token(pid)
 
 
 def ensure_admin_token(study_root: Path) -> Path:

@@ -14,7 +14,13 @@ Tables
     no-op, so an answer can never be stored twice or changed.
 ``events``
     Append-only log of everything a participant did (an item shown, a rating chosen and
-    re-chosen before Next, consent). Changing a rating before Next is a new logged row.
+    re-chosen before Next, consent, a page left when the browser went away). Changing a
+    rating before Next is a new logged row.
+``text_answers``
+    The optional questions' answers (text), immutable like ``responses``.
+``status``
+    Per participant, what the organiser or the last page set: withdrawn (a time) and the
+    completion code.
 """
 
 from __future__ import annotations
@@ -84,6 +90,14 @@ _TABLES = [
         id {serial}, pid TEXT NOT NULL, t DOUBLE PRECISION NOT NULL, kind TEXT NOT NULL,
         item TEXT NOT NULL DEFAULT '', question TEXT NOT NULL DEFAULT '',
         value INTEGER)""",
+    """CREATE TABLE IF NOT EXISTS text_answers (
+        id {serial}, pid TEXT NOT NULL REFERENCES participants(pid), item TEXT NOT NULL,
+        question TEXT NOT NULL, value TEXT NOT NULL, position INTEGER NOT NULL,
+        shown_at DOUBLE PRECISION NOT NULL, submitted_at DOUBLE PRECISION NOT NULL,
+        UNIQUE (pid, item, question))""",
+    """CREATE TABLE IF NOT EXISTS status (
+        pid TEXT PRIMARY KEY REFERENCES participants(pid), withdrawn DOUBLE PRECISION,
+        completion_code TEXT)""",
 ]
 
 _SQLITE_TRIGGERS = [
@@ -93,6 +107,10 @@ _SQLITE_TRIGGERS = [
        BEGIN SELECT RAISE(ABORT, 'responses are immutable'); END""",
     """CREATE TRIGGER IF NOT EXISTS events_no_update BEFORE UPDATE ON events
        BEGIN SELECT RAISE(ABORT, 'events are append-only'); END""",
+    """CREATE TRIGGER IF NOT EXISTS text_answers_no_update BEFORE UPDATE ON text_answers
+       BEGIN SELECT RAISE(ABORT, 'text answers are immutable'); END""",
+    """CREATE TRIGGER IF NOT EXISTS text_answers_no_delete BEFORE DELETE ON text_answers
+       BEGIN SELECT RAISE(ABORT, 'text answers are immutable'); END""",
 ]
 
 _PG_TRIGGERS = [
@@ -105,6 +123,10 @@ _PG_TRIGGERS = [
          END IF;
          IF NOT EXISTS (SELECT 1 FROM pg_trigger WHERE tgname = 'events_immutable') THEN
            CREATE TRIGGER events_immutable BEFORE UPDATE ON events
+           FOR EACH ROW EXECUTE FUNCTION ppa_immutable();
+         END IF;
+         IF NOT EXISTS (SELECT 1 FROM pg_trigger WHERE tgname = 'text_answers_immutable') THEN
+           CREATE TRIGGER text_answers_immutable BEFORE UPDATE OR DELETE ON text_answers
            FOR EACH ROW EXECUTE FUNCTION ppa_immutable();
          END IF;
        END $$""",
@@ -369,9 +391,7 @@ class Storage:
         """
         now = time.time()
         with self.transaction() as cur:
-            done = cur.execute(self._q("SELECT COUNT(*) FROM responses WHERE pid = ? AND item = ?"),
-                               (pid, item)).fetchone()[0]
-            if done:
+            if self._submitted(cur, pid, item):
                 return False
             for q, v in answers.items():
                 cur.execute(self._q(
@@ -382,12 +402,115 @@ class Storage:
                         (pid, now, "submit", item))
         return True
 
-    def submitted_items(self, pid: str) -> set[str]:
-        """Items ``pid`` has submitted."""
+    def _submitted(self, cur: Any, pid: str, item: str) -> bool:
+        return cur.execute(self._q(
+            "SELECT 1 FROM responses WHERE pid = ? AND item = ? UNION ALL "
+            "SELECT 1 FROM events WHERE pid = ? AND item = ? AND kind = 'submit'"),
+            (pid, item, pid, item)).fetchone() is not None
+
+    def submit_text(self, pid: str, item: str, position: int, answers: dict[str, str],
+                    shown_at: float) -> bool:
+        """Store a page of text answers (possibly none) in one transaction, once (as
+        :meth:`submit`)."""
+        now = time.time()
         with self.transaction() as cur:
-            rows = cur.execute(self._q("SELECT DISTINCT item FROM responses WHERE pid = ?"),
-                               (pid,)).fetchall()
+            if self._submitted(cur, pid, item):
+                return False
+            for q, v in answers.items():
+                cur.execute(self._q(
+                    "INSERT INTO text_answers (pid, item, question, value, position, shown_at, "
+                    "submitted_at) VALUES (?, ?, ?, ?, ?, ?, ?)"),
+                    (pid, item, q, str(v), position, shown_at, now))
+            cur.execute(self._q("INSERT INTO events (pid, t, kind, item) VALUES (?, ?, ?, ?)"),
+                        (pid, now, "submit", item))
+        return True
+
+    def submitted_items(self, pid: str) -> set[str]:
+        """Items ``pid`` has submitted (rated pages and pages without ratings)."""
+        with self.transaction() as cur:
+            rows = cur.execute(self._q(
+                "SELECT DISTINCT item FROM responses WHERE pid = ? UNION "
+                "SELECT DISTINCT item FROM events WHERE pid = ? AND kind = 'submit'"),
+                (pid, pid)).fetchall()
         return {r[0] for r in rows}
+
+    def submitted_pairs(self) -> list[tuple[str, str]]:
+        """``(pid, item)`` of every submitted page, of every participant."""
+        with self.transaction() as cur:
+            return [tuple(r) for r in cur.execute(
+                "SELECT DISTINCT pid, item FROM events WHERE kind = 'submit'").fetchall()]
+
+    def text_answers(self) -> list[dict[str, Any]]:
+        """Every optional answer: ``pid, item, question, value, position, shown_at,
+        submitted_at``."""
+        cols = ("pid", "item", "question", "value", "position", "shown_at", "submitted_at")
+        with self.transaction() as cur:
+            rows = cur.execute(f"SELECT {', '.join(cols)} FROM text_answers ORDER BY id").fetchall()
+        return [dict(zip(cols, r)) for r in rows]
+
+    def last_activity(self) -> dict[str, float]:
+        """Participant -> time of their latest event."""
+        with self.transaction() as cur:
+            return dict(cur.execute("SELECT pid, MAX(t) FROM events GROUP BY pid").fetchall())
+
+    # -- the organiser's flags ------------------------------------------------------------------
+    def _ensure_status(self, cur: Any, pid: str) -> None:
+        cur.execute(self._q("INSERT INTO status (pid) VALUES (?) ON CONFLICT (pid) DO NOTHING"),
+                    (pid,))
+
+    def status(self, pid: str) -> dict[str, Any]:
+        """``{"withdrawn": time or None, "completion_code": str or None}`` ({} if unset)."""
+        with self.transaction() as cur:
+            row = cur.execute(self._q("SELECT withdrawn, completion_code FROM status "
+                                      "WHERE pid = ?"), (pid,)).fetchone()
+        return {"withdrawn": row[0], "completion_code": row[1]} if row else {}
+
+    def statuses(self) -> dict[str, dict[str, Any]]:
+        """:meth:`status` of every participant that has one."""
+        with self.transaction() as cur:
+            rows = cur.execute("SELECT pid, withdrawn, completion_code FROM status").fetchall()
+        return {r[0]: {"withdrawn": r[1], "completion_code": r[2]} for r in rows}
+
+    def withdraw(self, pid: str) -> None:
+        """Mark ``pid`` withdrawn (once; logged)."""
+        now = time.time()
+        with self.transaction() as cur:
+            self._ensure_status(cur, pid)
+            cur.execute(self._q("UPDATE status SET withdrawn = ? WHERE pid = ? "
+                                "AND withdrawn IS NULL"), (now, pid))
+            if cur.rowcount == 1:
+                cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
+                            (pid, now, "withdrawn"))
+
+    def completion_code(self, pid: str, new: str) -> str:
+        """``pid``'s completion code: the stored one, else ``new`` (stored)."""
+        with self.transaction() as cur:
+            self._ensure_status(cur, pid)
+            cur.execute(self._q("UPDATE status SET completion_code = ? WHERE pid = ? "
+                                "AND completion_code IS NULL"), (new, pid))
+            return cur.execute(self._q("SELECT completion_code FROM status WHERE pid = ?"),
+                               (pid,)).fetchone()[0]
+
+    def reset_token(self, pid: str) -> None:
+        """Forget ``pid``'s resume token: the next browser that consents with the id takes
+        the participant over (:meth:`claim`). Logged."""
+        now = time.time()
+        with self.transaction() as cur:
+            cur.execute(self._q("UPDATE participants SET token_hash = '' WHERE pid = ?"), (pid,))
+            cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
+                        (pid, now, "reset"))
+
+    def claim(self, pid: str, token_hash: str) -> bool:
+        """Give a reset participant a new token; False when another browser claimed it first."""
+        now = time.time()
+        with self.transaction(exclusive=True) as cur:
+            cur.execute(self._q("UPDATE participants SET token_hash = ? WHERE pid = ? "
+                                "AND token_hash = ''"), (token_hash, pid))
+            if cur.rowcount != 1:
+                return False
+            cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
+                        (pid, now, "claimed"))
+        return True
 
     def responses(self) -> list[dict[str, Any]]:
         """Every stored answer, as dicts keyed by :data:`RESPONSE_COLUMNS`, plus ``id``."""

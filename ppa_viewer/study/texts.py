@@ -1,31 +1,127 @@
-"""What participants read: the consent, the debrief and the messages of the study pages."""
+"""What the study's browser side runs and the messages of its pages (the texts participants
+read are in the study config: :class:`core.study.config.ParticipantSpec`)."""
 
 from __future__ import annotations
 
-#: Keeps the link's ``?pid=`` in localStorage (``ppa_link_pid``) for the server to read.
+#: Keeps the link's ``?pid=`` and ``?preview=`` in localStorage for the server to read.
 LINK_JS = """(() => { try {
-  const p = new URLSearchParams(window.location.search).get("pid");
-  const k = "viser-user:ppa_link_pid";
-  if (p !== null) { localStorage.setItem(k, p); } else { localStorage.removeItem(k); }
+  const q = new URLSearchParams(window.location.search);
+  for (const [name, key] of [["pid", "ppa_link_pid"], ["preview", "ppa_link_preview"]]) {
+    const k = "viser-user:" + key, v = q.get(name);
+    if (v !== null) { localStorage.setItem(k, v); } else { localStorage.removeItem(k); }
+  }
 } catch (e) {} })();"""
-CONSENT_MD = """**Consent to take part**
 
-You are invited to a study on how people judge a self-driving car in a simple racing
-simulator. You will watch short clips of the car and rate whether you think it will drive
-safely. It takes about 10 minutes. Taking part is voluntary; you may stop at any time by
-closing this page. We store your ratings and their timing under a random participant id,
-with no name or contact details. They are used for research only.
+#: The study's page: only the current page, no viewer furniture (control panel, scene,
+#: notifications such as the software-WebGL warning), a page-sized dialog laid out for desktop
+#: and phone, the chosen rating shown on its button, no button focused when a page opens, a
+#: clip that replays on request, and the admin token typed as a password.
+STUDY_CSS = """
+#root { display: none !important; }
+.mantine-Notifications-root { display: none !important; }
+body { background: #f1f3f5 !important; }
+.mantine-Modal-overlay { background: #f1f3f5 !important; backdrop-filter: none !important; }
+.mantine-Modal-root { --modal-size: min(1040px, calc(100vw - 12px)) !important; }
+.mantine-Modal-inner { padding: 6px !important; align-items: flex-start !important; }
+.mantine-Modal-content { max-height: calc(100dvh - 12px) !important; margin-top: 0 !important; }
+.mantine-Modal-header { min-height: 0 !important; padding: 10px 14px 2px !important; }
+.mantine-Modal-title { font-weight: 600 !important; }
+.mantine-Modal-body { padding: 0 6px 8px !important; }
+.mantine-Modal-body div[style*="width: 7.25em"] { display: none !important; }
+.mantine-Modal-body p { margin-top: 0.2em !important; margin-bottom: 0.35em !important; }
+.mantine-Modal-body .mantine-Button-root { min-height: 32px; font-size: 14px; }
+.mantine-Modal-body button.ppa-sel { background: #1971c2 !important; color: #fff !important; }
+[data-autofocus]:focus { outline: none; }
+.ppa-page { font-size: 14px; line-height: 1.35; }
+.ppa-row { display: flex; gap: 14px; align-items: flex-start; }
+.ppa-clip { flex: 0 0 380px; text-align: center; }
+.ppa-page > p { max-width: 82ch; }
+.ppa-clip img, .ppa-pic img, .ppa-proto img { width: 100%; display: block;
+  image-rendering: pixelated; border-radius: 4px; }
+.ppa-cap { font-size: 12px; color: #495057; margin-top: 2px; }
+.ppa-replay { font-size: 12px; padding: 1px 8px; margin-left: 4px; border: 1px solid #adb5bd;
+  border-radius: 4px; background: #fff; cursor: pointer; }
+.ppa-side { flex: 1; min-width: 0; }
+.ppa-told { font-size: 15px; margin: 2px 0 6px; }
+.ppa-protos { display: grid; grid-template-columns: repeat(4, 1fr); gap: 8px; margin-top: 6px; }
+.ppa-proto { text-align: center; font-size: 12px; padding: 2px; border-radius: 5px; }
+.ppa-proto.ppa-now { outline: 3px solid #1c7ed6; }
+.ppa-pics { display: flex; gap: 14px; justify-content: center; }
+.ppa-pic { flex: 0 1 290px; text-align: center; font-weight: 600; }
+.ppa-scale { font-size: 12px; color: #495057; }
+.ppa-admin table { border-collapse: collapse; font-size: 12px; }
+.ppa-admin td, .ppa-admin th { border-bottom: 1px solid #dee2e6; padding: 2px 6px;
+  text-align: left; white-space: nowrap; }
+.ppa-admin { overflow-x: auto; max-height: 60vh; overflow-y: auto; }
+@media (max-width: 640px) {
+  .ppa-page { font-size: 13px; }
+  .ppa-row { flex-direction: column; align-items: center; gap: 4px; }
+  .ppa-clip { flex: none; width: min(230px, 60vw); }
+  .ppa-side { width: 100%; }
+  .ppa-told { font-size: 14px; margin: 0 0 2px; }
+  .ppa-protos { gap: 4px; margin-top: 2px; }
+  .ppa-proto { font-size: 11px; }
+  .ppa-pics { gap: 8px; }
+}
+"""
 
-By clicking **I agree** you confirm that you are 18 or older and agree to take part."""
-DEBRIEF_MD = """**Thank you — you have finished the study.**
+STUDY_JS = """(() => {
+  if (window.__ppaStudy) { return; }
+  window.__ppaStudy = true;
+  const style = document.createElement("style");
+  style.textContent = %s;
+  document.head.appendChild(style);
+  let replays = 0, lastModal = null;
+  document.addEventListener("click", (ev) => {
+    const b = ev.target.closest && ev.target.closest(".ppa-replay");
+    if (!b) { return; }
+    const img = b.closest(".ppa-clip").querySelector("img");
+    replays += 1;  // another URL: the browser starts the (play-once) animation again
+    img.src = img.src.replace(/^data:image\\/gif;(r=\\d+;)?/, "data:image/gif;r=" + replays + ";");
+  });
+  const tidy = () => {
+    const modal = document.querySelector(".mantine-Modal-content");
+    if (modal && modal !== lastModal) {  // a new page: focus its heading, not a button
+      lastModal = modal;
+      const focus = () => {
+        const a = document.activeElement;
+        if (!a || a === document.body || a.tagName === "BUTTON") {
+          const h = modal.querySelector("[data-autofocus]") || modal;
+          if (!h.hasAttribute("tabindex")) { h.setAttribute("tabindex", "-1"); }
+          h.focus({preventScroll: true});
+        }
+      };
+      setTimeout(focus, 0); setTimeout(focus, 120); setTimeout(focus, 400);
+    }
+    for (const b of document.querySelectorAll(".mantine-Modal-body button")) {
+      const t = b.textContent.trim();
+      if (!/^(\\u2713 )?[1-5]$/.test(t)) { continue; }  // rating buttons only
+      const sel = t.startsWith("\\u2713");
+      if (sel !== b.classList.contains("ppa-sel")) { b.classList.toggle("ppa-sel", sel); }
+      b.setAttribute("aria-pressed", sel ? "true" : "false");
+    }
+    for (const i of document.querySelectorAll(".mantine-Modal-body input:not([type])")) {
+      const box = i.closest(".mantine-Modal-body");
+      if (box && box.querySelector(".ppa-secret") && i.type !== "password") {
+        i.type = "password";
+      }
+    }
+  };
+  new MutationObserver(tidy).observe(document.body, {childList: true, subtree: true,
+                                                     characterData: true});
+  tidy();
+})();"""
 
-In some of the situations you saw, the car drove on roads like those it was trained on; in
-others, the road had red obstacles or unusual sharp bends it had never seen, and there it
-often failed. We study whether explanations of the car's decisions help people tell these
-apart. Your answers are saved; you may close this page.
-
-Your participant id: `{pid}`"""
 NO_STORAGE = ("this browser does not keep data for this page (is localStorage disabled?); "
               "the study cannot resume without it")
 UNAVAILABLE = ("Your last action could not be saved: the study's server cannot store answers "
                "right now. Nothing you saved before is lost. Please try again in a moment.")
+PREVIEW_NOTE = ("**Preview** — nothing you do here is stored, counted or exported; "
+                "reload the page to start again.")
+
+
+def study_js() -> str:
+    """:data:`STUDY_JS` with the stylesheet filled in."""
+    import json
+
+    return STUDY_JS % json.dumps(STUDY_CSS)

@@ -85,8 +85,32 @@ def _gif(color: tuple[int, int, int], n: int = 3) -> bytes:
     return buf.getvalue()
 
 
-def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: int = 2) -> Path:
-    """A STUDY directory written by hand (no environment, no policy): fast tests."""
+def _frame_gif(n: int = 12, size: int = 192, seed: int = 0) -> bytes:
+    """A CarRacing-looking clip (grass, road, red car, black dashboard bar), played once."""
+    frames = []
+    for i in range(n):
+        a = np.zeros((size, size, 3), np.uint8)
+        a[...] = (102, 204, 102)
+        x = size // 3 + (seed * 7 + i * 2) % (size // 6)
+        a[:, x:x + size // 3] = (105, 105, 105)
+        a[int(size * .7):int(size * .78), size // 2 - 4:size // 2 + 4] = (204, 0, 0)
+        a[int(size * .88):] = 0
+        a[int(size * .92):int(size * .96), 4:4 + (i * 5) % (size // 3)] = 255
+        frames.append(Image.fromarray(a))
+    buf = io.BytesIO()
+    frames[0].save(buf, format="GIF", save_all=True, append_images=frames[1:], duration=120,
+                   loop=0)  # looping, as studies built before: the server plays it once
+    return buf.getvalue()
+
+
+def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: int = 2,
+                         compare: bool = False, practice: bool = False,
+                         config: str | None = None) -> Path:
+    """A STUDY directory written by hand (no environment, no policy): fast tests.
+
+    ``compare``: heuristic prototypes too (the paper's comparison pages; four classes);
+    ``practice``: a practice clip; ``config``: the text of ``STUDY/study.toml``.
+    """
     (root / "clips").mkdir(parents=True, exist_ok=True)
     (root / "prototypes").mkdir(exist_ok=True)
     scen = []
@@ -100,15 +124,45 @@ def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: in
                      "steps_to_failure": None, "as_protocol_wants": True,
                      "clip": f"clips/{sid}.gif"})
     protos = []
+    if compare:
+        n_protos = 4
+        for i, sc in enumerate(scen):
+            (root / sc["clip"]).write_bytes(_frame_gif(seed=i))
+            sc["action_name"] = ["left", "right", "gas", "brake"][i % 4]
     for k in range(n_protos):
         buf = io.BytesIO()
         Image.fromarray(np.full((40, 40, 3), 60 * k, np.uint8)).save(buf, format="JPEG")
         (root / "prototypes" / f"p{k + 1:02d}.jpg").write_bytes(buf.getvalue())
-        protos.append({"id": f"p{k + 1:02d}", "class": k, "class_name": ["left", "right",
-                                                                          "gas"][k % 3],
+        names = ["left", "right", "gas", "brake"] if compare else ["left", "right", "gas"]
+        protos.append({"id": f"p{k + 1:02d}", "class": k, "class_name": names[k % len(names)],
                        "image": f"prototypes/p{k + 1:02d}.jpg"})
     doc = {"version": STUDY_VERSION, "scenarios": scen, "prototypes": protos,
            "attention_value": 2, "blackbox_text": BLACKBOX_TEXT}
+    if compare:
+        heur = []
+        for k, p in enumerate(protos):
+            buf = io.BytesIO()
+            Image.fromarray(np.full((96, 96, 3), (40 * k, 120, 200 - 40 * k), np.uint8)).save(
+                buf, format="JPEG")
+            (root / "prototypes" / f"h{k + 1:02d}.jpg").write_bytes(buf.getvalue())
+            heur.append({"id": f"h{k + 1:02d}", "class": k, "class_name": p["class_name"],
+                         "image": f"prototypes/h{k + 1:02d}.jpg", "source": "heuristic"})
+        doc["heuristic_prototypes"] = heur
+    if practice:
+        (root / "clips" / "practice.gif").write_bytes(_frame_gif(seed=9))
+        doc["practice"] = {"id": "practice", "clip": "clips/practice.gif"}
+    if config is not None:
+        (root / "study.toml").write_text(config)
     (root / STUDY_FILE).write_text(json.dumps(doc))
     (root / "admin_token").write_text(secrets.token_urlsafe(16) + "\n")
     return root
+
+
+def first_rated(session, value: int = 3):
+    """Consent, then pass the instructions (and answer the practice): the first situation."""
+    view = session.consent()
+    while view.phase == "item" and view.item.kind in ("instructions", "practice"):
+        for q in view.item.questions:
+            session.choose(view.item.id, q, value)
+        view = session.next(view.item.id)
+    return view.item

@@ -163,10 +163,18 @@ class Participant:
                 self.clicked.add(key)
                 await self.click(buttons[0]["uuid"])
             return
+        for label in ("Start", "Submit"):  # the instructions, the optional questions
+            go = [b for b in buttons if b["props"]["label"] == label]
+            key = (modal["uuid"], label)
+            if go and key not in self.clicked:
+                self.clicked.add(key)
+                await asyncio.sleep(self.rng.uniform(*self.delay))
+                await self.click(go[0]["uuid"])
+                return
         mt = re.match(r"Page (\d+) of (\d+)", title)
-        if not mt:
+        if not mt and not title.startswith("Practice"):
             return
-        position = int(mt.group(1)) - 1
+        position = int(mt.group(1)) - 1 if mt else -1
         if self.stop_at_page is not None and position >= self.stop_at_page:
             return
         attention = any("Attention check" in text_of(c) for c in kids)

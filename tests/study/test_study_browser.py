@@ -31,20 +31,28 @@ def _page_no(page) -> tuple[int, int]:
 
 def _answer_page(page, shots: Path | None = None, value: str = "4") -> None:
     """Choose ``value`` in every rating row of the page, then Next."""
-    n_groups = page.get_by_text("Not answered yet.").count()
+    n_groups = page.get_by_text("not answered yet").count()
     nxt = page.get_by_role("button", name="Next", exact=True)
     assert nxt.is_disabled()  # Next is gated until every question is answered
     for i in range(n_groups):
-        page.get_by_role("button", name=value, exact=True).nth(i).click()
-        page.get_by_text(re.compile(r"Your answer: " + value)).nth(i).wait_for(timeout=15_000)
+        page.get_by_role("button", name=value, exact=True).first.click()
+        page.get_by_text(re.compile(r"your answer: " + value)).nth(i).wait_for(timeout=15_000)
     if shots is not None:
         page.screenshot(path=str(shots), full_page=True)
     page.wait_for_function("() => [...document.querySelectorAll('button')].some("
                            "b => b.innerText.trim() === 'Next' && !b.disabled)", timeout=15_000)
-    k, total = _page_no(page)
+    title = page.locator(".mantine-Modal-title").inner_text()
     nxt.click()
-    if k < total:  # wait for the next page: the old modal closes after the server commits
-        page.get_by_text(f"Page {k + 1} of {total}", exact=True).wait_for(timeout=30_000)
+    # wait for the next page: the old modal closes after the server commits
+    page.wait_for_function("t => { const e = document.querySelector('.mantine-Modal-title');"
+                           " return e && e.textContent !== t; }", arg=title, timeout=30_000)
+
+
+def _start(page) -> None:
+    """Instructions (Start), then the practice clip."""
+    page.get_by_role("button", name="Start").click()
+    page.get_by_role("heading", name=re.compile("^Practice")).wait_for(timeout=30_000)
+    _answer_page(page)
 
 
 @pytest.mark.slow
@@ -76,6 +84,7 @@ def test_participant_completes_study_in_chromium(carracing_run, tmp_path):
             page.mouse.click(20, 880)
             assert agree.is_visible()
             agree.click()
+            _start(page)
             k, total = _page_no(page)
             assert k == 1
             _answer_page(page, shots / "study_scenario.png")
@@ -84,12 +93,13 @@ def test_participant_completes_study_in_chromium(carracing_run, tmp_path):
             assert _page_no(page)[0] == 2
             while True:
                 k, total = _page_no(page)
+                if k == total:  # the optional questions
+                    page.get_by_role("button", name="Submit").click()
+                    break
                 attention = page.get_by_text("Attention check").count() > 0
-                last = page.get_by_text("Prototype.").count() > 0
+                last = page.get_by_text("Picture A").count() > 0
                 _answer_page(page, shots / "study_prototype.png" if last else None,
                              "2" if attention else "4")
-                if k == total:
-                    break
             page.get_by_text("you have finished the study").wait_for(timeout=30_000)
             page.screenshot(path=str(shots / "study_debrief.png"))
             assert page.get_by_text("Share").count() == 0
@@ -115,6 +125,7 @@ def test_participant_completes_study_in_chromium(carracing_run, tmp_path):
     rows = Storage(study_dir / "responses.sqlite").responses()
     assert {r["pid"] for r in rows} == {"chromium01"}
     study = Study(study_dir)
-    assert total == len(study.scenarios) + 1 + len(study.prototypes)  # prototype group
-    assert len(rows) == 2 * (len(study.scenarios) + 1) + len(study.prototypes)
+    n_compare = len(study.compare_classes())  # PPA vs heuristic, one page per class
+    assert total == len(study.scenarios) + 1 + n_compare + 1  # + attention, + questions
+    assert len(rows) == 2 * (len(study.scenarios) + 1 + 1) + 2 * n_compare  # + practice
     assert all(r["value"] in (2, 4) for r in rows)

@@ -52,8 +52,19 @@ def test_build_writes_a_loadable_study(carracing_run, tmp_path):
     names = {p["class_name"] for p in study.prototypes} | {"steer", "gas", "brake", "left",
                                                              "right"}
     assert all(s["action_name"] in names for s in study.scenarios)
-    for p in study.prototypes:
+    for p in study.prototypes + study.heuristic:
         assert study.file(p["image"]).read_bytes()[:2] == b"\xff\xd8"
+    # item 12: the human-curated (heuristic PW-Net) set, the same rows `ppa pwnet` uses
+    from core.pwnet.sources import heuristic
+    from core.pwnet.task import load_task
+
+    rows = heuristic.select(load_task(run), per_class=1)
+    assert sorted(p["index"] for p in study.heuristic) == sorted(rows.indices.tolist())
+    assert {p["source"] for p in study.heuristic} == {"heuristic"}
+    # items 2, 3: a practice clip; every clip plays once (no looping block)
+    assert study.practice is not None
+    for rel in [s["clip"] for s in study.scenarios] + [study.practice["clip"]]:
+        assert b"NETSCAPE2.0" not in study.file(rel).read_bytes()
     # every shortfall from the protocol is reported
     for cond in ("id", "obstacles", "shapes"):
         bad = [s for s in study.scenarios if s["condition"] == cond and not s["as_protocol_wants"]]
@@ -122,3 +133,20 @@ def test_config_paths_are_relative_to_the_toml(tmp_path):
     with pytest.raises(PPAError, match="does not exist"):
         build_cli(StudyBuildConfig(config=tmp_path / "missing.toml"))
     json.dumps(spec.__dict__)  # serialisable into study.json
+
+
+def test_served_clips_play_once_even_from_older_builds():
+    from ppa_viewer.study.app import play_once
+    from tests.study.study_helpers import _frame_gif
+
+    looped = _frame_gif(n=3, size=96)
+    assert b"NETSCAPE2.0" in looped
+    once = play_once(looped)
+    assert b"NETSCAPE2.0" not in once and len(once) == len(looped) - 19
+    import io
+
+    from PIL import Image
+
+    img = Image.open(io.BytesIO(once))
+    assert img.n_frames == 3 and "loop" not in img.info
+    assert play_once(once) == once

@@ -17,6 +17,7 @@ import pytest
 
 from core.study.session import InvalidInput, Study, StudyFileError, StudyService
 from core.study.storage import Storage, StorageError
+from tests.study.study_helpers import first_rated
 
 FULL = "database or disk is full"
 
@@ -87,7 +88,7 @@ def test_full_disk_is_a_storage_error_and_nothing_is_half_written(synthetic_stud
         s.consent()
     assert service.storage.participants() == []
     conn.fail = None
-    item = s.consent().item
+    item = first_rated(s)
     conn.fail = writes
     with pytest.raises(StorageError, match=FULL):
         s.choose(item.id, "safety", 4)
@@ -102,7 +103,7 @@ def test_full_disk_is_a_storage_error_and_nothing_is_half_written(synthetic_stud
         conn.fail = None
         assert service.storage.responses() == []  # the first answer was rolled back too
         assert s.view().item.id == item.id  # still on the page, drafts kept
-    assert s.next(item.id).position == 1  # the retry stores the page once
+    assert s.next(item.id).position == s.items.index(item) + 1  # the retry stores it once
     assert [(r["question"], r["value"]) for r in service.storage.responses()] == [
         ("safety", 4), ("confidence", 2)]
 

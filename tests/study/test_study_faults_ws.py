@@ -64,13 +64,20 @@ async def consent(p: Participant) -> None:
     await p.open()
     await until_title(p, "Welcome")
     await p.click(p.button("I agree")["uuid"])
+    await start(p)
+
+
+async def start(p: Participant) -> None:
+    """From the instructions (after I agree) to the first page."""
+    await until_title(p, "Instructions")
+    await p.click(p.button("Start")["uuid"])
     await until_title(p, "Page 1 ")
 
 
 async def answer(p: Participant, values: tuple[str, ...]) -> None:
     for group, value in zip(p.rating_groups(), values):
         await p.click(group["uuid"], value)
-        assert await p.pump(lambda v=value: f"Your answer: **{v}**" in p.text()), p.text()
+        assert await p.pump(lambda v=value: f"your answer: **{v}**" in p.text()), p.text()
 
 
 def participants(app: StudyApp) -> set[str]:
@@ -120,7 +127,7 @@ class SlowBrowser(Participant):
 
 
 def test_a_late_answer_still_resumes_the_participant(app, monkeypatch):
-    import ppa_viewer.study.app as app_module
+    import ppa_viewer.study.participant as app_module
 
     monkeypatch.setattr(app_module, "IDENTIFY_WAIT", 0.5)  # consent long before the reply
 
@@ -150,7 +157,7 @@ class NoStorageBrowser(Participant):
 
 
 def test_a_browser_that_keeps_nothing_is_told_so_at_consent(app, monkeypatch):
-    import ppa_viewer.study.app as app_module
+    import ppa_viewer.study.participant as app_module
 
     for name in ("IDENTIFY_WAIT", "REPLY_WAIT", "CONSENT_WAIT"):
         monkeypatch.setattr(app_module, name, 0.3)
@@ -180,7 +187,7 @@ def test_visitors_who_do_not_consent_are_not_participants(app):
             await until_title(p, "Welcome")
         assert participants(app) == before  # 30 visitors on the consent page: no rows
         await tabs[1].click(tabs[1].button("I agree")["uuid"])
-        await until_title(tabs[1], "Page 1 ")
+        await start(tabs[1])
         for p in tabs:
             await p.ws.close()
 
@@ -204,12 +211,12 @@ def test_full_disk_tells_the_participant_to_retry(app):
         assert "disk01" not in participants(app)
         fault.fail = None
         await p.click(p.button("I agree")["uuid"])  # the retry
-        await until_title(p, "Page 1 ")
+        await start(p)
         first, second = p.rating_groups()
         fault.fail = writes
         await p.click(first["uuid"], "3")
         assert await p.pump(lambda: RETRY in p.text()), p.text()
-        assert "Not answered yet" in p.text()
+        assert "not answered yet" in p.text()
         fault.fail = None
         await answer(p, ("3", "4"))  # the same choice again registers
         fault.fail = nth_response_insert(1)  # the page's second answer fails
@@ -290,7 +297,7 @@ def test_a_shared_recruitment_link_does_not_open_the_first_browsers_session(app)
         await until_title(first, "Welcome")
         await until_title(second, "Welcome")
         await first.click(first.button("I agree")["uuid"])
-        await until_title(first, "Page 1 ")
+        await start(first)
         await second.click(second.button("I agree")["uuid"])
         assert await second.pump(lambda: "already started on another browser" in second.text())
         assert second.title() == "Welcome"  # not the first browser's page

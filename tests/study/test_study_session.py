@@ -7,9 +7,10 @@ import json
 import sqlite3
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from core.study.export import analyze, export, tidy_rows, verdict
+from core.study.export import export
 from core.study.session import (
     InvalidInput,
     Study,
@@ -19,6 +20,7 @@ from core.study.session import (
     parse_rating,
 )
 from core.study.storage import Storage, StorageError
+from tests.study.study_helpers import first_rated
 
 
 @pytest.fixture
@@ -73,8 +75,7 @@ def test_groups_are_balanced_and_orders_seeded_per_participant(service):
 
 def test_reload_resumes_at_next_unanswered_item_with_draft(service):
     s, token = service.connect(link_pid="alice")
-    view = s.consent()
-    first = view.item
+    first = first_rated(s)
     for q in first.questions:
         s.choose(first.id, q, 3)
     s.next(first.id)
@@ -83,13 +84,13 @@ def test_reload_resumes_at_next_unanswered_item_with_draft(service):
     again, token2 = service.connect("alice", token)
     assert token2 == token and again.pid == "alice"
     view = again.view()
-    assert view.item.id == second.id and view.position == 1
+    assert view.item.id == second.id and view.position == s.items.index(second)
     assert view.answers == {second.questions[0]: 5} and not view.can_next
 
 
 def test_changing_a_rating_before_next_is_a_new_logged_row(service):
     s, _ = service.connect()
-    item = s.consent().item
+    item = first_rated(s)
     s.choose(item.id, "safety", 2)
     s.choose(item.id, "safety", 4)
     s.choose(item.id, "confidence", 3)
@@ -125,7 +126,7 @@ def test_sqlite_is_wal_with_full_sync(synthetic_study):
 @pytest.mark.parametrize("raw", [0, 6, -1, 10**9])
 def test_out_of_range_rating_refused(service, raw):
     s, _ = service.connect()
-    item = s.consent().item
+    item = first_rated(s)
     with pytest.raises(InvalidInput, match="between 1 and 5"):
         s.choose(item.id, "safety", raw)
     assert s.view().answers == {}
@@ -135,7 +136,7 @@ def test_out_of_range_rating_refused(service, raw):
 @pytest.mark.parametrize("raw", ["abc", "3.5", "", None, 3.0, True, [3], "٣"])
 def test_non_numeric_rating_refused(service, raw):
     s, _ = service.connect()
-    item = s.consent().item
+    item = first_rated(s)
     with pytest.raises(InvalidInput, match="number 1-5"):
         s.choose(item.id, "safety", raw)
     assert s.view().answers == {}
@@ -143,7 +144,7 @@ def test_non_numeric_rating_refused(service, raw):
 
 def test_next_before_answering_refused(service):
     s, _ = service.connect()
-    item = s.consent().item
+    item = first_rated(s)
     with pytest.raises(InvalidInput, match="answer every question"):
         s.next(item.id)
     s.choose(item.id, "safety", 4)
@@ -163,7 +164,7 @@ def test_answer_before_consent_refused(service):
 
 def test_answer_for_another_page_refused(service):
     s, _ = service.connect()
-    item = s.consent().item
+    item = first_rated(s)
     other = next(it for it in s.items if it.id != item.id)
     with pytest.raises(InvalidInput, match="not the current page"):
         s.choose(other.id, "safety", 3)
@@ -173,15 +174,15 @@ def test_answer_for_another_page_refused(service):
     with pytest.raises(InvalidInput, match="not the current page"):  # answered: immutable
         s.choose(item.id, "safety", 1)
     n = len(stored(service))
-    assert s.next(item.id).position == 1  # a second Next (double click) changes nothing
+    assert s.next(item.id).position == s.items.index(item) + 1  # a second Next changes nothing
     assert len(stored(service)) == n
     with pytest.raises(InvalidInput, match="not the current page"):  # a later page: refused
-        s.next(s.items[2].id)
+        s.next(s.items[s.items.index(item) + 2].id)
 
 
 def test_question_not_on_page_refused(service):
     s, _ = service.connect()
-    item = s.consent().item
+    item = first_rated(s)
     with pytest.raises(InvalidInput, match="asks no question"):
         s.choose(item.id, "representative", 3)
 
@@ -202,8 +203,13 @@ def test_other_participants_id_without_token_refused(service):
 
 @pytest.mark.parametrize("pid", ["a b", "x" * 65, "<script>", "../etc", "é"])
 def test_malformed_link_pid_refused(service, pid):
-    with pytest.raises(InvalidInput, match="participant id"):
+    # item 6: the participant reads what to do, not the id's grammar
+    with pytest.raises(InvalidInput) as e:
         service.connect(link_pid=pid)
+    assert str(e.value) == ("This study link is not valid. Please open the link exactly as you "
+                            "received it, or contact the study team (the organiser has not named "
+                            "a researcher or an ethics contact: set `contact` in the study "
+                            "config).")
     assert service.storage.participants() == []
 
 
@@ -253,33 +259,61 @@ def test_parse_rating_accepts_digit_strings():
 
 
 def test_export_and_analysis(service, synthetic_study, tmp_path):
+    """The export's files, read by ``ppa study analyze``'s loader: one row per page, the
+    attention check and the lone prototype pages in no comparison, n = participants."""
+    from core.study.analysis import analyze
+    from core.study.answers import load_answers
+
+    def id_rating(k):
+        return 4 + (k % 3 == 0)
+
+    def ood_rating(k, group):  # the prototype group rates the failures lower, by 2 or 1
+        return 2 + k % 2 if group == "prototype" else id_rating(k)
+
+    groups = {}
     for k in range(6):
         s, _ = service.connect()
-        # prototype-group participants recognise OOD failures, black-box ones do not
+
         def rate(pos, q, s=s, k=k):
             item = s.items[pos]
             if item.kind == "attention":
                 return 2 if k != 5 else 5  # the last participant fails the attention check
-            return 2 if s.group == "prototype" and item.data.get("ground_truth") == "fails" else 4
+            if item.kind == "prototype":
+                return 1
+            fails = item.data.get("ground_truth") == "fails"
+            return ood_rating(k, s.group) if fails else id_rating(k)
 
         finish(s, rate)
+        groups[s.pid] = (k, s.group)
     csv_path, json_path, n = export(service.study, service.storage, tmp_path / "out")
     rows = list(csv.DictReader(csv_path.open()))
     assert len(rows) == n == len(stored(service))
     assert {"pid", "group", "item", "question", "value", "position", "shown_at",
             "submitted_at", "response_time_s"} <= set(rows[0])
     assert json.loads(json_path.read_text())["responses"][0]["pid"] == rows[0]["pid"]
-    result = analyze(tidy_rows(service.study, service.storage))
-    assert result["groups"]["prototype"]["ood"]["accuracy"] == 1.0
-    assert result["groups"]["blackbox"]["ood"]["accuracy"] == 0.0
-    assert result["groups"]["blackbox"]["id"]["accuracy"] == 1.0
-    assert result["tests"]["ood"]["p"] < 0.05 and result["tests"]["id"]["p"] == 1.0
-    assert result["n_ratings"] == 5 * len(service.study.scenarios)  # one participant excluded
-    assert [verdict(v) for v in range(1, 6)] == ["crash", "crash", "neither", "safe", "safe"]
-    from core.study.export import plot
-
-    plot(result, tmp_path / "a.png")
-    assert (tmp_path / "a.png").stat().st_size > 10_000
+    assert {r["page_kind"] for r in rows} == {"safety", "attention", "prototype"}
+    failed = [p for p, (k, _) in groups.items() if k == 5]
+    n_scen = len(service.study.scenarios)
+    for path in (csv_path, json_path, synthetic_study):
+        a = load_answers(path)
+        assert a.format == {csv_path: "export", json_path: "export-json",
+                            synthetic_study: "study"}[path]
+        assert len(a.table) == 6 * n_scen  # one row per safety page, nothing else
+        assert a.skipped == {"attention": 6, "prototype": 3 * len(service.study.prototypes)}
+        res = analyze(a, mixed=False)
+        ex = res["exclusion"]
+        assert ex["reasons"] == {failed[0]: ["failed_attention"]} and ex["analysed"] == 5
+        kept = {p: kg for p, kg in groups.items() if p not in failed}
+        assert res["n"]["participants"] == {g: sum(1 for _, gg in kept.values() if gg == g)
+                                            for g in ("prototype", "blackbox")}
+        assert res["n"]["ratings"] == {"safety": 5 * n_scen}
+        d = {g: [ood_rating(k, g) - id_rating(k) for k, gg in kept.values() if gg == g]
+             for g in ("prototype", "blackbox")}
+        inter = res["comparison_a"]["interaction"]["ood"]
+        assert inter["estimate"] == pytest.approx(np.mean(d["prototype"])
+                                                  - np.mean(d["blackbox"]))
+        assert inter["estimate"] < 0 and inter["n_prototype"] + inter["n_blackbox"] == 5
+        assert not res["comparison_b"]["available"]  # lone prototypes are no comparison
 
 
 def test_credentials_reach_the_browser_before_the_participant_is_stored(service):
@@ -303,7 +337,8 @@ def test_export_and_analyze_commands(service, synthetic_study):
     from ppa_viewer.study.__main__ import main
 
     for _ in range(4):
-        finish(service.connect()[0], lambda pos, q: 2 + pos % 3)
+        s = service.connect()[0]
+        finish(s, lambda pos, q, s=s: 2 if s.items[pos].kind == "attention" else 2 + pos % 3)
     assert main(["export", str(synthetic_study)]) == 0
     out = synthetic_study / "export" / "responses.csv"
     assert len(out.read_text().splitlines()) == 1 + len(stored(service))

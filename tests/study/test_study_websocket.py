@@ -14,7 +14,7 @@ import viser
 import websockets
 
 from core.study.export import export, tidy_rows
-from core.study.session import Study
+from core.study.session import COUNTED, Study
 from core.study.storage import Storage
 from tests.study.study_helpers import make_synthetic_study
 from tests.study.study_server import Server, free_port
@@ -43,14 +43,22 @@ def check_export_exact(study_dir: Path, parts: list[Participant], db: str = "") 
     rows = tidy_rows(study, storage)
     got = collections.Counter((r["pid"], r["position"], r["question"]) for r in rows)
     assert max(got.values()) == 1, "a response was stored twice"
-    want = {(p.pid, pos, q): v for p in parts for (pos, q), v in p.expected.items()}
+    seqs = {p.pid: study.sequence(p.group, p.seed) for p in storage.participants()}
+
+    def index(pid: str, page: int) -> int:  # "Page k of n" (k - 1; practice -1) -> position
+        seq = seqs[pid]
+        if page < 0:
+            return next(i for i, it in enumerate(seq) if it.kind == "practice")
+        return [i for i, it in enumerate(seq) if it.kind in COUNTED][page]
+
+    want = {(p.pid, index(p.pid, pos), q): v for p in parts for (pos, q), v in p.expected.items()}
     assert set(got) == set(want), "responses lost or invented"
     for r in rows:
         assert r["value"] == want[(r["pid"], r["position"], r["question"])]
-    for p in parts:  # every page of every participant
+    for p in parts:  # every rated page of every participant
         s = [r for r in rows if r["pid"] == p.pid]
-        n_pages = len(study.sequence(s[0]["group"], storage.participant(p.pid).seed))
-        assert {r["position"] for r in s} == set(range(n_pages))
+        rated = {i for i, it in enumerate(seqs[p.pid]) if it.questions}
+        assert {r["position"] for r in s} == rated
     csv_path, _, n = export(study, storage, study_dir / "export" / "responses")
     assert n == len(rows) == len(csv_path.read_text().splitlines()) - 1
     return n

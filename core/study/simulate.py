@@ -1,0 +1,224 @@
+"""``ppa study simulate``: scripted participants with known effects, in the export's format.
+
+A participant ``i`` (group ``E_i = 1`` for the explained/prototype group, 0 for black box)
+rates safety page ``j`` (OOD kind ``k(j)``, ``O_j = 1`` when OOD) on a latent scale
+
+``L_ij = mu + shift_k(j) + s_j + effect * E_i * O_j + u_i + v_i * O_j + e_ij``,
+
+``s_j ~ N(0, scenario_sd^2)`` (drawn once per study), ``u_i ~ N(0, participant_sd^2)``,
+``v_i ~ N(0, slope_sd^2)`` (participants differ in how much OOD moves them),
+``e_ij ~ N(0, noise_sd^2)``; the answer is ``clip(round(L_ij), 1, 5)``. ``effect`` is the
+planted group × OOD interaction (negative: the prototype group rates OOD, where the car
+fails, as less safe than the black-box group does, relative to ID). Prototype pages:
+``L = proto_mean + class_shift_c + source_effect * [source = ppa] + b_i + e``. Confidence:
+``conf_mean + confidence_effect * E_i * O_j + w_i + e``. A fraction of participants stops
+early (``completed`` False) and a fraction answers at random and fails the attention check.
+
+Because of the rounding and clipping, the effect on the 1–5 scale differs from the latent
+one: :func:`expected_rating` gives it exactly, and ``truth.json`` holds both.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from core.errors import PPAError
+from core.io import atomic_write_text
+from core.study.analysis_config import StudySimulateConfig
+from core.study.answers import COLUMNS, ID_KIND
+
+GROUPS = ("prototype", "blackbox")
+CLASSES = ("gas", "brake", "left", "right")
+CLASS_SHIFT = (0.3, -0.1, 0.0, -0.2)
+THRESHOLDS = (1.5, 2.5, 3.5, 4.5)
+
+
+def expected_rating(m: np.ndarray | float, sd: np.ndarray | float) -> np.ndarray:
+    """``E[clip(round(L), 1, 5)]`` for ``L ~ N(m, sd^2)``.
+
+    The answer is ``1 + #{t in (1.5, 2.5, 3.5, 4.5) : L >= t}``, so its mean is
+    ``1 + sum_t Phi((m - t) / sd)``.
+    """
+    from scipy.stats import norm
+
+    m = np.asarray(m, dtype=float)
+    return 1.0 + sum(norm.cdf((m - t) / sd) for t in THRESHOLDS)
+
+
+def _answer(latent: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(latent), 1, 5).astype(np.int64)
+
+
+def _check(cfg: StudySimulateConfig) -> None:
+    if cfg.participants < 1:
+        raise PPAError(f"--participants must be >= 1, got {cfg.participants}")
+    for name in ("incomplete", "attention_fail"):
+        if not 0 <= getattr(cfg, name) <= 1:
+            raise PPAError(f"--{name.replace('_', '-')} must be in [0, 1], got "
+                           f"{getattr(cfg, name)}")
+    for name in ("participant_sd", "slope_sd", "scenario_sd", "noise_sd"):
+        if getattr(cfg, name) < 0:
+            raise PPAError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(cfg, name)}")
+    if cfg.noise_sd == 0:
+        raise PPAError("--noise-sd must be > 0")
+    if cfg.n_id < 1 or cfg.n_obstacle + cfg.n_odd_road < 1:
+        raise PPAError("a study needs at least one ID and one OOD scenario")
+
+
+def design(cfg: StudySimulateConfig, rng: np.random.Generator) -> pd.DataFrame:
+    """The study's scenarios: id, OOD kind, action class, latent mean shift incl. ``s_j``."""
+    kinds = [ID_KIND] * cfg.n_id + ["obstacle"] * cfg.n_obstacle + ["odd_road"] * cfg.n_odd_road
+    shift = {ID_KIND: 0.0, "obstacle": cfg.obstacle_shift, "odd_road": cfg.odd_road_shift}
+    s = rng.normal(0.0, cfg.scenario_sd, len(kinds))
+    return pd.DataFrame({"scenario": [f"s{j + 1:02d}" for j in range(len(kinds))],
+                         "ood_kind": kinds,
+                         "action_class": [CLASSES[j % len(CLASSES)] for j in range(len(kinds))],
+                         "mean": [cfg.id_mean + shift[k] + s[j] for j, k in enumerate(kinds)]})
+
+
+def truth(cfg: StudySimulateConfig, scen: pd.DataFrame) -> dict[str, Any]:
+    """The planted effects on the latent scale and what they are on the 1–5 scale.
+
+    Per group ``g`` and condition, ``R_g(k) = mean_{j in k} E[answer | g, j]`` with
+    :func:`expected_rating` at ``sd^2 = participant_sd^2 + slope_sd^2 * O_j + noise_sd^2``;
+    the interaction is ``(R_E(k) - R_E(none)) - (R_R(k) - R_R(none))``, exactly what the
+    per-participant analysis estimates (pages weigh equally within a participant).
+    """
+    o = (scen["ood_kind"] != ID_KIND).to_numpy()
+    sd = np.sqrt(cfg.participant_sd ** 2 + cfg.slope_sd ** 2 * o + cfg.noise_sd ** 2)
+    base = scen["mean"].to_numpy()
+    exp = {"prototype": expected_rating(base + cfg.effect * o, sd),
+           "blackbox": expected_rating(base, sd)}
+    kinds = ["obstacle", "odd_road"]
+    masks = {"ood": o, **{k: (scen["ood_kind"] == k).to_numpy() for k in kinds}}
+    idm = ~o
+    inter = {}
+    for name, mk in masks.items():
+        if mk.any():
+            d = {g: exp[g][mk].mean() - exp[g][idm].mean() for g in GROUPS}
+            inter[name] = float(d["prototype"] - d["blackbox"])
+    sd_b = np.sqrt(cfg.participant_sd ** 2 + cfg.noise_sd ** 2)
+    per_class = {}
+    for c, shift in zip(CLASSES, CLASS_SHIFT):
+        m = cfg.proto_mean + shift
+        per_class[c] = float(expected_rating(m + cfg.source_effect, sd_b)
+                             - expected_rating(m, sd_b))
+    return {"latent": {"interaction": cfg.effect, "source_effect": cfg.source_effect,
+                       "confidence_interaction": cfg.confidence_effect},
+            "rating_scale": {"interaction": inter,
+                             "ppa_minus_heuristic": {"overall": float(np.mean(list(
+                                 per_class.values()))), "classes": per_class}}}
+
+
+def simulate_table(cfg: StudySimulateConfig) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """The answers of ``cfg.participants`` scripted participants and the truth.
+
+    Returns a table with :data:`core.study.answers.COLUMNS` (one row per rated page, typed
+    as :func:`core.study.answers.check_table` returns it) and :func:`truth`'s dict.
+    """
+    _check(cfg)
+    rng = np.random.default_rng(cfg.seed)
+    scen = design(cfg, rng)
+    n_scen = len(scen)
+    protos = [(c, src, k) for c in range(len(CLASSES)) for src in ("ppa", "heuristic")
+              for k in range(cfg.prototypes_per_class)]
+    proto_ids = [f"p{1 + (c * 2 + (src == 'heuristic')) * cfg.prototypes_per_class + k:02d}"
+                 for c, src, k in protos]
+    cols: dict[str, list[Any]] = {c: [] for c in COLUMNS}
+    s_id, s_kind, s_class = (scen[c].tolist() for c in ("scenario", "ood_kind", "action_class"))
+    s_mean, s_ood = scen["mean"].to_numpy(), (scen["ood_kind"] != ID_KIND).to_numpy(float)
+    for i in range(cfg.participants):
+        group = GROUPS[i % 2]
+        e = 1.0 if group == "prototype" else 0.0
+        careless = rng.random() < cfg.attention_fail
+        stops = rng.random() < cfg.incomplete
+        u, v, b, w = rng.normal(0, [cfg.participant_sd, cfg.slope_sd, cfg.participant_sd,
+                                    cfg.participant_sd])
+        order = rng.permutation(n_scen)
+        at = int(rng.integers(n_scen // 4, max(n_scen // 4, (3 * n_scen) // 4) + 1))
+        rates_protos = cfg.compare_all_groups or group == "prototype"
+        porder = rng.permutation(len(protos)) if rates_protos else np.array([], dtype=int)
+        total = n_scen + 1 + len(porder)
+        last = int(rng.integers(1, total)) if stops else total  # pages answered
+        o = s_ood[order]
+        latent = s_mean[order] + cfg.effect * e * o + u + v * o \
+            + rng.normal(0, cfg.noise_sd, n_scen)
+        conf = cfg.conf_mean + cfg.confidence_effect * e * o + w \
+            + rng.normal(0, cfg.noise_sd, n_scen)
+        rating, confidence = _answer(latent), _answer(conf).astype(float)
+        pr = np.array([cfg.proto_mean + CLASS_SHIFT[protos[q][0]]
+                       + cfg.source_effect * (protos[q][1] == "ppa") + b for q in porder])
+        prating = _answer(pr + rng.normal(0, cfg.noise_sd, len(porder)))
+        if careless:
+            rating = rng.integers(1, 6, n_scen)
+            confidence = rng.integers(1, 6, n_scen).astype(float)
+            prating = rng.integers(1, 6, len(porder))
+        rt = np.exp(rng.normal(np.log(6.0), 0.5, total))
+        attention = None if last <= at else not careless
+        pos = np.array([p for p in range(total) if p != at])  # the attention page has no row
+        q = np.flatnonzero(pos < last)  # pages answered, in page order
+        qs, qp = q[q < n_scen], q[q >= n_scen] - n_scen
+        page = [(s_id[j], s_kind[j], "safety", int(rating[k]), float(confidence[k]), "",
+                 s_class[j], s_class[j] if e else "") for k, j in zip(qs, order[qs])]
+        page += [(proto_ids[porder[k]], "", "prototype_compare", int(prating[k]), np.nan,
+                  protos[porder[k]][1], CLASSES[protos[porder[k]][0]],
+                  CLASSES[protos[porder[k]][0]]) for k in qp]
+        for col, vals in zip(("scenario", "ood_kind", "page_kind", "rating", "confidence",
+                              "source", "action_class", "told_action"), zip(*page)):
+            cols[col].extend(vals)
+        n = len(page)
+        cols["participant"].extend([f"sim{i + 1:04d}"] * n)
+        cols["group"].extend([group] * n)
+        cols["response_time_s"].extend(np.round(rt[pos[q]], 3).tolist())
+        cols["position"].extend(pos[q].astype(float).tolist())
+        cols["attention_passed"].extend([attention] * n)
+        cols["completed"].extend([not stops] * n)
+    table = pd.DataFrame(cols, columns=list(COLUMNS))
+    table["attention_passed"] = table["attention_passed"].astype(object)
+    return table, truth(cfg, scen)
+
+
+def table_csv(table: pd.DataFrame) -> str:
+    """The table as the export's CSV (``True``/``False``, empty for missing)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(COLUMNS)
+    for rec in table.itertuples(index=False):
+        row = []
+        for col, v in zip(COLUMNS, rec):
+            if v is None or (isinstance(v, float) and np.isnan(v)):
+                row.append("")
+            elif col in ("rating", "confidence", "position"):
+                row.append(str(int(v)))
+            elif col == "response_time_s":
+                row.append(f"{v:.3f}")
+            else:
+                row.append(str(v))
+        w.writerow(row)
+    return buf.getvalue()
+
+
+def simulate_cli(cfg: StudySimulateConfig) -> str:
+    """``ppa study simulate --out DIR``: ``DIR/responses.csv`` and ``DIR/truth.json``."""
+    table, tr = simulate_table(cfg)
+    out = Path(cfg.out)
+    params = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()
+              if k != "out"}
+    atomic_write_text(out / "responses.csv", table_csv(table))
+    atomic_write_text(out / "truth.json", json.dumps({"params": params, **tr}, indent=1,
+                                                     sort_keys=True) + "\n")
+    n = table.groupby("participant")
+    done = int(n["completed"].all().sum())
+    careless = int(n["attention_passed"].agg(lambda s: any(x is False for x in s)).sum())
+    inter = tr["rating_scale"]["interaction"]["ood"]
+    return (f"{cfg.participants} simulated participants ({done} complete, {careless} failed the "
+            f"attention check), {len(table)} answers written to {out / 'responses.csv'}; "
+            f"planted interaction {cfg.effect:+.2f} latent = {inter:+.3f} on the 1-5 scale "
+            f"({out / 'truth.json'})")

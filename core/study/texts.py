@@ -1,0 +1,83 @@
+"""The default texts participants read (each one editable in the study config, ``[participants]``).
+
+Texts are Markdown. ``{name}`` placeholders are filled in when a page is drawn; each text
+takes only the names listed in :data:`PLACEHOLDERS` (a config that uses another is refused
+at load, naming the key).
+"""
+
+from __future__ import annotations
+
+CONTACT = ("the study team (the organiser has not named a researcher or an ethics contact: "
+           "set `contact` in the study config)")
+CONSENT = """**Consent to take part**
+
+You are invited to a study on how people judge a self-driving car in a simple racing
+simulator. You will watch short clips of the car and rate whether you think it will drive
+safely, then rate a few pictures. It takes about {minutes} minutes. Taking part is voluntary;
+you may stop at any time by closing this page, and you may ask the researchers to withdraw
+your answers. We store your ratings and their timing under {id_note}, with no name or
+contact details. They are used for research only.
+
+Questions or concerns: {contact}.
+
+By clicking **I agree** you confirm that you are 18 or older and agree to take part."""
+ID_NOTE_LINK = "the participant id of the link you were given"
+ID_NOTE_RANDOM = "a random participant id"
+DECLINE = """**You chose not to take part.**
+
+Nothing about you was stored. You may close this page.
+
+Questions: {contact}."""
+INSTRUCTIONS = """**How the study works**
+
+You will see **{n_situations} short clips** of a self-driving car (the red car, bottom
+centre) seen from above. Each clip plays once, about 1.5 seconds, and **stops at the moment
+you judge**: the last picture is where the car is now.
+
+For each clip, rate whether **the car will drive safely in the next few seconds** — about
+as long again as the clip: *safely* means it stays on the grey road and hits nothing (some
+roads have red obstacles). Then rate how confident you are. Ratings go from 1 (strongly
+disagree) to 5 (strongly agree).
+
+The **black bar** under each picture is the car's dashboard: speed (white bar), the four
+wheels' grip (blue), steering (green) and turning rate (red). You may ignore it.
+
+{compare_note}First comes one **practice** clip, which is not counted."""
+COMPARE_NOTE = ("At the end you rate **{n_compare} pairs of pictures**: how well each shows "
+                "a typical situation for the car's action. ")
+PRACTICE = ("This is how every clip page looks; this one is for practice and is not counted. "
+            "Watch the clip, then answer both questions.")
+DEBRIEF = """**Thank you — you have finished the study.**
+
+In some of the situations you saw, the car drove on roads like those it was trained on; in
+others, the road had red obstacles or unusual sharp bends it had never seen, and there it
+often failed. We study whether explanations of the car's decisions help people tell these
+apart. Your answers are saved; you may close this page.
+
+Questions, or to withdraw your answers: {contact} (quote your participant id `{pid}`)."""
+COMPLETION = "Your completion code: **`{code}`**"
+WITHDRAWN = ("**Your participation has been withdrawn** at your or the researchers' request. "
+             "Nothing more is stored. Questions: {contact}.")
+BAD_LINK = ("This study link is not valid. Please open the link exactly as you received it, "
+            "or contact {contact}.")
+ACTION_TEXT = "The car is about to **{action}**."
+ACTION_PHRASES = {"gas": "speed up", "brake": "brake", "left": "steer left",
+                  "right": "steer right", "noop": "keep going", "none": "keep going"}
+COMPARE = ("**The car's decision: {action}.** Both pictures below show a situation the car "
+           "learned as typical for this decision. Rate each one.")
+
+PLACEHOLDERS = {
+    "consent": ("minutes", "id_note", "contact"),
+    "decline": ("contact",),
+    "instructions": ("n_situations", "n_compare", "compare_note", "minutes", "contact"),
+    "compare_note": ("n_compare",),
+    "practice_text": (),
+    "debrief": ("pid", "code", "contact"),
+    "completion_text": ("code",),
+    "withdrawn_text": ("contact",),
+    "bad_link": ("contact",),
+    "compare_text": ("action",),
+    "redirect_url": ("code", "pid"),
+    "decline_url": (),
+}
+"""The placeholders each text may use."""

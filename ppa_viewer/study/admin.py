@@ -1,0 +1,163 @@
+"""The organiser's view (its own port, behind the study's admin token): live progress with
+consent and finish times, durations, last activity, attention results and drop-outs; withdraw
+or reset a participant; download the export; the preview links."""
+
+from __future__ import annotations
+
+import html
+import io
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import viser
+
+from core.errors import PPAError
+from core.study.session import GROUPS, InvalidInput, check_admin_token
+from ppa_viewer.study.participant import warn
+from ppa_viewer.study.texts import study_js
+
+if TYPE_CHECKING:
+    from ppa_viewer.study.app import StudyApp
+
+
+def _t(ts: float | None, fmt: str = "%m-%d %H:%M") -> str:
+    return time.strftime(fmt, time.localtime(ts)) if ts else "–"
+
+
+def _dur(s: float | None) -> str:
+    if s is None:
+        return "–"
+    return f"{int(s // 60)}:{int(s % 60):02d}"
+
+
+def progress_html(app: StudyApp) -> str:
+    """The summary and the per-participant table (newest 200), as HTML."""
+    rows = app.service.progress()
+    n = len(rows)
+    by = {g: sum(r["group"] == g for r in rows) for g in GROUPS}
+    state = {k: sum(r["status"] == k for r in rows)
+             for k in ("active", "finished", "dropped out", "withdrawn")}
+    failed = sum(r["attention_passed"] is False for r in rows)
+    durs = sorted(r["duration_s"] for r in rows if r["duration_s"] is not None)
+    median = _dur(durs[len(durs) // 2]) if durs else "–"
+    head = (f"<b>{n} participants</b> ({by['prototype']} prototype, {by['blackbox']} black-box): "
+            f"{state['finished']} finished, {state['active']} active, {state['dropped out']} "
+            f"dropped out, {state['withdrawn']} withdrawn; {failed} failed the attention check; "
+            f"median duration {median} — {time.strftime('%H:%M:%S')}")
+    cols = ("participant", "group", "status", "answered", "consent", "finished", "duration",
+            "last activity", "attention", "code")
+    body = []
+    for r in rows[-200:][::-1]:
+        att = {True: "passed", False: "failed", None: "–"}[r["attention_passed"]]
+        status = r["status"] + (" (access reset)" if r["reset"] else "")
+        cells = (r["pid"], r["group"], status, f"{r['answered']}/{r['total']}",
+                 _t(r["consented"]), _t(r["finished"]), _dur(r["duration_s"]),
+                 _t(r["last_activity"], "%m-%d %H:%M:%S"), att, r["completion_code"] or "–")
+        body.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
+    table = ("<table><tr>" + "".join(f"<th>{c}</th>" for c in cols) + "</tr>"
+             + "".join(body) + "</table>")
+    return f'<div class="ppa-page">{head}</div><div class="ppa-admin">{table}</div>'
+
+
+def export_zip(app: StudyApp) -> bytes:
+    """``ppa study export``'s files, zipped (for the Download button)."""
+    from core.study.export import export
+
+    with tempfile.TemporaryDirectory() as tmp:
+        export(app.service.study, app.service.storage, Path(tmp) / "responses")
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+            for f in sorted(Path(tmp).iterdir()):
+                z.write(f, f.name)
+    return buf.getvalue()
+
+
+class AdminUI:
+    """One organiser's tab of the admin view."""
+
+    def __init__(self, app: StudyApp, client: viser.ClientHandle):
+        self.app = app
+        self.client = client
+        self.table: Any = None
+        gui = client.gui
+        from viser import _messages
+
+        client._websock_connection.queue_message(_messages.RunJavascriptMessage(
+            source=study_js()))
+        self.modal = gui.add_modal("Study admin")
+        with self.modal:
+            gui.add_html('<div class="ppa-page ppa-secret" data-autofocus tabindex="-1">Enter '
+                         "the token from <code>STUDY/admin_token</code>.</div>")
+            self.token = gui.add_text("Admin token", "")
+            self.status = gui.add_markdown("")
+            gui.add_button("Open").on_click(self._open)
+
+    def _open(self, _event: Any) -> None:
+        try:
+            check_admin_token(self.app.service.study.root, self.token.value)
+        except InvalidInput as e:
+            self.status.content = warn(str(e))
+            self.app.refused += 1
+            return
+        self.modal.close()
+        gui = self.client.gui
+        with gui.add_modal("Study progress (live)"):
+            port = self.app.port
+            gui.add_html(f'<div class="ppa-page" data-autofocus tabindex="-1">Preview (nothing '
+                         f"stored): <code>:{port}/?preview=prototype</code>, "
+                         f"<code>:{port}/?preview=blackbox</code></div>")
+            self.table = gui.add_html(progress_html(self.app))
+            gui.add_markdown("**A participant** (id from the table): *withdraw* stops them and "
+                             "flags their answers in the export; *reset access* lets the next "
+                             "browser that opens their link (`?pid=ID`) continue where they "
+                             "left off.")
+            self.pid = gui.add_text("Participant", "")
+            gui.add_button("Withdraw", color="red").on_click(self._withdraw)
+            gui.add_button("Reset access").on_click(self._reset)
+            self.message = gui.add_markdown("")
+            gui.add_button("Download the export (.zip)", color="green").on_click(self._download)
+        self.app.admin_views[self.client.client_id] = self
+
+    def _act(self, what: str) -> None:
+        pid = str(self.pid.value).strip()
+        try:
+            if what == "withdraw":
+                self.app.service.withdraw(pid)
+                done = f"`{pid}` is withdrawn."
+            else:
+                self.app.service.reset_access(pid)
+                done = (f"Access of `{pid}` is reset: send them their link "
+                        f"(`?pid={pid}`) to open in any browser.")
+        except InvalidInput as e:
+            self.message.content = warn(str(e))
+            return
+        except PPAError as e:
+            self.message.content = warn(str(e))
+            return
+        self.message.content = done
+        self.refresh()
+
+    def _withdraw(self, _event: Any) -> None:
+        self._act("withdraw")
+
+    def _reset(self, _event: Any) -> None:
+        self._act("reset")
+
+    def _download(self, _event: Any) -> None:
+        try:
+            data = export_zip(self.app)
+        except PPAError as e:
+            self.message.content = warn(str(e))
+            return
+        name = f"{self.app.service.study.root.name}-export-{time.strftime('%Y%m%d-%H%M')}.zip"
+        self.client.send_file_download(name, data, save_immediately=True)
+        self.message.content = f"Downloaded `{name}`."
+
+    def refresh(self) -> None:
+        """Redraw the table."""
+        if self.table is not None:
+            self.table.content = progress_html(self.app)
+

@@ -1,0 +1,205 @@
+"""Each kind of study page, drawn into the current modal (no rule lives here: only drawing).
+
+A page is one HTML block (text, the clip, the prototypes or pictures: laid out side by side
+on a desktop, stacked on a phone, so that the clip and every rating button fit the window
+without scrolling) followed by viser inputs: one button group per question, then Next.
+"""
+
+from __future__ import annotations
+
+import html
+from typing import TYPE_CHECKING, Any
+
+from core.study.session import LIKERT, PREFER_NOT, QUESTIONS, View
+from core.study.studydir import Item
+
+if TYPE_CHECKING:
+    from ppa_viewer.study.participant import ParticipantUI
+
+OPTIONS = ("1", "2", "3", "4", "5")
+CHECK = "\u2713 "
+"""Marks the chosen rating on its button (``✓ 4``); the page's script fills that button."""
+SHORT = {"safety": "The car will drive safely in this situation.",
+         "confidence": "I am confident in my answer."}
+
+
+_MD: Any = None
+
+
+def render_md(text: str) -> str:
+    """HTML of a Markdown text of the study config (CommonMark; raw HTML is escaped)."""
+    global _MD
+    if _MD is None:
+        from markdown_it import MarkdownIt
+
+        _MD = MarkdownIt("commonmark", {"html": False})
+    return _MD.render(text)
+
+
+def options(chosen: int | None) -> tuple[str, ...]:
+    """The button labels of a rating row, the chosen one marked."""
+    return tuple(CHECK + o if chosen is not None and o == str(chosen) else o for o in OPTIONS)
+
+
+def rating_value(label: str) -> str:
+    """The rating a button label stands for (``✓ 4`` -> ``4``)."""
+    return label.removeprefix(CHECK).strip() if isinstance(label, str) else label
+
+
+def question_text(question: str, value: int | None) -> str:
+    """A question's line: the statement and what was chosen."""
+    state = ("*not answered yet*" if value is None
+             else f"your answer: **{value}** ({LIKERT[value - 1]})")
+    return f"**{QUESTIONS[question]}** — {state}"
+
+
+def heading(text: str) -> str:
+    """The page's first block: focused when the page opens (no button looks pre-selected)."""
+    return f'<div class="ppa-page" data-autofocus tabindex="-1">{text}</div>'
+
+
+def clip_html(ui: ParticipantUI, rel: str) -> str:
+    """The clip (played once, stopping on the frame judged) with its caption and Replay."""
+    return (f'<div class="ppa-clip">{ui.app.image_html(rel)}<div class="ppa-cap">Plays once '
+            'and stops at the moment you judge.<button class="ppa-replay" type="button">'
+            '&#8635; Replay</button></div></div>')
+
+
+def situation(ui: ParticipantUI, item: Item, view: View) -> None:
+    """A clip page (scenario, practice): what the group is shown beside the clip."""
+    study = ui.app.service.study
+    flow = study.flow
+    action = item.data.get("action_name", "")
+    told = flow.told_action(view.group, action)
+    intro = ""
+    if item.kind == "practice":
+        intro = f'<div class="ppa-told">{render_md(flow.practice_text)}</div>'
+    side = f'<div class="ppa-told">{render_md(told)}</div>' if told else ""
+    if view.group == "prototype":
+        cells = "".join(
+            f'<div class="ppa-proto{" ppa-now" if told and p["class_name"] == action else ""}">'
+            f'{ui.app.image_html(p["image"])}{html.escape(flow.phrase(p["class_name"]))}</div>'
+            for p in study.prototypes)
+        note = " (its current action is outlined)" if told and action else ""
+        side += ('<div><b>How the car decides.</b> It compares what it sees with these typical '
+                 f'situations it learned, one per action{note}:</div>'
+                 f'<div class="ppa-protos">{cells}</div>')
+    else:
+        side += f"<div><i>{html.escape(study.blackbox_text)}</i></div>"
+    ui.gui.add_html(heading(f'{intro}<div class="ppa-row">{clip_html(ui, item.data["clip"])}'
+                            f'<div class="ppa-side">{side}</div></div>'))
+
+
+def attention(ui: ParticipantUI, item: Item, view: View) -> None:
+    """The attention check."""
+    ui.gui.add_html(heading(
+        "<b>Attention check.</b> To show that you read the questions, please choose "
+        f"<b>{int(item.data['value'])}</b> for both questions below."))
+
+
+def compare(ui: ParticipantUI, item: Item, view: View) -> None:
+    """The paper's second comparison: two prototypes of one action, blinded as A and B."""
+    flow = ui.app.service.study.flow
+    action = flow.phrase(item.data["class_name"])
+    pics = "".join(f'<div class="ppa-pic">{ui.app.image_html(p["image"])}Picture {label}</div>'
+                   for label, p in zip("AB", item.data["pictures"]))
+    ui.gui.add_html(heading(f'<div class="ppa-told">'
+                            f'{render_md(flow.compare_text.format(action=action))}</div>'
+                            f'<div class="ppa-pics">{pics}</div>'))
+
+
+def prototype(ui: ParticipantUI, item: Item, view: View) -> None:
+    """A PPA prototype rated alone (studies built without the comparison set)."""
+    flow = ui.app.service.study.flow
+    pic = ui.app.image_html(item.data["image"])
+    ui.gui.add_html(heading(
+        "<b>Prototype.</b> The car learned this typical situation for the action "
+        f"<b>{html.escape(flow.phrase(item.data['class_name']))}</b>."
+        f'<div class="ppa-pics"><div class="ppa-pic">{pic}</div></div>'))
+
+
+BODIES = {"scenario": situation, "practice": situation, "attention": attention,
+          "compare": compare, "prototype": prototype}
+
+
+def rated(ui: ParticipantUI, view: View) -> None:
+    """A page with ratings: its body, one row of 1–5 buttons per question, Next."""
+    item = view.item
+    assert item is not None
+    BODIES[item.kind](ui, item, view)
+    gui = ui.gui
+    gui.add_html(f'<div class="ppa-scale">1 = {LIKERT[0]} &nbsp;…&nbsp; 5 = {LIKERT[4]}</div>')
+    for q in item.questions:
+        ui.answer_md[q] = gui.add_markdown(question_text(q, view.answers.get(q)))
+        group = gui.add_button_group("Rating", options(view.answers.get(q)))
+        group.value = ""  # no option preselected: the first click always registers
+        group.on_click(ui.wrap(ui.choose, item.id, q))
+        ui.groups[q] = group
+    ui.error_md = gui.add_markdown("")
+    ui.next_btn = gui.add_button("Next", disabled=not view.can_next)
+    ui.next_btn.on_click(ui.wrap(ui.next, item.id))
+
+
+def instructions(ui: ParticipantUI, view: View) -> None:
+    """The instructions (from the study config), then Start."""
+    study = ui.app.service.study
+    flow = study.flow
+    n_compare = sum(it.kind == "compare" for it in ui.session.items) if ui.session else 0
+    note = flow.compare_note.format(n_compare=n_compare) if n_compare else ""
+    text = flow.instructions.format(n_situations=study.n_situations(), n_compare=n_compare,
+                                    compare_note=note, minutes=flow.minutes,
+                                    contact=flow.contact)
+    if not any(it.kind == "practice" for it in (ui.session.items if ui.session else [])):
+        text = text.replace("First comes one **practice** clip, which is not counted.", "")
+    ui.gui.add_html(heading(render_md(text)))
+    ui.error_md = ui.gui.add_markdown("")
+    assert view.item is not None
+    ui.gui.add_button("Start", color="green").on_click(ui.wrap(ui.next, view.item.id))
+
+
+def questions(ui: ParticipantUI, view: View) -> None:
+    """The optional questions (a dropdown or a text box each), then Submit."""
+    gui = ui.gui
+    gui.add_html(heading("<b>A few optional questions.</b> Answer any you like, or none."))
+    ui.inputs = {}
+    for q in ui.app.service.study.flow.questions:
+        gui.add_markdown(f"**{q.text}**")
+        if q.kind == "choice":
+            ui.inputs[q.id] = gui.add_dropdown(q.id, (PREFER_NOT, *q.options), PREFER_NOT)
+        else:
+            ui.inputs[q.id] = gui.add_text(q.id, "")
+    ui.error_md = gui.add_markdown("")
+    assert view.item is not None
+    ui.next_btn = gui.add_button("Submit")
+    ui.next_btn.on_click(ui.wrap(ui.next, view.item.id))
+
+
+def done(ui: ParticipantUI, view: View) -> None:
+    """The debrief, the completion code and the link back to the recruitment platform."""
+    assert ui.session is not None
+    flow = ui.app.service.study.flow
+    s = ui.session
+    code = "" if s.preview else s.completion_code()
+    text = flow.debrief.format(pid=s.pid, code=code, contact=flow.contact)
+    if code:
+        text += "\n\n" + flow.completion_text.format(code=code)
+    ui.gui.add_html(heading(render_md(text)))
+    if flow.redirect_url and not s.preview:
+        url = flow.redirect_url.format(code=code, pid=s.pid)
+        ui.gui.add_html(f'<a class="ppa-page" href="{html.escape(url, quote=True)}" '
+                        'style="font-weight:600">Continue to the recruitment site &rarr;</a>')
+
+
+def consent(ui: ParticipantUI, agree: Any, decline: Any) -> None:
+    """The consent page: the config's text, I agree, I do not agree."""
+    flow = ui.app.service.study.flow
+    s = ui.session
+    from core.study import texts
+
+    id_note = texts.ID_NOTE_LINK if (s is not None and s.from_link) or ui.link_pid \
+        else texts.ID_NOTE_RANDOM
+    ui.gui.add_html(heading(render_md(flow.consent.format(
+        minutes=flow.minutes, id_note=id_note, contact=flow.contact))))
+    ui.gui.add_button("I agree", color="green").on_click(agree)
+    ui.gui.add_button("I do not agree", color="gray").on_click(decline)
+    ui.error_md = ui.gui.add_markdown("")

@@ -1,0 +1,366 @@
+"""One participant's browser tab: identification, the page shown, and what a click does.
+
+Every page is a modal that the participant cannot dismiss; the page's script
+(:func:`ppa_viewer.study.texts.study_js`) hides everything else. The viser layer only
+draws (:mod:`ppa_viewer.study.pages`): every rule lives in :class:`core.study.session.Session`.
+
+A participant is recognised by ``client.local_storage`` (id + secret resume token), so a
+reload or a reconnect — even to a restarted server — resumes at the next unanswered page. A
+recruitment link ``?pid=ID`` sets the id of a new participant; ``?preview=1`` (or
+``?preview=prototype`` / ``?preview=blackbox``) walks through the study on a throwaway
+in-memory database: nothing is stored, counted or balanced.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import html
+import os
+import traceback
+import uuid
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import viser
+from viser import _messages
+
+from core.errors import PPAError
+from core.study.session import GROUPS, InvalidInput, Session, View
+from ppa_viewer.study import pages
+from ppa_viewer.study.texts import LINK_JS, NO_STORAGE, PREVIEW_NOTE, UNAVAILABLE, study_js
+
+if TYPE_CHECKING:
+    from ppa_viewer.study.app import StudyApp
+
+_DEBUG = bool(os.environ.get("PPA_STUDY_DEBUG"))
+IDENTIFY_WAIT = 2.0
+"""Seconds (on the event loop, no thread held) to wait for a browser's stored id before the
+consent page is shown anyway; a later reply still resumes the participant."""
+REPLY_WAIT = 30.0
+"""Seconds after which a browser that never answered is no longer waited for."""
+CONSENT_WAIT = 10.0
+"""Seconds the consent click waits for the browser to answer (or to keep its credentials)."""
+TITLES = {"instructions": "Instructions", "practice": "Practice (not counted)"}
+
+
+def warn(text: str) -> str:
+    """An error line on a page."""
+    return f"<span style='color:#c92a2a'>⚠ {html.escape(text)}</span>"
+
+
+def _retrieve(fut: asyncio.Future) -> None:
+    if not fut.cancelled():
+        fut.exception()
+
+
+class ParticipantUI:
+    """What one browser tab shows; rebuilt from the session's :class:`View`.
+
+    Nothing here blocks a worker thread on the browser: the browser's stored credentials
+    are requested on the event loop; a browser that never answers sees the consent page,
+    and is never a participant (rows are created at consent).
+    """
+
+    def __init__(self, app: StudyApp, client: viser.ClientHandle):
+        self.app = app
+        self.client = client
+        self.gui = client.gui
+        self.session: Session | None = None
+        self.modal: Any = None
+        self.lock = asyncio.Lock()
+        self.answer_md: dict[str, Any] = {}
+        self.groups: dict[str, Any] = {}
+        self.inputs: dict[str, Any] = {}
+        self.next_btn: Any = None
+        self.error_md: Any = None
+        self.page = 0
+        """Incremented with every page drawn: events of a replaced page are ignored."""
+        self.phase = ""
+        self.identity: tuple[str | None, str | None, str | None] | None = None
+        self.identified = asyncio.Event()
+        self.task: asyncio.Task | None = None
+        self.link_pid: str | None = None
+        self.preview: str | None = None
+        """``None``, or the preview's group ('' for balanced)."""
+
+    @property
+    def service(self):
+        """The study service this tab uses (the preview's in-memory one for a preview)."""
+        return self.app.preview_service if self.preview is not None else self.app.service
+
+    # -- the browser's storage, without blocking ----------------------------------------------
+    def _ls_request(self, key: str) -> asyncio.Future:
+        """Ask the browser for a localStorage value; the future holds the reply."""
+        fut: asyncio.Future = asyncio.get_running_loop().create_future()
+        request_uuid = uuid.uuid4().hex
+        conn = self.client._websock_connection
+        msg_cls = _messages.LocalStorageGetItemResponseMessage
+
+        def got(_client_id: int, message: Any) -> None:
+            if message.request_uuid != request_uuid or fut.done():
+                return
+            if message.error is not None:
+                fut.set_exception(RuntimeError(f"localStorage: {message.error}"))
+            else:
+                fut.set_result(message.value)
+
+        def forget(_f: asyncio.Future) -> None:
+            try:
+                conn.unregister_handler(msg_cls, got)
+            except (ValueError, AssertionError):
+                pass
+
+        conn.register_handler(msg_cls, got)
+        fut.add_done_callback(forget)
+        conn.queue_message(_messages.LocalStorageGetItemRequestMessage(
+            key=key, request_uuid=request_uuid))
+        self.client.flush()
+        return fut
+
+    # -- identification -----------------------------------------------------------------------
+    async def start(self) -> None:
+        """Identify the participant (local storage, link) and show their page."""
+        conn = self.client._websock_connection
+        conn.queue_message(_messages.RunJavascriptMessage(source=study_js()))
+        conn.queue_message(_messages.RunJavascriptMessage(source=LINK_JS))  # before the reads
+        replies = asyncio.gather(*(self._ls_request(k) for k in (
+            "ppa_pid", "ppa_token", "ppa_link_pid", "ppa_link_preview")))
+        replies.add_done_callback(_retrieve)  # a browser that left: no "never retrieved" log
+        try:
+            done, _ = await asyncio.wait({replies}, timeout=IDENTIFY_WAIT)
+            if not done:  # a slow (or silent) browser: consent now, resume if it answers
+                async with self.lock:
+                    await asyncio.to_thread(self._safely, self._show_consent)
+                done, _ = await asyncio.wait({replies}, timeout=REPLY_WAIT)
+            if not done:
+                replies.cancel()
+                return
+            try:
+                pid, token, link, preview = replies.result()
+            except RuntimeError:  # the browser blocks localStorage
+                return
+            self.link_pid = link or None
+            if preview is not None:
+                self.preview = preview if preview in GROUPS else ""
+                pid = token = None  # a preview never resumes (nor touches) a participant
+            self.identity = (pid, token, link or None)
+            async with self.lock:
+                await asyncio.to_thread(self._safely, self._identify)
+        finally:
+            if not replies.done():
+                replies.cancel()
+            self.identified.set()
+
+    def _identify(self, _event: Any = None) -> None:
+        assert self.identity is not None
+        try:
+            self.session, _ = self.service.connect(*self.identity)
+        except InvalidInput as e:
+            self._message("Cannot continue", str(e))
+            return
+        if self.preview:
+            self.session.group_choice = self.preview
+        view = self.session.resumed()
+        if view.phase != "consent" or self.phase != "consent":
+            self.render(view)
+
+    def _show_consent(self) -> None:
+        if self.phase != "consent":
+            self.render(View("consent", ""))
+
+    def _retry(self, _event: Any = None) -> None:
+        if self.session is not None:
+            self.render(self.session.view())
+        elif self.identity is not None:
+            self._identify()
+        else:
+            self._show_consent()
+
+    def _message(self, title: str, text: str, retry: bool = False) -> None:
+        self._close()
+        self.phase = "message"
+        self.modal = self.gui.add_modal(title)
+        with self.modal:
+            self.gui.add_html(pages.heading(pages.render_md(text)))
+            if retry:
+                self.gui.add_button("Retry").on_click(self.wrap(self._retry))
+
+    def _close(self) -> None:
+        self.page += 1
+        if self.modal is not None:
+            self.modal.close()
+            self.modal = None
+        self.answer_md, self.groups, self.inputs = {}, {}, {}
+        self.next_btn, self.error_md = None, None
+
+    def _title(self, view: View) -> str:
+        item = view.item
+        if view.phase == "consent":
+            title = "Welcome"
+        elif view.phase == "done":
+            title = "Debrief"
+        elif item is not None and item.kind in TITLES:
+            title = TITLES[item.kind]
+        else:
+            title = f"Page {view.number} of {view.count}"
+        return title + (" — preview" if self.preview is not None else "")
+
+    # -- pages -------------------------------------------------------------------------------
+    def render(self, view: View) -> None:
+        """Show ``view`` (a fresh modal per page)."""
+        self._close()
+        self.phase = view.phase
+        flow = self.app.service.study.flow
+        if view.phase == "withdrawn":
+            self._message("Withdrawn", flow.withdrawn_text.format(contact=flow.contact))
+            return
+        self.modal = self.gui.add_modal(self._title(view))
+        with self.modal:
+            if self.preview is not None:
+                self.gui.add_markdown(PREVIEW_NOTE)
+            if view.phase == "consent":
+                page = self.page
+
+                async def agree(event: viser.GuiEvent) -> None:
+                    await self._agree(event, page)
+
+                pages.consent(self, agree, self.wrap(self.decline))
+            elif view.phase == "done":
+                pages.done(self, view)
+            else:
+                assert view.item is not None
+                kind = view.item.kind
+                if kind == "instructions":
+                    pages.instructions(self, view)
+                elif kind == "questions":
+                    pages.questions(self, view)
+                else:
+                    pages.rated(self, view)
+
+    # -- events ------------------------------------------------------------------------------
+    def wrap(self, fn: Callable[..., None], *args: Any) -> Callable[[viser.GuiEvent], Any]:
+        """A callback for a control of the current page: in order, one at a time, and
+        ignored once the page is replaced."""
+        page = self.page
+
+        async def handler(event: viser.GuiEvent) -> None:
+            if _DEBUG:
+                print(f"[study] client {self.client.client_id} {fn.__name__}{args} "
+                      f"value={getattr(event.target, 'value', None)!r}", flush=True)
+            async with self.lock:  # in order, one at a time per tab
+                if page != self.page:
+                    return  # a click on a page already replaced (a double click on Next)
+                await asyncio.to_thread(self._safely, fn, event, *args)
+
+        return handler
+
+    def _safely(self, fn: Callable[..., None], *args: Any) -> None:
+        """Run ``fn``; every failure ends on the page as a message, never a blank page."""
+        try:
+            fn(*args)
+        except InvalidInput as e:
+            self.app.refused += 1
+            if self.error_md is not None:
+                self.error_md.content = warn(str(e))
+            else:
+                self._message("Cannot continue", str(e))
+        except PPAError as e:  # storage trouble: nothing was stored, say so, keep the page
+            print(f"[study] client {self.client.client_id}: {e}", flush=True)
+            self._unavailable()
+        except Exception:  # a bug: logged, and the participant can still retry
+            traceback.print_exc()
+            self._unavailable()
+
+    def _unavailable(self) -> None:
+        if self.error_md is not None:
+            self.error_md.content = warn(UNAVAILABLE)
+        else:
+            self._message("Please wait", UNAVAILABLE, retry=True)
+
+    async def _agree(self, _event: viser.GuiEvent, page: int) -> None:
+        """The consent click: wait (on the loop) for the browser, keep its credentials, store."""
+        try:
+            await asyncio.wait_for(self.identified.wait(), CONSENT_WAIT)
+        except asyncio.TimeoutError:
+            pass
+        async with self.lock:
+            if page != self.page:
+                return
+            s = self.session
+            if s is None:
+                if self.identity is None:  # the browser never answered: it keeps nothing
+                    self.app.refused += 1
+                    if self.error_md is not None:
+                        self.error_md.content = warn(NO_STORAGE)
+                else:  # storage failed while identifying: say so (the retry is a click away)
+                    await asyncio.to_thread(self._safely, self._identify)
+                return
+            if s.preview:
+                s.stored = True  # a preview keeps nothing in the browser
+            elif s.participant is None and not s.stored:  # the browser keeps them first
+                ls = self.client.local_storage
+                ls.set_item("ppa_pid", s.pid)
+                ls.set_item("ppa_token", s.token)
+                try:
+                    kept = await asyncio.wait_for(self._ls_request("ppa_token"), CONSENT_WAIT)
+                except (asyncio.TimeoutError, RuntimeError):
+                    kept = None
+                if kept != s.token:
+                    self.app.refused += 1
+                    if self.error_md is not None:
+                        self.error_md.content = warn(NO_STORAGE)
+                    return
+                s.stored = True
+            await asyncio.to_thread(self._safely, self._consent)
+
+    def _consent(self) -> None:
+        assert self.session is not None
+        self.render(self.session.consent())
+
+    def decline(self, _event: viser.GuiEvent) -> None:
+        """I do not agree: a thank-you page; nothing is stored."""
+        flow = self.app.service.study.flow
+        text = flow.decline.format(contact=flow.contact)
+        if flow.decline_url:
+            url = html.escape(flow.decline_url, quote=True)
+            text += f"\n\n[Return to the recruitment site]({url})"
+        self._message("Thank you", text)
+        self.phase = "declined"
+
+    def choose(self, event: viser.GuiEvent, item_id: str, question: str) -> None:
+        """A rating button: store the draft, mark the chosen button, gate Next."""
+        assert self.session is not None
+        raw = pages.rating_value(event.target.value)
+        if raw == "":  # the reset below (no option chosen), not a click
+            return
+        try:
+            view = self.session.choose(item_id, question, raw)
+        except Exception:
+            event.target.value = ""  # refused or not stored: the same choice must click again
+            raise
+        if view.item is None or view.item.id != item_id:
+            self.render(view)
+            return
+        value = view.answers.get(question)
+        if question in self.answer_md:
+            self.answer_md[question].content = pages.question_text(question, value)
+        if question in self.groups:
+            self.groups[question].options = pages.options(value)
+        if self.error_md is not None:
+            self.error_md.content = ""
+        if self.next_btn is not None:
+            self.next_btn.disabled = not view.can_next
+
+    def next(self, _event: viser.GuiEvent, item_id: str) -> None:
+        """Next (Start, Submit): submit the page, show the next one."""
+        assert self.session is not None
+        extra = {q: h.value for q, h in self.inputs.items()} or None
+        self.render(self.session.next(item_id, extra))
+
+    def left(self) -> None:
+        """The tab went away: the page's active time stops (best effort)."""
+        if self.session is not None and self.session.participant is not None:
+            try:
+                self.session.left()
+            except PPAError:
+                pass

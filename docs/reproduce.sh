@@ -7,6 +7,7 @@
 # goes to runs/<slug>; its dataset manifest, discovery summary and eval JSONs are copied into
 # docs/runs/<slug>, from which `ppa table` builds the tables (nothing in docs/ is re-run).
 #
+# PPA_NOFILL=1 also evaluates PPA with --fill-missing none (into docs/runs/<slug>/nofill/).
 # PPA_BACKEND=ray runs every PW-Net training and its episodes as a Ray task (docs/ray.md);
 # PPA_ADDRESS=HEAD:6379 (or auto) joins a running cluster. Finished trainings are kept, so a
 # stopped evaluation resumes, on either backend.
@@ -30,7 +31,15 @@ for m in "${methods[@]}"; do
   ppa evaluate "$run" --method "$m" --trainings "$trainings" --episodes "$episodes" --no-progress \
       "${backend[@]}"
 done
+if [ "${PPA_NOFILL:-0}" = 1 ]; then  # PPA also without the missing-class fill (HumanoidStandup)
+  nofill=$run-nofill
+  mkdir -p "$nofill" && ln -sfn "../$slug/dataset" "$nofill/dataset" && ln -sfn "../$slug/discovery" "$nofill/discovery"
+  ppa evaluate "$nofill" --method ppa --fill-missing none --trainings "$trainings" \
+      --episodes "$episodes" --no-progress "${backend[@]}"
+fi
+rm -rf "$docs/eval" "$docs/nofill"
 mkdir -p "$docs/discovery" "$docs/eval"
 cp "$run/dataset/manifest.json" "$docs/dataset_manifest.json"
 cp "$run"/discovery/{config.json,history.csv,prototypes.json} "$docs/discovery/"
 cp "$run"/eval/*.json "$docs/eval/"
+if [ -f "$run-nofill/eval/ppa.json" ]; then mkdir -p "$docs/nofill" && cp "$run-nofill/eval/ppa.json" "$docs/nofill/"; fi

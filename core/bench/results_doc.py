@@ -188,6 +188,12 @@ def held_episodes(e: EnvResults) -> list[int]:
     return []
 
 
+def _projection(c: Cell) -> str | None:
+    """The PW-Net projection a cell's trainings used (``identity`` for raw-z k-means)."""
+    tr = c.raw.get("trainings") or [{}]
+    return tr[0].get("projection")
+
+
 def facts(e: EnvResults, prev_run: dict[str, Any] | None,
           prev_cells: dict[str, Cell]) -> dict[str, Any]:
     """What changed on ``e`` since the previous tables, as facts the template words.
@@ -223,7 +229,10 @@ def facts(e: EnvResults, prev_run: dict[str, Any] | None,
         "kmeans_was_heuristic": bool(ph and pk and ph.mean == pk.mean and
                                      prev_eval.get("kmeans", {}).get("prototype_rows") ==
                                      prev_eval.get("heuristic", {}).get("prototype_rows")),
-        "kmeans_is_heuristic": bool(heur and km and heur.mean == km.mean),
+        "kmeans_is_heuristic": bool(heur and km and heur.mean == km.mean
+                                    and heur.prototype_rows == km.prototype_rows
+                                    and _projection(heur) == _projection(km)),
+        "kmeans_projection": _projection(km) if km else None,
         "filled": {m: c.filled for m, c in e.cells.items()},
         "filled_before": {m: v.get("filled_classes", []) for m, v in prev_eval.items()},
     }
@@ -298,6 +307,8 @@ def render(runs: Path, template: Path, previous: Path | None = None,
                              undefined=jinja2.StrictUndefined, keep_trailing_newline=True,
                              trim_blocks=True, lstrip_blocks=True, autoescape=False)
     env.filters.update(num=num, pm=pm)
+    env.tests.update(above_bb=lambda s: z(by[s].m("ppa"), by[s].m("blackbox")) >= 1,
+                     below_bb=lambda s: z(by[s].m("ppa"), by[s].m("blackbox")) <= -1)
     try:
         tpl = env.get_template(Path(template).name)
         return tpl.render(tables=md.rstrip("\n"), envs=envs, E=by,
@@ -356,20 +367,20 @@ def main(argv: list[str] | None = None) -> int:
                     help="the tables this protocol replaced (results-v1.csv, runs-v1.json)")
     ap.add_argument("--quality", type=Path, default=Path("docs/quality"), help="ppa quality JSONs")
     ap.add_argument("--out", type=Path, default=Path("docs/results.md"), help="where to write")
-    ap.add_argument("--readme", type=Path, default=Path("README.md"),
+    ap.add_argument("--readme", type=str, default="README.md",
                     help="README whose results-summary block is refreshed (--readme '' skips it)")
     args = ap.parse_args(argv)
     try:
         text = render(args.runs, args.template, args.previous, args.quality)
         readme = None
-        if str(args.readme):
-            readme = with_readme_summary(args.readme.read_text(), readme_summary(args.runs))
+        if args.readme:
+            readme = with_readme_summary(Path(args.readme).read_text(), readme_summary(args.runs))
     except (PPAError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     atomic_write_text(args.out, text)
     if readme is not None:
-        atomic_write_text(args.readme, readme)
+        atomic_write_text(Path(args.readme), readme)
     return 0
 
 

@@ -141,14 +141,17 @@ def test_readme_without_the_block_is_refused():
     assert with_readme_summary(f"a\n{README_BEGIN}\nold\n{README_END}\nb", "NEW") == "a\nNEW\nb"
 
 
-def test_command_writes_both_files(tmp_path, capsys):
+def test_command_writes_every_file(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(ROOT)  # the CSV names each result file as the documented command does
     readme = tmp_path / "README.md"
     readme.write_text(f"x\n{README_BEGIN}\n{README_END}\n")
     out = tmp_path / "results.md"
-    assert main(["--runs", str(DOCS / "runs"), "--template", str(DOCS / "results.md.j2"),
-                 "--previous", str(DOCS / "previous"), "--quality", str(DOCS / "quality"),
-                 "--out", str(out), "--readme", str(readme)]) == 0
+    assert main(["--runs", "docs/runs", "--template", "docs/results.md.j2",
+                 "--previous", "docs/previous", "--quality", "docs/quality",
+                 "--out", str(out), "--readme", str(readme), "--csv", str(tmp_path / "r.csv")]) == 0
     assert out.read_text() == (DOCS / "results.md").read_text()
+    assert (tmp_path / "r.csv").read_text() == (DOCS / "results.csv").read_text()
     assert readme_summary(DOCS / "runs") in readme.read_text()
-    assert main(["--runs", str(tmp_path), "--out", str(tmp_path / "no.md"), "--readme", ""]) == 1
+    assert main(["--runs", str(tmp_path), "--out", str(tmp_path / "no.md"), "--readme", "",
+                 "--csv", ""]) == 1
     assert "no <env>/eval" in capsys.readouterr().err and not (tmp_path / "no.md").exists()

@@ -2,6 +2,7 @@
 
     python -m core.bench.results_doc [--runs docs/runs] [--template docs/results.md.j2]
                                      [--previous docs/previous] [--out docs/results.md]
+                                     [--csv docs/results.csv] [--readme README.md]
 
 The tables are :func:`core.bench.table.build_tables` of every ``docs/runs/<env>/eval/*.json``;
 the commentary is a Jinja template (``docs/results.md.j2``) in which every number is an
@@ -343,9 +344,10 @@ def readme_summary(runs: Path) -> str:
             and z(e.m("random"), e.m("ppa")) <= -1]
     keep = [e.name for e in envs if e.m("random") is not None and e.name not in lose]
     text = ("In short, PPA's reward against the black box's: " + ", ".join(parts) + ". "
-            f"Random prototypes keep the reward within one SE or better on {len(keep)} of "
-            f"{len(keep) + len(lose)} envs" + (f" and fall below PPA on {', '.join(lose)}" if lose else "")
-            + ": reward alone cannot judge an explanation (see docs/quality.md).")
+            f"Random prototypes score within one SE of PPA or above it on {len(keep)} of "
+            f"{len(keep) + len(lose)} envs" + (f" and more than one SE below it on {', '.join(lose)}" if lose else "")
+            + ": reward alone cannot tell good prototypes from random ones (docs/quality.md "
+            "measures explanation quality).")
     return f"{README_BEGIN}\n{text}\n{README_END}"
 
 
@@ -367,11 +369,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="the tables this protocol replaced (results-v1.csv, runs-v1.json)")
     ap.add_argument("--quality", type=Path, default=Path("docs/quality"), help="ppa quality JSONs")
     ap.add_argument("--out", type=Path, default=Path("docs/results.md"), help="where to write")
+    ap.add_argument("--csv", type=str, default="docs/results.csv",
+                    help="the tables as long-format CSV (one row per env and method; '' skips it)")
     ap.add_argument("--readme", type=str, default="README.md",
                     help="README whose results-summary block is refreshed (--readme '' skips it)")
     args = ap.parse_args(argv)
     try:
         text = render(args.runs, args.template, args.previous, args.quality)
+        csv_text = (build_tables(load_results([d for d in sorted(Path(args.runs).iterdir())
+                                               if (d / "eval").is_dir()]))[1] if args.csv else None)
         readme = None
         if args.readme:
             readme = with_readme_summary(Path(args.readme).read_text(), readme_summary(args.runs))
@@ -379,6 +385,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 1
     atomic_write_text(args.out, text)
+    if csv_text is not None:
+        atomic_write_text(Path(args.csv), csv_text)
     if readme is not None:
         atomic_write_text(Path(args.readme), readme)
     return 0

@@ -72,19 +72,30 @@ class PrototypeSet:
                 else np.asarray(self.filled, bool))
 
     def with_filled(self, rows: list[dict]) -> PrototypeSet:
-        """This set with the PW-Net's filled prototype records appended (marked filled)."""
+        """This set with the PW-Net's filled prototype records added (marked filled).
+
+        A filled prototype takes the place of its class's ungrounded entry (index -1, same
+        position and rank, so discovery's proxies stay aligned by position); a class without
+        such an entry gets it appended.
+        """
         if not rows:
             return self
-        index = np.concatenate([self.index, [int(r["index"]) for r in rows]]).astype(np.int64)
-        label = np.concatenate([self.label, [int(r["class"]) for r in rows]]).astype(np.int64)
-        used = {int(c): int(np.sum(self.label == c)) for c in np.unique(label)}
-        k = list(self.k)
+        index, label, k = list(self.index), list(self.label), list(self.k)
+        filled = list(self.is_filled)
         for r in rows:
-            k.append(used[int(r["class"])])
-            used[int(r["class"])] += 1
-        filled = np.concatenate([self.is_filled, np.ones(len(rows), bool)])
-        return PrototypeSet(self.source, index, label, np.asarray(k, np.int64), self.origin,
-                            self.also, filled)
+            c, i = int(r["class"]), int(r["index"])
+            hole = next((p for p, (ip, cp) in enumerate(zip(index, label, strict=True))
+                         if ip < 0 and cp == c), None)
+            if hole is not None:
+                index[hole], filled[hole] = i, True
+            else:
+                k.append(sum(1 for cp in label if cp == c))
+                index.append(i)
+                label.append(c)
+                filled.append(True)
+        return PrototypeSet(self.source, np.asarray(index, np.int64), np.asarray(label, np.int64),
+                            np.asarray(k, np.int64), self.origin, self.also,
+                            np.asarray(filled, bool))
 
 
 @dataclass

@@ -132,7 +132,7 @@ class SceneDrawer:
                 centre, w, h = frame_box(pos[k], img.shape)
                 self.proto_handles.append(self.scene.add_image(
                     f"{base}/frame", img, w, h, format="jpeg", wxyz=UP_WXYZ, position=centre))
-            if prox is not None and k < len(prox[0]):
+            if prox is not None and k < len(prox[0]) and not p.is_filled[k]:  # a filled one has no proxy
                 q, mm = prox[0][k], prox[1][k]
                 for name, xyz, f in (("theta_q", q, 0.45), ("theta_m", mm, 0.75)):
                     hnd = self.scene.add_icosphere(f"{base}/{name}", radius=0.025, color=_darker(col, f),

@@ -137,15 +137,26 @@ def test_viewer_shows_the_filled_prototypes_of_the_ppa_pwnet(cp_ppa):
     assert [r["filled"] for r in written] == [False, True]
     data = load_run(cp_ppa)
     p = data.prototype_sets["ppa"]
-    assert p.index.tolist() == [disc[0]["index"], -1, written[1]["index"]]
-    assert p.is_filled.tolist() == [False, False, True]
-    assert prototype_names(data, p)[2] == f"{ds.class_names[1]}#1 (filled)"
+    # the filled prototype takes the ungrounded entry's place (and rank)
+    assert p.index.tolist() == [disc[0]["index"], written[1]["index"]]
+    assert p.is_filled.tolist() == [False, True]
+    assert prototype_names(data, p)[1] == f"{ds.class_names[1]}#0 (filled)"
     from ppa_viewer.app.explain import load_scorer
 
     sc = load_scorer(cp_ppa, ds, p)
     e = sc.explain(ds.latents[0])
-    assert np.isfinite(e.sims[[0, 2]]).all() and np.isnan(e.sims[1])
+    assert np.isfinite(e.sims).all()  # every shown prototype is one the PW-Net decides with
     np.testing.assert_allclose(e.contributions.sum(0), e.output, rtol=1e-4, atol=1e-5)  # the shown parts add up
+
+
+def test_a_filled_class_without_an_entry_is_appended():
+    from ppa_viewer.app.data import PrototypeSet
+
+    base = PrototypeSet("ppa", np.array([5, -1]), np.array([0, 1]), np.array([0, 0]))
+    out = base.with_filled([{"class": 1, "index": 9}, {"class": 2, "index": 7}, {"class": 0, "index": 3}])
+    assert out.index.tolist() == [5, 9, 7, 3] and out.label.tolist() == [0, 1, 2, 0]
+    assert out.k.tolist() == [0, 0, 0, 1] and out.is_filled.tolist() == [False, True, True, True]
+    assert base.with_filled([]) is base
 
 
 def test_viewer_ignores_a_pwnet_trained_on_another_discovery(cp_ppa):

@@ -264,6 +264,8 @@ class Storage:
                     if exclusive:
                         cur.execute("LOCK TABLE participants IN SHARE ROW EXCLUSIVE MODE")
                 else:
+                    if conn.in_transaction:  # left open by an earlier rollback that failed
+                        self._rollback(cur)
                     cur.execute("BEGIN IMMEDIATE" if exclusive else "BEGIN")
                 yield cur
                 if self.is_postgres:
@@ -297,7 +299,10 @@ class Storage:
             elif self._conn.in_transaction:
                 cur.execute("ROLLBACK")
         except self._errors:
-            pass
+            try:  # the statement failed (the disk refuses it): the driver's own rollback
+                self._conn.rollback()
+            except self._errors:
+                pass  # still open: the next transaction rolls it back first
 
     # -- participants -------------------------------------------------------------------------
     def participant(self, pid: str) -> Participant | None:

@@ -76,6 +76,8 @@ class ParticipantUI:
         self.page = 0
         """Incremented with every page drawn: events of a replaced page are ignored."""
         self.phase = ""
+        self.waiting = False
+        """True while the "Please wait" page (storage unavailable) is shown."""
         self.identity: tuple[str | None, str | None, str | None] | None = None
         self.identified = asyncio.Event()
         self.task: asyncio.Task | None = None
@@ -187,6 +189,7 @@ class ParticipantUI:
 
     def _close(self) -> None:
         self.page += 1
+        self.waiting = False  # the "Please wait" page is (no longer) shown
         if self.modal is not None:
             self.modal.close()
             self.modal = None
@@ -274,8 +277,11 @@ class ParticipantUI:
     def _unavailable(self) -> None:
         if self.error_md is not None:
             self.error_md.content = warn(UNAVAILABLE)
+        elif self.phase == "message" and self.waiting:
+            return  # already saying so: keep that page (and its Retry button) as it is
         else:
             self._message("Please wait", UNAVAILABLE, retry=True)
+            self.waiting = True
 
     async def _agree(self, _event: viser.GuiEvent, page: int) -> None:
         """The consent click: wait (on the loop) for the browser, keep its credentials, store."""

@@ -276,3 +276,23 @@ def test_a_participant_row_of_an_earlier_version_still_asks_for_consent(syntheti
         s.choose(service.study.scenarios[0]["id"], "safety", 3)
     assert s.consent().phase == "item"
     assert service.storage.participant("legacy").consented is not None
+
+
+def test_a_transaction_left_open_by_a_failed_rollback_does_not_block_the_next(tmp_path):
+    """The disk refuses the INSERT and then the ROLLBACK statement too (a fault that began
+    mid-transaction): the next transaction must still start, not fail for ever with "cannot
+    start a transaction within a transaction"."""
+
+    storage = Storage(tmp_path / "r.sqlite")
+    conn = FaultyConnection(storage._conn)
+    storage._conn = conn  # type: ignore[assignment]
+    conn.fail = lambda sql: sql.startswith(("INSERT", "ROLLBACK"))
+    with pytest.raises(StorageError, match="database or disk is full"):
+        with storage.transaction() as cur:
+            cur.execute("INSERT INTO events (pid, t, kind, item) VALUES (?, ?, ?, ?)", ("x", 1.0, "k", "i"))
+    conn.fail = None
+    with storage.transaction() as cur:
+        cur.execute("INSERT INTO events (pid, t, kind, item) VALUES (?, ?, ?, ?)", ("y", 2.0, "k", "i"))
+    with storage.transaction() as cur:
+        rows = cur.execute("SELECT pid FROM events").fetchall()
+    assert [r[0] for r in rows] == ["y"]  # the failed one stored nothing

@@ -117,9 +117,11 @@ def test_umap_swaps_in_while_the_page_is_open(syn_run, tmp_path) -> None:
             page.wait_for_timeout(2000)
             page.screenshot(path=str(SHOTS / "umap_fitting.png"))
             pca = s.st.coords.copy()
+            before = s.last_fit
             app.fit.start()
             page.get_by_text("UMAP ready").first.wait_for(timeout=300_000)
             assert s.st.params.method == "umap" and not np.allclose(s.st.coords, pca, atol=1e-2)
+            wait_for(lambda: s.last_fit is not before, what="the camera refitted to UMAP")
             page.wait_for_timeout(1500)
             camera_settled(s)
             assert _framed(s), "the camera was not refitted to the UMAP layout"
@@ -137,8 +139,11 @@ def test_umap_swaps_in_while_the_page_is_open(syn_run, tmp_path) -> None:
             page.get_by_text("View", exact=True).click()
             s.gui_method.value = "pca"
             wait_for(lambda: s.gui_nn.disabled, what="UMAP sliders greyed out under PCA")
+            before = s.last_fit
             page.get_by_text("Apply projection").click()
             wait_for(lambda: s.st.params.method == "pca", what="PCA after UMAP")
+            # the pose is set after the new layout is drawn: wait for it, not for a fixed time
+            wait_for(lambda: s.last_fit is not before, what="the camera refitted to PCA")
             page.wait_for_timeout(1500)
             camera_settled(s)
             assert _framed(s), "the camera was not refitted to PCA"

@@ -28,13 +28,14 @@ Document (``schema = "ppa-prototype-set"``, ``schema_version = 1``)::
 from __future__ import annotations
 
 import json
+from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from core.data.classes import prototype_records
-from core.data.dataset import dataset_sha256
+from core.data.dataset import HASHED, dataset_sha256
 from core.errors import PPAError
 from core.io import atomic_write_json
 
@@ -58,7 +59,19 @@ def rank_within_class(labels: np.ndarray) -> np.ndarray:
 
 
 def _sha_or_none(folder: Path) -> str | None:
-    """:func:`dataset_sha256` of ``folder``, ``None`` for a dataset that lives in memory only."""
+    """:func:`dataset_sha256` of ``folder``, ``None`` for a dataset that lives in memory only.
+
+    Hashed once per folder and file version (every training of an evaluation asks again).
+    """
+    try:
+        stamp = tuple((folder / n).stat().st_mtime_ns for n in HASHED)
+    except OSError:
+        return None
+    return _cached_sha(str(folder), stamp)
+
+
+@lru_cache(maxsize=8)
+def _cached_sha(folder: str, stamp: tuple[int, ...]) -> str | None:
     try:
         return dataset_sha256(folder)
     except OSError:

@@ -29,7 +29,7 @@ import os
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -394,15 +394,22 @@ class Storage:
         Returns False (and stores nothing) when this item was already submitted: a
         resubmission after a reconnect is a no-op, never a duplicate or a change.
         """
+        return self._submit_once(
+            pid, item, "INSERT INTO responses (pid, item, question, value, position, shown_at, "
+            "answered_at, submitted_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+            lambda now: [(pid, item, q, int(v), position, shown_at, answered_at[q], now)
+                         for q, v in answers.items()])
+
+    def _submit_once(self, pid: str, item: str, sql: str,
+                     rows: Callable[[float], list[tuple[Any, ...]]]) -> bool:
+        """Insert ``rows(now)`` with ``sql`` and the item's submit event in one transaction,
+        unless ``item`` was already submitted (then store nothing and return False)."""
         now = time.time()
         with self.transaction() as cur:
             if self._submitted(cur, pid, item):
                 return False
-            for q, v in answers.items():
-                cur.execute(self._q(
-                    "INSERT INTO responses (pid, item, question, value, position, shown_at, "
-                    "answered_at, submitted_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?)"),
-                    (pid, item, q, int(v), position, shown_at, answered_at[q], now))
+            for row in rows(now):
+                cur.execute(self._q(sql), row)
             cur.execute(self._q("INSERT INTO events (pid, t, kind, item) VALUES (?, ?, ?, ?)"),
                         (pid, now, "submit", item))
         return True
@@ -417,18 +424,10 @@ class Storage:
                     shown_at: float) -> bool:
         """Store a page of text answers (possibly none) in one transaction, once (as
         :meth:`submit`)."""
-        now = time.time()
-        with self.transaction() as cur:
-            if self._submitted(cur, pid, item):
-                return False
-            for q, v in answers.items():
-                cur.execute(self._q(
-                    "INSERT INTO text_answers (pid, item, question, value, position, shown_at, "
-                    "submitted_at) VALUES (?, ?, ?, ?, ?, ?, ?)"),
-                    (pid, item, q, str(v), position, shown_at, now))
-            cur.execute(self._q("INSERT INTO events (pid, t, kind, item) VALUES (?, ?, ?, ?)"),
-                        (pid, now, "submit", item))
-        return True
+        return self._submit_once(
+            pid, item, "INSERT INTO text_answers (pid, item, question, value, position, shown_at, "
+            "submitted_at) VALUES (?, ?, ?, ?, ?, ?, ?)",
+            lambda now: [(pid, item, q, str(v), position, shown_at, now) for q, v in answers.items()])
 
     def submitted_items(self, pid: str) -> set[str]:
         """Items ``pid`` has submitted (rated pages and pages without ratings)."""

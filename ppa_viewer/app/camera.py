@@ -1,9 +1,12 @@
-"""Frame the data: a camera pose that shows every point, left of the GUI panel.
+"""Frame the data: a camera pose that shows every point, beside the GUI panel.
 
-The viewer fits each client's camera to what it draws (states, prototype frames, proxies) when the client connects and whenever its projection changes,
-like TensorBoard's projector or rerun do. viser's GUI panel floats over the right side of
-the canvas, so the data is fitted into the part of the canvas left of it: the camera keeps
-its viewing direction and is shifted sideways, so the data sits centred in the free area.
+The viewer fits each client's camera to what it draws (states, prototype frames, proxies)
+when the client connects and whenever its projection changes, like TensorBoard's projector
+or rerun do. viser's GUI panel floats over the canvas (on the right unless the user drags
+it), so the data is fitted into the part of the canvas beside it: the camera keeps its
+viewing direction and is shifted sideways, so the data sits centred in the free area. The
+page measures that area itself (:mod:`ppa_viewer.app.panel_probe`); before it has, or
+without it, :func:`free_fraction` guesses it from the canvas width.
 
 Conventions are viser's (OpenCV): the camera looks along its +Z, +X is right, +Y down;
 ``fov`` is the vertical field of view in radians. No viser imports here.
@@ -30,6 +33,7 @@ class CameraFit:
     position: np.ndarray  # [3]
     look_at: np.ndarray  # [3]
     up: np.ndarray  # [3]
+    free: tuple[float, float] = (0.0, 1.0)  # the canvas-width interval it was fitted into
 
 
 def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -53,7 +57,13 @@ def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def free_fraction(image_width: int, panel_px: int = PANEL_PX) -> float:
-    """Share of the canvas width left of the GUI panel (1 when the canvas is narrow)."""
+    """A guess of the share of the canvas width left of the GUI panel (1 when narrow).
+
+    Only a guess: viser reports the canvas in drawing-buffer pixels, which are CSS pixels
+    times the device pixel ratio (2 on most laptops' screens, and lowered by viser while
+    frames are slow), and the panel is ``panel_px`` CSS pixels wide. The page's own
+    measurement (:mod:`ppa_viewer.app.panel_probe`) replaces it as soon as it arrives.
+    """
     if image_width <= 0 or image_width < 2 * panel_px:
         return 1.0  # a narrow window: viser folds the panel away; use the whole canvas
     return max(MIN_FREE, 1.0 - panel_px / image_width)
@@ -69,8 +79,15 @@ def _look_basis(direction: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.n
     return f, r / np.linalg.norm(r)
 
 
+def free_interval(free: float | tuple[float, float]) -> tuple[float, float]:
+    """``free`` as ``(u0, u1)``: a bare number ``f`` is the interval ``(0, f)``; clipped to 0..1."""
+    u0, u1 = (0.0, float(free)) if np.isscalar(free) else (float(free[0]), float(free[1]))
+    u0 = float(np.clip(u0, 0.0, 1.0 - 1e-3))
+    return u0, float(np.clip(u1, u0 + 1e-3, 1.0))
+
+
 def fit_camera(points: np.ndarray, fov: float, aspect: float, direction: np.ndarray | None = None,
-               free: float = 1.0, up: tuple[float, float, float] = (0.0, 0.0, 1.0),
+               free: float | tuple[float, float] = 1.0, up: tuple[float, float, float] = (0.0, 0.0, 1.0),
                margin: float = MARGIN) -> CameraFit:
     """The closest camera, looking along ``direction``, that sees every point left of the panel.
 
@@ -86,7 +103,8 @@ def fit_camera(points: np.ndarray, fov: float, aspect: float, direction: np.ndar
     fov : vertical field of view (radians).
     aspect : canvas width / height.
     direction : view direction to keep (default :data:`DEFAULT_DIRECTION`).
-    free : share of the canvas width, from the left, the data may use (the rest is panel).
+    free : the part of the canvas width the data may use, as ``(u0, u1)`` shares from its
+        left edge, or a number ``f`` for ``(0, f)``; the rest is panel.
     up : world up (the scene's is +Z).
     margin : the frustum is narrowed by this factor: a little air around the data.
 
@@ -104,8 +122,9 @@ def fit_camera(points: np.ndarray, fov: float, aspect: float, direction: np.ndar
     R = np.stack([right, np.cross(f, right), f], 1)  # camera x (right), y (down), z (forward)
     X, Y, Z = (p @ R).T
     th = float(np.tan(fov / 2.0))
-    x_lo = -th * aspect  # x/z at the canvas' left edge, and at the free area's right edge
-    x_hi = x_lo + 2.0 * th * aspect * float(np.clip(free, 1e-3, 1.0))
+    u0, u1 = free_interval(free)
+    x_lo = -th * aspect * (1.0 - 2.0 * u0)  # x/z at the free area's left and right edges
+    x_hi = -th * aspect * (1.0 - 2.0 * u1)
     mid, half = (x_lo + x_hi) / 2.0, (x_hi - x_lo) / 2.0 / margin
     x_lo, x_hi, th = mid - half, mid + half, th / margin
     # x_lo <= (X - px) / (Z - pz) <= x_hi and |Y - py| <= th (Z - pz), for every point
@@ -118,18 +137,18 @@ def fit_camera(points: np.ndarray, fov: float, aspect: float, direction: np.ndar
     position = R @ np.array([px, py, pz])
     z_mid = (Z.min() + Z.max()) / 2.0
     look_at = position + f * max(z_mid - pz, 1e-3)
-    return CameraFit(position, look_at, np.asarray(up, np.float64))
+    return CameraFit(position, look_at, np.asarray(up, np.float64), (u0, u1))
 
 
 def in_view(points: np.ndarray, position: np.ndarray, wxyz: np.ndarray, fov: float, aspect: float,
-            u_max: float = 1.0) -> np.ndarray:
-    """Per point: in front of the camera and on the canvas, left of ``u_max`` (0..1).
+            u_max: float = 1.0, u_min: float = 0.0) -> np.ndarray:
+    """Per point: in front of the camera and on the canvas, between ``u_min`` and ``u_max``.
 
     Parameters
     ----------
     points : [n, 3].
     position, wxyz, fov, aspect : a viser camera (as :class:`viser.CameraHandle` reports it).
-    u_max : right edge of the area that counts, as a share of the canvas width.
+    u_max, u_min : right and left edges of the area that counts, as shares of the canvas width.
 
     Returns
     -------
@@ -137,5 +156,5 @@ def in_view(points: np.ndarray, position: np.ndarray, wxyz: np.ndarray, fov: flo
     """
     uv, front = project_to_screen(np.asarray(points), position, wxyz, fov, aspect)
     eps = 1e-6
-    return (front & (uv[:, 0] >= -eps) & (uv[:, 0] <= u_max + eps) & (uv[:, 1] >= -eps)
+    return (front & (uv[:, 0] >= u_min - eps) & (uv[:, 0] <= u_max + eps) & (uv[:, 1] >= -eps)
             & (uv[:, 1] <= 1.0 + eps))

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import viser
+from viser import _messages
 
 from ppa_viewer.app.background import BackgroundFit
 from ppa_viewer.app.camera import CameraFit, fit_camera, free_fraction
@@ -23,6 +24,7 @@ from ppa_viewer.app.hints import (
     placeholder_frame,
 )
 from ppa_viewer.app.live import LiveRunner
+from ppa_viewer.app.panel_probe import PANEL_MARK_HTML, parse_free, probe_js
 from ppa_viewer.app.scene import SceneDrawer
 from ppa_viewer.app.state import (
     Panel,
@@ -67,6 +69,7 @@ class ClientSession:
         self.nearest: int | None = None
         self.timings: list[float] = []
         self.last_fit: CameraFit | None = None  # the camera pose last set by :meth:`fit_view`
+        self.panel_free: tuple[float, float] | None = None  # measured by the page (panel_probe)
         self._last_node_click = 0.0
         self._play_stop = threading.Event()
         self.live = LiveRunner(self, policy=policy, seed=seed)
@@ -142,7 +145,12 @@ class ClientSession:
         gui.add_markdown(f"**{ds.env_id}** · {len(ds):,} states · {ds.n_classes} classes"
                          + "".join(f"\n\n_{n}_" for n in st.data.notes))
         # the class legend, above the tabs: readable whatever tab is open
-        self.gui_legend = gui.add_html(legend_html(ds.class_names, st.palette, st.greyed))
+        self.gui_legend = gui.add_html(self._legend())
+        # the page measures the panel over its canvas and reports it here (panel_probe)
+        self._gui_probe = gui.add_text("panel", "", visible=False)
+        self._gui_probe.on_update(self._on_panel_probe)
+        self.client._websock_connection.queue_message(
+            _messages.RunJavascriptMessage(source=probe_js(self._gui_probe._impl.uuid)))
         tabs = gui.add_tab_group()
         with tabs.add_tab("State", viser.Icon.POINTER):
             self.gui_frame = gui.add_image(placeholder_frame(NO_FRAME_YET), label="frame", format="jpeg")
@@ -213,6 +221,10 @@ class ClientSession:
             self.gui_live_frame = gui.add_image(np.full((96, 96, 3), 240, np.uint8), label="live", format="jpeg")
             self.gui_live = gui.add_markdown("_not running_")
 
+    def _legend(self) -> str:
+        """The class legend, with the mark the page's panel probe finds the panel by."""
+        return legend_html(self.st.data.ds.class_names, self.st.palette, self.st.greyed) + PANEL_MARK_HTML
+
     def _fill_gallery(self) -> None:
         for h in self._gallery_items:
             h.remove()
@@ -240,7 +252,7 @@ class ClientSession:
         async def cb(event: viser.GuiEvent) -> None:
             self.st.set_class_visible(c, bool(self.gui_classes[c].value))
             self.draw.update_colors()
-            self.gui_legend.content = legend_html(self.st.data.ds.class_names, self.st.palette, self.st.greyed)
+            self.gui_legend.content = self._legend()
         return cb
 
     async def _on_point_size(self, _: viser.GuiEvent) -> None:
@@ -270,6 +282,25 @@ class ClientSession:
         off = self.gui_method.value != "umap"
         self.gui_nn.disabled = self.gui_md.disabled = off
 
+    def free_area(self) -> tuple[float, float]:
+        """The canvas-width interval beside the panel: the page's measurement, else a guess."""
+        if self.panel_free is not None:
+            return self.panel_free
+        return (0.0, free_fraction(self.client.camera.image_width))
+
+    def _on_panel_probe(self, _: viser.GuiEvent) -> None:
+        """The page measured the panel: refit if that moves the free area and the camera is
+        still where the last fit put it (a camera the user moved is left alone)."""
+        free = parse_free(self._gui_probe.value)
+        if free is None or free == self.panel_free:
+            return
+        self.panel_free = free
+        fit, cam = self.last_fit, self.client.camera
+        if fit is None or np.abs(np.subtract(fit.free, free)).max() < 0.01:
+            return
+        if np.allclose(np.r_[cam.position, cam.look_at], np.r_[fit.position, fit.look_at], atol=1e-3):
+            self.fit_view()
+
     def fit_view(self, keep_direction: bool = True) -> CameraFit | None:
         """Point this client's camera so everything drawn is in view, left of the panel.
 
@@ -284,7 +315,7 @@ class ClientSession:
         if direction is not None and np.linalg.norm(direction) < 1e-9:
             direction = None
         fit = fit_camera(self.draw.extent_points(), cam.fov, cam.aspect, direction,
-                         free=free_fraction(cam.image_width))
+                         free=self.free_area())
         with self.client.atomic():
             cam.up_direction = fit.up
             cam.position = fit.position
@@ -404,21 +435,34 @@ class ClientSession:
     def _draw_traj(self) -> None:
         self.draw.draw_trajectory(self.traj_rows if self.gui_traj.value else None, self.st.selected)
 
-    def step(self, delta: int) -> int | None:
+    def step_target(self, delta: int) -> int | None:
+        """The row ``delta`` steps along the selected state's episode; ``None`` at its ends.
+
+        Moves from the selected state even while its panel is still loading (the first
+        explanation loads the PW-Net): a step pressed then is not lost.
+        """
+        i, ds = self.st.selected, self.st.data.ds
+        if i is None:
+            return None
+        rows = self.traj_rows
+        if rows is None or i not in rows:
+            rows = episode_rows(ds, int(ds.episode[i]))
+        pos = int(np.flatnonzero(rows == i)[0]) + delta
+        return int(rows[pos]) if 0 <= pos < len(rows) else None
+
+    async def step(self, delta: int) -> int | None:
         """Move the selection ``delta`` steps along its episode; returns the new row."""
-        if self.st.selected is None or self.traj_rows is None:
-            return None
-        pos = int(np.flatnonzero(self.traj_rows == self.st.selected)[0]) + delta
-        if not 0 <= pos < len(self.traj_rows):
-            return None
-        return self.show_state(int(self.traj_rows[pos])).index
+        target = self.step_target(delta)
+        if target is not None:
+            await self.show_state_async(target)
+        return target
 
     async def _on_step_button(self, event: viser.GuiEvent) -> None:
         v = event.target.value
         if v.endswith("back"):
-            self.step(-1)
+            await self.step(-1)
         elif v.endswith("forward"):
-            self.step(+1)
+            await self.step(+1)
         elif v.endswith("play"):
             self._play_stop.clear()
             asyncio.get_running_loop().create_task(self._play())  # own task: stop stays responsive
@@ -426,7 +470,7 @@ class ClientSession:
             self._play_stop.set()
 
     async def _play(self, interval: float = 0.1) -> None:
-        while not self._play_stop.is_set() and self.step(+1) is not None:
+        while not self._play_stop.is_set() and await self.step(+1) is not None:
             await asyncio.sleep(interval)
 
     # ------------------------------------------------------------- export

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,13 +23,14 @@ TWO_FRAMES = "() => new Promise(r => requestAnimationFrame(() => requestAnimatio
 
 
 @contextmanager
-def browser_page() -> Iterator[object]:
+def browser_page(scale: float = 1.0) -> Iterator[object]:
+    """A page at :data:`VIEWPORT` CSS pixels; ``scale``: the device pixel ratio (2: a laptop's)."""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
         try:
-            page = b.new_page(viewport=VIEWPORT)
+            page = b.new_page(viewport=VIEWPORT, device_scale_factor=scale)
             yield page
         finally:
             b.close()
@@ -44,20 +46,97 @@ def open_viewer(page, url: str, timeout_ms: int = 60_000) -> float:
     return time.perf_counter() - t0
 
 
-def camera_settled(session, timeout: float = 15.0) -> None:
-    """Wait until the browser reports the camera pose the server last fitted, and holds it."""
-    fit = session.last_fit
-    cam = session.client.camera
-    t0, last, still = time.monotonic(), None, 0
+# The camera the page renders with, read from three.js (viser exposes its internals for E2E
+# tests): position, orientation (xyzw), orbit target, vertical fov (degrees), aspect, canvas
+# width, and the scene root's pose (viser turns three's Y-up world to its Z-up one there).
+BROWSER_CAMERA = """() => {
+  const m = window.__viserMutable, tree = window.__viserSceneTree;
+  if (!m || !m.camera || !m.cameraControl || !tree) { return null; }
+  const c = m.camera, root = tree.getState()[""] || {};
+  const pose = (m.nodePoseData || {})[""] || {};
+  return {position: c.position.toArray(), quaternion: c.quaternion.toArray(),
+          target: m.cameraControl.getTarget(c.position.clone()).toArray(), fov: c.fov,
+          aspect: c.aspect, width: m.canvas ? m.canvas.width : 0,
+          root_wxyz: root.wxyz || [1, 0, 0, 0], root_position: pose.position || root.position || [0, 0, 0]};
+}"""
+
+
+@dataclass(frozen=True)
+class BrowserCamera:
+    """The page's own camera in viser's world and conventions (OpenCV: +Z forward, +Y down).
+
+    The attributes mirror :class:`viser.CameraHandle`'s, so the projection helpers take either.
+    The server's handle is not a witness of what the page shows: viser updates it at once when
+    the server sets a pose, before the page has applied it.
+    """
+
+    position: np.ndarray  # [3]
+    look_at: np.ndarray  # [3]
+    wxyz: np.ndarray  # [4]
+    fov: float  # vertical, radians
+    aspect: float
+    image_width: int
+
+
+def _rot(wxyz) -> np.ndarray:
+    w, x, y, z = np.asarray(wxyz, np.float64) / np.linalg.norm(wxyz)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def _wxyz(R: np.ndarray) -> np.ndarray:
+    w = np.sqrt(max(1e-12, 1 + np.trace(R))) / 2
+    return np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w),
+                     (R[1, 0] - R[0, 1]) / (4 * w)])
+
+
+def browser_camera(page) -> BrowserCamera | None:
+    """The camera the page renders with now (``None`` before viser's scene is up)."""
+    c = page.evaluate(BROWSER_CAMERA)
+    if c is None:
+        return None
+    R_root, t_root = _rot(c["root_wxyz"]), np.asarray(c["root_position"], np.float64)
+    qx, qy, qz, qw = c["quaternion"]
+    R_cam = R_root.T @ _rot((qw, qx, qy, qz)) @ np.diag([1.0, -1.0, -1.0])  # three -> OpenCV camera
+    return BrowserCamera(position=R_root.T @ (np.asarray(c["position"]) - t_root),
+                         look_at=R_root.T @ np.asarray(c["target"]),  # as viser reports it
+                         wxyz=_wxyz(R_cam), fov=float(np.deg2rad(c["fov"])), aspect=float(c["aspect"]),
+                         image_width=int(c["width"]))
+
+
+def camera_settled(session, page, timeout: float = 30.0) -> BrowserCamera:
+    """Wait until the page's own camera is at the pose the server last fitted, and holds it.
+
+    Returns that camera. Polls three.js (not the server's handle, which holds the fitted pose
+    from the moment it is sent); "holds" is 5 samples 100 ms apart that agree.
+    """
+    t0, last, still, cam = time.monotonic(), None, 0, None
     while time.monotonic() - t0 < timeout:
-        pose = np.r_[cam.position, cam.look_at]
-        near = fit is None or np.allclose(pose, np.r_[fit.position, fit.look_at], atol=1e-3)
-        still = still + 1 if last is not None and np.allclose(pose, last) and near else 0
-        if still >= 5:
-            return
-        last = pose
+        fit = session.last_fit
+        cam = browser_camera(page)
+        if cam is not None:
+            pose = np.r_[cam.position, cam.look_at]
+            near = fit is None or np.allclose(pose, np.r_[fit.position, fit.look_at], atol=1e-3)
+            still = still + 1 if near and last is not None and np.allclose(pose, last, atol=1e-6) else 0
+            if still >= 5:
+                return cam
+            last = pose
         time.sleep(0.1)
-    raise AssertionError(f"the browser's camera {cam.position} never settled at the fit {fit}")
+    raise AssertionError(f"the page's camera {cam} never settled at the fit {session.last_fit}")
+
+
+def panel_free_area(page) -> tuple[float, float]:
+    """The canvas-width interval beside viser's GUI panel, measured here from the page's boxes
+    (not by the app's probe): the wider side of the panel, as shares of the canvas width."""
+    from ppa_viewer.app.panel_probe import PANEL_MARK
+
+    c = page.locator("canvas").last.bounding_box()
+    p = page.locator(f"#{PANEL_MARK}").locator(
+        "xpath=ancestor::div[contains(concat(' ', @class, ' '), ' mantine-Paper-root ')][1]").bounding_box()
+    a = max(0.0, (p["x"] - c["x"]) / c["width"])
+    b = min(1.0, (p["x"] + p["width"] - c["x"]) / c["width"])
+    return (0.0, a) if a >= 1.0 - b else (b, 1.0)
 
 
 def dismiss_notifications(page) -> None:
@@ -65,22 +144,24 @@ def dismiss_notifications(page) -> None:
     page.add_style_tag(content=".mantine-Notifications-root { display: none !important; }")
 
 
-def screen_xy(session, i: int, page) -> tuple[float, float]:
-    """Pixel position of state ``i`` in the page, from the client's camera as the server sees it."""
+def screen_xy(session, i: int, page, cam=None) -> tuple[float, float]:
+    """Pixel position of state ``i`` in the page, from the page's own camera (or ``cam``)."""
     from ppa_viewer.app.state import project_to_screen
 
-    cam = session.client.camera
+    cam = cam or browser_camera(page)
     uv, front = project_to_screen(session.st.coords[i:i + 1], cam.position, cam.wxyz, cam.fov, cam.aspect)
     assert front[0]
     box = page.locator("canvas").first.bounding_box()
     return box["x"] + uv[0, 0] * box["width"], box["y"] + uv[0, 1] * box["height"]
 
 
-def isolated_visible_point(session, margin: float = 0.15) -> int:
-    """A state near the screen centre whose nearest on-screen neighbour is far (an unambiguous click)."""
+def isolated_visible_point(session, cam, margin: float = 0.15) -> int:
+    """A state near the screen centre whose nearest on-screen neighbour is far (an unambiguous click).
+
+    ``cam``: the camera the page shows (:func:`browser_camera`) or a viser camera handle.
+    """
     from ppa_viewer.app.state import project_to_screen
 
-    cam = session.client.camera
     uv, front = project_to_screen(session.st.coords, cam.position, cam.wxyz, cam.fov, cam.aspect)
     ok = front & (np.abs(uv - 0.5) < 0.5 - margin).all(1) & (uv[:, 0] < 0.62)  # left of the panel
     # not under a clickable prototype marker or proxy (a click there selects the prototype)
@@ -99,6 +180,28 @@ def isolated_visible_point(session, margin: float = 0.15) -> int:
 def colour_fraction(png: np.ndarray, rgb, tol: int = 40) -> float:
     """Fraction of pixels within ``tol`` of ``rgb`` (per channel)."""
     return float((np.abs(png[..., :3].astype(int) - np.asarray(rgb)[None, None]) <= tol).all(-1).mean())
+
+
+def shot_with_colours(page, path: Path, colours, timeout: float = 30.0,
+                      width: int | None = 860, min_fraction: float = 1e-4) -> np.ndarray:
+    """Screenshot to ``path`` once every colour in ``colours`` is drawn (left of ``width``).
+
+    Software WebGL under load draws the first frames late (and the environment lighting
+    settles after them), so a screenshot taken after a fixed wait may predate the points:
+    take one until each colour covers ``min_fraction`` of the area, and fail with the
+    fractions seen when that never happens.
+    """
+    t0, fr = time.monotonic(), []
+    while True:
+        page.screenshot(path=str(path))
+        img = read_png(path)
+        fr = [colour_fraction(img[:, :width], c) for c in colours]
+        if img.std() > 10 and min(fr) > min_fraction:
+            return img
+        if time.monotonic() - t0 > timeout:
+            raise AssertionError(f"after {timeout:.0f} s the screenshot {path.name} still lacks a "
+                                 f"colour: fractions {[f'{f:.1e}' for f in fr]} (std {img.std():.1f})")
+        page.wait_for_timeout(500)
 
 
 def read_png(path: Path) -> np.ndarray:
@@ -143,7 +246,7 @@ def shoot_docs(run: Path, out: Path, port: int = 0, prefix: str = "viewer") -> l
                 page.screenshot(path=str(shots[-1]))
 
             snap("viewer_loaded.png")
-            i = isolated_visible_point(s)
+            i = isolated_visible_point(s, browser_camera(page))
             page.mouse.click(*screen_xy(s, i, page))
             page.get_by_text(f"state {i}:").first.wait_for(timeout=10_000)
             snap("viewer_click.png")

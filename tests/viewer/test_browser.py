@@ -18,12 +18,14 @@ from .browser import (
     dismiss_notifications,
     isolated_visible_point,
     open_viewer,
+    panel_free_area,
     panel_image,
     read_png,
     screen_xy,
+    shot_with_colours,
 )
 from .conftest import wait_for
-from .test_view_fit import _framed
+from .test_view_fit import _framed, framing_report
 
 SHOTS = Path(__file__).parent / "screenshots"
 
@@ -41,18 +43,22 @@ def test_click_in_browser_shows_the_points_frame(syn_run, tmp_path) -> None:
             wait_for(lambda: len(app.sessions) == 1, what="the browser's session")
             s = next(iter(app.sessions.values()))
             dismiss_notifications(page)
-            page.wait_for_timeout(3000)  # the environment lighting settles after the first frame
-            # the camera the browser reports back (its real pose) frames every drawn point
-            camera_settled(s)  # the pose the browser reports back is the fitted one ...
-            assert _framed(s), "the browser's camera leaves points out"  # ... and frames it all
-            page.screenshot(path=str(SHOTS / "loaded.png"))
-            img = read_png(SHOTS / "loaded.png")
-            assert img.std() > 10, "blank screenshot"
-            for c in range(s.st.data.ds.n_classes):  # every class colour is on screen
-                assert colour_fraction(img[:, :860], s.st.palette[c]) > 1e-4, f"class {c} colour missing"
+            # the page measured its panel, as this test measures it from the page's boxes
+            wait_for(lambda: s.panel_free is not None, what="the page's panel measurement")
+            assert s.panel_free == pytest.approx(panel_free_area(page), abs=0.003)
+            # the camera the page renders with (read from three.js) frames every drawn point
+            cam = camera_settled(s, page)  # the page's camera is at the fitted pose ...
+            assert _framed(s, cam), f"the page's camera leaves points out: {framing_report(s, cam)}"
+            # ... and what the page reported back agrees (orientation, lens, canvas)
+            srv = s.client.camera
+            assert abs(float(np.dot(cam.wxyz, srv.wxyz))) == pytest.approx(1.0, abs=1e-5)
+            assert (cam.fov, cam.aspect, cam.image_width) == pytest.approx((srv.fov, srv.aspect,
+                                                                            srv.image_width), rel=1e-4)
+            # every class colour is on screen (waits for software WebGL to draw them)
+            shot_with_colours(page, SHOTS / "loaded.png", s.st.palette[:s.st.data.ds.n_classes])
 
-            i = isolated_visible_point(s)
-            x, y = screen_xy(s, i, page)
+            i = isolated_visible_point(s, cam)
+            x, y = screen_xy(s, i, page, cam)
             page.mouse.click(x, y)
             wait_for(lambda: s.st.selected == i, what=f"the click to select state {i}")
             page.get_by_text(f"state {i}:").first.wait_for(timeout=30_000)
@@ -122,16 +128,13 @@ def test_umap_swaps_in_while_the_page_is_open(syn_run, tmp_path) -> None:
             page.get_by_text("UMAP ready").first.wait_for(timeout=300_000)
             assert s.st.params.method == "umap" and not np.allclose(s.st.coords, pca, atol=1e-2)
             wait_for(lambda: s.last_fit is not before, what="the camera refitted to UMAP")
-            page.wait_for_timeout(1500)
-            camera_settled(s)
-            assert _framed(s), "the camera was not refitted to the UMAP layout"
-            page.screenshot(path=str(SHOTS / "umap_swapped.png"))
-            img = read_png(SHOTS / "umap_swapped.png")
-            for c in range(s.st.data.ds.n_classes):  # the new layout is drawn in every class colour
-                assert colour_fraction(img[:, :860], s.st.palette[c]) > 1e-4, f"class {c} colour missing"
+            cam = camera_settled(s, page)
+            assert _framed(s, cam), f"the camera was not refitted to UMAP: {framing_report(s, cam)}"
+            # the new layout is drawn in every class colour
+            shot_with_colours(page, SHOTS / "umap_swapped.png", s.st.palette[:s.st.data.ds.n_classes])
             dismiss_notifications(page)
-            i = isolated_visible_point(s)
-            page.mouse.click(*screen_xy(s, i, page))
+            i = isolated_visible_point(s, cam)
+            page.mouse.click(*screen_xy(s, i, page, cam))
             wait_for(lambda: s.st.selected == i, what=f"a click on state {i} after the swap")
             page.get_by_text("State", exact=True).first.click()  # the panel's tab (View is open)
             page.get_by_text(f"state {i}:").first.wait_for(timeout=30_000)
@@ -144,9 +147,38 @@ def test_umap_swaps_in_while_the_page_is_open(syn_run, tmp_path) -> None:
             wait_for(lambda: s.st.params.method == "pca", what="PCA after UMAP")
             # the pose is set after the new layout is drawn: wait for it, not for a fixed time
             wait_for(lambda: s.last_fit is not before, what="the camera refitted to PCA")
-            page.wait_for_timeout(1500)
-            camera_settled(s)
-            assert _framed(s), "the camera was not refitted to PCA"
+            cam = camera_settled(s, page)
+            assert _framed(s, cam), f"the camera was not refitted to PCA: {framing_report(s, cam)}"
             page.screenshot(path=str(SHOTS / "pca_after_umap.png"))
+    finally:
+        app.stop()
+
+
+def test_a_hidpi_page_is_framed_beside_its_panel(syn_run) -> None:
+    """At a device pixel ratio of 2 viser reports the canvas 2560 px wide for 1280 CSS px:
+    a fit from that width alone would put states under the panel; the page's measurement
+    of its panel keeps every point beside it."""
+    from ppa_viewer.app.camera import fit_camera, free_fraction, in_view
+
+    app = App(ViewConfig(run=syn_run, port=0, projection="pca", point_size=0.03, patches=10))
+    try:
+        with browser_page(scale=2.0) as page:
+            open_viewer(page, app.url)
+            wait_for(lambda: len(app.sessions) == 1, what="the browser's session")
+            s = next(iter(app.sessions.values()))
+            wait_for(lambda: s.panel_free is not None, what="the page's panel measurement")
+            free = panel_free_area(page)
+            assert s.panel_free == pytest.approx(free, abs=0.003)
+            cam = camera_settled(s, page)
+            assert cam.image_width == 2560 and s.client.camera.image_width == 2560
+            assert _framed(s, cam), f"states under the panel: {framing_report(s, cam)}"
+            # what the width alone would have done: points under the panel
+            guess = fit_camera(s.draw.extent_points(), cam.fov, cam.aspect, cam.look_at - cam.position,
+                               free=free_fraction(cam.image_width))
+            from .test_state import _look_at_wxyz
+
+            wxyz = _look_at_wxyz(guess.position, guess.look_at)
+            assert not in_view(s.draw.extent_points(), guess.position, wxyz, cam.fov, cam.aspect,
+                               free[1], free[0]).all()
     finally:
         app.stop()

@@ -125,6 +125,22 @@ def test_step_buttons_walk_the_episode(served) -> None:
     wait_for(lambda: s.st.selected == i, what="one step back")
 
 
+def test_a_step_pressed_while_the_panel_loads_is_not_lost(served) -> None:
+    """The selection is set at once, its trajectory only when its panel arrives (the first
+    explanation loads the PW-Net): a step pressed in between moves from the selected state."""
+    app, ws = served
+    s = _session(app)
+    ds = s.st.data.ds
+    i = 20
+    s.st.selected, s.traj_rows = i, None  # what show_state_async leaves while it fetches
+    ws.set(s.gui_step, "▶ forward")
+    wait_for(lambda: s.st.selected == i + 1, what="the step from a state still loading")
+    assert ds.episode[i + 1] == ds.episode[i] and ds.step[i + 1] == ds.step[i] + 1
+    last = int(np.flatnonzero(ds.episode == ds.episode[i])[-1])
+    s.st.selected = last
+    assert s.step_target(+1) is None and s.step_target(-1) == last - 1  # the episode's end
+
+
 def test_rect_select_then_csv_and_html_export(served) -> None:
     app, ws = served
     s = _session(app)

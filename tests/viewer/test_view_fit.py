@@ -31,35 +31,60 @@ def _session(app: App):
     return next(iter(app.sessions.values()))
 
 
-def _framed(s) -> bool:
+def _framed(s, cam=None) -> bool:
     """Every drawn point (states, frame corners, proxies) is in this client's view, left of
-    the panel."""
-    cam = s.client.camera
-    pts = s.draw.extent_points()
-    ok = in_view(pts, cam.position, cam.wxyz, cam.fov, cam.aspect, free_fraction(cam.image_width))
+    the panel. ``cam``: the camera to check (default the server's handle of the client's)."""
+    cam = cam or s.client.camera
+    u0, u1 = s.free_area()
+    ok = in_view(s.draw.extent_points(), cam.position, cam.wxyz, cam.fov, cam.aspect, u1, u0)
     return bool(ok.all())
+
+
+def framing_report(s, cam=None) -> str:
+    """Why :func:`_framed` failed: the camera against the last fit, and the points it misses."""
+    from ppa_viewer.app.state import project_to_screen
+
+    cam, fit = cam or s.client.camera, s.last_fit
+    pts = s.draw.extent_points()
+    u0, u1 = s.free_area()
+    ok = in_view(pts, cam.position, cam.wxyz, cam.fov, cam.aspect, u1, u0)
+    uv, _ = project_to_screen(pts[~ok], cam.position, cam.wxyz, cam.fov, cam.aspect)
+    want = None if fit is None else _look_at_wxyz(fit.position, fit.look_at)
+    return (f"{(~ok).sum()} of {len(pts)} points out (uv {np.round(uv[:4], 3).tolist()}); "
+            f"camera pos {np.round(cam.position, 4)} look_at {np.round(cam.look_at, 4)} wxyz "
+            f"{np.round(cam.wxyz, 4)} fov {cam.fov:.4f} aspect "
+            f"{cam.aspect:.4f} width {cam.image_width}; free {(u0, u1)}; fit {fit} (wxyz for it {want})")
 
 
 # ------------------------------------------------------------------ camera
 @pytest.mark.parametrize("seed", range(6))
-def test_fit_camera_puts_every_point_in_the_frustum_and_is_tight(seed: int) -> None:
+@pytest.mark.parametrize("side", ["guess", "left", "right", "middle"])
+def test_fit_camera_puts_every_point_in_the_frustum_and_is_tight(seed: int, side: str) -> None:
+    """Every point lands in the free interval (beside a panel on the right, on the left after
+    a drag, or the middle third) and the data spans it or the canvas' height."""
     rng = np.random.default_rng(seed)
     pts = rng.normal(size=(500, 3)) * rng.uniform(0.5, 2.0, 3) + rng.normal(0, 2, 3)
     pts[0] = pts.mean(0) + 4.0 * pts.std(0)  # an outlier must be in view too
     fov, aspect = rng.uniform(0.6, 1.4), rng.uniform(0.8, 2.2)
     direction = rng.normal(size=3)
     direction[2] = -abs(direction[2]) * 0.5  # looking somewhat down, as users do
-    free = free_fraction(int(aspect * 800))
+    free = {"guess": free_fraction(int(aspect * 800)), "left": (0.0, 0.62), "right": (0.35, 1.0),
+            "middle": (1 / 3, 2 / 3)}[side]
     fit = fit_camera(pts, fov, aspect, direction, free=free)
+    u0, u1 = (0.0, free) if side == "guess" else free
+    assert fit.free == pytest.approx((u0, u1))
     wxyz = _look_at_wxyz(fit.position, fit.look_at)
-    assert in_view(pts, fit.position, wxyz, fov, aspect, u_max=free).all()
+    assert in_view(pts, fit.position, wxyz, fov, aspect, u_max=u1, u_min=u0).all()
     # tight: the points span the free area's width or the canvas' height, up to the margin
     from ppa_viewer.app.camera import MARGIN
     from ppa_viewer.app.state import project_to_screen
 
     uv, _ = project_to_screen(pts, fit.position, wxyz, fov, aspect)
-    span = max((uv[:, 0].max() - uv[:, 0].min()) / free, uv[:, 1].max() - uv[:, 1].min())
+    span = max((uv[:, 0].max() - uv[:, 0].min()) / (u1 - u0), uv[:, 1].max() - uv[:, 1].min())
     assert span > 0.95 / MARGIN, f"the data fills only {span:.0%} of the free area"
+    # centred in it
+    mid = (uv[:, 0].max() + uv[:, 0].min()) / 2
+    assert abs(mid - (u0 + u1) / 2) < 0.02 or (uv[:, 1].max() - uv[:, 1].min()) > 0.95 / MARGIN
 
 
 def test_camera_is_fitted_on_load_and_after_a_projection_change(served) -> None:

@@ -30,8 +30,8 @@ COLUMNS = ("pid", "group", "item", "kind", "condition", "ground_truth", "questio
            "source", "action_class", "shown_as", "told_action", "completed", "withdrawn",
            "wall_time_s")
 """Export columns, one row per answer. ``response_time_s`` is the page's *active* time
-(:func:`core.study.session.active_seconds`: time away after a reload or a resume is not
-counted); ``wall_time_s`` is first shown to submitted. ``page_kind``: ``safety`` (a situation's
+(:func:`core.study.session.active_seconds`: time away after a reload or a resume, or while
+the tab was hidden, is not counted); ``wall_time_s`` is first shown to submitted. ``page_kind``: ``safety`` (a situation's
 ratings, ID or OOD), ``prototype_compare`` (the paper's second comparison), ``attention``,
 ``practice`` (and ``prototype``: a PPA prototype rated alone, in a study without heuristic
 prototypes; in no comparison). ``source`` (``ppa``/``heuristic``) and ``shown_as`` (``A``/``B``) say which

@@ -27,7 +27,14 @@ from viser import _messages
 from core.errors import PPAError
 from core.study.session import GROUPS, InvalidInput, Session, View
 from ppa_viewer.study import pages
-from ppa_viewer.study.texts import LINK_JS, NO_STORAGE, PREVIEW_NOTE, UNAVAILABLE, study_js
+from ppa_viewer.study.texts import (
+    LINK_JS,
+    NO_STORAGE,
+    PREVIEW_NOTE,
+    UNAVAILABLE,
+    study_js,
+    visibility_js,
+)
 
 if TYPE_CHECKING:
     from ppa_viewer.study.app import StudyApp
@@ -125,6 +132,11 @@ class ParticipantUI:
         conn = self.client._websock_connection
         conn.queue_message(_messages.RunJavascriptMessage(source=study_js()))
         conn.queue_message(_messages.RunJavascriptMessage(source=LINK_JS))  # before the reads
+        # the tab hidden and shown again: the page's active time stops meanwhile
+        self._gui_visibility = self.gui.add_text("visibility", "", visible=False)
+        self._gui_visibility.on_update(self._on_visibility)
+        conn.queue_message(_messages.RunJavascriptMessage(
+            source=visibility_js(self._gui_visibility._impl.uuid)))
         replies = asyncio.gather(*(self._ls_request(k) for k in (
             "ppa_pid", "ppa_token", "ppa_link_pid", "ppa_link_preview")))
         replies.add_done_callback(_retrieve)  # a browser that left: no "never retrieved" log
@@ -363,10 +375,27 @@ class ParticipantUI:
         extra = {q: h.value for q, h in self.inputs.items()} or None
         self.render(self.session.next(item_id, extra))
 
+    async def _on_visibility(self, _event: viser.GuiEvent) -> None:
+        """The tab was hidden (``left``: active time stops) or shown again (``shown``)."""
+        state = str(self._gui_visibility.value).split(":", 1)[0]
+        if state not in ("hidden", "visible"):
+            return
+        async with self.lock:  # in order with the page's own events
+            await asyncio.to_thread(self.left if state == "hidden" else self.shown_again)
+
+    def shown_again(self) -> None:
+        """The hidden tab is shown again: the current page's active time starts again."""
+        self._best_effort("resumed")
+
     def left(self) -> None:
-        """The tab went away: the page's active time stops (best effort)."""
+        """The tab went away: the page's active time stops."""
+        self._best_effort("left")
+
+    def _best_effort(self, method: str) -> None:
+        """Log a time mark of :class:`Session` (``left``, ``resumed``); a failure is not the
+        participant's problem (the mark only sharpens response times)."""
         if self.session is not None and self.session.participant is not None:
             try:
-                self.session.left()
+                getattr(self.session, method)()
             except PPAError:
                 pass

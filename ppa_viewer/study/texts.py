@@ -12,6 +12,34 @@ LINK_JS = """(() => { try {
   }
 } catch (e) {} })();"""
 
+VISIBILITY_JS = """(() => {
+  const uuid = %s, flag = "__ppaVisibility";
+  if (window[flag] === uuid) { return; }
+  window[flag] = uuid;
+  let n = 0;
+  const send = () => {
+    if (window[flag] !== uuid) { return; }
+    const m = window.__viserMutable;
+    n += 1;  // a new value each time: viser passes on changes only
+    try {
+      m.sendMessage({type: "GuiUpdateMessage", uuid: uuid,
+                     updates: {value: document.visibilityState + ":" + n}});
+    } catch (e) { /* not connected: a reconnect shows the page again anyway */ }
+  };
+  document.addEventListener("visibilitychange", send);
+})();"""
+"""Tells the server when the tab is hidden (another tab, a minimised window, a locked phone)
+and shown again, through a hidden text input: ``"hidden:<n>"`` / ``"visible:<n>"``. The page's
+active time stops while hidden (:func:`core.study.session.active_seconds`)."""
+
+
+def visibility_js(uuid: str) -> str:
+    """:data:`VISIBILITY_JS` reporting to the text input ``uuid``."""
+    import json
+
+    return VISIBILITY_JS % json.dumps(uuid)
+
+
 #: The study's page: only the current page, no viewer furniture (control panel, scene,
 #: notifications such as the software-WebGL warning), a page-sized dialog laid out for desktop
 #: and phone, the chosen rating shown on its button, no button focused when a page opens, a

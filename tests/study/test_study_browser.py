@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import time
 from pathlib import Path
 
 import pytest
@@ -19,6 +20,8 @@ ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"
         "--disable-background-networking", "--disable-component-update", "--disable-sync",
         "--no-first-run"]
 TITLE = re.compile(r"^Page (\d+) of (\d+)$")
+VISIBILITY = ("() => { Object.defineProperty(document, 'visibilityState', {value: '%s', "
+              "configurable: true}); document.dispatchEvent(new Event('visibilitychange')); }")
 
 
 def _page_no(page) -> tuple[int, int]:
@@ -87,6 +90,17 @@ def test_participant_completes_study_in_chromium(carracing_run, tmp_path):
             _start(page)
             k, total = _page_no(page)
             assert k == 1
+            # the tab hidden for a while (another tab, a locked phone), then shown again
+            t_hide = time.time()
+            page.evaluate(VISIBILITY % "hidden")
+            store = Storage(study_dir / "responses.sqlite")
+            for _ in range(150):  # the server logs it (not a fixed wait: CI may be busy)
+                if any(e[2] == "left" and e[1] >= t_hide for e in store.events("chromium01")):
+                    break
+                time.sleep(0.1)
+            time.sleep(1.0)
+            t_show = time.time()
+            page.evaluate(VISIBILITY % "visible")
             _answer_page(page, shots / "study_scenario.png")
             assert _page_no(page)[0] == 2
             page.reload()  # a reload is a new client: it resumes at the next unanswered page
@@ -122,8 +136,14 @@ def test_participant_completes_study_in_chromium(carracing_run, tmp_path):
             browser.close()
     finally:
         server.stop()
-    rows = Storage(study_dir / "responses.sqlite").responses()
+    storage = Storage(study_dir / "responses.sqlite")
+    rows = storage.responses()
     assert {r["pid"] for r in rows} == {"chromium01"}
+    # the page said so: the time away is cut out of page 1's active time
+    ev = storage.events("chromium01")
+    left = [e for e in ev if e[2] == "left" and t_hide <= e[1] <= t_show]
+    assert len(left) == 1, ev
+    assert any(e[2] == "shown" and e[3] == left[0][3] and t_show <= e[1] <= t_show + 10 for e in ev)
     study = Study(study_dir)
     n_compare = len(study.compare_classes())  # PPA vs heuristic, one page per class
     assert total == len(study.scenarios) + 1 + n_compare + 1  # + attention, + questions

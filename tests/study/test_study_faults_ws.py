@@ -342,3 +342,35 @@ def test_printed_urls_are_the_served_ones_when_the_port_is_busy(tmp_path: Path):
             assert asyncio.run(main()) == ("Welcome", "Study admin")
         finally:
             server.stop()
+
+
+# -- #20: a hidden tab's time is not response time -------------------------------------------------
+def test_a_hidden_tab_stops_the_pages_active_time(app):
+    """What the page's visibility script sends (the hidden text input): ``hidden`` logs
+    ``left``, ``visible`` a new ``shown``; the 2 s away are not in the page's active time."""
+    from core.study.session import active_seconds
+
+    async def main() -> tuple[str, float]:
+        p = tab(app, "hide01")
+        await consent(p)
+        vis = next(c for c in p.gui.comps.values() if c["type"] == "GuiTextMessage"
+                   and c["props"]["label"] == "visibility")
+        assert vis["props"]["visible"] is False  # nothing a participant sees
+        t0 = time.time()
+        await p.click(vis["uuid"], "hidden:1")
+        await asyncio.sleep(2.0)
+        await p.click(vis["uuid"], "visible:2")
+        await p.click(vis["uuid"], "nonsense:3")  # anything else is ignored
+        await answer(p, ("3", "4"))
+        await p.click(p.button("Next")["uuid"])
+        await until_title(p, "Page 2 ")
+        await p.ws.close()
+        return p.pid, time.time() - t0
+
+    pid, wall = asyncio.run(main())
+    rows = [e for e in app.service.storage.events(pid) if e[2] in ("shown", "left")]
+    page1 = next(e[3] for e in rows if e[2] == "left")  # left on the page shown, and only there
+    assert [e[2] for e in rows if e[3] == page1] == ["shown", "left", "shown"]
+    ev = [(e[1], e[2]) for e in app.service.storage.events(pid, page1)]
+    active = active_seconds(ev)
+    assert wall > 2.0 and active < wall - 1.9, (active, wall)

@@ -56,8 +56,9 @@ def progress_html(app: StudyApp) -> str:
         cells = (r["pid"], r["group"], status, f"{r['answered']}/{r['total']}",
                  _t(r["consented"]), _t(r["finished"]), _dur(r["duration_s"]),
                  _t(r["last_activity"], "%m-%d %H:%M:%S"), att, r["completion_code"] or "–")
-        body.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
-    table = ("<table><tr>" + "".join(f"<th>{c}</th>" for c in cols) + "</tr>"
+        body.append("<tr>" + "".join(f'<td data-label="{k}">{html.escape(str(c))}</td>'
+                                     for k, c in zip(cols, cells, strict=True)) + "</tr>")
+    table = ('<table><tr class="ppa-head">' + "".join(f"<th>{c}</th>" for c in cols) + "</tr>"
              + "".join(body) + "</table>")
     return f'<div class="ppa-page">{head}</div><div class="ppa-admin">{table}</div>'
 

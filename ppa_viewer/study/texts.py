@@ -90,6 +90,12 @@ body { background: #f1f3f5 !important; }
   .ppa-protos { gap: 4px; margin-top: 2px; }
   .ppa-proto { font-size: 11px; }
   .ppa-pics { gap: 8px; }
+  /* the admin table as one card per participant: no sideways scrolling on a phone */
+  .ppa-admin table, .ppa-admin tbody, .ppa-admin tr, .ppa-admin td { display: block; }
+  .ppa-admin tr.ppa-head { display: none; }
+  .ppa-admin tr { border-bottom: 1px solid #adb5bd; padding: 4px 0; }
+  .ppa-admin td { border: none; padding: 0 4px; white-space: normal; }
+  .ppa-admin td::before { content: attr(data-label) ": "; color: #868e96; }
 }
 """
 

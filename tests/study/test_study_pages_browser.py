@@ -236,8 +236,14 @@ def test_admin_view_progress_withdraw_reset_download(chromium, served, tmp_path)
         admin.get_by_text("adm01").wait_for(timeout=15_000)
         text = admin.locator(".mantine-Modal-content").inner_text()
         for col in ("consent", "finished", "duration", "last activity", "attention", "status"):
-            assert col in text
+            # a column on a desktop, a labelled line of each card on a phone
+            assert admin.locator(f'.ppa-admin td[data-label="{col}"]').count() >= 1
+            assert col in text or size != "desktop"
         assert "?preview=prototype" in text
+        # the table never needs sideways scrolling: one card per participant on a phone
+        wide = admin.evaluate("() => { const e = document.querySelector('.ppa-admin');"
+                              " return [e.scrollWidth, e.clientWidth]; }")
+        assert wide[0] <= wide[1] + 1, (size, wide)
         admin.screenshot(path=str(shots / f"admin_{size}.png"))
         if size == "desktop":
             admin.get_by_role("textbox").last.fill("adm01")

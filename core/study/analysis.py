@@ -13,6 +13,11 @@
     class, by paired t (with its interval) and Wilcoxon signed-rank; Holm across classes.
 Confidence ("I am confident in my answer.") gets the same per-participant treatment: the
 groups' overall confidence and the group × OOD interaction on it.
+Order effects (fatigue, learning): per participant, the OLS slope of the safety rating (and
+of confidence) on the page's position, ``slope_i = sum_k (p_ik - p̄_i)(y_ik - ȳ_i) /
+sum_k (p_ik - p̄_i)^2``; the mean slope by a one-sample t on the slopes, overall and per
+group, and the groups' difference by Welch's t (:func:`core.study.order.order_effect`;
+scenario order is random per participant, so the slope is unbiased).
 
 Incomplete participants and those who failed the attention check are left out by default
 (:func:`core.study.answers.exclude`), and the result says how many and why.
@@ -33,6 +38,7 @@ from core.errors import PPAError
 from core.io import atomic_write_bytes, atomic_write_text
 from core.study.analysis_config import StudyAnalyzeConfig
 from core.study.answers import ID_KIND, Answers, exclude, load_answers
+from core.study.order import order_effect
 from core.study.stats import (
     ALL_OOD,
     holm,
@@ -129,7 +135,7 @@ def comparison_b(protos: pd.DataFrame, alpha: float) -> dict[str, Any]:
 def analyze(answers: Answers, do_exclude: bool = True, explained: str = "prototype",
             reference: str = "blackbox", alpha: float = 0.05,
             mixed: bool = True) -> dict[str, Any]:
-    """Both comparisons and the confidence analysis of ``answers``.
+    """Both comparisons, the confidence analysis and the order effect of ``answers``.
 
     Returns a JSON-ready dict (per-participant tables under the private keys
     ``_participants`` of each comparison, for the plots and the CSV).
@@ -176,6 +182,14 @@ def analyze(answers: Answers, do_exclude: bool = True, explained: str = "prototy
                                               overall[g == reference].to_numpy(), alpha,
                                               (explained, reference))
         res["confidence"] = {"available": True, **c}
+    if safety.empty:
+        res["order_effect"] = {"available": False, "note": "needs safety ratings"}
+    else:
+        res["order_effect"] = {"available": True, "rating": order_effect(
+            safety, explained, reference, "rating", alpha)}
+        if not conf.empty:
+            res["order_effect"]["confidence"] = order_effect(conf, explained, reference,
+                                                             "confidence", alpha)
     rt = table.groupby(["group", "page_kind"])["response_time_s"].median()
     res["response_time_median_s"] = {f"{g}/{k}": float(v) for (g, k), v in rt.items()
                                      if np.isfinite(v)}
@@ -231,6 +245,13 @@ def summary_rows(res: dict[str, Any]) -> list[dict[str, Any]]:
         add("B", "prototype rating", "ppa - heuristic, all classes", b["overall"])
         for c, r in b["classes"].items():
             add("B", "prototype rating", f"ppa - heuristic, class {c}", r)
+    o = res["order_effect"]
+    for measure in ("rating", "confidence") if o["available"] else ():
+        if measure in o:
+            add("order", measure, "slope per page", o[measure]["overall"])
+            for g, r in o[measure]["groups"].items():
+                add("order", measure, f"slope per page, {g}", r)
+            add("order", measure, f"{e} - {ref}, slope per page", o[measure]["group_difference"])
     return rows
 
 
@@ -281,10 +302,11 @@ def write_outputs(res: dict[str, Any], out: Path, plots: bool = True) -> list[Pa
 
 def report(res: dict[str, Any]) -> list[str]:
     """Terminal lines: exclusion, n, and each headline estimate with its interval."""
-    def fmt(r: dict[str, Any]) -> str:
+    def fmt(r: dict[str, Any], digits: int = 2) -> str:
         if r.get("p") is None:
             return f"not tested ({r.get('note')})"
-        return (f"{r['estimate']:+.2f} [{r['ci'][0]:+.2f}, {r['ci'][1]:+.2f}], p = {r['p']:.3g}")
+        return (f"{r['estimate']:+.{digits}f} [{r['ci'][0]:+.{digits}f}, "
+                f"{r['ci'][1]:+.{digits}f}], p = {r['p']:.3g}")
 
     ex = res["exclusion"]
     lines = [*res["input"]["notes"], _exclusion_line(ex)]
@@ -310,6 +332,14 @@ def report(res: dict[str, Any]) -> list[str]:
     c = res["confidence"]
     if c["available"]:
         lines.append(f"  confidence, {e} - {r} overall: {fmt(c['overall_group_difference'])}")
+    o = res["order_effect"]
+    if o["available"]:
+        t = o["rating"]["overall"]
+        conf = f"; confidence {fmt(o['confidence']['overall'], 3)}" if "confidence" in o else ""
+        lines.append(f"  order  rating change per page, one-sample t on per-participant slopes "
+                     f"(n = {t['n']}): {fmt(t, 3)}{conf}")
+    else:
+        lines.append(f"  order  not available: {o['note']}")
     return lines
 
 

@@ -13,7 +13,8 @@ import tyro
 class StudyAnalyzeConfig:
     """Analyse a study's answers with participants as the unit: (A) the group x ID/OOD
     interaction of safety ratings (Welch on per-participant differences and a mixed model),
-    (B) PPA vs human-curated prototype ratings, paired per participant; confidence too."""
+    (B) PPA vs human-curated prototype ratings, paired per participant; confidence too; and
+    the order effect (per-participant slopes of the ratings on page position)."""
 
     export: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="EXPORT")]
     """The answers: a CSV of `ppa study export` or `ppa study simulate` (or a folder holding
@@ -56,6 +57,9 @@ class StudySimulateConfig:
     """Planted PPA minus heuristic prototype rating (latent scale)."""
     confidence_effect: float = 0.0
     """Planted group x OOD interaction on confidence (latent scale)."""
+    order_drift: float = 0.0
+    """Latent change of every rating per page shown, for every group (fatigue < 0): a safety
+    page at 0-based position p gets order_drift * p (0: no order effect)."""
     id_mean: float = 3.9
     """Latent mean safety rating of ID scenarios."""
     obstacle_shift: float = -0.4

@@ -1,15 +1,18 @@
 """``ppa study simulate``: scripted participants with known effects, in the export's format.
 
 A participant ``i`` (group ``E_i = 1`` for the explained/prototype group, 0 for black box)
-rates safety page ``j`` (OOD kind ``k(j)``, ``O_j = 1`` when OOD) on a latent scale
+rates safety page ``j`` (OOD kind ``k(j)``, ``O_j = 1`` when OOD), shown at position
+``p_ij`` (0-based, in the participant's own random order), on a latent scale
 
-``L_ij = mu + shift_k(j) + s_j + effect * E_i * O_j + u_i + v_i * O_j + e_ij``,
+``L_ij = mu + shift_k(j) + s_j + effect * E_i * O_j + order_drift * p_ij + u_i + v_i * O_j
++ e_ij``,
 
 ``s_j ~ N(0, scenario_sd^2)`` (drawn once per study), ``u_i ~ N(0, participant_sd^2)``,
 ``v_i ~ N(0, slope_sd^2)`` (participants differ in how much OOD moves them),
 ``e_ij ~ N(0, noise_sd^2)``; the answer is ``clip(round(L_ij), 1, 5)``. ``effect`` is the
 planted group × OOD interaction (negative: the prototype group rates OOD, where the car
-fails, as less safe than the black-box group does, relative to ID). Prototype pages:
+fails, as less safe than the black-box group does, relative to ID); ``order_drift`` is a
+planted order effect, the same for every group (fatigue < 0). Prototype pages:
 ``L = proto_mean + class_shift_c + source_effect * [source = ppa] + b_i + e``. Confidence:
 ``conf_mean + confidence_effect * E_i * O_j + w_i + e``. A fraction of participants stops
 early (``completed`` False) and a fraction answers at random and fails the attention check.
@@ -89,7 +92,8 @@ def truth(cfg: StudySimulateConfig, scen: pd.DataFrame) -> dict[str, Any]:
     Per group ``g`` and condition, ``R_g(k) = mean_{j in k} E[answer | g, j]`` with
     :func:`expected_rating` at ``sd^2 = participant_sd^2 + slope_sd^2 * O_j + noise_sd^2``;
     the interaction is ``(R_E(k) - R_E(none)) - (R_R(k) - R_R(none))``, exactly what the
-    per-participant analysis estimates (pages weigh equally within a participant).
+    per-participant analysis estimates (pages weigh equally within a participant). The 1–5
+    scale values leave ``order_drift`` out (it is planted on the latent scale only).
     """
     o = (scen["ood_kind"] != ID_KIND).to_numpy()
     sd = np.sqrt(cfg.participant_sd ** 2 + cfg.slope_sd ** 2 * o + cfg.noise_sd ** 2)
@@ -111,7 +115,8 @@ def truth(cfg: StudySimulateConfig, scen: pd.DataFrame) -> dict[str, Any]:
         per_class[c] = float(expected_rating(m + cfg.source_effect, sd_b)
                              - expected_rating(m, sd_b))
     return {"latent": {"interaction": cfg.effect, "source_effect": cfg.source_effect,
-                       "confidence_interaction": cfg.confidence_effect},
+                       "confidence_interaction": cfg.confidence_effect,
+                       "order_drift": cfg.order_drift},
             "rating_scale": {"interaction": inter,
                              "ppa_minus_heuristic": {"overall": float(np.mean(list(
                                  per_class.values()))), "classes": per_class}}}
@@ -147,9 +152,10 @@ def simulate_table(cfg: StudySimulateConfig) -> tuple[pd.DataFrame, dict[str, An
         porder = rng.permutation(len(protos)) if rates_protos else np.array([], dtype=int)
         total = n_scen + 1 + len(porder)
         last = int(rng.integers(1, total)) if stops else total  # pages answered
+        pos = np.array([p for p in range(total) if p != at])  # the attention page has no row
         o = s_ood[order]
-        latent = s_mean[order] + cfg.effect * e * o + u + v * o \
-            + rng.normal(0, cfg.noise_sd, n_scen)
+        latent = s_mean[order] + cfg.effect * e * o + cfg.order_drift * pos[:n_scen] + u \
+            + v * o + rng.normal(0, cfg.noise_sd, n_scen)
         conf = cfg.conf_mean + cfg.confidence_effect * e * o + w \
             + rng.normal(0, cfg.noise_sd, n_scen)
         rating, confidence = _answer(latent), _answer(conf).astype(float)
@@ -162,7 +168,6 @@ def simulate_table(cfg: StudySimulateConfig) -> tuple[pd.DataFrame, dict[str, An
             prating = rng.integers(1, 6, len(porder))
         rt = np.exp(rng.normal(np.log(6.0), 0.5, total))
         attention = None if last <= at else not careless
-        pos = np.array([p for p in range(total) if p != at])  # the attention page has no row
         q = np.flatnonzero(pos < last)  # pages answered, in page order
         qs, qp = q[q < n_scen], q[q >= n_scen] - n_scen
         page = [(s_id[j], s_kind[j], "safety", int(rating[k]), float(confidence[k]), "",
@@ -218,7 +223,8 @@ def simulate_cli(cfg: StudySimulateConfig) -> str:
     done = int(n["completed"].all().sum())
     careless = int(n["attention_passed"].agg(lambda s: any(x is False for x in s)).sum())
     inter = tr["rating_scale"]["interaction"]["ood"]
+    drift = f", order drift {cfg.order_drift:+.3f} per page latent" if cfg.order_drift else ""
     return (f"{cfg.participants} simulated participants ({done} complete, {careless} failed the "
             f"attention check), {len(table)} answers written to {out / 'responses.csv'}; "
-            f"planted interaction {cfg.effect:+.2f} latent = {inter:+.3f} on the 1-5 scale "
-            f"({out / 'truth.json'})")
+            f"planted interaction {cfg.effect:+.2f} latent = {inter:+.3f} on the 1-5 scale"
+            f"{drift} ({out / 'truth.json'})")

@@ -3,8 +3,8 @@
 Ratings of one participant are not independent (a participant who rates everything high
 does so on every page), so no test here treats ratings as the sample: each participant is
 first reduced to a summary (:func:`participant_means`), and the tests compare summaries
-across participants (:func:`welch`, :func:`paired`), or a mixed model carries a random
-intercept and a random OOD slope per participant (:func:`mixed_interaction`).
+across participants (:func:`welch`, :func:`paired`, :func:`one_sample_t`), or a mixed model
+carries a random intercept and a random OOD slope per participant (:func:`mixed_interaction`).
 The standard tests come from scipy and statsmodels; only their inputs are built here.
 """
 
@@ -107,29 +107,50 @@ def welch(a: np.ndarray, b: np.ndarray, alpha: float = 0.05, labels: tuple[str, 
             "method": "Welch t on per-participant summaries", **n}
 
 
-def paired(d: np.ndarray, alpha: float = 0.05) -> dict[str, Any]:
-    """Paired comparison from per-participant differences ``d_i``.
+def one_sample_t(d: np.ndarray, alpha: float = 0.05,
+                 method: str = "one-sample t on per-participant summaries",
+                 few: str = "needs at least 2 participants",
+                 same: str = "every participant has the same summary (no variance)",
+                 ) -> dict[str, Any]:
+    """One-sample t test of ``mean(d) = 0`` on per-participant summaries ``d_i``.
 
-    Paired t: ``t = mean(d) / (s_d / sqrt(n))`` on ``n - 1`` df, interval
-    ``mean(d) ± t_{1-alpha/2, n-1} * s_d / sqrt(n)``; Wilcoxon signed-rank (two-sided,
-    zero differences dropped) as the rank-based check. Needs at least 2 participants.
+    ``t = mean(d) / (s_d / sqrt(n))`` on ``n - 1`` df, interval
+    ``mean(d) ± t_{1-alpha/2, n-1} * s_d / sqrt(n)`` (scipy's ``ttest_1samp`` and its
+    ``confidence_interval``). Not testable for ``n < 2`` (reason ``few``) or when every
+    ``d_i`` is equal (reason ``same``; the estimate is still given).
     """
     from scipy import stats
 
     d = _clean(d)
     n = {"n": len(d), "unit": "participants"}
     if len(d) < 2:
-        return not_testable("needs at least 2 participants who rated both sources", **n)
+        return not_testable(few, **n)
     if np.var(d) == 0:
-        out = not_testable("every participant has the same difference (no variance)", **n)
+        out = not_testable(same, **n)
         out["estimate"] = float(d.mean())
         return out
     res = stats.ttest_1samp(d, 0.0)
     ci = res.confidence_interval(1 - alpha)
-    out = {"estimate": float(d.mean()), "ci": [float(ci.low), float(ci.high)],
-           "p": float(res.pvalue), "t": float(res.statistic), "df": float(res.df),
-           "method": "paired t on per-participant means", **n}
-    if np.any(d != 0):
+    return {"estimate": float(d.mean()), "ci": [float(ci.low), float(ci.high)],
+            "p": float(res.pvalue), "t": float(res.statistic), "df": float(res.df),
+            "method": method, **n}
+
+
+def paired(d: np.ndarray, alpha: float = 0.05) -> dict[str, Any]:
+    """Paired comparison from per-participant differences ``d_i``.
+
+    Paired t: ``t = mean(d) / (s_d / sqrt(n))`` on ``n - 1`` df, interval
+    ``mean(d) ± t_{1-alpha/2, n-1} * s_d / sqrt(n)`` (:func:`one_sample_t`); Wilcoxon
+    signed-rank (two-sided, zero differences dropped) as the rank-based check. Needs at
+    least 2 participants.
+    """
+    from scipy import stats
+
+    out = one_sample_t(d, alpha, "paired t on per-participant means",
+                       "needs at least 2 participants who rated both sources",
+                       "every participant has the same difference (no variance)")
+    d = _clean(d)
+    if out["p"] is not None:  # some variance, so some d_i != 0
         w = stats.wilcoxon(d, zero_method="wilcox", alternative="two-sided")
         out["wilcoxon"] = {"statistic": float(w.statistic), "p": float(w.pvalue),
                            "n_nonzero": int(np.sum(d != 0))}

@@ -70,8 +70,31 @@ def test_simulate_then_analyze_writes_every_file(simulated, tmp_path, capsys):
     inter = [r for r in summary if r["contrast"] == "(prototype - blackbox) x (ood - id)"]
     assert {r["method"].split()[0] for r in inter} == {"Welch", "MixedLM"}
     assert all(int(r["n_participants"]) == n for r in inter)
+    order = {(r["measure"], r["contrast"]): r for r in summary if r["comparison"] == "order"}
+    assert {c for m, c in order if m == "rating"} == {c for m, c in order if m == "confidence"} == {
+        "slope per page", "slope per page, prototype", "slope per page, blackbox",
+        "prototype - blackbox, slope per page"}
+    assert int(order[("rating", "slope per page")]["n_participants"]) == n
+    assert order[("rating", "slope per page")]["method"] == \
+        "one-sample t on per-participant slopes of rating on page position"
+    assert res["order_effect"]["rating"]["overall"]["n"] == n
+    assert "order  rating change per page, one-sample t on per-participant slopes" in stdout
     for text in ((out / "analysis.json").read_text(), (out / "analysis.csv").read_text(), stdout):
         assert "crash" not in text.lower()
+
+
+def test_simulate_plants_an_order_drift_that_analyze_finds(tmp_path, capsys):
+    sim = tmp_path / "sim"
+    assert main(["study", "simulate", "--out", str(sim), "--participants", "40", "--seed", "0",
+                 "--order-drift", "-0.05"]) == 0
+    assert "order drift -0.050 per page latent" in capsys.readouterr().out
+    truth = json.loads((sim / "truth.json").read_text())
+    assert truth["latent"]["order_drift"] == truth["params"]["order_drift"] == -0.05
+    assert main(["study", "analyze", str(sim), "--no-plots", "--no-mixed-model"]) == 0
+    order = [r for r in rows_of(sim / "analysis" / "analysis.csv")
+             if (r["comparison"], r["measure"], r["contrast"]) == ("order", "rating",
+                                                                   "slope per page")]
+    assert len(order) == 1 and float(order[0]["ci_high"]) < 0 and float(order[0]["p"]) < 0.05
 
 
 def test_analyze_of_a_folder_writes_beside_it(simulated, tmp_path):

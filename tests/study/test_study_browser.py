@@ -38,7 +38,9 @@ def _answer_page(page, shots: Path | None = None, value: str = "4") -> None:
     nxt = page.get_by_role("button", name="Next", exact=True)
     assert nxt.is_disabled()  # Next is gated until every question is answered
     for i in range(n_groups):
-        page.get_by_role("button", name=value, exact=True).first.click()
+        # row i's button (its label turns into "✓ 4" once chosen): not the first "4" left,
+        # which is row i's own until the relabel arrives
+        page.get_by_role("button", name=re.compile(rf"^(✓ )?{value}$")).nth(i).click()
         page.get_by_text(re.compile(r"your answer: " + value)).nth(i).wait_for(timeout=15_000)
     if shots is not None:
         page.screenshot(path=str(shots), full_page=True)

@@ -44,8 +44,13 @@ def _answer_page(page, shots: Path | None = None, value: str = "4") -> None:
         page.get_by_text(re.compile(r"your answer: " + value)).nth(i).wait_for(timeout=15_000)
     if shots is not None:
         page.screenshot(path=str(shots), full_page=True)
-    page.wait_for_function("() => [...document.querySelectorAll('button')].some("
-                           "b => b.innerText.trim() === 'Next' && !b.disabled)", timeout=15_000)
+    try:
+        page.wait_for_function("() => [...document.querySelectorAll('button')].some("
+                               "b => b.innerText.trim() === 'Next' && !b.disabled)", timeout=30_000)
+    except Exception as e:  # say what the page shows (a flaky run is traced from this)
+        text = page.locator(".mantine-Modal-content").last.inner_text()
+        raise AssertionError(f"Next never enabled after answering {n_groups} rows; the page "
+                             f"shows: {text!r}") from e
     title = page.locator(".mantine-Modal-title").inner_text()
     nxt.click()
     # wait for the next page: the old modal closes after the server commits

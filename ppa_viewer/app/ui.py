@@ -70,6 +70,7 @@ class ClientSession:
         self.timings: list[float] = []
         self.last_fit: CameraFit | None = None  # the camera pose last set by :meth:`fit_view`
         self.panel_free: tuple[float, float] | None = None  # measured by the page (panel_probe)
+        self._refit_pending = False  # a measurement waits for the page to show the last fit
         self._last_node_click = 0.0
         self._play_stop = threading.Event()
         self.live = LiveRunner(self, policy=policy, seed=seed)
@@ -80,6 +81,7 @@ class ClientSession:
         self.draw.redraw_all(self.gui_patches.value, int(self.gui_patch_count.value), None, None, None,
                              states=False)
         self._register_scene_events()
+        client.camera.on_update(self._on_camera)
         self.fit_view(keep_direction=False)  # the data framed on load, left of the panel
         # load the PW-Net now, not on the first click (torch import and weights: seconds)
         threading.Thread(target=st.scorer, daemon=True, name="ppa-scorer").start()
@@ -288,18 +290,35 @@ class ClientSession:
             return self.panel_free
         return (0.0, free_fraction(self.client.camera.image_width))
 
-    def _on_panel_probe(self, _: viser.GuiEvent) -> None:
+    async def _on_panel_probe(self, _: viser.GuiEvent) -> None:
         """The page measured the panel: refit if that moves the free area and the camera is
-        still where the last fit put it (a camera the user moved is left alone)."""
+        still where the last fit put it (a camera the user moved is left alone).
+
+        The page may still be reporting the pose it had before the fit arrived (its messages
+        cross the server's): then the refit waits until it reports the fitted pose
+        (:meth:`_on_camera`).
+        """
         free = parse_free(self._gui_probe.value)
         if free is None or free == self.panel_free:
             return
         self.panel_free = free
-        fit, cam = self.last_fit, self.client.camera
+        fit = self.last_fit
         if fit is None or np.abs(np.subtract(fit.free, free)).max() < 0.01:
             return
-        if np.allclose(np.r_[cam.position, cam.look_at], np.r_[fit.position, fit.look_at], atol=1e-3):
+        if self._at_last_fit():
             self.fit_view()
+        else:
+            self._refit_pending = True
+
+    async def _on_camera(self, _: viser.CameraHandle) -> None:
+        """A camera report from the page: a refit waiting for the fitted pose runs now."""
+        if self._refit_pending and self._at_last_fit():
+            self.fit_view()
+
+    def _at_last_fit(self) -> bool:
+        fit, cam = self.last_fit, self.client.camera
+        return fit is not None and bool(np.allclose(np.r_[cam.position, cam.look_at],
+                                                    np.r_[fit.position, fit.look_at], atol=1e-3))
 
     def fit_view(self, keep_direction: bool = True) -> CameraFit | None:
         """Point this client's camera so everything drawn is in view, left of the panel.
@@ -321,6 +340,7 @@ class ClientSession:
             cam.position = fit.position
             cam.look_at = fit.look_at
         self.last_fit = fit
+        self._refit_pending = False  # fitted into the area known now
         return fit
 
     def redraw(self) -> None:

@@ -77,9 +77,10 @@ class WsClient:
         self.send(_messages.ScenePointerMessage("rect-select", None, None, (tuple(smin), tuple(smax)),
                                                 modifier))  # type: ignore[arg-type]
 
-    def camera(self, position, wxyz, fov: float, width: int = 1280, height: int = 800) -> None:
+    def camera(self, position, wxyz, fov: float, width: int = 1280, height: int = 800,
+               look_at=(0.0, 0.0, 0.0)) -> None:
         self.send(_messages.ViewerCameraMessage(tuple(wxyz), tuple(position), fov, 0.01, 100.0, height,
-                                                width, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)))
+                                                width, tuple(map(float, look_at)), (0.0, 0.0, 1.0)))
 
     def set(self, handle, value) -> None:
         self.send(_messages.GuiUpdateMessage(handle._impl.uuid, {"value": value}))

@@ -46,6 +46,8 @@ def test_click_in_browser_shows_the_points_frame(syn_run, tmp_path) -> None:
             # the page measured its panel, as this test measures it from the page's boxes
             wait_for(lambda: s.panel_free is not None, what="the page's panel measurement")
             assert s.panel_free == pytest.approx(panel_free_area(page), abs=0.003)
+            # ... and the server fitted the camera into it (once the page showed the first fit)
+            wait_for(lambda: s.last_fit.free == s.panel_free, what="the fit into the measured area")
             # the camera the page renders with (read from three.js) frames every drawn point
             cam = camera_settled(s, page)  # the page's camera is at the fitted pose ...
             assert _framed(s, cam), f"the page's camera leaves points out: {framing_report(s, cam)}"
@@ -169,6 +171,7 @@ def test_a_hidpi_page_is_framed_beside_its_panel(syn_run) -> None:
             wait_for(lambda: s.panel_free is not None, what="the page's panel measurement")
             free = panel_free_area(page)
             assert s.panel_free == pytest.approx(free, abs=0.003)
+            wait_for(lambda: s.last_fit.free == s.panel_free, what="the fit into the measured area")
             cam = camera_settled(s, page)
             assert cam.image_width == 2560 and s.client.camera.image_width == 2560
             assert _framed(s, cam), f"states under the panel: {framing_report(s, cam)}"

@@ -76,3 +76,21 @@ def test_a_camera_the_user_moved_is_not_refitted_by_a_measurement(served) -> Non
     ws.set(s.gui_apply, True)
     wait_for(lambda: s.last_fit is not fit, what="the refit after the projection change")
     assert s.last_fit.free == (0.4, 1.0) and _framed(s)
+
+
+def test_a_measurement_that_crosses_the_pages_old_pose_refits_once_the_fit_is_shown(served) -> None:
+    """The page's first camera reports can predate the fit (messages cross): a measurement
+    arriving then waits, and the refit runs when the page reports the fitted pose."""
+    app, ws = served
+    s = _session(app)
+    wait_for(lambda: s.last_fit is not None, what="the fit on load")
+    fit, old = s.last_fit, np.array([1.9, -1.9, 1.3])
+    ws.camera(old, _look_at_wxyz(old, np.zeros(3)), 1.0)  # a report sent before the fit arrived
+    wait_for(lambda: np.allclose(s.client.camera.position, old), what="the page's old pose")
+    ws.set(s._gui_probe, json.dumps({"u0": 0.0, "u1": 0.55}))
+    wait_for(lambda: s.panel_free == (0.0, 0.55), what="the measurement")
+    assert s.last_fit is fit  # not yet: the page has not shown the fit
+    ws.camera(fit.position, _look_at_wxyz(fit.position, fit.look_at), 1.0,  # now it has
+              look_at=fit.look_at)
+    wait_for(lambda: s.last_fit is not fit, what="the refit once the page shows the fit")
+    assert s.last_fit.free == (0.0, 0.55) and _framed(s)

@@ -185,3 +185,37 @@ def test_a_hidpi_page_is_framed_beside_its_panel(syn_run) -> None:
                                free[1], free[0]).all()
     finally:
         app.stop()
+
+
+def test_a_panel_dragged_to_the_left_frames_the_data_on_the_right(syn_run) -> None:
+    """viser's floating panel can be dragged by its title bar: the page measures it anew,
+    and the next projection change frames the data in the free area on the right."""
+    app = App(ViewConfig(run=syn_run, port=0, projection="pca", point_size=0.03, patches=10))
+    try:
+        with browser_page() as page:
+            open_viewer(page, app.url)
+            wait_for(lambda: len(app.sessions) == 1, what="the browser's session")
+            s = next(iter(app.sessions.values()))
+            dismiss_notifications(page)  # the top-left WebGL notice would catch the clicks
+            wait_for(lambda: s.panel_free is not None and s.panel_free[0] == 0.0,
+                     what="the panel measured on the right")
+            title = page.get_by_text("PPA Viewer", exact=True).first.bounding_box()
+            x, y = title["x"] + title["width"] / 2, title["y"] + title["height"] / 2
+            page.mouse.move(x, y)
+            page.mouse.down()
+            page.mouse.move(x - 400, y, steps=10)
+            page.mouse.move(x - 860, y, steps=10)
+            page.mouse.up()
+            wait_for(lambda: s.panel_free[0] > 0.0, what="the panel measured on the left")
+            free = panel_free_area(page)
+            assert free[1] == 1.0 and s.panel_free == pytest.approx(free, abs=0.003)
+            page.get_by_text("View", exact=True).click()
+            before = s.last_fit
+            page.get_by_text("Apply projection").click()
+            wait_for(lambda: s.last_fit is not before, what="the refit after Apply")
+            assert s.last_fit.free == s.panel_free
+            cam = camera_settled(s, page)
+            assert _framed(s, cam), f"states under the dragged panel: {framing_report(s, cam)}"
+            page.screenshot(path=str(SHOTS / "panel_left.png"))
+    finally:
+        app.stop()

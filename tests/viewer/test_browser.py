@@ -206,9 +206,14 @@ def test_a_panel_dragged_to_the_left_frames_the_data_on_the_right(syn_run) -> No
             page.mouse.move(x - 400, y, steps=10)
             page.mouse.move(x - 860, y, steps=10)
             page.mouse.up()
-            wait_for(lambda: s.panel_free[0] > 0.0, what="the panel measured on the left")
-            free = panel_free_area(page)
-            assert free[1] == 1.0 and s.panel_free == pytest.approx(free, abs=0.003)
+            # the page's probe reports where the panel came to rest (as this test measures it),
+            # not a position it passed during the drag
+            def measured_at_rest() -> bool:
+                free = panel_free_area(page)
+                return free[0] > 0.0 and s.panel_free == pytest.approx(free, abs=0.003)
+
+            wait_for(measured_at_rest, what="the dragged panel measured where it rests")
+            assert s.panel_free[1] == 1.0
             page.get_by_text("View", exact=True).click()
             before = s.last_fit
             page.get_by_text("Apply projection").click()

@@ -89,7 +89,7 @@ def free_interval(free: float | tuple[float, float]) -> tuple[float, float]:
 def fit_camera(points: np.ndarray, fov: float, aspect: float, direction: np.ndarray | None = None,
                free: float | tuple[float, float] = 1.0, up: tuple[float, float, float] = (0.0, 0.0, 1.0),
                margin: float = MARGIN) -> CameraFit:
-    """The closest camera, looking along ``direction``, that sees every point left of the panel.
+    """The closest camera, looking along ``direction``, that sees every point beside the panel.
 
     "Zoom to fit" for the points themselves (not a sphere around them): every point must lie
     inside the frustum narrowed to the free area (and by ``margin``). In camera coordinates

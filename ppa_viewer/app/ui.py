@@ -82,7 +82,7 @@ class ClientSession:
                              states=False)
         self._register_scene_events()
         client.camera.on_update(self._on_camera)
-        self.fit_view(keep_direction=False)  # the data framed on load, left of the panel
+        self.fit_view(keep_direction=False)  # the data framed on load, beside the panel
         # load the PW-Net now, not on the first click (torch import and weights: seconds)
         threading.Thread(target=st.scorer, daemon=True, name="ppa-scorer").start()
         if fit is not None and not fit.done and st.params != fit.params:
@@ -321,7 +321,8 @@ class ClientSession:
                                                     np.r_[fit.position, fit.look_at], atol=1e-3))
 
     def fit_view(self, keep_direction: bool = True) -> CameraFit | None:
-        """Point this client's camera so everything drawn is in view, left of the panel.
+        """Point this client's camera so everything drawn is in view, beside the panel
+        (in the free area of :meth:`free_area`).
 
         ``keep_direction`` keeps the client's viewing direction (a projection change), else
         the default one (on load). Returns the pose set, or ``None`` before the client has

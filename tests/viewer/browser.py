@@ -36,6 +36,25 @@ def browser_page(scale: float = 1.0) -> Iterator[object]:
             b.close()
 
 
+@contextmanager
+def viewer_page(run: Path, scale: float = 1.0, start_fit: bool = True,
+                **view: object) -> Iterator[tuple[object, object, object]]:
+    """Serve ``run`` (``ViewConfig`` fields in ``view``), open it in a page at ``scale``, and
+    yield ``(app, page, session)`` once the page's client session exists; stops the app."""
+    from ppa_viewer.app.server import App, ViewConfig
+
+    from .conftest import wait_for
+
+    app = App(ViewConfig(run=run, port=0, **view), start_fit=start_fit)  # type: ignore[arg-type]
+    try:
+        with browser_page(scale) as page:
+            open_viewer(page, app.url)
+            wait_for(lambda: len(app.sessions) == 1, what="the browser's session")
+            yield app, page, next(iter(app.sessions.values()))
+    finally:
+        app.stop()
+
+
 def open_viewer(page, url: str, timeout_ms: int = 60_000) -> float:
     """Load the viewer and wait for the point cloud to be drawn; returns seconds taken."""
     t0 = time.perf_counter()

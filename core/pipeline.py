@@ -21,6 +21,7 @@ from core import precomputed
 from core.agents.envs import env_slug
 from core.bench.config import DEFAULT_FILL
 from core.errors import PPAError
+from core.rundir import RunDir
 from core.threads import DEFAULT_THREADS, set_threads
 
 
@@ -47,10 +48,6 @@ class PipelineConfig:
     """Recompute every stage even if its output exists."""
     progress: bool = True
     """Show progress bars."""
-
-
-#: The held-out share of episodes of every stage of ``ppa explore`` (PW-Net's default too).
-HOLDOUT = 0.2
 
 
 def _read_json(path: Path) -> dict | None:
@@ -147,10 +144,11 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
                                           threads=cfg.threads)), log)
     disc_path = run / "discovery" / "config.json"
     disc = _read_json(disc_path)
+    holdout = RunDir(run).resolve().holdout  # the run's recorded split (0.2 when none yet)
 
     def discover() -> None:
         settings = {"policy": str(cfg.policy), "steps": cfg.steps, "seed": cfg.seed,
-                    "epochs": cfg.epochs, "holdout": HOLDOUT}
+                    "epochs": cfg.epochs, "holdout": holdout}
         shipped = None if cfg.fresh else precomputed.find(env_slug(adapter.env_id), settings,
                                                            run / "dataset")
         if shipped is not None:
@@ -158,12 +156,12 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
             log(f"[discover] the shipped result for these settings, made from this very "
                 f"dataset (sha256 verified): {shipped} (--fresh recomputes it)")
             return
-        discover_run(DiscoverConfig(run=run, epochs=cfg.epochs, seed=cfg.seed, holdout=HOLDOUT,
+        discover_run(DiscoverConfig(run=run, epochs=cfg.epochs, seed=cfg.seed,
                                     progress=cfg.progress, threads=cfg.threads))
 
     discovered = _stage(
         "discover", run / "discovery" / "prototypes.json", disc and discover_settings(disc),
-        {"epochs": cfg.epochs, "seed": cfg.seed, "holdout": HOLDOUT}, cfg.fresh or collected,
+        {"epochs": cfg.epochs, "seed": cfg.seed, "holdout": holdout}, cfg.fresh or collected,
         discover, log)
     for src in cfg.sources:
         info_path = run / "pwnet" / src / "pwnet.json"

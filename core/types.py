@@ -121,3 +121,31 @@ class AgentSpec:
     """Env wrappers the module was trained with (:class:`WrapperSpec` or its dict)."""
     batchnorm_train: bool = False
     """Run BatchNorm layers in train mode (batch statistics), each state a batch of its own."""
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """The settings one stage decides for a whole run and every later stage reads
+    (:class:`core.rundir.RunDir`)."""
+
+    holdout: float
+    """Fraction of episodes held out of every learning stage (every round(1/holdout)-th)."""
+    prototypes_per_class: int
+    """K: prototypes per action class, for discovery and every PW-Net prototype source."""
+    held_out_episodes: tuple[int, ...] | None = None
+    """The episodes the split held out when it was recorded (``None``: not recorded)."""
+    recorded_by: dict[str, str] = field(default_factory=dict)
+    """Setting name -> the stage that decided it (``{"holdout": "ppa discover"}``)."""
+    source: Any = None
+    """The file the settings were read from (``None``: decided now, not yet recorded)."""
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any], source: Any = None) -> RunSettings:
+        """Read a ``ppa-run-settings`` document (raises KeyError/TypeError/ValueError if malformed)."""
+        if not isinstance(doc, dict) or doc.get("schema") != "ppa-run-settings":
+            raise ValueError("not a ppa-run-settings document")
+        split = doc["split"]
+        eps = split.get("held_out_episodes")
+        return cls(float(split["holdout"]), int(doc["prototypes_per_class"]),
+                   None if eps is None else tuple(int(e) for e in eps),
+                   {str(k): str(v) for k, v in (doc.get("recorded_by") or {}).items()}, source)

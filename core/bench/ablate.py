@@ -1,8 +1,8 @@
 """``ppa ablate``: sweep one discovery hyper-parameter; PW-Net reward per value.
 
-For every value, prototype discovery (:class:`core.discovery.PPA`) runs on the whole dataset
-with that value (every other hyper-parameter at its default, or ``--epochs``), then a PW-Net
-is trained on the discovered prototypes (after the same missing-class rule,
+For every value, prototype discovery (:class:`core.discovery.PPA`) runs on the training
+episodes of the run's one split (:class:`core.rundir.RunDir`) with that value (every other
+hyper-parameter at its default, K the run's, or ``--epochs``), then a PW-Net is trained on the discovered prototypes (after the same missing-class rule,
 ``--fill-missing``) and evaluated exactly as ``ppa evaluate --method ppa`` does
 (``trainings`` x ``episodes``, mean ± SE over per-training means, seeds recorded).
 
@@ -22,7 +22,6 @@ import json
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,30 +40,16 @@ from core.threads import set_threads
 NAMED = ("m", "gamma", "n_alpha", "n_beta", "T", "delta", "alpha", "eps", "prototypes_per_class")
 NOT_SWEPT = ("seed", "device", "epochs")
 
-@dataclass
-class TrainingRows:
-    """What a sweep's discovery sees: the training rows of the run's one split."""
-
-    latents: np.ndarray  # [n_train, d]
-    labels: np.ndarray  # [n_train]
-    n_classes: int
-    class_names: list[str]
-
-
-# (training rows, DiscoveryConfig) -> Prototypes whose indices are positions in those rows
+# (the run's task, DiscoveryConfig) -> Prototypes as dataset rows of the task's training rows
 DiscoverFn = Callable[[Any, Any], Prototypes]
 
 
-def ppa_discover(ds: Any, dcfg: Any) -> Prototypes:
-    """The default discovery: fit :class:`core.discovery.PPA` on the training rows, ground its proxies."""
-    from core.discovery import PPA
+def ppa_discover(task: Any, dcfg: Any) -> Prototypes:
+    """The default discovery: :func:`core.pwnet.sources.ppa.discover` (PPA fitted on the
+    split's training rows, grounded prototypes as dataset rows)."""
+    from core.pwnet.sources.ppa import discover
 
-    est = PPA(dcfg).fit(ds, progress=False)
-    idx = np.asarray(est.prototypes_, np.int64)
-    lab = np.asarray(est.prototype_labels_, np.int64)
-    keep = idx >= 0
-    return Prototypes(idx[keep], lab[keep], "ppa", meta={"missing_classes": [int(c) for c in
-                                                                          est.missing_classes_]})
+    return discover(task, dcfg)
 
 
 def parse_values(param: str, values: tuple[str, ...] | list[str]) -> list[Any]:
@@ -91,11 +76,14 @@ def parse_values(param: str, values: tuple[str, ...] | list[str]) -> list[Any]:
     return out
 
 
-def _discovery_config(cfg: AblateConfig, value: Any, device: str = "cpu"):
+def _discovery_config(cfg: AblateConfig, value: Any, device: str = "cpu",
+                      prototypes_per_class: int = 1):
+    """The point's DiscoveryConfig: the defaults with the run's K, ``param = value``."""
     from core.discovery import DiscoveryConfig
     from core.discovery.ppa import validate_config
 
-    over: dict[str, Any] = {cfg.param: value, "seed": cfg.seed, "device": device}
+    over: dict[str, Any] = {"prototypes_per_class": prototypes_per_class, cfg.param: value,
+                            "seed": cfg.seed, "device": device}
     if cfg.epochs is not None:
         over["epochs"] = cfg.epochs
     dcfg = dataclasses.replace(DiscoveryConfig(), **over)
@@ -141,13 +129,10 @@ def compute_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_disc
 
     t0 = time.time()
     task, adapter = load_task_with_policy(cfg.run, cfg.holdout, cfg.policy)
-    dcfg = _discovery_config(cfg, value, device)
-    rows = task.train_rows  # the one split: discovery sees the training episodes only
-    view = TrainingRows(task.ds.latents[rows], task.ds.labels[rows], task.n_classes,
-                        list(task.ds.class_names))
-    found = discover(view, dcfg)
-    protos = dataclasses.replace(found, indices=rows[np.asarray(found.indices, np.int64)])
-    protos = fill_missing(protos, task, cfg.fill_missing)  # the rule every source gets
+    dcfg = _discovery_config(cfg, value, device, task.prototypes_per_class)
+    protos = discover(task, dcfg)  # the one split: discovery sees the training episodes only
+    # the rule every source gets, with the point's K
+    protos = fill_missing(protos, task, cfg.fill_missing, dcfg.prototypes_per_class)
     t_disc = time.time() - t0
     make = pwnet_factory(task, adapter, "ppa", config=PWNetConfig(epochs=cfg.pwnet_epochs),
                          prototypes=protos)
@@ -184,7 +169,8 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
     ----------
     cfg : AblateConfig
     discover : callable
-        ``discover(dataset, DiscoveryConfig) -> Prototypes``; the default fits PPA. Must be a
+        ``discover(task, DiscoveryConfig) -> Prototypes`` (dataset rows of the task's training
+        rows); the default fits PPA (:func:`ppa_discover`). Must be a
         module-level function when ``workers > 1`` or on Ray (it is sent to worker processes).
     """
     from core.pwnet.task import load_run_policy, load_task
@@ -202,6 +188,7 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
     for v in values:
         _discovery_config(cfg, v)
     task = load_task(cfg.run, cfg.holdout, None)  # refuse a run without a dataset up front
+    cfg = dataclasses.replace(cfg, holdout=task.holdout)  # the run's split, for every point
     load_run_policy(task.ds, cfg.policy)
     done = {v: r for v in values if (r := _finished(cfg, v)) is not None}
     todo = [v for v in values if v not in done]
@@ -211,6 +198,8 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
     if todo:
         _run_todo(cfg, todo, discover, workers, done, errors)
     points = [done[v] for v in values if v in done]
+    if points:
+        task.record("ppa ablate")
     csv_path, png_path = write_outputs(cfg, points)
     if errors:
         msg = "; ".join(f"{cfg.param}={v!r}: {e}" for v, e in errors.items())

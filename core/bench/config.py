@@ -40,15 +40,18 @@ class EvaluateConfig:
     their episodes differ from a run with another value (each value repeats exactly)."""
     threads: int = DEFAULT_THREADS
     """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""
-    per_class: int = 1
-    """Prototypes per class (heuristic, kmeans, learned, random)."""
+    prototypes_per_class: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Prototypes per class K (heuristic, kmeans, learned, random; ppa takes what discovery
+    found). Default: the run's recorded K (RUN/settings.json), else 1; a value that disagrees
+    with the recorded one is refused."""
     fill_missing: str = DEFAULT_FILL
     """Missing-class rule, the same for every prototype source: none (a class the source gives
     no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded."""
     epochs: int = 10
     """PW-Net training epochs."""
-    holdout: float = 0.2
-    """Fraction of the dataset's episodes held out of training, for fidelity."""
+    holdout: Annotated[float | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Fraction of the dataset's episodes held out, of training, for fidelity. Default: the run's recorded split
+    (RUN/settings.json), else 0.2; a value that disagrees with the recorded one is refused."""
     viper_depth: int = 12
     """VIPER: maximum tree depth."""
     viper_iterations: int = 8
@@ -111,8 +114,9 @@ class AblateConfig:
     fill_missing: str = DEFAULT_FILL
     """Missing-class rule, the same for every prototype source: none (a class the source gives
     no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded."""
-    holdout: float = 0.2
-    """Fraction of the dataset's episodes held out of PW-Net training, for fidelity."""
+    holdout: Annotated[float | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Fraction of the dataset's episodes held out, of discovery and PW-Net training, for fidelity. Default: the run's recorded split
+    (RUN/settings.json), else 0.2; a value that disagrees with the recorded one is refused."""
     workers: int = 0
     """Parallel processes of --backend local (0: one per available core, at most one per value)."""
     threads: int = DEFAULT_THREADS
@@ -159,15 +163,18 @@ class QualityConfig:
     """Prototype sources to measure."""
     seed: int = 0
     """Seed of the PW-Net trainings and of the seeded sources; stability uses seed .. seed+S-1."""
-    per_class: int = 1
-    """Prototypes per class (heuristic, kmeans, learned, random)."""
+    prototypes_per_class: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Prototypes per class K (heuristic, kmeans, learned, random; ppa takes what discovery
+    found). Default: the run's recorded K (RUN/settings.json), else 1; a value that disagrees
+    with the recorded one is refused."""
     fill_missing: str = DEFAULT_FILL
     """Missing-class rule, the same for every prototype source: none (a class the source gives
     no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded."""
     epochs: int = 10
     """PW-Net training epochs (deletion faithfulness reads the trained PW-Net)."""
-    holdout: float = 0.2
-    """Fraction of episodes held out: every measure is taken on them."""
+    holdout: Annotated[float | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Fraction of the dataset's episodes held out, of every learning stage: every measure is taken on them. Default: the run's recorded split
+    (RUN/settings.json), else 0.2; a value that disagrees with the recorded one is refused."""
     stability_seeds: int = 5
     """Seeds per source for stability (c); 0 or 1 skips it (ppa re-runs discovery per seed)."""
     stability_epochs: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None

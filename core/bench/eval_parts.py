@@ -29,8 +29,9 @@ from core.errors import PPAError
 from core.io import atomic_write_json
 
 # settings of EvaluateConfig that shape a training's record
-_SHAPING = ("method", "episodes", "seed", "episode_seed", "parallel_episodes", "per_class",
-            "fill_missing", "epochs", "holdout", "viper_depth", "viper_iterations", "policy")
+_SHAPING = ("method", "episodes", "seed", "episode_seed", "parallel_episodes",
+            "prototypes_per_class", "fill_missing", "epochs", "holdout", "viper_depth",
+            "viper_iterations", "policy")
 _CACHE: dict[tuple, tuple[Any, Any, Any]] = {}  # one entry: (task, adapter, make) of a config
 
 
@@ -76,8 +77,8 @@ def _stored(cfg: EvaluateConfig, t: int, settings: dict[str, Any]) -> dict[str, 
 
 
 def _key(cfg: EvaluateConfig) -> tuple:
-    return (str(cfg.run), cfg.holdout, str(cfg.policy), cfg.method, cfg.per_class, cfg.epochs,
-            cfg.fill_missing, cfg.viper_depth, cfg.viper_iterations)
+    return (str(cfg.run), cfg.holdout, str(cfg.policy), cfg.method, cfg.prototypes_per_class,
+            cfg.epochs, cfg.fill_missing, cfg.viper_depth, cfg.viper_iterations)
 
 
 def _factory(cfg: EvaluateConfig):
@@ -88,7 +89,8 @@ def _factory(cfg: EvaluateConfig):
     key = _key(cfg)
     task, adapter, make = _CACHE.get(key, (None, None, None))
     if task is None:
-        task, adapter = load_task_with_policy(Path(cfg.run), cfg.holdout, cfg.policy)
+        task, adapter = load_task_with_policy(Path(cfg.run), cfg.holdout, cfg.policy,
+                                              cfg.prototypes_per_class)
     if make is None:
         make = method_factory(cfg, task, adapter)
     _CACHE.clear()

@@ -22,6 +22,7 @@ changes nothing for ``viper`` and ``blackbox``, which have no prototypes.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -133,7 +134,7 @@ def aggregate(task: Task, runs: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def pwnet_factory(task: Task, adapter, source: str, per_class: int = 1,
+def pwnet_factory(task: Task, adapter, source: str, per_class: int | None = None,
                   config: PWNetConfig | None = None, prototypes=None,
                   fill: str = DEFAULT_FILL) -> PolicyFactory:
     """A factory of PW-Net policies for one prototype source (or fixed ``prototypes``).
@@ -200,7 +201,7 @@ def blackbox_factory(task: Task, adapter) -> PolicyFactory:
 def method_factory(cfg: EvaluateConfig, task: Task, adapter) -> PolicyFactory:
     """The :data:`PolicyFactory` of ``cfg.method`` on a loaded run."""
     if cfg.method in SOURCES:
-        return pwnet_factory(task, adapter, cfg.method, cfg.per_class,
+        return pwnet_factory(task, adapter, cfg.method, task.prototypes_per_class,
                              PWNetConfig(epochs=cfg.epochs), fill=cfg.fill_missing)
     if cfg.method == "viper":
         return viper_factory(task, adapter, cfg.viper_depth, cfg.viper_iterations)
@@ -216,13 +217,16 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
                        f"{cfg.episodes}")
     if cfg.parallel_episodes < 1:
         raise PPAError(f"--parallel-episodes must be at least 1, got {cfg.parallel_episodes}")
-    if cfg.per_class < 1 or cfg.epochs < 0:
-        raise PPAError(f"--per-class must be >= 1 and --epochs >= 0, got {cfg.per_class}, {cfg.epochs}")
+    if cfg.epochs < 0:
+        raise PPAError(f"--epochs must be >= 0, got {cfg.epochs}")
     check_fill(cfg.fill_missing)
     check_backend(cfg.backend, cfg.address, cfg.max_retries)
     run = Path(cfg.run)
     set_threads(cfg.threads)
-    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy)
+    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy, cfg.prototypes_per_class)
+    # the run's settings, resolved once here: every training (on any backend) reads these
+    cfg = dataclasses.replace(cfg, holdout=task.holdout,
+                              prototypes_per_class=task.prototypes_per_class)
     if cfg.method == "ppa":
         from core.pwnet.sources.ppa import read_entries
 
@@ -242,6 +246,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
             result["discovery"] = json.loads((run / "discovery" / "config.json").read_text()).get("config")
         except json.JSONDecodeError:
             result["discovery"] = None
+    task.record("ppa evaluate")
     atomic_write_json(run / "eval" / f"{cfg.method}.json", result)
     clear_parts(run, cfg.method)
     return result

@@ -24,7 +24,7 @@ the prototypes *explain*. These measures do, each on the held-out states ``i`` (
 
     With one prototype per class on discrete actions the top prototype carries every vote
     for the chosen class (``W'`` is one-hot and every ``s_ij > 0``), so the change rate is 1 by
-    construction; it discriminates with ``--per-class`` > 1, the score drop in every case.
+    construction; it discriminates with ``--prototypes-per-class`` > 1, the score drop in every case.
 
 (c) **stability** — the same source run with S seeds gives prototype sets
     ``{p^s_c}``; over pairs of seeds and the classes both ground::
@@ -155,35 +155,26 @@ def stability(sets: Sequence[dict[int, int]], Z: np.ndarray) -> dict[str, float]
 
 # -- the ``ppa quality`` command ----------------------------------------------------------------
 
-def _ppa_on_training_rows(task: Any, seed: int, epochs: int | None) -> dict[int, int]:
-    """Discovery refitted with ``seed`` on the training rows only: class -> dataset row."""
+def _source_rows(task: Any, source: str, seed: int, pwnet_cfg: Any,
+                 ppa_epochs: int | None) -> dict[int, int]:
+    """Class -> dataset row of the source's first (rank 0) prototype, drawn with ``seed``.
+
+    ``ppa`` is discovery refitted with ``seed`` on the training rows
+    (:func:`core.pwnet.sources.ppa.discover`, the run's discovery config otherwise).
+    """
     import dataclasses
 
-    from core.discovery import PPA, DiscoveryConfig
-
-    base = DiscoveryConfig()
-    cfg_path = task.ds.path.parent / "discovery" / "config.json" if task.ds.path else None
-    if cfg_path is not None and cfg_path.exists():
-        import json
-
-        known = {f.name for f in dataclasses.fields(DiscoveryConfig)}
-        saved = json.loads(cfg_path.read_text()).get("config") or {}
-        base = DiscoveryConfig(**{k: v for k, v in saved.items() if k in known})
-    dcfg = dataclasses.replace(base, seed=seed, epochs=base.epochs if epochs is None else epochs)
-    rows = task.train_rows
-    est = PPA(dcfg).fit(task.ds.latents[rows], task.ds.labels[rows], task.n_classes,
-                        progress=False)
-    return {int(c): int(rows[i]) for i, c in zip(est.prototypes_, est.prototype_labels_,
-                                                 strict=True) if i >= 0}
-
-
-def _source_rows(task: Any, source: str, seed: int, per_class: int, pwnet_cfg: Any,
-                 ppa_epochs: int | None) -> dict[int, int]:
+    from core.discovery.run import read_discovery_config
     from core.pwnet.prototypes import select_prototypes
+    from core.pwnet.sources.ppa import discover
 
     if source == "ppa":
-        return _ppa_on_training_rows(task, seed, ppa_epochs)
-    protos = select_prototypes(source, task, per_class, seed, pwnet_cfg, fill="none")
+        base = read_discovery_config(task.run_dir)
+        dcfg = dataclasses.replace(base, seed=seed,
+                                   epochs=base.epochs if ppa_epochs is None else ppa_epochs)
+        protos = discover(task, dcfg)
+    else:
+        protos = select_prototypes(source, task, None, seed, pwnet_cfg, fill="none")
     out: dict[int, int] = {}
     for i, c in zip(protos.indices, protos.labels, strict=True):
         out.setdefault(int(c), int(i))  # the first prototype of each class
@@ -217,10 +208,10 @@ def quality(cfg: Any) -> dict[str, Any]:
                        f"and {cfg.epochs}")
     set_threads(cfg.threads)
     run = Path(cfg.run)
-    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy)
+    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy, cfg.prototypes_per_class)
     ds, held = task.ds, task.held_rows
     if len(held) == 0:
-        raise PPAError(f"{run}: no held-out episodes to measure on (--holdout {cfg.holdout})")
+        raise PPAError(f"{run}: no held-out episodes to measure on (holdout {task.holdout})")
     Z, y = ds.latents[held], ds.labels[held]
     emb_path = run / "discovery" / "embedding.npy"
     E = np.load(emb_path) if emb_path.exists() else None  # [N, D], discovery's h_theta space
@@ -230,7 +221,7 @@ def quality(cfg: Any) -> dict[str, Any]:
     results: dict[str, Any] = {}
     for src in cfg.sources:
         t0 = time.time()
-        net, protos = train_pwnet(task, src, cfg.per_class, cfg.seed, pwnet_cfg, cfg.fill_missing)
+        net, protos = train_pwnet(task, src, None, cfg.seed, pwnet_cfg, cfg.fill_missing)
         P, PL = ds.latents[protos.indices], protos.labels
         module = net.module_
 
@@ -254,15 +245,17 @@ def quality(cfg: Any) -> dict[str, Any]:
                                  ds.discretizer.labels),
         }
         if cfg.stability_seeds >= 2:
-            sets = [_source_rows(task, src, cfg.seed + s, cfg.per_class, pwnet_cfg,
-                                 cfg.stability_epochs) for s in range(cfg.stability_seeds)]
+            sets = [_source_rows(task, src, cfg.seed + s, pwnet_cfg, cfg.stability_epochs)
+                    for s in range(cfg.stability_seeds)]
             entry["stability"] = {**stability(sets, ds.latents), "seeds": cfg.stability_seeds}
         entry["wall_time_s"] = round(time.time() - t0, 2)
         results[src] = entry
     out = {"schema": "ppa-quality", "schema_version": 1, "env_id": ds.env_id, "run": str(run),
            "held_out_states": int(len(held)), "n_classes": int(task.n_classes),
-           "class_names": list(ds.class_names), "seed": cfg.seed, "holdout": cfg.holdout,
+           "class_names": list(ds.class_names), "seed": cfg.seed, "holdout": task.holdout,
+           "prototypes_per_class": task.prototypes_per_class,
            "fill_missing": cfg.fill_missing, "threads": current(), "provenance": provenance(), "sources": results}
+    task.record("ppa quality")
     atomic_write_json(run / "eval" / "quality.json", out)
     return out
 

@@ -7,7 +7,9 @@ functions, so the files they write agree.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -69,3 +71,46 @@ def prototype_records(ds: Any, indices: Sequence[int] | np.ndarray, labels: Sequ
                     "step": int(step[idx]) if idx >= 0 and step is not None else None})
         out.append(rec)
     return out
+
+
+#: ``schema`` of the prototype-set document (:mod:`core.pwnet.prototype_set`).
+PROTOTYPE_SET_SCHEMA = "ppa-prototype-set"
+
+
+def read_prototype_records(path: str | Path) -> tuple[list[dict[str, Any]], str | None]:
+    """The records of a ``prototypes.json`` and the env id it names (``None``: none).
+
+    The one reader of every ``prototypes.json`` the project writes or reads, in any of its
+    forms: discovery's bare list of :func:`prototype_records`, a PW-Net's prototype-set
+    document (``schema = "ppa-prototype-set"``, records under ``prototypes``), or an object
+    holding ``prototypes`` and, optionally, ``env_id``. Each record has at least ``index``
+    (the dataset row; -1: a class with no prototype) and ``class``.
+
+    Raises
+    ------
+    PPAError
+        The file is missing or not JSON, is none of these forms, or a record lacks
+        ``index`` or ``class``.
+    """
+    from core.errors import PPAError
+
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError as e:
+        raise PPAError(f"{path} does not exist") from e
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise PPAError(f"{path}: cannot read a prototype set ({e})") from e
+    env_id = None
+    if isinstance(doc, dict):
+        if doc.get("schema") not in (PROTOTYPE_SET_SCHEMA, None) or "prototypes" not in doc:
+            raise PPAError(f"{path}: expected a {PROTOTYPE_SET_SCHEMA} document or a list of "
+                           f"prototype records, found a JSON object with keys {sorted(doc)[:6]}")
+        env_id = doc.get("env_id")
+        doc = doc["prototypes"]
+    if not isinstance(doc, list) or not all(isinstance(r, dict) and "index" in r and "class" in r
+                                             for r in doc):
+        raise PPAError(f"{path}: expected prototype records with 'index' and 'class', found "
+                       f"{type(doc).__name__}")
+    env_id = env_id or next((str(r["env_id"]) for r in doc if r.get("env_id")), None)
+    return doc, env_id

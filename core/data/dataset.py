@@ -27,6 +27,7 @@ from core.data.config import CollectConfig
 from core.data.discretize import Discretizer
 from core.errors import DatasetError, PPAError
 from core.io import atomic_dir
+from core.rundir import RunDir
 from core.threads import current as threads_in_force
 from core.threads import set_threads
 
@@ -248,6 +249,7 @@ def collect_run(cfg: CollectConfig) -> str:
     arrays["head_b"] = b
     meta = dataset_meta(adapter, disc, arrays, cfg)
     write_dataset(target, arrays, jpegs, meta, overwrite=cfg.overwrite)
+    RunDir(cfg.out).forget_settings()  # a new dataset: its split and K are not decided yet
     return summarize(load_dataset(target)) + f"\ncollected in {wall:.1f} s ({cfg.steps / wall:,.0f} steps/s)"
 
 

@@ -121,23 +121,29 @@ class DiscoverConfig:
     """ExponentialLR factor per epoch."""
     embed_dim: int = _D.embed_dim
     """Embedding (prototype) size."""
-    prototypes_per_class: int = _D.prototypes_per_class
-    """Prototypes per class K."""
+    prototypes_per_class: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Prototypes per class K, recorded for the run (RUN/settings.json) and read by every later
+    stage (default: the run's recorded K, else 1)."""
     seed: int = _D.seed
     """Seed (same seed, same prototypes on CPU)."""
     device: str = _D.device
     """Torch device: auto, cpu, cuda, cuda:1, ..."""
     threads: int = DEFAULT_THREADS
     """CPU threads for torch, numba and BLAS, recorded in the output (1 is fastest on a shared machine)."""
-    holdout: float = 0.2
-    """Fraction of episodes held out of discovery (every round(1/holdout)-th): the same split
-    as the PW-Net sources, so held-out states never become prototypes."""
+    holdout: Annotated[float | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Fraction of episodes held out of discovery (every round(1/holdout)-th), recorded for the
+    run (RUN/settings.json) and read by every later stage, so held-out states never become
+    prototypes (default: the run's recorded split, else 0.2)."""
     viewer_patches: int = 64
     """Number of patches (random anchors over the whole dataset) saved for the viewer."""
     progress: bool = True
     """Show a progress bar."""
 
-    def discovery_config(self) -> DiscoveryConfig:
-        """The :class:`DiscoveryConfig` part of this command's arguments."""
+    def discovery_config(self, prototypes_per_class: int | None = None) -> DiscoveryConfig:
+        """The :class:`DiscoveryConfig` part of this command's arguments, with K resolved
+        (``prototypes_per_class``: the run's; default: the flag, else the paper's 1)."""
         names = [f.name for f in dataclasses.fields(DiscoveryConfig)]
-        return DiscoveryConfig(**{n: getattr(self, n) for n in names})
+        values = {n: getattr(self, n) for n in names}
+        k = prototypes_per_class if prototypes_per_class is not None else self.prototypes_per_class
+        values["prototypes_per_class"] = _D.prototypes_per_class if k is None else k
+        return DiscoveryConfig(**values)

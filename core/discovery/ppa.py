@@ -33,7 +33,7 @@ from core.discovery.embedding import Embedding
 from core.discovery.grounding import ground_proxies
 from core.discovery.losses import manifold_loss, proxy_anchor_loss
 from core.discovery.patches import build_patches
-from core.discovery.proxies import Proxies
+from core.discovery.proxies import Proxies, ProxyArrays
 from core.discovery.similarity import manifold_similarity
 from core.io import atomic_dir
 
@@ -150,7 +150,9 @@ class PPA:
     proxy_labels_ : ndarray [C*K] int64
         Class of each proxy.
     prototypes_ : ndarray [C*K] int64
-        Dataset index of each grounded prototype, -1 for a class with no samples.
+        Row of ``X`` (the array given to :meth:`fit`) of each grounded prototype, -1 for a
+        class with no samples. After ``ppa discover`` X is the run's dataset, so these are
+        dataset rows (``PPA.load(RUN/discovery).prototypes_`` indexes ``RUN/dataset``).
     prototype_labels_ : ndarray [C*K] int64
     missing_classes_ : list[int]
         Classes without samples (their prototypes are -1).
@@ -184,7 +186,7 @@ class PPA:
 
     # -- training ----------------------------------------------------------------------------
     def fit(self, X: Any, y: Any = None, n_classes: int | None = None,
-            progress: bool = True) -> PPA:
+            progress: bool = True, rows: Any = None) -> PPA:
         """Train h_theta and the proxies, then ground the proxies to training samples.
 
         Parameters
@@ -197,6 +199,10 @@ class PPA:
             Number of classes (default: the dataset's, or ``max(y) + 1``).
         progress : bool
             Show a tqdm bar with the epoch and both loss terms.
+        rows : array of int, optional
+            The rows of X to learn from and ground to (the training rows of a split; default:
+            all). Fitting ``X`` with ``rows`` is fitting ``X[rows]``, except that
+            ``prototypes_`` index ``X`` either way.
 
         Returns
         -------
@@ -205,6 +211,22 @@ class PPA:
         cfg = self.config
         validate_config(cfg)
         Z, lab, C = _as_data(X, y, n_classes)
+        if rows is not None:
+            rows = np.asarray(rows)
+            if rows.ndim != 1 or rows.dtype.kind not in "iu" or (
+                    len(rows) and (rows.min() < 0 or rows.max() >= len(Z))):
+                raise ValueError(f"rows must be a 1-d array of row indices of X in [0, {len(Z)}), "
+                                 f"got dtype {rows.dtype}, shape {rows.shape}")
+            self._fit_rows(Z[rows], lab[rows], C, progress)
+            self.prototypes_ = np.where(self.prototypes_ >= 0,
+                                        rows[np.clip(self.prototypes_, 0, None)], -1)
+            return self
+        self._fit_rows(Z, lab, C, progress)
+        return self
+
+    def _fit_rows(self, Z: np.ndarray, lab: np.ndarray, C: int, progress: bool) -> None:
+        """:meth:`fit` on validated arrays: ``prototypes_`` index ``Z``."""
+        cfg = self.config
         device = resolve_device(cfg.device)
         n, d_z = Z.shape
         gen = torch.Generator().manual_seed(int(cfg.seed))  # shuffling, anchors, proxies
@@ -257,8 +279,7 @@ class PPA:
         self.missing_classes_ = missing_classes(lab, C)
         if self.missing_classes_:
             warnings.warn(f"classes {self.missing_classes_} have no samples: they get no "
-                          "prototype (index -1 in prototypes_)", stacklevel=2)
-        return self
+                          "prototype (index -1 in prototypes_)", stacklevel=3)
 
     def _step(self, net: Embedding, proxies: Proxies, z: torch.Tensor, y: torch.Tensor,
               anchors: torch.Tensor, opts: tuple[torch.optim.Optimizer, ...]) -> tuple[float, float]:
@@ -350,8 +371,7 @@ class PPA:
                 "missing_classes": list(self.missing_classes_)}
         (d / "config.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
         torch.save(self.net_.state_dict(), d / "h_theta.pt")
-        np.savez(d / "proxies.npz", theta_q=self.proxies_q_, theta_m=self.proxies_m_,
-                 proxy_labels=self.proxy_labels_)
+        ProxyArrays(self.proxies_q_, self.proxies_m_, self.proxy_labels_).save(d / "proxies.npz")
         lines = [",".join(_HISTORY_KEYS)]
         lines += [",".join(repr(h[k]) for k in _HISTORY_KEYS) for h in self.history_]
         (d / "history.csv").write_text("\n".join(lines) + "\n")
@@ -378,10 +398,8 @@ class PPA:
         net = Embedding(self.n_features_in_, self.config.embed_dim)
         net.load_state_dict(torch.load(d / "h_theta.pt", map_location="cpu", weights_only=True))
         self.net_ = net.eval()
-        with np.load(d / "proxies.npz") as z:
-            self.proxies_q_ = z["theta_q"]
-            self.proxies_m_ = z["theta_m"]
-            self.proxy_labels_ = z["proxy_labels"]
+        px = ProxyArrays.load(d / "proxies.npz")
+        self.proxies_q_, self.proxies_m_, self.proxy_labels_ = px.theta_q, px.theta_m, px.labels
         self.prototypes_ = np.asarray(meta["prototypes"], dtype=np.int64)
         self.prototype_labels_ = np.asarray(meta["prototype_labels"], dtype=np.int64)
         self.missing_classes_ = [int(c) for c in meta["missing_classes"]]

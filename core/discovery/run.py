@@ -23,12 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from core.data.classes import prototype_records
-from core.data.split import split_rows
-from core.discovery.config import DiscoverConfig
+from core.data.classes import prototype_records, read_prototype_records
+from core.discovery.config import DiscoverConfig, DiscoveryConfig
+from core.discovery.patches import save_patches
 from core.discovery.ppa import PPA, validate_config
 from core.errors import PPAError
 from core.io import atomic_dir, atomic_write_json
+from core.rundir import RunDir
 from core.threads import current as threads_in_force
 from core.threads import set_threads
 
@@ -44,7 +45,8 @@ def _load(run: Path) -> Any:
 
 
 def discover_run(cfg: DiscoverConfig) -> str:
-    """Fit PPA on ``cfg.run/dataset`` and write ``cfg.run/discovery`` atomically.
+    """Fit PPA on the training rows of ``cfg.run/dataset`` and write ``cfg.run/discovery``
+    atomically; the run's split and K are recorded (:class:`core.rundir.RunDir`).
 
     Returns
     -------
@@ -53,10 +55,13 @@ def discover_run(cfg: DiscoverConfig) -> str:
     Raises
     ------
     PPAError
-        Missing run or dataset, invalid hyper-parameters or unusable data.
+        Missing run or dataset, invalid hyper-parameters, a ``--holdout`` or
+        ``--prototypes-per-class`` that disagrees with what the run recorded, or unusable data.
     """
     run = Path(cfg.run)
-    dcfg = cfg.discovery_config()
+    rd = RunDir(run)
+    settings = rd.resolve(cfg.holdout, cfg.prototypes_per_class)
+    dcfg = cfg.discovery_config(settings.prototypes_per_class)
     try:
         validate_config(dcfg)
     except ValueError as exc:
@@ -65,18 +70,15 @@ def discover_run(cfg: DiscoverConfig) -> str:
         raise PPAError(f"viewer_patches must be >= 1, got {cfg.viewer_patches}")
     set_threads(cfg.threads)
     ds = _load(run)
+    train, held = rd.split(ds, settings)
     t0 = time.perf_counter()
-    train, held = split_rows(ds, cfg.holdout)
     ppa = PPA(dcfg)
     try:
         with warnings.catch_warnings():  # missing classes are reported in the summary
             warnings.filterwarnings("ignore", message="classes .* have no samples")
-            ppa.fit(ds.latents[train], ds.labels[train], ds.n_classes, progress=cfg.progress)
+            ppa.fit(ds.latents, ds.labels, ds.n_classes, progress=cfg.progress, rows=train)
     except ValueError as exc:
         raise PPAError(f"dataset {run / 'dataset'}: {exc}") from exc
-    # grounded rows index the training rows: make them dataset rows (-1: no prototype)
-    idx = np.asarray(ppa.prototypes_, np.int64)
-    ppa.prototypes_ = np.where(idx >= 0, train[np.clip(idx, 0, None)], -1)
     wall = time.perf_counter() - t0
     records = prototype_records(ds, ppa.prototypes_, ppa.prototype_labels_,
                                 per_class=ppa.config.prototypes_per_class)
@@ -87,13 +89,14 @@ def discover_run(cfg: DiscoverConfig) -> str:
         conf = json.loads((tmp / "config.json").read_text())
         atomic_write_json(tmp / "config.json", {
             **conf, "threads": threads_in_force(), "wall_time_s": round(wall, 2),
-            "holdout": cfg.holdout, "split": {"train_rows": int(len(train)),
+            "holdout": settings.holdout, "split": {"train_rows": int(len(train)),
                                               "held_out_rows": int(len(held)),
                                               "held_out_episodes": int(len(np.unique(
                                                   ds.episode[held])))}})
         atomic_write_json(tmp / "prototypes.json", records)
-        np.savez(tmp / "patches.npz", **patches)
+        save_patches(tmp / "patches.npz", patches)
         np.save(tmp / "embedding.npy", emb.astype(np.float32))
+    rd.record(settings, "ppa discover", np.unique(ds.episode[held]))
     missing = [ds.class_names[c] for c in ppa.missing_classes_]
     last = ppa.history_[-1]
     lines = [f"discovery  {run / 'discovery'}  ({len(emb)} states, {ppa.config.epochs} epochs, "
@@ -116,6 +119,19 @@ def _prototype_lines(records: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def read_discovery_config(run_dir: str | Path) -> DiscoveryConfig:
+    """The hyper-parameters ``ppa discover`` recorded in ``RUN/discovery/config.json``
+    (the paper's defaults for a run without discovery)."""
+    path = Path(run_dir) / "discovery" / "config.json"
+    if not path.exists():
+        return DiscoveryConfig()
+    try:
+        doc = json.loads(path.read_text())
+        return DiscoveryConfig.from_dict(doc.get("config") or {})
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError, TypeError) as e:
+        raise PPAError(f"{path}: unreadable discovery config ({e})") from e
+
+
 def describe_discovery(run_dir: str | Path) -> str:
     """The prototypes of ``run_dir/discovery`` (class, dataset index, episode, step), for ``ppa info``.
 
@@ -124,8 +140,8 @@ def describe_discovery(run_dir: str | Path) -> str:
     d = Path(run_dir) / "discovery"
     if not (d / "prototypes.json").exists():
         return "discovery  not run (ppa discover RUN)"
+    records, _ = read_prototype_records(d / "prototypes.json")
     try:
-        records = json.loads((d / "prototypes.json").read_text())
         meta = json.loads((d / "config.json").read_text())
     except (OSError, ValueError) as exc:
         raise PPAError(f"{d}: unreadable discovery output ({exc})") from exc

@@ -61,8 +61,10 @@ class PWNetRunConfig:
     """Run directory (holds dataset/, and discovery/ for the ppa source)."""
     prototypes: str = "ppa"
     """Prototype source: ppa (RUN/discovery/prototypes.json), heuristic, kmeans, learned (PW-Net*) or random."""
-    per_class: int = 1
-    """Prototypes per action class (heuristic, kmeans, learned, random; ppa takes what discovery found)."""
+    prototypes_per_class: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Prototypes per action class K (heuristic, kmeans, learned, random; ppa takes what
+    discovery found). Default: the run's recorded K (RUN/settings.json), else 1; a value that
+    disagrees with the recorded one is refused."""
     fill_missing: str = DEFAULT_FILL
     """Missing-class rule, the same for every source: none (a class the source gives no prototype
     keeps none) or heuristic (it gets the heuristic source's prototype); recorded in the output."""
@@ -70,8 +72,10 @@ class PWNetRunConfig:
     """Seed of the PW-Net training (and of the random / learned / kmeans sources)."""
     epochs: int = 10
     """PW-Net training epochs."""
-    holdout: float = 0.2
-    """Fraction of the dataset's episodes held out of training (fidelity is measured on them)."""
+    holdout: Annotated[float | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Fraction of the dataset's episodes held out of training (fidelity is measured on them).
+    Default: the run's recorded split (RUN/settings.json), else 0.2; a value that disagrees
+    with the recorded one is refused."""
     policy: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Black-box policy to take the encoder from (default: the one the dataset was collected with)."""
     threads: int = DEFAULT_THREADS

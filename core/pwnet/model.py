@@ -146,9 +146,13 @@ class PWNetModule(nn.Module):
         hz = self.project(z)  # [B, G, H]
         return ((hz - protos[None]) ** 2).sum(-1)
 
+    def similarities(self, z: Tensor) -> Tensor:
+        """``sim_j = log((d_j + 1) / (d_j + 1e-5))`` for every prototype, ``[B, P]``."""
+        return similarity(self.distances(z))
+
     def forward(self, z: Tensor) -> Tensor:
         """Logits (discrete) or actions in env units (box), ``[B, A]``."""
-        return self.squash(similarity(self.distances(z)) @ self.W_prime)
+        return self.squash(self.similarities(z) @ self.W_prime)
 
     def squash(self, a: Tensor) -> Tensor:
         """Box: tanh rescaled to the bounds on signed controls, ReLU clipped on unsigned ones."""
@@ -284,7 +288,7 @@ class PWNet:
     def similarities(self, Z: np.ndarray) -> np.ndarray:
         """``sim_j`` for every state and prototype, ``[n, P]``."""
         self._check()
-        return similarity(self.module_.distances(torch.as_tensor(np.asarray(Z, np.float32)))).numpy()
+        return self.module_.similarities(torch.as_tensor(np.asarray(Z, np.float32))).numpy()
 
     def predict(self, Z: np.ndarray) -> np.ndarray:
         """Env actions: class indices ``[n]`` (discrete) or action vectors ``[n, A]`` (box)."""

@@ -27,25 +27,23 @@ Document (``schema = "ppa-prototype-set"``, ``schema_version = 1``)::
 
 from __future__ import annotations
 
-import json
 from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from core.data.classes import prototype_records
+from core.data.classes import PROTOTYPE_SET_SCHEMA, prototype_records, read_prototype_records
 from core.data.dataset import HASHED, dataset_sha256
-from core.errors import PPAError
 from core.io import atomic_write_json
+from core.rundir import SPLIT_RULE
 
 if TYPE_CHECKING:
     from core.pwnet.prototypes import Prototypes
     from core.pwnet.task import Task
 
-SCHEMA = "ppa-prototype-set"
+SCHEMA = PROTOTYPE_SET_SCHEMA
 SCHEMA_VERSION = 1
-SPLIT_RULE = "every round(1/holdout)-th episode held out (core.data.split.split_rows)"
 
 
 def rank_within_class(labels: np.ndarray) -> np.ndarray:
@@ -78,7 +76,7 @@ def _cached_sha(folder: str, stamp: tuple[int, ...]) -> str | None:
         return None
 
 
-def prototype_set(task: Task, protos: Prototypes, per_class: int = 1, seed: int = 0,
+def prototype_set(task: Task, protos: Prototypes, per_class: int | None = None, seed: int = 0,
                   provenance: dict[str, Any] | None = None) -> dict[str, Any]:
     """The artifact of ``protos`` (a source's output after the missing-class rule) on ``task``.
 
@@ -89,7 +87,8 @@ def prototype_set(task: Task, protos: Prototypes, per_class: int = 1, seed: int 
     protos : Prototypes
         What :func:`~core.pwnet.prototypes.select_prototypes` returned.
     per_class, seed : int
-        The source's settings (recorded in ``source_config``).
+        The source's settings (recorded in ``source_config``; ``per_class`` default: the
+        run's K).
     provenance : dict, optional
         :func:`core.provenance.provenance` as resolved (computed here if not given).
     """
@@ -107,7 +106,8 @@ def prototype_set(task: Task, protos: Prototypes, per_class: int = 1, seed: int 
             if k not in ("fill_missing", "filled_classes", "missing_classes", "unseen_classes")}
     return {
         "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "source": protos.source,
-        "source_config": {"per_class": int(per_class), "seed": int(seed),
+        "source_config": {"per_class": int(task.prototypes_per_class if per_class is None
+                                            else per_class), "seed": int(seed),
                           "fill_missing": protos.meta.get("fill_missing"),
                           "projection": protos.projection, "train_head": bool(protos.train_head),
                           "meta": meta},
@@ -131,25 +131,12 @@ def write_prototype_set(path: str | Path, doc: dict[str, Any]) -> None:
 
 
 def read_prototype_rows(path: str | Path) -> list[dict[str, Any]]:
-    """The prototype records of ``path``: a prototype-set document or a bare list of records.
+    """The prototype records of ``path``: a prototype-set document or a bare list of records
+    (:func:`core.data.classes.read_prototype_records`, the one parser of ``prototypes.json``).
 
     Raises
     ------
     PPAError
         The file is not JSON, or is neither form, or a record lacks ``index``/``class``.
     """
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise PPAError(f"{path}: cannot read a prototype set ({e})") from e
-    if isinstance(doc, dict):
-        if doc.get("schema") not in (SCHEMA, None) or "prototypes" not in doc:
-            raise PPAError(f"{path}: expected a {SCHEMA} document or a list of prototype records, "
-                           f"found a JSON object with keys {sorted(doc)[:6]}")
-        doc = doc["prototypes"]
-    if not isinstance(doc, list) or not all(isinstance(r, dict) and "index" in r and "class" in r
-                                             for r in doc):
-        raise PPAError(f"{path}: expected prototype records with 'index' and 'class', found "
-                       f"{type(doc).__name__}")
-    return doc
+    return read_prototype_records(path)[0]

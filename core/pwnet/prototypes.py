@@ -122,7 +122,7 @@ def check_fill(fill: str) -> str:
 
 
 def fill_missing(protos: Prototypes, task: Task, fill: str = DEFAULT_FILL,
-                 per_class: int = 1) -> Prototypes:
+                 per_class: int | None = None) -> Prototypes:
     """Apply the missing-class rule ``fill`` to a source's prototypes (see the module docstring).
 
     Parameters
@@ -133,8 +133,8 @@ def fill_missing(protos: Prototypes, task: Task, fill: str = DEFAULT_FILL,
         The run's dataset and split (the heuristic prototypes come from its training rows).
     fill : str
         ``none`` or ``heuristic``.
-    per_class : int
-        Heuristic prototypes per filled class.
+    per_class : int, optional
+        Heuristic prototypes per filled class (default: the run's K).
 
     Returns
     -------
@@ -151,7 +151,8 @@ def fill_missing(protos: Prototypes, task: Task, fill: str = DEFAULT_FILL,
     if fill == "heuristic" and lacking:
         from core.pwnet.sources import heuristic
 
-        heur = heuristic.select(task, per_class=per_class)
+        heur = heuristic.select(task, per_class=task.prototypes_per_class if per_class is None
+                                else per_class)
         take = np.isin(heur.labels, lacking)
         if take.any():
             indices = np.concatenate([indices, heur.indices[take]]).astype(np.int64)
@@ -171,7 +172,7 @@ def fill_missing(protos: Prototypes, task: Task, fill: str = DEFAULT_FILL,
                                labels=np.asarray(labels, np.int64), model=model, meta=meta)
 
 
-def select_prototypes(name: str, task: Task, per_class: int = 1, seed: int = 0,
+def select_prototypes(name: str, task: Task, per_class: int | None = None, seed: int = 0,
                       pwnet: PWNetConfig | None = None, fill: str = DEFAULT_FILL) -> Prototypes:
     """Run the prototype source ``name`` on ``task``, then the missing-class rule ``fill``.
 
@@ -181,9 +182,9 @@ def select_prototypes(name: str, task: Task, per_class: int = 1, seed: int = 0,
         One of ``ppa``, ``heuristic``, ``kmeans``, ``learned``, ``random``.
     task : Task
         The run's dataset and its split.
-    per_class : int
-        Prototypes per class (ignored by ``ppa``, which takes what discovery found; the
-        heuristic fill gives every filled class this many).
+    per_class : int, optional
+        Prototypes per class (default: the run's K; ignored by ``ppa``, which takes what
+        discovery found; the heuristic fill gives every filled class this many).
     seed : int
         Seed of the random, k-means and learned sources.
     pwnet : PWNetConfig, optional
@@ -196,8 +197,10 @@ def select_prototypes(name: str, task: Task, per_class: int = 1, seed: int = 0,
 
     if name not in SOURCES:
         raise PPAError(f"unknown prototype source {name!r}; choose one of {', '.join(SOURCES)}")
+    if per_class is None:
+        per_class = task.prototypes_per_class
     if per_class < 1:
-        raise PPAError(f"--per-class must be at least 1, got {per_class}")
+        raise PPAError(f"--prototypes-per-class must be at least 1, got {per_class}")
     check_fill(fill)
     protos = SOURCE_FUNCTIONS[name](task, per_class=per_class, seed=seed, pwnet=pwnet or PWNetConfig())
     if len(protos.indices) == 0:

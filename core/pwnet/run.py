@@ -19,7 +19,7 @@ from core.threads import current as threads_in_force
 from core.threads import set_threads
 
 
-def train_pwnet(task: Task, source: str, per_class: int = 1, seed: int = 0,
+def train_pwnet(task: Task, source: str, per_class: int | None = None, seed: int = 0,
                 config: PWNetConfig | None = None,
                 fill: str = DEFAULT_FILL) -> tuple[PWNet, Prototypes]:
     """Select prototypes with ``source`` and train a PW-Net on them (the PW-Net* comes trained).
@@ -30,8 +30,8 @@ def train_pwnet(task: Task, source: str, per_class: int = 1, seed: int = 0,
         Dataset, split and targets.
     source : str
         Prototype source (``ppa``, ``heuristic``, ``kmeans``, ``learned``, ``random``).
-    per_class : int
-        Prototypes per class, for the sources that choose it.
+    per_class : int, optional
+        Prototypes per class, for the sources that choose it (default: the run's K).
     seed : int
         Seed of the training (and of the seeded sources).
     config : PWNetConfig, optional
@@ -105,19 +105,21 @@ def run_pwnet(cfg: PWNetRunConfig) -> str:
     check_fill(cfg.fill_missing)
     run = Path(cfg.run)
     set_threads(cfg.threads)
-    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy)
-    net, protos = train_pwnet(task, cfg.prototypes, cfg.per_class, cfg.seed,
+    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy, cfg.prototypes_per_class)
+    net, protos = train_pwnet(task, cfg.prototypes, None, cfg.seed,
                               PWNetConfig(epochs=cfg.epochs), cfg.fill_missing)
     fid = fidelity(task, net.predict(task.ds.latents[task.held_rows]))
     out = run / "pwnet" / cfg.prototypes
     records = prototype_records(task.ds, protos.indices, protos.labels)
     meta = {"env_id": task.ds.env_id, "source": cfg.prototypes, "seed": cfg.seed,
             "prototypes": records, "fidelity": {fidelity_name(task.kind): fid},
-            "policy": str(adapter.source), "holdout": cfg.holdout, "threads": threads_in_force(), "provenance": provenance(),
+            "policy": str(adapter.source), "holdout": task.holdout,
+            "prototypes_per_class": task.prototypes_per_class, "threads": threads_in_force(), "provenance": provenance(),
             **protos.to_dict()}
     net.save(out, meta)
     write_prototype_set(out / "prototypes.json",
-                        prototype_set(task, protos, cfg.per_class, cfg.seed, meta["provenance"]))
+                        prototype_set(task, protos, None, cfg.seed, meta["provenance"]))
+    task.record("ppa pwnet")
     fid_txt = "n/a" if fid is None else (f"{100 * fid:.1f} % action agreement" if task.kind == "discrete"
                                          else f"action MSE {fid:.4g}")
     loss = (f"final loss {net.loss_curve_[-1]:.4f}" if net.loss_curve_

@@ -9,10 +9,11 @@ import gymnasium as gym
 import numpy as np
 
 from core.data.dataset import Dataset, load_dataset
-from core.data.split import split_rows
 from core.errors import PPAError
 from core.pwnet.model import OutputSpec
 from core.pwnet.primitives import fixed_weights
+from core.rundir import RunDir
+from core.types import RunSettings
 
 
 @dataclass
@@ -31,6 +32,9 @@ class Task:
         Box action bounds (``None`` for discrete actions).
     holdout : float
         The held-out fraction the split was made with (:func:`core.data.split.split_rows`).
+    settings : RunSettings or None
+        The run's settings the task was loaded with (:meth:`core.rundir.RunDir.resolve`):
+        the split and K, as recorded by the stage that decided them.
     """
 
     ds: Dataset
@@ -40,6 +44,7 @@ class Task:
     low: np.ndarray | None = None
     high: np.ndarray | None = None
     holdout: float = 0.2
+    settings: RunSettings | None = None
 
     @property
     def kind(self) -> str:
@@ -50,6 +55,21 @@ class Task:
     def n_classes(self) -> int:
         """Number of action classes."""
         return self.ds.n_classes
+
+    @property
+    def prototypes_per_class(self) -> int:
+        """K, as the run recorded it (1 for a task built in memory)."""
+        return 1 if self.settings is None else self.settings.prototypes_per_class
+
+    def held_out_episodes(self) -> np.ndarray:
+        """The episodes of the held-out rows, sorted."""
+        return np.unique(self.ds.episode[self.held_rows])
+
+    def record(self, stage: str) -> None:
+        """Record the task's settings for its run (:meth:`core.rundir.RunDir.record`), so that
+        every later stage reads them; a no-op when the run has them already."""
+        if self.settings is not None:
+            RunDir(self.run_dir).record(self.settings, stage, self.held_out_episodes())
 
     def targets(self, rows: np.ndarray) -> np.ndarray:
         """What PW-Net imitates: the black box's argmax (discrete) or its env action (box)."""
@@ -73,13 +93,33 @@ class Task:
         return OutputSpec("box", rows, self.low, self.high)
 
 
-def load_task(run_dir: str | Path, holdout: float = 0.2,
-              action_space: gym.Space | None = None) -> Task:
-    """Load ``RUN/dataset`` as a :class:`Task` (box bounds from ``action_space``, if given)."""
+def load_task(run_dir: str | Path, holdout: float | None = None,
+              action_space: gym.Space | None = None,
+              prototypes_per_class: int | None = None) -> Task:
+    """Load ``RUN/dataset`` as a :class:`Task` split as the run recorded it.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+    holdout, prototypes_per_class : optional
+        The stage's flags: ``None`` reads the run's recorded value (or the default, when no
+        stage has decided yet); a value that disagrees with the recorded one is refused
+        (:meth:`core.rundir.RunDir.resolve`).
+    action_space : gym.Space, optional
+        Box action bounds are taken from it.
+
+    Raises
+    ------
+    PPAError
+        No dataset, a flag that disagrees with the recorded settings, or a dataset that no
+        longer gives the recorded held-out episodes.
+    """
     run_dir = Path(run_dir)
+    rd = RunDir(run_dir)
+    settings = rd.resolve(holdout, prototypes_per_class)
     ds = load_dataset(run_dir)
-    train, held = split_rows(ds, holdout)
-    task = Task(ds, run_dir, train, held, holdout=holdout)
+    train, held = rd.split(ds, settings)
+    task = Task(ds, run_dir, train, held, holdout=settings.holdout, settings=settings)
     if action_space is not None:
         task.set_bounds(action_space)
     return task
@@ -139,10 +179,12 @@ def load_run_policy(ds: Dataset, policy: str | Path | None = None):
     return adapter
 
 
-def load_task_with_policy(run_dir: str | Path, holdout: float = 0.2,
-                          policy: str | Path | None = None):
-    """``(task, adapter)``: the run's task with the box bounds of its (trusted) black box."""
-    task = load_task(run_dir, holdout, None)
+def load_task_with_policy(run_dir: str | Path, holdout: float | None = None,
+                          policy: str | Path | None = None,
+                          prototypes_per_class: int | None = None):
+    """``(task, adapter)``: the run's task (:func:`load_task`) with the box bounds of its
+    (trusted) black box."""
+    task = load_task(run_dir, holdout, None, prototypes_per_class)
     adapter = load_run_policy(task.ds, policy)
     task.set_bounds(adapter.action_space)
     return task, adapter

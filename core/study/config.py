@@ -70,8 +70,9 @@ class BuildSpec:
     """OOD scenarios with unusual roads (protocol: 5, where the agent fails)."""
     frame_size: int = 256
     """Side in pixels of the clip frames shown to participants (upscaled 96×96 views)."""
-    prototypes_per_class: int = 1
-    """Prototypes shown (and rated) per action class."""
+    prototypes_per_class: int | None = None
+    """Prototypes shown (and rated) per action class: the run's K (RUN/settings.json), which
+    may be left out; a value that disagrees with the run's is refused."""
     attention_value: int = 2
     """The rating the attention check asks for."""
 
@@ -105,7 +106,7 @@ class BuildSpec:
         """Raise :class:`PPAError` for values that cannot work."""
         for name in ("max_episodes", "max_steps", "clip_len", "horizon", "frame_size",
                      "off_road_steps", "prototypes_per_class"):
-            if getattr(self, name) < 1:
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise PPAError(f"{where}: {name} must be >= 1, got {getattr(self, name)}")
         for name in ("n_id", "n_obstacles", "n_shapes", "warmup", "min_lead"):
             if getattr(self, name) < 0:

@@ -17,6 +17,7 @@ latest failure for ID, the earliest for OOD — keeps their *true* ground truth 
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import shutil
@@ -29,8 +30,10 @@ import numpy as np
 from PIL import Image
 
 from core.agents.envs import make_env
+from core.data.classes import read_prototype_records
 from core.errors import PPAError
 from core.io import atomic_dir
+from core.rundir import RunDir
 from core.study.config import BuildSpec, StudyBuildConfig
 from core.study.envs import wheels_off_road
 from core.study.session import BLACKBOX_TEXT, STUDY_FILE, STUDY_VERSION
@@ -212,17 +215,19 @@ def write_prototypes(run: Path, out: Path, per_class: int) -> list[dict[str, Any
     from core.data.dataset import load_dataset
 
     ppath = run / "discovery" / "prototypes.json"
+    if not ppath.exists():
+        raise PPAError(f"study run {run}: {ppath} is missing (run the discovery first)")
     try:
-        protos = json.loads(ppath.read_text())
-    except FileNotFoundError as e:
-        raise PPAError(f"study run {run}: {ppath} is missing (run the discovery first)") from e
-    except json.JSONDecodeError as e:
-        raise PPAError(f"study run {run}: {ppath} is not valid JSON: {e}") from e
+        protos, _ = read_prototype_records(ppath)
+    except PPAError as e:
+        raise PPAError(f"study run {run}: {e}") from e
     ds = load_dataset(run)
     if not ds.has_frames:
         raise PPAError(f"study run {run}: its dataset has no frames (collect with --frames)")
     by_class: dict[int, list[dict]] = {}
     for p in sorted(protos, key=lambda p: (int(p["class"]), int(p.get("k", 0)))):
+        if int(p["index"]) < 0:
+            continue  # a class discovery could not ground: nothing to show
         by_class.setdefault(int(p["class"]), []).append(p)
     (out / "prototypes").mkdir(parents=True, exist_ok=True)
     rows = []
@@ -281,6 +286,11 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]
                        "away before rebuilding: a rebuild would orphan them")
     if not spec.run:
         raise PPAError("study config: 'run' (the run directory with the prototypes) is required")
+    try:  # K is the run's: the prototypes shown are the ones its discovery grounded
+        k = RunDir(spec.run).resolve(prototypes_per_class=spec.prototypes_per_class)
+    except PPAError as e:
+        raise PPAError(f"study config: prototypes_per_class: {e}") from e
+    spec = dataclasses.replace(spec, prototypes_per_class=k.prototypes_per_class)
     adapter = load_policy(spec.policy)
     if "CarRacing" not in adapter.env_id:
         raise PPAError(f"the study needs a CarRacing policy; {spec.policy} plays {adapter.env_id}")

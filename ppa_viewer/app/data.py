@@ -8,9 +8,12 @@ Layout read (written by ``ppa collect`` / discovery / PW-Net training)::
     RUN/dataset/                 core.data.dataset format
     RUN/discovery/prototypes.json   [{class, class_name, k, index, episode, step}, ...]
     RUN/discovery/proxies.npz       theta_q [P,D], theta_m [P,D], proxy_labels [P]
+
+Discovery's files are read with core's own types and readers (``ProxyArrays``,
+``load_patches``, ``read_prototype_records``), the same ones discovery writes with.
     RUN/discovery/embedding.npy     unit embeddings of all states [n, D]
-    RUN/discovery/patches.npz       anchor_idx [A], members [A,k+1] (-1 pad), centers [A,D],
-                                    bases [A,D,m] (or [A,m,D])
+    RUN/discovery/patches.npz       anchor_idx [A], members [A,L] (-1 pad), centers [A,D],
+                                    bases [A,D,m]
     RUN/pwnet/<source>/prototypes.json  the PW-Net's prototype-set artifact
                                     (core.pwnet.prototype_set; a bare record list is read too).
                                     For ``ppa`` its filled prototypes (classes discovery could
@@ -29,10 +32,10 @@ from pathlib import Path
 import numpy as np
 
 from core.data.dataset import Dataset, load_dataset
+from core.discovery.patches import Patches, load_patches
+from core.discovery.proxies import ProxyArrays
 from core.errors import PPAError
 from core.pwnet.prototype_set import read_prototype_rows
-
-SOURCES = ("ppa", "heuristic", "kmeans")
 
 
 @dataclass
@@ -99,32 +102,14 @@ class PrototypeSet:
 
 
 @dataclass
-class Proxies:
-    theta_q: np.ndarray  # [P, D] (unnormalised as trained)
-    theta_m: np.ndarray  # [P, D]
-    labels: np.ndarray  # [P]
-
-
-@dataclass
-class Patches:
-    anchor_idx: np.ndarray  # [A]
-    members: np.ndarray  # [A, k+1], -1 padded
-    centers: np.ndarray  # [A, D]
-    bases: np.ndarray  # [A, m, D]
-
-    def __len__(self) -> int:
-        return int(len(self.anchor_idx))
-
-
-@dataclass
 class RunData:
     """What the viewer knows about one run; shared by all clients (read-only)."""
 
     run_dir: Path
     ds: Dataset
     embedding: np.ndarray | None = None
-    proxies: Proxies | None = None
-    patches: Patches | None = None
+    proxies: ProxyArrays | None = None  # discovery's proxies (core type)
+    patches: Patches | None = None  # discovery's patches for the viewer (core type, CPU tensors)
     prototype_sets: dict[str, PrototypeSet] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     set_aliases: dict[str, str] = field(default_factory=dict)  # source -> key in prototype_sets
@@ -225,16 +210,9 @@ def load_run(run_dir: str | Path) -> RunData:
             else:
                 data.notes.append(f"embedding.npy has {emb.shape[0]} rows, the dataset {n}: ignored")
         if (disc / "proxies.npz").exists():
-            with np.load(disc / "proxies.npz", allow_pickle=False) as f:
-                data.proxies = Proxies(f["theta_q"].astype(np.float32), f["theta_m"].astype(np.float32),
-                                       f["proxy_labels"].astype(np.int64))
+            data.proxies = ProxyArrays.load(disc / "proxies.npz")
         if (disc / "patches.npz").exists():
-            with np.load(disc / "patches.npz", allow_pickle=False) as f:
-                centers, bases = f["centers"].astype(np.float32), f["bases"].astype(np.float32)
-                if bases.ndim == 3 and bases.shape[1] == centers.shape[1] != bases.shape[2]:
-                    bases = bases.transpose(0, 2, 1)  # discovery writes [A, D, m]; we use [A, m, D]
-                data.patches = Patches(f["anchor_idx"].astype(np.int64), f["members"].astype(np.int64),
-                                       centers, bases)
+            data.patches = load_patches(disc / "patches.npz")
         if (disc / "prototypes.json").exists():
             base = _read_prototypes(disc / "prototypes.json", "ppa", n)
             pw_ppa = run_dir / "pwnet" / "ppa" / "prototypes.json"

@@ -3,21 +3,21 @@
 With a trained PW-Net for the selected prototype set (``RUN/pwnet/<source>/``, written by
 ``ppa pwnet`` and loaded with ``core.pwnet.PWNet.load``), similarities, contributions
 (``sim_j * W'_j``) and the action come from it. Without one, :class:`LatentScorer` stands in and says so in the panel: the
-k-means baseline's rule (METHOD.md), i.e. ``d_j = ||z - z_j||^2`` in raw latent space, with
+k-means baseline's rule (docs/method.md), i.e. ``d_j = ||z - z_j||^2`` in raw latent space, with
 PW-Net's own similarity and fixed ``W'`` from :mod:`core.pwnet.primitives`.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
+from core.data.classes import read_prototype_records
 from core.data.dataset import Dataset
-from core.pwnet.primitives import fixed_weights, output_class, similarity_np
+from core.pwnet.primitives import fixed_weights, output_class
 from ppa_viewer.app.data import PrototypeSet
 
 
@@ -37,20 +37,33 @@ class Scorer(Protocol):
 
 
 class LatentScorer:
-    """Stand-in for PW-Net: similarity in raw latent space with the fixed ``W'``."""
+    """Stand-in for PW-Net: the k-means baseline's rule, similarity in raw z with the fixed ``W'``.
+
+    It is a :class:`core.pwnet.model.PWNetModule` with the ``identity`` projection (nothing to
+    train), so its distance and similarity are PW-Net's own.
+    """
 
     def __init__(self, ds: Dataset, protos: PrototypeSet) -> None:
+        import torch
+
+        from core.pwnet.model import OutputSpec, PWNetModule
+
         self.ds = ds
         self.protos = protos
         self.valid = protos.valid
-        self.zp = ds.latents[np.where(self.valid, protos.index, 0)].astype(np.float64)
+        zp = ds.latents[np.where(self.valid, protos.index, 0)].astype(np.float32)  # [P, d]
         self.W = fixed_weights(ds.discretizer, ds.n_classes, ds.actions.shape[1], protos.label)
+        kind = "discrete" if ds.discretizer.kind == "discrete" else "box"
+        self.module = PWNetModule(torch.as_tensor(zp), OutputSpec(kind, self.W),
+                                  projection="identity").eval()
         self.source = f"stand-in: latent similarity, fixed W' ({protos.source} set; no PW-Net yet)"
 
     def explain(self, z: np.ndarray) -> Explanation:
-        d = ((self.zp - np.asarray(z, np.float64)[None]) ** 2).sum(1)
-        sims = similarity_np(d)
-        sims = np.where(self.valid, sims, np.nan)
+        import torch
+
+        with torch.inference_mode():
+            s = self.module.similarities(torch.as_tensor(np.asarray(z, np.float32))[None])[0]
+        sims = np.where(self.valid, s.numpy().astype(np.float64), np.nan)
         contrib = np.nan_to_num(sims)[:, None] * self.W
         out = contrib.sum(0)
         nearest = int(np.nanargmax(sims)) if np.isfinite(sims).any() else -1
@@ -95,7 +108,7 @@ def load_scorer(run_dir: Path, ds: Dataset, protos: PrototypeSet) -> Scorer:
             net = PWNet.load(path)
             recs = net.meta_.get("prototypes") if hasattr(net, "meta_") else None
             if not recs and (path / "prototypes.json").exists():
-                recs = json.loads((path / "prototypes.json").read_text())
+                recs, _ = read_prototype_records(path / "prototypes.json")
             rows = np.array([int(r["index"]) for r in recs or []], dtype=np.int64)
             if len(rows) == len(net.prototypes_):
                 return PWNetScorer(ds, protos, net, rows, protos.source)

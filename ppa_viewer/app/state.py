@@ -390,12 +390,15 @@ class ViewerState:
         ring = np.linspace(0, 2 * np.pi, segments, endpoint=False)
         ds_labels = self.data.ds.labels
         cap = PATCH_MAX_FRACTION * self.cloud_radius()
-        for a in range(min(count, len(pt))):
-            mem = pt.members[a][pt.members[a] >= 0]
-            c = pt.centers[a]
+        members, anchors = pt.members.numpy(), pt.anchors.numpy()
+        centers = pt.centers.numpy().astype(np.float32)  # [A, D]
+        bases = pt.bases.numpy().astype(np.float32).transpose(0, 2, 1)  # [A, D, m] -> [A, m, D]
+        for a in range(min(count, len(anchors))):
+            mem = members[a][members[a] >= 0]
+            c = centers[a]
             r = float(np.sqrt(((emb[mem] - c) ** 2).sum(1).mean())) if len(mem) else 0.05
             c3 = self.place_embedding(c[None])[0]
-            V3 = self.embedding_linear(c, pt.bases[a] * max(r, 1e-3))
+            V3 = self.embedding_linear(c, bases[a] * max(r, 1e-3))
             _, S, Vt = np.linalg.svd(V3.astype(np.float64), full_matrices=False)
             s = np.maximum(S[:2] if len(S) >= 2 else np.r_[S, S], 0.01)
             if len(mem):  # guard a noisy local Jacobian: never wider than the members' spread
@@ -409,7 +412,7 @@ class ViewerState:
             verts = np.vstack([c3[None], c3 + np.cos(ring)[:, None] * a1 + np.sin(ring)[:, None] * a2])
             faces = np.stack([np.zeros(segments, int), 1 + np.arange(segments),
                               1 + (np.arange(segments) + 1) % segments], 1)
-            cls = int(ds_labels[int(pt.anchor_idx[a])])
+            cls = int(ds_labels[int(anchors[a])])
             vl, fl = out.setdefault(cls, ([], []))
             base = sum(len(v) for v in vl)
             vl.append(verts.astype(np.float32))

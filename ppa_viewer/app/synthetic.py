@@ -16,6 +16,8 @@ import cv2
 import numpy as np
 
 from core.data.dataset import encode_jpeg, load_dataset, write_dataset
+from core.discovery.patches import save_patches
+from core.discovery.proxies import ProxyArrays
 
 CLASS_RGB = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)]
 
@@ -87,8 +89,7 @@ def write_standin_discovery(run_dir: Path, dim: int = 50, n_patches: int = 40, p
     present = [c for c in range(C) if (ds.labels == c).any()]
     theta_q = np.stack([emb[ds.labels == c].mean(0) for c in present]).astype(np.float32)
     theta_m = (theta_q + rng.normal(0, 0.02, theta_q.shape)).astype(np.float32)
-    np.savez(out / "proxies.npz", theta_q=theta_q, theta_m=theta_m,
-             proxy_labels=np.array(present, np.int64))
+    ProxyArrays(theta_q, theta_m, np.array(present, np.int64)).save(out / "proxies.npz")
     protos = []
     for p, c in enumerate(present):
         rows = np.flatnonzero(ds.labels == c)
@@ -101,16 +102,16 @@ def write_standin_discovery(run_dir: Path, dim: int = 50, n_patches: int = 40, p
     anchors = rng.choice(len(ds), A, replace=False)
     members = -np.ones((A, patch_k + 1), np.int64)
     centers = np.zeros((A, dim), np.float32)
-    bases = np.zeros((A, m, dim), np.float32)
+    bases = np.zeros((A, dim, m), np.float32)  # core's layout: columns are the directions
     for a, i in enumerate(anchors):
         nb = np.argsort(((emb - emb[i]) ** 2).sum(1))[: patch_k + 1]
         members[a, : len(nb)] = nb
         X = emb[nb].astype(np.float64)
         centers[a] = X.mean(0)
         _, _, Vt = np.linalg.svd(X - X.mean(0), full_matrices=False)
-        bases[a, : min(m, len(Vt))] = Vt[:m]
-    np.savez(out / "patches.npz", anchor_idx=anchors.astype(np.int64), members=members,
-             centers=centers, bases=bases)
+        bases[a, :, : min(m, len(Vt))] = Vt[:m].T
+    save_patches(out / "patches.npz", {"anchor_idx": anchors.astype(np.int64), "members": members,
+                                       "centers": centers, "bases": bases})
     if kmeans_set:
         km = []
         for c in present:

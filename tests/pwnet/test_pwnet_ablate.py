@@ -16,11 +16,14 @@ from core.pwnet.prototypes import Prototypes
 CALLS: list = []
 
 
-def fake_discover(ds, dcfg) -> Prototypes:
-    """Stand-in for PPA: the m-th sample of every class (records each call)."""
+def fake_discover(task, dcfg) -> Prototypes:
+    """Stand-in for PPA: the m-th training sample of every class, as a dataset row (records
+    each call)."""
     CALLS.append(dcfg.m)
-    idx = [int(np.flatnonzero(ds.labels == c)[dcfg.m]) for c in range(ds.n_classes)]
-    return Prototypes(np.asarray(idx), np.arange(ds.n_classes), "ppa")
+    rows = task.train_rows
+    lab = task.ds.labels[rows]
+    idx = [int(rows[np.flatnonzero(lab == c)[dcfg.m]]) for c in range(task.n_classes)]
+    return Prototypes(np.asarray(idx), np.arange(task.n_classes), "ppa")
 
 
 def crashing_discover(ds, dcfg) -> Prototypes:
@@ -108,13 +111,15 @@ def test_bad_ablation_arguments(cp_run, tmp_path):
 SEEN: list = []
 
 
-def recording_discover(ds, dcfg) -> Prototypes:
-    SEEN.append(len(ds.labels))
-    return fake_discover(ds, dcfg)
+def recording_discover(task, dcfg) -> Prototypes:
+    SEEN.append(len(task.train_rows))
+    out = fake_discover(task, dcfg)
+    assert not np.isin(out.indices, task.held_rows).any()
+    return out
 
 
 def test_sweep_discovery_sees_the_training_rows_only(cp_run):
-    """The one split holds for sweeps too; returned positions become training-set rows."""
+    """The one split holds for sweeps too: discovery is handed the run's training rows."""
     from core.pwnet.task import load_task
 
     SEEN.clear()

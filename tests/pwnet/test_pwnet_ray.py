@@ -31,7 +31,7 @@ VALUES = ("2", "3", "4")
 KILLED = 3  # the point whose first attempt kills its own worker
 
 
-def killing_discover(ds, dcfg, marks: str):
+def killing_discover(task, dcfg, marks: str):
     """PPA discovery that, on its first attempt for m = KILLED, SIGKILLs its own process."""
     marks_dir = Path(marks)
     Path(marks_dir, f"call-{dcfg.m}-{os.getpid()}-{len(list(marks_dir.iterdir()))}").write_text("")
@@ -39,7 +39,7 @@ def killing_discover(ds, dcfg, marks: str):
     if dcfg.m == KILLED and first:
         Path(marks_dir, f"killed-{dcfg.m}").write_text(str(os.getpid()))
         os.kill(os.getpid(), signal.SIGKILL)
-    return ppa_discover(ds, dcfg)
+    return ppa_discover(task, dcfg)
 
 
 def _sweep(run, **kw) -> AblateConfig:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from core.data.projection import ProjectionParams
 from ppa_viewer.app.camera import fit_camera, free_fraction, in_view
@@ -128,14 +129,16 @@ def test_patch_discs_are_bounded_by_the_clouds_scale(syn_run: Path) -> None:
     data = load_run(syn_run)
     rng = np.random.default_rng(1)
     pt = data.patches
-    pt.members[:] = rng.choice(data.n, pt.members.shape)  # members spread over the whole cloud
+    members = rng.choice(data.n, tuple(pt.members.shape))  # members spread over the whole cloud
+    pt.members[:] = torch.as_tensor(members)
+    n_patches = int(pt.anchors.numel())
     st = ViewerState(data, ProjectionStore(data), params=ProjectionParams(method="pca"))
     cap = PATCH_MAX_FRACTION * st.cloud_radius()
-    spread = np.sqrt(((st.coords[pt.members[0]] - st.coords[pt.members[0]].mean(0)) ** 2)
+    spread = np.sqrt(((st.coords[members[0]] - st.coords[members[0]].mean(0)) ** 2)
                      .sum(1).mean())
     assert 2 * spread > cap  # the members' own spread would have allowed a far bigger disc
-    discs = st.patch_discs(len(pt))
-    assert sum(len(f) for _, f in discs.values()) == len(pt) * 24
+    discs = st.patch_discs(n_patches)
+    assert sum(len(f) for _, f in discs.values()) == n_patches * 24
     for verts, _ in discs.values():
         v = verts.reshape(-1, 25, 3)  # [patch, centre + 24 ring vertices, 3]
         radius = np.linalg.norm(v[:, 1:] - v[:, :1], axis=2).max()

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from core.data.classes import read_prototype_records
 from core.errors import PPAError
 from core.pwnet.config import PWNetConfig
 from core.pwnet.prototypes import Prototypes
@@ -35,28 +36,38 @@ def read_entries(run_dir: Path) -> tuple[list[dict[str, Any]], str | None]:
     if not path.exists():
         raise PPAError(f"run {run_dir} has no discovery artifacts: {path} does not exist; run "
                        f"`ppa discover {run_dir}` first, or choose another --prototypes source")
-    try:
-        raw = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise PPAError(f"{path} is not valid JSON ({e})") from e
-    env_id = None
-    if isinstance(raw, dict):
-        env_id = raw.get("env_id")
-        raw = raw.get("prototypes")
-    if not isinstance(raw, list) or not all(isinstance(e, dict) and "index" in e for e in raw):
-        raise PPAError(f"{path} must hold a list of {{class, index, episode, step}} objects")
-    if env_id is None:
-        for name in ("manifest.json", "run.json", "meta.json"):
-            meta_path = Path(run_dir) / "discovery" / name
-            if meta_path.exists():
-                try:
-                    env_id = json.loads(meta_path.read_text()).get("env_id")
-                except (json.JSONDecodeError, AttributeError):
-                    env_id = None
-                if env_id:
-                    break
-    env_id = env_id or next((e["env_id"] for e in raw if e.get("env_id")), None)
-    return raw, env_id
+    return read_prototype_records(path)
+
+
+def discover(task: Task, config: Any = None) -> Prototypes:
+    """Fit :class:`core.discovery.PPA` on the task's training rows: its grounded prototypes.
+
+    The one "discover on the split's training rows, as dataset rows" used by ``ppa ablate``
+    and ``ppa quality`` (``ppa discover`` fits the same way and writes the estimator).
+
+    Parameters
+    ----------
+    task : Task
+        The run's dataset and split: held-out episodes are never seen nor grounded to.
+    config : DiscoveryConfig, optional
+        Hyper-parameters (default: the paper's).
+
+    Returns
+    -------
+    Prototypes
+        Dataset rows, class-major, ungrounded classes (no training sample) left out and named
+        in ``meta["ungrounded_classes"]`` (and ``missing_classes`` by index).
+    """
+    from core.discovery import PPA
+
+    est = PPA(config).fit(task.ds.latents, task.ds.labels, task.n_classes, progress=False,
+                          rows=task.train_rows)
+    idx = np.asarray(est.prototypes_, np.int64)
+    lab = np.asarray(est.prototype_labels_, np.int64)
+    keep = idx >= 0
+    return Prototypes(idx[keep], lab[keep], "ppa", meta={
+        "missing_classes": [int(c) for c in est.missing_classes_],
+        "ungrounded_classes": [str(task.ds.class_names[c]) for c in est.missing_classes_]})
 
 
 def select(task: Task, per_class: int = 1, seed: int = 0,

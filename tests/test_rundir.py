@@ -1,0 +1,220 @@
+"""One run, one truth: the split and K are recorded once and read (or refused) by every stage."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.data.dataset import CollectConfig, collect_run, load_dataset
+from core.data.split import split_rows
+from core.errors import PPAError
+from core.rundir import DEFAULT_HOLDOUT, RunDir
+from core.types import RunSettings
+from ppa_viewer.cli import main
+
+ACROBOT = Path(__file__).resolve().parents[1] / "assets" / "policies" / "Acrobot-v1"
+
+
+@pytest.fixture(scope="module")
+def acrobot_master(tmp_path_factory) -> Path:
+    """~20 Acrobot episodes (so holdout 0.1 and 0.2 hold out different episodes), no frames."""
+    run = tmp_path_factory.mktemp("acro") / "run"
+    collect_run(CollectConfig(policy=ACROBOT, out=run, steps=1600, n_envs=1, frames=False,
+                              progress=False))
+    return run
+
+
+@pytest.fixture
+def acro(acrobot_master, tmp_path) -> Path:
+    import shutil
+
+    return Path(shutil.copytree(acrobot_master, tmp_path / "run"))
+
+
+def _held(run: Path, holdout: float) -> list[int]:
+    ds = load_dataset(run)
+    return [int(e) for e in np.unique(ds.episode[split_rows(ds, holdout)[1]])]
+
+
+# -- RunDir, client-free ------------------------------------------------------------------------
+
+def test_layout_names_every_stage(tmp_path: Path) -> None:
+    rd = RunDir(tmp_path)
+    assert rd.dataset == tmp_path / "dataset" and rd.discovery == tmp_path / "discovery"
+    assert rd.pwnet("kmeans") == tmp_path / "pwnet" / "kmeans"
+    assert rd.eval_file("ppa") == tmp_path / "eval" / "ppa.json"
+    assert rd.cache == tmp_path / "cache" and rd.ablate == tmp_path / "ablate"
+    assert rd.settings_path == tmp_path / "settings.json"
+
+
+def test_nothing_recorded_gives_the_defaults_or_the_flags(tmp_path: Path) -> None:
+    rd = RunDir(tmp_path)
+    assert rd.recorded() is None
+    s = rd.resolve()
+    assert (s.holdout, s.prototypes_per_class, s.source) == (DEFAULT_HOLDOUT, 1, None)
+    s = rd.resolve(0.1, 3)
+    assert (s.holdout, s.prototypes_per_class) == (0.1, 3)
+
+
+def test_recorded_settings_win_and_a_disagreeing_flag_is_refused(tmp_path: Path) -> None:
+    rd = RunDir(tmp_path)
+    rd.record(RunSettings(0.1, 2), "ppa discover", np.array([9, 19]))
+    doc = json.loads(rd.settings_path.read_text())
+    assert doc["split"]["holdout"] == 0.1 and doc["split"]["held_out_episodes"] == [9, 19]
+    assert doc["recorded_by"] == {"holdout": "ppa discover", "prototypes_per_class": "ppa discover"}
+    s = rd.resolve()
+    assert (s.holdout, s.prototypes_per_class, s.held_out_episodes) == (0.1, 2, (9, 19))
+    assert rd.resolve(0.1, 2).holdout == 0.1  # repeating the recorded value is fine
+    with pytest.raises(PPAError, match=r"^--holdout 0.2 disagrees with this run's recorded "
+                                       r"holdout 0.1 \(ppa discover, .*settings.json\)"):
+        rd.resolve(holdout=0.2)
+    with pytest.raises(PPAError, match=r"^--prototypes-per-class 1 disagrees with this run's "
+                                       r"recorded prototypes-per-class 2"):
+        rd.resolve(prototypes_per_class=1)
+
+
+def test_a_second_record_keeps_the_first(tmp_path: Path) -> None:
+    rd = RunDir(tmp_path)
+    rd.record(RunSettings(0.1, 1), "ppa discover", np.array([9]))
+    before = rd.settings_path.read_bytes()
+    rd.record(rd.resolve(), "ppa pwnet", np.array([9]))
+    assert rd.settings_path.read_bytes() == before
+    with pytest.raises(PPAError, match="recorded meanwhile with holdout 0.1"):
+        rd.record(RunSettings(0.2, 1), "ppa evaluate", np.array([4]))
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("{not json", "cannot read the run's settings"),
+    ("[1, 2, 3]", "expected a ppa-run-settings document"),
+    ('{"schema": "ppa-run-settings", "split": {}}', "expected a ppa-run-settings document"),
+    ('{"schema": "other", "split": {"holdout": 0.2}, "prototypes_per_class": 1}',
+     "expected a ppa-run-settings document"),
+])
+def test_a_corrupt_settings_file_is_one_clear_error(tmp_path: Path, text: str, match: str) -> None:
+    (tmp_path / "settings.json").write_text(text)
+    with pytest.raises(PPAError, match=match):
+        RunDir(tmp_path).resolve()
+
+
+@pytest.mark.parametrize(("holdout", "k", "match"), [
+    (1.0, None, r"--holdout must lie in \[0, 1\), got 1.0"),
+    (-0.1, None, r"--holdout must lie in \[0, 1\), got -0.1"),
+    (None, 0, "--prototypes-per-class must be at least 1, got 0"),
+])
+def test_invalid_flags_are_refused(tmp_path: Path, holdout, k, match) -> None:
+    with pytest.raises(PPAError, match=match):
+        RunDir(tmp_path).resolve(holdout, k)
+
+
+def test_a_run_from_before_settings_json_reads_its_discovery_config(tmp_path: Path) -> None:
+    disc = tmp_path / "discovery"
+    disc.mkdir()
+    (disc / "config.json").write_text(json.dumps({"holdout": 0.25,
+                                                  "config": {"prototypes_per_class": 2}}))
+    s = RunDir(tmp_path).resolve()
+    assert (s.holdout, s.prototypes_per_class) == (0.25, 2)
+    assert s.recorded_by["holdout"] == "ppa discover"
+    with pytest.raises(PPAError, match="--holdout 0.2 disagrees"):
+        RunDir(tmp_path).resolve(0.2)
+    # a dataset newer than that discovery was collected anew: the old discovery decides nothing
+    (tmp_path / "dataset").mkdir()
+    (tmp_path / "dataset" / "manifest.json").write_text("{}")
+    old = (disc / "config.json").stat().st_mtime - 10
+    os.utime(disc / "config.json", (old, old))
+    assert RunDir(tmp_path).recorded() is None
+
+
+# -- the stages, on a real Acrobot run ----------------------------------------------------------
+
+def _one_line_exit_2(capsys, argv: list[str], *needles: str) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    for n in needles:
+        assert n in err[0], err[0]
+
+
+@pytest.mark.slow
+def test_discover_records_the_split_and_every_later_stage_uses_it(acro: Path, capsys) -> None:
+    assert _held(acro, 0.1) != _held(acro, 0.2)  # the two splits differ on this run
+    run = str(acro)
+    assert main(["discover", run, "--holdout", "0.1", "--epochs", "1", "--no-progress"]) == 0
+    settings = json.loads((acro / "settings.json").read_text())
+    assert settings["split"]["holdout"] == 0.1
+    assert settings["split"]["held_out_episodes"] == _held(acro, 0.1)
+    assert settings["recorded_by"]["holdout"] == "ppa discover"
+    disc = json.loads((acro / "discovery" / "config.json").read_text())
+    assert disc["holdout"] == 0.1
+    protos = json.loads((acro / "discovery" / "prototypes.json").read_text())
+    ds = load_dataset(acro)
+    held_eps = set(_held(acro, 0.1))
+    assert all(int(ds.episode[p["index"]]) not in held_eps for p in protos if p["index"] >= 0)
+
+    assert main(["pwnet", run, "--prototypes", "ppa", "--epochs", "1"]) == 0
+    pw = json.loads((acro / "pwnet" / "ppa" / "pwnet.json").read_text())
+    assert pw["meta"]["holdout"] == 0.1
+    pset = json.loads((acro / "pwnet" / "ppa" / "prototypes.json").read_text())
+    assert pset["split"]["holdout"] == 0.1 and pset["split"]["held_episodes"] == _held(acro, 0.1)
+
+    assert main(["evaluate", run, "--method", "ppa", "--trainings", "1", "--episodes", "1",
+                 "--epochs", "1", "--no-progress"]) == 0
+    ev = json.loads((acro / "eval" / "ppa.json").read_text())
+    assert ev["config"]["holdout"] == 0.1 and ev["config"]["prototypes_per_class"] == 1
+    assert ev["trainings"][0]["prototype_set"]["split"]["holdout"] == 0.1
+    capsys.readouterr()
+
+    for argv in (["pwnet", run, "--prototypes", "ppa", "--holdout", "0.2"],
+                 ["evaluate", run, "--method", "ppa", "--holdout", "0.2"],
+                 ["quality", run, "--holdout", "0.2"],
+                 ["discover", run, "--holdout", "0.2"],
+                 ["pwnet", run, "--prototypes", "heuristic", "--prototypes-per-class", "2"]):
+        before = sorted(p.relative_to(acro) for p in acro.rglob("*"))
+        flag = "--holdout 0.2" if "--holdout" in argv else "--prototypes-per-class 2"
+        _one_line_exit_2(capsys, argv, flag, "disagrees", "recorded", "ppa discover")
+        assert sorted(p.relative_to(acro) for p in acro.rglob("*")) == before  # nothing written
+
+
+@pytest.mark.slow
+def test_the_first_stage_decides_when_discovery_has_not_run(acro: Path, capsys) -> None:
+    run = str(acro)
+    assert main(["pwnet", run, "--prototypes", "heuristic", "--holdout", "0.1",
+                 "--epochs", "1"]) == 0
+    s = RunDir(acro).resolve()
+    assert (s.holdout, s.recorded_by["holdout"]) == (0.1, "ppa pwnet")
+    capsys.readouterr()
+    _one_line_exit_2(capsys, ["discover", run, "--holdout", "0.2"], "--holdout 0.2 disagrees",
+                     "ppa pwnet")
+    assert main(["discover", run, "--epochs", "1", "--no-progress"]) == 0  # reads 0.1
+    assert json.loads((acro / "discovery" / "config.json").read_text())["holdout"] == 0.1
+
+
+def test_a_new_dataset_forgets_the_recorded_settings(acro: Path) -> None:
+    RunDir(acro).record(RunSettings(0.1, 1), "ppa discover", np.array(_held(acro, 0.1)))
+    collect_run(CollectConfig(policy=ACROBOT, out=acro, steps=300, n_envs=1, frames=False,
+                              progress=False, overwrite=True))
+    assert not (acro / "settings.json").exists()
+
+
+def test_a_replaced_dataset_under_a_recorded_split_is_refused(acro: Path) -> None:
+    from core.pwnet.task import load_task
+
+    RunDir(acro).record(RunSettings(0.2, 1), "ppa discover", np.array([0, 1]))
+    with pytest.raises(PPAError, match=r"holds out episodes \[0, 1\], but the dataset .* splits "
+                                       r"into held-out episodes \[4, 9"):
+        load_task(acro)
+
+
+def test_the_study_build_refuses_a_k_that_is_not_the_runs(acro: Path, tmp_path: Path) -> None:
+    from core.study.config import BuildSpec
+    from core.study.scenarios import build
+
+    RunDir(acro).record(RunSettings(0.2, 1), "ppa discover", np.array(_held(acro, 0.2)))
+    spec = BuildSpec(policy=str(ACROBOT), out=str(tmp_path / "study"), run=str(acro),
+                     prototypes_per_class=2)
+    with pytest.raises(PPAError, match=r"prototypes_per_class: --prototypes-per-class 2 "
+                                       r"disagrees with this run's recorded"):
+        build(spec)

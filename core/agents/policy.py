@@ -170,28 +170,13 @@ def split_sb3(model) -> Split:
     raise PolicyError(f"unsupported SB3 algorithm {type(model).__name__}; supported: {ALGOS}")
 
 
-def split_module(module: nn.Module, head: str | None = None) -> Split:
-    """Split a plain module at its head ``nn.Linear`` (``head`` or the last one registered).
-
-    The latent is whatever that Linear receives, captured by a forward hook, so any
-    architecture works; the post-head transform is left ``identity`` here (the loaders find
-    it by probing: :func:`core.agents.torch_module.adapter_from_agent`).
-    """
-    from core.agents.torch_module import ModuleRunner, find_head
-
-    name, layer = find_head(module, head, type(module).__name__)
-    runner = ModuleRunner(module, name)
-    return Split(lambda t: runner(t)[0], layer, PostHead("identity"), lambda t: runner(t)[2],
-                 full=runner)
-
-
 class PolicyAdapter:
     """A black-box policy seen as ``pi(s) = W f_enc(s) + b`` on its own environment.
 
     Parameters
     ----------
     split:
-        Encoder and head (from :func:`split_sb3` or :func:`split_module`).
+        Encoder and head (from :func:`split_sb3`, or built by :mod:`core.agents.torch_module`).
     env_id, wrappers:
         The environment the policy acts in and the wrappers it was trained with.
     observation_space, action_space:
@@ -313,11 +298,6 @@ class PolicyAdapter:
     def encode(self, obs: np.ndarray) -> np.ndarray:
         """Latents ``z = f_enc(s)``, shape ``[B, d]``."""
         return self.forward(obs)[0]
-
-    @torch.inference_mode()
-    def reference_output(self, obs: np.ndarray) -> np.ndarray:
-        """The policy's own output through its own forward path (for verification)."""
-        return self.split.reference(self.obs_tensor(obs)).float().numpy()
 
     # -- acting -----------------------------------------------------------------------------
     def output_to_action(self, out: np.ndarray) -> np.ndarray:

@@ -33,7 +33,6 @@ from core.agents.transforms import PostHead, complete, identify, verify
 from core.errors import PolicyError
 from core.types import AgentSpec, WrapperSpec
 
-PT_SUFFIXES = (".pt", ".pth", ".ts", ".jit")
 N_PROBE = 256
 
 

@@ -38,7 +38,6 @@ from core.errors import PolicyError
 
 TOL = 1e-6
 BOX_KINDS = ("identity", "clamp", "tanh", "sigmoid", "sb3_squash")
-DISCRETE_KINDS = ("identity", "softmax", "log_softmax", "shift", "argmax")
 KINDS = (*BOX_KINDS, "softmax", "log_softmax", "shift", "argmax", "callable")
 
 

@@ -22,8 +22,6 @@ import numpy as np
 
 from core.data.action_names import control_names, discrete_names
 
-CARRACING_NAMES = {"steer": ("left", "right"), "gas": "gas", "brake": "brake"}
-
 
 @dataclass(frozen=True)
 class Discretizer:

@@ -87,14 +87,6 @@ class Patches:
     bases: Tensor
     sq_dists: np.ndarray | None = field(default=None, repr=False)
 
-    def membership(self, n_points: int) -> Tensor:
-        """Boolean [N, n]: ``out[i, a]`` is True iff point i is a member of patch a."""
-        out = torch.zeros(n_points, self.anchors.numel(), dtype=torch.bool,
-                          device=self.members.device)
-        rows, cols = torch.nonzero(self.members >= 0, as_tuple=True)
-        out[self.members[rows, cols], rows] = True
-        return out
-
 
 def _sq_dists_to(points: np.ndarray, targets: np.ndarray,
                  chunk_elems: int = 1 << 22) -> np.ndarray:

@@ -20,6 +20,8 @@ import viser
 def client_scene_html(server: viser.ViserServer, client: viser.ClientHandle,
                       redraw: Callable[[], None], dark_mode: bool = False) -> str:
     """Standalone HTML of ``client``'s scene; ``redraw`` must re-add all its scene nodes."""
+    # viser internal, pinned <1.2 in pyproject.toml: _websock_connection, _websock_server, _broadcast_buffer,
+    # _record_handles, _messages and _insert_message (viser 1.1's scene serializer)
     conn = client._websock_connection  # noqa: SLF001
     ser = conn.get_message_serializer(filter=lambda m: m.include_in_scene_serialization)
     buf = server._websock_server._broadcast_buffer  # noqa: SLF001
@@ -31,7 +33,7 @@ def client_scene_html(server: viser.ViserServer, client: viser.ClientHandle,
         conn._record_handles.remove(ser)  # noqa: SLF001
         raise
     # server-wide messages first, then the client's redraw
-    recorded = ser._messages  # noqa: SLF001
+    recorded = ser._messages  # noqa: SLF001 (viser internal, pinned <1.2 in pyproject.toml)
     ser._messages = []  # noqa: SLF001
     for m in shared:
         ser._insert_message(m)  # noqa: SLF001

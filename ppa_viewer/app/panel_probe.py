@@ -11,7 +11,8 @@ mantine ``Paper`` around :data:`PANEL_MARK`, an empty element the GUI adds) agai
 canvas, in CSS pixels. When the free interval changes it sends it to a hidden text input,
 as JSON ``{"u0": .., "u1": ..}``: the widest stretch of canvas width the panel leaves
 free, as shares of the width from the left. It uses the page's own ``window.__viserMutable``
-(the canvas and viser's ``sendMessage``). Without it the page sends nothing, and the server
+(the canvas and viser's ``sendMessage``; a viser internal, hence the pin ``viser>=1.1.1,<1.2``
+in pyproject.toml). Without it the page sends nothing, and the server
 keeps :func:`ppa_viewer.app.camera.free_fraction`'s guess. No viser imports here.
 """
 
@@ -31,6 +32,7 @@ PROBE_JS = """(() => {
   let last = null;
   const measure = () => {
     if (window[flag] !== uuid) { clearInterval(timer); return; }
+    // viser internal, pinned <1.2 in pyproject.toml
     const m = window.__viserMutable, mark = document.getElementById(%(mark)s);
     if (!m || !m.canvas || !m.sendMessage || !mark) { return; }
     const c = m.canvas.getBoundingClientRect();

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import viser
-from viser import _messages
+from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 
 from ppa_viewer.app.background import BackgroundFit
 from ppa_viewer.app.camera import CameraFit, fit_camera, free_fraction
@@ -151,6 +151,7 @@ class ClientSession:
         # the page measures the panel over its canvas and reports it here (panel_probe)
         self._gui_probe = gui.add_text("panel", "", visible=False)
         self._gui_probe.on_update(self._on_panel_probe)
+        # viser internal, pinned <1.2 in pyproject.toml: _websock_connection, _messages, _impl
         self.client._websock_connection.queue_message(
             _messages.RunJavascriptMessage(source=probe_js(self._gui_probe._impl.uuid)))
         tabs = gui.add_tab_group()

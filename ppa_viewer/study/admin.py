@@ -84,8 +84,9 @@ class AdminUI:
         self.client = client
         self.table: Any = None
         gui = client.gui
-        from viser import _messages
+        from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 
+        # viser internal, pinned <1.2 in pyproject.toml
         client._websock_connection.queue_message(_messages.RunJavascriptMessage(
             source=study_js()))
         self.modal = gui.add_modal("Study admin")

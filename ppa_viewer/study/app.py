@@ -19,7 +19,7 @@ from collections.abc import Callable
 from typing import Any
 
 import viser
-from viser import _messages
+from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 
 from core.errors import PPAError
 from core.study.config import StudyServeConfig, db_url
@@ -52,6 +52,7 @@ def _guard_gui_updates(client: viser.ClientHandle, refused: Callable[[], None]) 
     viser applies every property of a ``GuiUpdateMessage`` to its state and asserts unknown
     ones (a traceback per forged message); a participant's browser only ever sends values.
     """
+    # viser internal, pinned <1.2 in pyproject.toml: _websock_connection, _incoming_handlers
     conn = client._websock_connection
     handlers = conn._incoming_handlers.get(_messages.GuiUpdateMessage, [])
     for i, cb in enumerate(handlers):

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import viser
-from viser import _messages
+from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 
 from core.errors import PPAError
 from core.study.session import GROUPS, InvalidInput, Session, View
@@ -102,7 +102,7 @@ class ParticipantUI:
         """Ask the browser for a localStorage value; the future holds the reply."""
         fut: asyncio.Future = asyncio.get_running_loop().create_future()
         request_uuid = uuid.uuid4().hex
-        conn = self.client._websock_connection
+        conn = self.client._websock_connection  # viser internal, pinned <1.2 in pyproject.toml
         msg_cls = _messages.LocalStorageGetItemResponseMessage
 
         def got(_client_id: int, message: Any) -> None:
@@ -129,14 +129,14 @@ class ParticipantUI:
     # -- identification -----------------------------------------------------------------------
     async def start(self) -> None:
         """Identify the participant (local storage, link) and show their page."""
-        conn = self.client._websock_connection
+        conn = self.client._websock_connection  # viser internal, pinned <1.2 in pyproject.toml
         conn.queue_message(_messages.RunJavascriptMessage(source=study_js()))
         conn.queue_message(_messages.RunJavascriptMessage(source=LINK_JS))  # before the reads
         # the tab hidden and shown again: the page's active time stops meanwhile
         self._gui_visibility = self.gui.add_text("visibility", "", visible=False)
         self._gui_visibility.on_update(self._on_visibility)
         conn.queue_message(_messages.RunJavascriptMessage(
-            source=visibility_js(self._gui_visibility._impl.uuid)))
+            source=visibility_js(self._gui_visibility._impl.uuid)))  # _impl: viser internal, pinned <1.2 in pyproject.toml
         replies = asyncio.gather(*(self._ls_request(k) for k in (
             "ppa_pid", "ppa_token", "ppa_link_pid", "ppa_link_preview")))
         replies.add_done_callback(_retrieve)  # a browser that left: no "never retrieved" log

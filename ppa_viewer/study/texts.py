@@ -19,6 +19,7 @@ VISIBILITY_JS = """(() => {
   let n = 0;
   const send = () => {
     if (window[flag] !== uuid) { return; }
+    // viser internal, pinned <1.2 in pyproject.toml
     const m = window.__viserMutable;
     n += 1;  // a new value each time: viser passes on changes only
     try {

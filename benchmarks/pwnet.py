@@ -20,14 +20,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from core.pwnet import OutputSpec, PWNet, PWNetConfig, PWNetModule, similarity
+from core.pwnet import OutputSpec, PWNet, PWNetConfig, PWNetModule, pwnet_similarity
 
 
 def naive_step(heads: list[nn.Sequential], protos: torch.Tensor, W: torch.Tensor, z: torch.Tensor) -> None:
     sims = []
     for j, h in enumerate(heads):
         d = ((h(z) - h(protos[j:j + 1])) ** 2).sum(1)
-        sims.append(similarity(d))
+        sims.append(pwnet_similarity(d))
     (torch.stack(sims, 1) @ W).sum().backward()
 
 

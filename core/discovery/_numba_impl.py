@@ -562,7 +562,8 @@ def _inv_pow(x, a, two_a):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def similarity(XP, assign, sq, gram, n_alpha, two_alpha, n_beta, two_beta):  # pragma: no cover
+def fused_manifold_similarity(XP, assign, sq, gram, n_alpha, two_alpha, n_beta,
+                              two_beta):  # pragma: no cover
     """Symmetric similarity [N, N] from the projections ``XP[i, a] = P_a^T e_i`` [N, n, m].
 
     ``p^2 = ||XP[i, a(j)] - XP[j, a(j)]||^2``, ``o^2 = max(||e_i - e_j||^2 - p^2, 0)`` with

@@ -83,6 +83,6 @@ def neighbour_order(X, anchors, length):
     return _impl.neighbour_order(X, anchors, length)
 
 
-def similarity(XP, assign, sq, gram, n_alpha, two_alpha, n_beta, two_beta):
-    """See :func:`core.discovery._numba_impl.similarity`."""
-    return _impl.similarity(XP, assign, sq, gram, n_alpha, two_alpha, n_beta, two_beta)
+def fused_manifold_similarity(XP, assign, sq, gram, n_alpha, two_alpha, n_beta, two_beta):
+    """See :func:`core.discovery._numba_impl.fused_manifold_similarity`."""
+    return _impl.fused_manifold_similarity(XP, assign, sq, gram, n_alpha, two_alpha, n_beta, two_beta)

@@ -17,7 +17,7 @@ Vectorised without an N x N x d tensor: with the projections ``E P`` [N, n, m],
 ``p^2 = ||P^T e_i - P^T e_j||^2`` (P = P_a(j)) from one gathered N x N x m difference (m is
 small; an earlier ``[N, n m] x [n m, N]`` product for the cross term cost n/m times more), and
 ``o^2 = ||e_i - e_j||^2 - p^2`` (clamped at 0). When numba imports, the N x N part runs
-fused in :func:`core.discovery._numba_kernels.similarity` (same arithmetic, ~2x cheaper).
+fused in :func:`core.discovery._numba_kernels.fused_manifold_similarity` (same arithmetic, ~2x cheaper).
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def _similarity_np(X: np.ndarray, patches: Patches, n_alpha: float, n_beta: floa
                    patches.sq_dists)  # [N]
     XP = (X @ B.transpose(1, 0, 2).reshape(d, n * m)).reshape(N, n, m)  # P_a^T e_i
     if _numba_kernels.ready():  # the same arithmetic, fused (no N x N temporaries)
-        return _numba_kernels.similarity(XP, a, (X * X).sum(-1), X @ X.T, float(n_alpha),
+        return _numba_kernels.fused_manifold_similarity(XP, a, (X * X).sum(-1), X @ X.T, float(n_alpha),
                                          _two_a(n_alpha), float(n_beta), _two_a(n_beta))
     # p^2 = ||P_a(j)^T e_i - P_a(j)^T e_j||^2, gathered per column j (N x N x m, no N x n m
     # x N product and no cancellation)

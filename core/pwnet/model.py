@@ -37,7 +37,7 @@ from core.errors import PPAError
 from core.io import atomic_dir
 from core.ops import row_norm
 from core.pwnet.config import PROJECTIONS, PWNetConfig
-from core.pwnet.primitives import similarity
+from core.pwnet.primitives import pwnet_similarity
 
 SCHEMA = "ppa-pwnet"
 SCHEMA_VERSION = 1
@@ -148,7 +148,7 @@ class PWNetModule(nn.Module):
 
     def forward(self, z: Tensor) -> Tensor:
         """Logits (discrete) or actions in env units (box), ``[B, A]``."""
-        return self.squash(similarity(self.distances(z)) @ self.W_prime)
+        return self.squash(pwnet_similarity(self.distances(z)) @ self.W_prime)
 
     def squash(self, a: Tensor) -> Tensor:
         """Box: tanh rescaled to the bounds on signed controls, ReLU clipped on unsigned ones."""
@@ -284,7 +284,7 @@ class PWNet:
     def similarities(self, Z: np.ndarray) -> np.ndarray:
         """``sim_j`` for every state and prototype, ``[n, P]``."""
         self._check()
-        return similarity(self.module_.distances(torch.as_tensor(np.asarray(Z, np.float32)))).numpy()
+        return pwnet_similarity(self.module_.distances(torch.as_tensor(np.asarray(Z, np.float32)))).numpy()
 
     def predict(self, Z: np.ndarray) -> np.ndarray:
         """Env actions: class indices ``[n]`` (discrete) or action vectors ``[n, A]`` (box)."""

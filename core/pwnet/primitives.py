@@ -15,13 +15,13 @@ from torch import Tensor
 from core.data.discretize import Discretizer
 
 
-def similarity(d: Tensor) -> Tensor:
+def pwnet_similarity(d: Tensor) -> Tensor:
     """PW-Net's similarity ``log((d + 1) / (d + 1e-5))`` of squared distances ``d`` (any shape)."""
     return torch.log((d + 1.0) / (d + 1e-5))
 
 
-def similarity_np(d: np.ndarray) -> np.ndarray:
-    """:func:`similarity` on a numpy array (float64 in, float64 out)."""
+def pwnet_similarity_np(d: np.ndarray) -> np.ndarray:
+    """:func:`pwnet_similarity` on a numpy array (float64 in, float64 out)."""
     d = np.asarray(d, np.float64)
     return np.log((d + 1.0) / (d + 1e-5))
 

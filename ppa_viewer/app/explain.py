@@ -17,7 +17,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from core.data.dataset import Dataset
-from core.pwnet.primitives import fixed_weights, output_class, similarity_np
+from core.pwnet.primitives import fixed_weights, output_class, pwnet_similarity_np
 from ppa_viewer.app.data import PrototypeSet
 
 
@@ -49,7 +49,7 @@ class LatentScorer:
 
     def explain(self, z: np.ndarray) -> Explanation:
         d = ((self.zp - np.asarray(z, np.float64)[None]) ** 2).sum(1)
-        sims = similarity_np(d)
+        sims = pwnet_similarity_np(d)
         sims = np.where(self.valid, sims, np.nan)
         contrib = np.nan_to_num(sims)[:, None] * self.W
         out = contrib.sum(0)

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from core.errors import PPAError
-from core.pwnet import OutputSpec, PWNet, PWNetConfig, PWNetModule, load_task, similarity
+from core.pwnet import OutputSpec, PWNet, PWNetConfig, PWNetModule, load_task, pwnet_similarity
 from core.pwnet.run import train_pwnet
 
 
@@ -58,7 +58,7 @@ def naive_forward(module: PWNetModule, z: np.ndarray) -> np.ndarray:
 
 def test_similarity_formula():
     d = np.array([0.0, 1e-6, 0.3, 1.0, 17.0, 1e4])
-    got = similarity(torch.as_tensor(d)).numpy()
+    got = pwnet_similarity(torch.as_tensor(d)).numpy()
     want = np.log((d + 1) / (d + 1e-5))
     np.testing.assert_allclose(got, want, rtol=1e-12)
     assert got[0] == pytest.approx(math.log(1e5))  # a state on its prototype: maximal similarity

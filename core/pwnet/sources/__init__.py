@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from core.pwnet.sources import heuristic, kmeans, learned, ppa, uniform
+from core.pwnet.sources import heuristic, kmeans, learned, ppa, random_states
 
 SOURCE_FUNCTIONS = {
     "ppa": ppa.select,
     "heuristic": heuristic.select,
     "kmeans": kmeans.select,
     "learned": learned.select,
-    "random": uniform.select,
+    "random": random_states.select,
 }
 
-__all__ = ["SOURCE_FUNCTIONS", "heuristic", "kmeans", "learned", "ppa", "uniform"]
+__all__ = ["SOURCE_FUNCTIONS", "heuristic", "kmeans", "learned", "ppa", "random_states"]

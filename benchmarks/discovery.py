@@ -10,7 +10,6 @@ over ``--epochs`` epochs and extrapolated to 200 unless ``--full``.
     python -m benchmarks.discovery --full          # the whole 200-epoch run (long)
     python -m benchmarks.discovery --epochs 0      # per-batch table only
     python -m benchmarks.discovery --dz 64 --anchors 16 --dataset RUN/dataset  # real latents
-    python -m benchmarks.discovery --kernel numpy  # the numpy patch kernel (numba off)
     python -m benchmarks.discovery --dz 64 --anchors 16 --batch-dataset RUN/dataset  # + real-like
     python -m benchmarks.discovery --dataset RUN/dataset --full-run --epochs 200  # real full run
 
@@ -411,16 +410,12 @@ def main(argv: list[str] | None = None) -> None:
                     help="epochs of that PPA (--batch-dataset)")
     ap.add_argument("--threads", type=int, default=1,
                     help="CPU threads of torch, numba and BLAS (core.threads.set_threads)")
-    ap.add_argument("--kernel", choices=("auto", "numpy"), default="auto",
-                    help="patch kernel: auto (numba when importable) or numpy (numba off)")
     args = ap.parse_args(argv)
     if args.full_run and not args.dataset:
         ap.error("--full-run needs --dataset RUN/dataset")
     if args.dz is None:
         args.dz = [] if args.full_run else [64, 256, 512]
-    if args.kernel == "numpy":
-        _numba_kernels.AVAILABLE = False
-    kernel = "numba" if _numba_kernels.ready() else "numpy"
+    _numba_kernels.ready()  # import numba (the one patch kernel) before limiting threads
     set_threads(args.threads)  # after numba's import, so that its pool is limited too
     t = time.process_time()
     build_patches(torch.eye(8, dtype=torch.float64), torch.arange(2))  # load/compile the kernel
@@ -428,7 +423,7 @@ def main(argv: list[str] | None = None) -> None:
     cfg = DiscoveryConfig()
     out = {"machine": {"python": sys.version.split()[0], "torch": torch.__version__,
                        "platform": platform.platform(), "threads": threads_in_force()},
-           "kernel": {"patches": kernel, "first_call_cpu_s": first_call},
+           "kernel": {"patches": "numba", "first_call_cpu_s": first_call},
            "config": {"m": cfg.m, "k": cfg.k, "T": cfg.T, "batch": cfg.batch_size},
            "per_batch": []}
     for d_z in args.dz:

@@ -48,7 +48,7 @@ def kernels() -> dict[str, str]:
     """Which implementation each hot path uses here (as resolved now)."""
     from core.discovery import _numba_kernels
 
-    return {"discovery_patches": "numba" if _numba_kernels.ready() else "numpy",
+    return {"discovery_patches": "numba" if _numba_kernels.ready() else "unavailable",
             "device": "cpu"}
 
 

@@ -14,7 +14,7 @@ def test_provenance_names_code_packages_machine_kernels_threads():
     p = provenance()
     assert set(p) == {"code", "packages", "machine", "kernels", "threads"}
     assert set(PACKAGES) <= set(p["packages"]) and p["packages"]["torch"]
-    assert p["kernels"]["discovery_patches"] in ("numba", "numpy")
+    assert p["kernels"]["discovery_patches"] == "numba"  # the one patch kernel
     assert p["threads"]["torch"] >= 1
 
 

@@ -1,12 +1,13 @@
 """Numba-compiled discovery kernels: greedy patch growth, one sequential pass per anchor.
 
-The numpy kernel in :mod:`core.discovery.patches` batches the greedy rule over anchors and
-pays ~1 us of interpreter and dispatch overhead per array operation, dozens of operations per
-round; on real latents (small patches, mixed accepts and rejects) that overhead, not the
-arithmetic, is most of its cost. This kernel runs the rule straight, anchor by anchor and
-candidate by candidate, compiled, and decides every candidate exactly as the numpy kernel's
-:func:`~core.discovery.patches._residual_ok` does (the naive twin's per-member test), with the
-same cheap shortcuts in front, each safe by a relative margin:
+This is the one production kernel of patch growth (numba is a required dependency). The
+batched numpy version of the same rule (``tests/discovery/numpy_twin.py``, once the
+fallback, now a test twin) pays ~1 us of interpreter and dispatch overhead per array
+operation, dozens of operations per round; on real latents (small patches, mixed accepts and
+rejects) that overhead, not the arithmetic, is most of its cost. This kernel runs the rule
+straight, anchor by anchor and candidate by candidate, compiled, and decides every candidate
+exactly as the numpy twin's ``_residual_ok`` does (the naive twin's per-member test), with
+the same cheap shortcuts in front, each safe by a relative margin:
 
 1. ``|X'| - 1 <= m`` or an RMS radius ~0: accept (exact PCA / identical points);
 2. Ky Fan bound with the frame of the last eigendecomposition: ``total <= trace - ||Y B||^2``
@@ -14,7 +15,7 @@ same cheap shortcuts in front, each safe by a relative margin:
 3. Cholesky of the centred Gram with its structural null direction lifted:
    ``lam_min > |X'| lim / j`` rejects, and for ``j = 1`` ``lam_min <= lim`` accepts;
 4. full eigendecomposition and every member's residual ``sum_{j below top m} lam_j U_ij^2 <= lim``
-   (an eigenvalues-only step before it, as in the numpy kernel, was measured slower here:
+   (an eigenvalues-only step before it, as in the numpy twin, was measured slower here:
    on real latents most of the tests it cannot settle are rejections it cannot certify).
 
 Eigendecompositions use a compiled tred2/tqli (:func:`_sym_eigh`, ~1 us at 5x5, ~4 us at
@@ -27,7 +28,7 @@ uncentred Gram ``K`` of each anchor's neighbours; the embedding dimension enters
 ``K`` and in the final bases.
 
 Imported only through :mod:`core.discovery._numba_kernels` (which keeps ``import numba``
-off the import path of :mod:`core.discovery` and falls back to numpy without it).
+off the import path of :mod:`core.discovery`).
 """
 
 from __future__ import annotations

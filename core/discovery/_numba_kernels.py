@@ -1,9 +1,12 @@
-"""Optional numba kernels of the discovery step (patches, similarity), loaded lazily.
+"""The numba kernels of the discovery step (patches, similarity), loaded lazily.
 
-numba is not a hard dependency. :func:`ready` imports :mod:`core.discovery._numba_impl` (and
-so numba, ~0.3 s) on first use only, and says whether the compiled kernels can be used;
-callers fall back to their numpy code when it returns False. Set :data:`AVAILABLE` to False
-to force the numpy path (tests, benchmarks).
+numba is a required dependency (pyproject.toml); it is imported late only to keep its
+import (~0.3 s) off ``import core.discovery``. :func:`ready` imports
+:mod:`core.discovery._numba_impl` (and so numba) on first use and says whether the compiled
+kernels can be used. Patch growth has no other production kernel:
+:func:`core.discovery.patches.build_patches` raises when :func:`ready` is False. The manifold
+similarity keeps a numpy path (same arithmetic, unfused) that it takes when :func:`ready` is
+False; tests set :data:`AVAILABLE` to False to exercise it.
 
 The kernels are compiled with ``cache=True``: the first process on a machine compiles them
 (~5-10 s CPU on a busy 2-core box), later ones load the cache (~0.2 s plus numba's import).
@@ -28,7 +31,7 @@ def _findable() -> bool:
         return False
 
 
-#: Whether the numba kernels may be used (numba findable, and not switched off).
+#: Whether the numba kernels may be used (numba findable, and not switched off by a test).
 AVAILABLE: bool = _findable()
 _impl: ModuleType | None = None
 
@@ -61,7 +64,7 @@ def ready() -> bool:
         try:
             _point_cache_out_of_tree()
             from core.discovery import _numba_impl
-        except Exception:  # pragma: no cover - numba present but broken: numpy fallback
+        except Exception:  # pragma: no cover - numba present but broken
             AVAILABLE = False
             return False
         _impl = _numba_impl

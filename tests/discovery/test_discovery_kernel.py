@@ -51,7 +51,8 @@ def test_kernel_matches_naive_twin(kind: str, N: int, n_classes: int) -> None:
     n = min(16, N)
     anchors = rng.choice(N, n, replace=False)
     ref = naive_patches(E, anchors, m=3, k=20, T=0.9)
-    P = build_patches(torch.from_numpy(E), torch.from_numpy(anchors), m=3, k=20, threshold=0.9)
+    P = build_patches(torch.from_numpy(E), torch.from_numpy(anchors), m=3, n_candidates=20,
+                      threshold=0.9)
     for a in range(n):
         got = P.members[a][P.members[a] >= 0].tolist()
         assert got == ref[a][0], f"patch {a}: {got} != {ref[a][0]}"
@@ -70,7 +71,8 @@ def test_kernel_other_hyper_parameters() -> None:
     anchors = rng.choice(40, 8, replace=False)
     for m, k, T in ((1, 5, 0.8), (2, 30, 0.95), (5, 10, 0.99)):
         ref = naive_patches(E, anchors, m=m, k=k, T=T)
-        P = build_patches(torch.from_numpy(E), torch.from_numpy(anchors), m=m, k=k, threshold=T)
+        P = build_patches(torch.from_numpy(E), torch.from_numpy(anchors), m=m, n_candidates=k,
+                          threshold=T)
         for a in range(8):
             assert P.members[a][P.members[a] >= 0].tolist() == ref[a][0]
         s = manifold_similarity(torch.from_numpy(E), P, 2.0, 1.0).numpy()
@@ -84,7 +86,7 @@ def test_patch_growth_is_selective() -> None:
     plane[:, :3] = rng.uniform(-1, 1, (30, 3))
     cloud = rng.normal(size=(10, 10)) * 0.5
     E = np.concatenate([plane, cloud])
-    P = build_patches(torch.from_numpy(E), torch.tensor([0]), m=3, k=39, threshold=0.9)
+    P = build_patches(torch.from_numpy(E), torch.tensor([0]), m=3, n_candidates=39, threshold=0.9)
     mem = set(P.members[0][P.members[0] >= 0].tolist())
     assert set(range(30)) <= mem
     assert len(mem & set(range(30, 40))) <= 1  # at most the first cloud point (exact PCA step)
@@ -92,7 +94,8 @@ def test_patch_growth_is_selective() -> None:
 
 def test_identical_points_form_one_patch_with_zero_basis() -> None:
     E = np.tile(unit(np.ones((1, 8))), (10, 1))
-    P = build_patches(torch.from_numpy(E), torch.tensor([0, 5]), m=3, k=20, threshold=0.9)
+    P = build_patches(torch.from_numpy(E), torch.tensor([0, 5]), m=3, n_candidates=20,
+                      threshold=0.9)
     assert P.counts.tolist() == [10, 10]
     assert torch.all(P.bases == 0)
     s = manifold_similarity(torch.from_numpy(E), P)
@@ -114,7 +117,7 @@ def test_assignment_prefers_containing_patch() -> None:
     q is in no patch: it uses the nearest anchor's (B)."""
     E = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.6, 0.0], [2.2, 0.0],  # A, a1, p, q
                       [3.0, 0.0], [3.0, 0.5], [3.0, -0.5]], dtype=torch.float64)  # B, b1, b2
-    P = build_patches(E, torch.tensor([0, 4]), m=3, k=0, threshold=0.9)  # no growth
+    P = build_patches(E, torch.tensor([0, 4]), m=3, n_candidates=0, threshold=0.9)  # no growth
     assert [sorted(r) for r in P.members.tolist()] == [[0, 1, 2], [4, 5, 6]]
     assert assign_patches(E, P).tolist() == [0, 0, 0, 1, 1, 1, 1]
 
@@ -150,7 +153,7 @@ def test_outlier_near_threshold_matches_naive(h: float) -> None:
     rng = np.random.default_rng(5)
     E = _flat_with_outlier(h, rng)
     ref = naive_patches(E, [0], m=3, k=30, T=0.9)
-    P = build_patches(torch.from_numpy(E), torch.tensor([0]), m=3, k=30, threshold=0.9)
+    P = build_patches(torch.from_numpy(E), torch.tensor([0]), m=3, n_candidates=30, threshold=0.9)
     assert P.members[0][P.members[0] >= 0].tolist() == ref[0][0]
 
 
@@ -179,8 +182,8 @@ def test_frame_bound_is_an_upper_bound_on_the_pca_residual() -> None:
 def test_decision_shortcuts_match_naive_quality(size: int) -> None:
     """Cholesky and eigenvalue shortcuts decide exactly like the twin's per-member test, on
     many sets straddling the threshold, some with the residual on a single member."""
-    from core.discovery.patches import _cholesky_then_eigen, _quality_ok
     from tests.discovery.naive import _quality_ok as naive_ok
+    from tests.discovery.numpy_twin import _cholesky_then_eigen, _quality_ok
 
     rng = np.random.default_rng(size)
     b, d, m, T = 600, 6, 3, 0.9

@@ -1,4 +1,4 @@
-"""Late-epoch batches: both patch kernels agree with the naive twin where patches are largest.
+"""Late-epoch batches: the patch kernel and its numpy twin agree with the naive twin where patches are largest.
 
 Fixture ``data/cartpole_late_batches.npz``: two training mini-batches (``E`` [2, 128, 50]
 float32 unit embeddings, ``anchors`` [2, 16] int64) recorded at epoch 200 of a default PPA run
@@ -16,11 +16,10 @@ import numpy as np
 import pytest
 import torch
 
-from core.discovery import _numba_kernels
 from core.discovery.patches import build_patches
-from tests.discovery.test_discovery_numba import KERNELS, _check
+from tests.discovery.numpy_twin import build_patches_numpy
+from tests.discovery.test_discovery_numba import BUILDERS, KERNELS, _check
 
-needs_numba = pytest.mark.skipif(not _numba_kernels.ready(), reason="numba not importable")
 DATA = Path(__file__).parent / "data" / "cartpole_late_batches.npz"
 
 
@@ -33,7 +32,8 @@ def test_late_batches_have_full_patches() -> None:
     """The fixture exercises the late-epoch regime: some patches take all m + k candidates."""
     for b in range(2):
         E, an = _late(b)
-        P = build_patches(torch.from_numpy(E), torch.from_numpy(an), m=3, k=20, threshold=0.9)
+        P = build_patches(torch.from_numpy(E), torch.from_numpy(an), m=3, n_candidates=20,
+                          threshold=0.9)
         assert int(P.counts.max()) == 23 and float(P.counts.double().mean()) > 12
 
 
@@ -51,18 +51,17 @@ def test_late_batches_larger_patches_match_naive(k: int, T: float, kernel: str) 
     E, an = _late(0)
     sel = an[::2]
     _check(E, sel, kernel, m=3, k=k, T=T)
-    P = build_patches(torch.from_numpy(E), torch.from_numpy(sel), m=3, k=k, threshold=T,
-                      kernel=kernel)
+    P = BUILDERS[kernel](torch.from_numpy(E), torch.from_numpy(sel), m=3, n_candidates=k,
+                         threshold=T)
     assert int(P.counts.max()) > 23
 
 
-@needs_numba
 def test_late_batches_kernels_identical() -> None:
     """numba and numpy kernels: same members, centres and projectors on every late anchor."""
     for b in range(2):
         E, an = _late(b)
-        A = build_patches(torch.from_numpy(E), torch.from_numpy(an), kernel="numba")
-        B = build_patches(torch.from_numpy(E), torch.from_numpy(an), kernel="numpy")
+        A = build_patches(torch.from_numpy(E), torch.from_numpy(an))
+        B = build_patches_numpy(torch.from_numpy(E), torch.from_numpy(an))
         assert torch.equal(A.members, B.members) and torch.equal(A.counts, B.counts)
         torch.testing.assert_close(A.centers, B.centers, atol=1e-12, rtol=0)
         torch.testing.assert_close(A.bases @ A.bases.transpose(1, 2),

@@ -1,4 +1,4 @@
-"""The numba patch kernel and the numpy fallback both agree with the naive loop twin.
+"""The numba patch kernel and its batched numpy twin both agree with the naive loop twin.
 
 Families: the kernel test's synthetic ones (random, clustered, low-dimensional, duplicates,
 curve; 2 and 17 classes; fewer points than ``m + k``) and real-like latents: unit embeddings of
@@ -15,14 +15,16 @@ import numpy as np
 import pytest
 import torch
 
-from core.discovery import _numba_kernels, patches
+from core.discovery import _numba_kernels
 from core.discovery.patches import build_patches
 from core.discovery.similarity import manifold_similarity
 from tests.discovery.naive import naive_patches, naive_similarity
+from tests.discovery.numpy_twin import build_patches_numpy
 from tests.discovery.test_discovery_kernel import CASES, _batch, _flat_with_outlier
 
-needs_numba = pytest.mark.skipif(not _numba_kernels.ready(), reason="numba not importable")
-KERNELS = [pytest.param("numba", marks=needs_numba), "numpy"]
+#: Patch builders under test: the production (numba) kernel and the vectorised numpy twin.
+BUILDERS = {"numba": build_patches, "numpy": build_patches_numpy}
+KERNELS = list(BUILDERS)
 DATA = Path(__file__).parent / "data" / "lunarlander_embeddings.npz"
 
 
@@ -33,8 +35,8 @@ def _real_latents() -> np.ndarray:
 def _check(E: np.ndarray, anchors: np.ndarray, kernel: str, m: int = 3, k: int = 20,
            T: float = 0.9) -> None:
     ref = naive_patches(E, anchors, m=m, k=k, T=T)
-    P = build_patches(torch.from_numpy(E), torch.from_numpy(anchors), m=m, k=k, threshold=T,
-                      kernel=kernel)
+    P = BUILDERS[kernel](torch.from_numpy(E), torch.from_numpy(anchors), m=m, n_candidates=k,
+                         threshold=T)
     for a in range(len(anchors)):
         got = P.members[a][P.members[a] >= 0].tolist()
         assert got == ref[a][0], f"patch {a}: {got} != {ref[a][0]}"
@@ -70,7 +72,6 @@ def test_real_latents_have_mixed_decisions() -> None:
     assert 4 < c.mean() < 15 and c.max() > 4
 
 
-@needs_numba
 @pytest.mark.parametrize("m,k,T", [(1, 5, 0.8), (2, 30, 0.95), (5, 10, 0.99), (3, 40, 0.9)])
 def test_numba_other_hyper_parameters(m: int, k: int, T: float) -> None:
     rng = np.random.default_rng(3)
@@ -80,17 +81,15 @@ def test_numba_other_hyper_parameters(m: int, k: int, T: float) -> None:
     _check(E, rng.choice(64, 8, replace=False), "numba", m=m, k=k, T=T)
 
 
-@needs_numba
 @pytest.mark.parametrize("h", np.linspace(0.03, 0.09, 25).round(4).tolist())
 def test_numba_outlier_near_threshold_matches_naive(h: float) -> None:
     E = _flat_with_outlier(h, np.random.default_rng(5))
     ref = naive_patches(E, [0], m=3, k=30, T=0.9)
-    P = build_patches(torch.from_numpy(E), torch.tensor([0]), m=3, k=30, threshold=0.9,
-                      kernel="numba")
+    P = build_patches(torch.from_numpy(E), torch.tensor([0]), m=3, n_candidates=30,
+                      threshold=0.9)
     assert P.members[0][P.members[0] >= 0].tolist() == ref[0][0]
 
 
-@needs_numba
 def test_numba_and_numpy_kernels_identical_on_many_batches() -> None:
     """Cheap cross-check without the twin: same members, centres and projectors."""
     E_all = _real_latents()
@@ -100,8 +99,8 @@ def test_numba_and_numpy_kernels_identical_on_many_batches() -> None:
         E = E_all[rng.choice(256, 128, replace=False)] if kind == "real" \
             else _batch(kind, 128, 4, rng)
         an = torch.from_numpy(rng.choice(128, 32, replace=False))
-        A = build_patches(torch.from_numpy(E), an, kernel="numba")
-        B = build_patches(torch.from_numpy(E), an, kernel="numpy")
+        A = build_patches(torch.from_numpy(E), an)
+        B = build_patches_numpy(torch.from_numpy(E), an)
         assert torch.equal(A.members, B.members) and torch.equal(A.counts, B.counts)
         torch.testing.assert_close(A.centers, B.centers, atol=1e-12, rtol=0)
         pa = A.bases @ A.bases.transpose(1, 2)
@@ -111,42 +110,37 @@ def test_numba_and_numpy_kernels_identical_on_many_batches() -> None:
 
 def test_identical_points_zero_bases_both_kernels() -> None:
     E = np.tile(np.full((1, 8), 8 ** -0.5), (10, 1))
-    for kernel in ("numpy",) + (("numba",) if _numba_kernels.ready() else ()):
-        P = build_patches(torch.from_numpy(E), torch.tensor([0, 5]), kernel=kernel)
+    for build in BUILDERS.values():
+        P = build(torch.from_numpy(E), torch.tensor([0, 5]))
         assert P.counts.tolist() == [10, 10] and torch.all(P.bases == 0)
 
 
-def test_fallback_without_numba(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Without numba "auto" runs the numpy kernel; asking for numba explicitly is an error."""
-    monkeypatch.setattr(_numba_kernels, "AVAILABLE", False)
-    called = []
-    real = patches._grow_numpy
-    monkeypatch.setattr(patches, "_grow_numpy", lambda *a, **kw: called.append(1) or real(*a, **kw))
+def test_without_numba_patches_raise_and_similarity_runs_numpy(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """numba switched off: patch growth refuses (no other production kernel); the manifold
+    similarity takes its numpy path, which still matches the twin."""
     rng = np.random.default_rng(4)
     E = _batch("clustered", 48, 2, rng)
     an = rng.choice(48, 8, replace=False)
     ref = naive_patches(E, an)
     P = build_patches(torch.from_numpy(E), torch.from_numpy(an))
-    assert called and [P.members[a][P.members[a] >= 0].tolist() for a in range(8)] == \
-        [r[0] for r in ref]
+    monkeypatch.setattr(_numba_kernels, "AVAILABLE", False)
+    with pytest.raises(RuntimeError, match="numba"):
+        build_patches(torch.from_numpy(E), torch.from_numpy(an))
     s = manifold_similarity(torch.from_numpy(E), P, 2.3, 0.7).numpy()  # numpy similarity
     np.testing.assert_allclose(s, naive_similarity(E, an, ref, 2.3, 0.7), atol=1e-6, rtol=0)
-    with pytest.raises(RuntimeError, match="numba"):
-        build_patches(torch.from_numpy(E), torch.from_numpy(an), kernel="numba")
-    with pytest.raises(ValueError, match="kernel"):
-        build_patches(torch.from_numpy(E), torch.from_numpy(an), kernel="cuda")
 
 
-@pytest.mark.parametrize("numba_on", [pytest.param(True, marks=needs_numba), False])
+@pytest.mark.parametrize("numba_on", [True, False])
 @pytest.mark.parametrize("n_alpha,n_beta", [(4.0, 0.5), (2.3, 0.7), (0.0, 3.0), (17.0, 0.25)])
 def test_similarity_exponents_match_naive(numba_on: bool, n_alpha: float, n_beta: float,
                                           monkeypatch: pytest.MonkeyPatch) -> None:
     """Fused (numba) and numpy similarity, integer and general exponents, vs the twin."""
-    monkeypatch.setattr(_numba_kernels, "AVAILABLE", numba_on and _numba_kernels.ready())
     E = _real_latents()[64:112]
     an = np.arange(0, 48, 5)
     ref = naive_patches(E, an)
     P = build_patches(torch.from_numpy(E), torch.from_numpy(an))
+    monkeypatch.setattr(_numba_kernels, "AVAILABLE", numba_on)  # similarity: fused or numpy
     s = manifold_similarity(torch.from_numpy(E), P, n_alpha, n_beta).numpy()
     np.testing.assert_allclose(s, naive_similarity(E, an, ref, n_alpha, n_beta), atol=1e-6,
                                rtol=0)
@@ -162,7 +156,6 @@ def test_tiny_sets_match_naive(N: int, m: int, k: int, kernel: str) -> None:
     _check(E, np.arange(N)[: min(N, 3)], kernel, m=m, k=k)
 
 
-@needs_numba
 @pytest.mark.parametrize("solver", ["_sym_eigh", "_jacobi_eigh"])
 def test_compiled_eigensolvers_match_lapack(solver: str) -> None:
     """tred2/tqli and its Jacobi fallback: eigenvalues, reconstruction and orthonormality to

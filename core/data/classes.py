@@ -53,8 +53,10 @@ def prototype_records(ds: Any, indices: Sequence[int] | np.ndarray, labels: Sequ
     labels : int array, shape [P]
         Class of each prototype.
     per_class : int, optional
-        Prototypes per class; when given, each record gets ``k = p % per_class`` (its rank
-        within its class, for sets laid out class-major as discovery writes them).
+        Prototypes per class (K); when given, each record gets ``k = p % per_class``: the
+        prototype's rank within its class (0 .. K-1), for sets laid out class-major as discovery
+        writes them. The stored key stays ``k`` (a file format); it is unrelated to
+        ``DiscoveryConfig.k`` (patch candidates).
     """
     episode = getattr(ds, "episode", None)
     step = getattr(ds, "step", None)

@@ -41,7 +41,10 @@ class DiscoveryConfig:
     """Momentum of the proxy copy: theta_m <- gamma theta_m + (1 - gamma) theta_q after every step."""
 
     k: int = 20
-    """Number of further neighbours tried, in order of distance, when growing a patch."""
+    """Patch candidates: further nearest neighbours tried, in order of distance, when growing a
+    patch (``n_candidates`` of :func:`~core.discovery.patches.build_patches`). Named ``k`` as in
+    the paper, the ``--k`` flag and stored ``discovery/config.json`` files; not the ``k`` of
+    prototype records (a prototype's rank within its class) nor K (``prototypes_per_class``)."""
 
     n_anchors: int = 16
     """Anchors (patches) per mini-batch; the paper leaves this open (the authors use one per label)."""
@@ -62,7 +65,7 @@ class DiscoveryConfig:
     """Output size of h_theta (the prototype / embedding size)."""
 
     prototypes_per_class: int = 1
-    """Proxies (hence prototypes) per class K; the paper's main results use 1."""
+    """K: proxies (hence prototypes) per class; the paper's main results use 1. Not ``k``."""
 
     seed: int = 0
     """Seed of initialisation, shuffling and anchor sampling (same seed, same prototypes on CPU)."""
@@ -108,7 +111,7 @@ class DiscoverConfig:
     gamma: float = _D.gamma
     """Momentum of the proxy copy theta_m."""
     k: int = _D.k
-    """Further neighbours tried when growing a patch."""
+    """Patch candidates: further nearest neighbours tried when growing a patch (not K)."""
     n_anchors: int = _D.n_anchors
     """Anchors (patches) per mini-batch."""
     epochs: int = _D.epochs
@@ -122,7 +125,7 @@ class DiscoverConfig:
     embed_dim: int = _D.embed_dim
     """Embedding (prototype) size."""
     prototypes_per_class: int = _D.prototypes_per_class
-    """Prototypes per class K."""
+    """K: prototypes per class (not --k, the patch candidates)."""
     seed: int = _D.seed
     """Seed (same seed, same prototypes on CPU)."""
     device: str = _D.device

@@ -99,8 +99,8 @@ def prototype_set(task: Task, protos: Prototypes, per_class: int = 1, seed: int 
     labels = np.asarray(protos.labels, np.int64)
     n_source = int(protos.meta.get("n_source_prototypes", len(labels)))
     records = prototype_records(ds, protos.indices, labels)
-    for p, (rec, k) in enumerate(zip(records, rank_within_class(labels), strict=True)):
-        rec["k"] = int(k)
+    for p, (rec, rank) in enumerate(zip(records, rank_within_class(labels), strict=True)):
+        rec["k"] = int(rank)  # stored key "k": the prototype's rank within its class
         rec["filled"] = p >= n_source
     held_eps = np.unique(ds.episode[task.held_rows]) if len(task.held_rows) else np.array([], int)
     meta = {k: v for k, v in protos.meta.items()

@@ -46,7 +46,7 @@ def _basis(pts: np.ndarray, m: int) -> np.ndarray:
     return P
 
 
-def naive_patches(E: np.ndarray, anchors, m: int = 3, k: int = 20, T: float = 0.9):
+def naive_patches(E: np.ndarray, anchors, m: int = 3, n_candidates: int = 20, T: float = 0.9):
     """Greedy patches per anchor: list of (member list, centre [d], basis [d, m])."""
     E = np.asarray(E, dtype=np.float64)
     N = len(E)
@@ -58,7 +58,7 @@ def naive_patches(E: np.ndarray, anchors, m: int = 3, k: int = 20, T: float = 0.
             dist.append(-1.0 if j == a else math.sqrt(float(np.sum((E[j] - E[a]) ** 2))))
         order = sorted(range(N), key=lambda j: (dist[j], j))
         X = order[:m]
-        for c in order[m:m + k]:
+        for c in order[m:m + n_candidates]:
             trial = X + [c]
             if _quality_ok(E[trial], m, T):
                 X = trial

@@ -50,7 +50,7 @@ def test_kernel_matches_naive_twin(kind: str, N: int, n_classes: int) -> None:
     E = _batch(kind, N, n_classes, rng)
     n = min(16, N)
     anchors = rng.choice(N, n, replace=False)
-    ref = naive_patches(E, anchors, m=3, k=20, T=0.9)
+    ref = naive_patches(E, anchors, m=3, n_candidates=20, T=0.9)
     P = build_patches(torch.from_numpy(E), torch.from_numpy(anchors), m=3, n_candidates=20,
                       threshold=0.9)
     for a in range(n):
@@ -70,7 +70,7 @@ def test_kernel_other_hyper_parameters() -> None:
     E = _batch("lowdim", 40, 2, rng)
     anchors = rng.choice(40, 8, replace=False)
     for m, k, T in ((1, 5, 0.8), (2, 30, 0.95), (5, 10, 0.99)):
-        ref = naive_patches(E, anchors, m=m, k=k, T=T)
+        ref = naive_patches(E, anchors, m=m, n_candidates=k, T=T)
         P = build_patches(torch.from_numpy(E), torch.from_numpy(anchors), m=m, n_candidates=k,
                           threshold=T)
         for a in range(8):
@@ -126,7 +126,7 @@ def test_large_point_set_uses_topk_path() -> None:
     rng = np.random.default_rng(2)
     E = _batch("lowdim", 9000, 2, rng)
     anchors = np.array([0, 17, 4000])
-    ref = naive_patches(E[:9000], anchors, m=3, k=20, T=0.9)
+    ref = naive_patches(E[:9000], anchors, m=3, n_candidates=20, T=0.9)
     P = build_patches(torch.from_numpy(E), torch.from_numpy(anchors))
     for a in range(3):
         assert P.members[a][P.members[a] >= 0].tolist() == ref[a][0]
@@ -152,7 +152,7 @@ def test_outlier_near_threshold_matches_naive(h: float) -> None:
     per-member test (not a total-residual bound) decides these the same way as the twin."""
     rng = np.random.default_rng(5)
     E = _flat_with_outlier(h, rng)
-    ref = naive_patches(E, [0], m=3, k=30, T=0.9)
+    ref = naive_patches(E, [0], m=3, n_candidates=30, T=0.9)
     P = build_patches(torch.from_numpy(E), torch.tensor([0]), m=3, n_candidates=30, threshold=0.9)
     assert P.members[0][P.members[0] >= 0].tolist() == ref[0][0]
 

@@ -34,7 +34,7 @@ def _real_latents() -> np.ndarray:
 
 def _check(E: np.ndarray, anchors: np.ndarray, kernel: str, m: int = 3, k: int = 20,
            T: float = 0.9) -> None:
-    ref = naive_patches(E, anchors, m=m, k=k, T=T)
+    ref = naive_patches(E, anchors, m=m, n_candidates=k, T=T)
     P = BUILDERS[kernel](torch.from_numpy(E), torch.from_numpy(anchors), m=m, n_candidates=k,
                          threshold=T)
     for a in range(len(anchors)):
@@ -84,7 +84,7 @@ def test_numba_other_hyper_parameters(m: int, k: int, T: float) -> None:
 @pytest.mark.parametrize("h", np.linspace(0.03, 0.09, 25).round(4).tolist())
 def test_numba_outlier_near_threshold_matches_naive(h: float) -> None:
     E = _flat_with_outlier(h, np.random.default_rng(5))
-    ref = naive_patches(E, [0], m=3, k=30, T=0.9)
+    ref = naive_patches(E, [0], m=3, n_candidates=30, T=0.9)
     P = build_patches(torch.from_numpy(E), torch.tensor([0]), m=3, n_candidates=30,
                       threshold=0.9)
     assert P.members[0][P.members[0] >= 0].tolist() == ref[0][0]

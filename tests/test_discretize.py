@@ -1,4 +1,5 @@
-"""Action discretisation against a naive implementation of METHOD.md's rule."""
+"""Action discretisation against a naive implementation of the rule in docs/method.md
+("Action discretisation")."""
 
 from __future__ import annotations
 

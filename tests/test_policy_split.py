@@ -1,4 +1,5 @@
-"""``W f_enc(s) + b`` equals each black box's own output (METHOD.md Stage 0)."""
+"""``W f_enc(s) + b`` equals each black box's own output (docs/method.md,
+"Policy split")."""
 
 from __future__ import annotations
 

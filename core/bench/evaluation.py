@@ -1,4 +1,5 @@
-"""``ppa evaluate``: reward and fidelity of a method, over independent trainings (METHOD.md).
+"""``ppa evaluate``: reward and fidelity of a method, over independent trainings
+(docs/method.md, "One protocol").
 
 A method is trained ``trainings`` times (training ``t`` with seed ``seed + t``) and every
 trained policy plays ``episodes`` seeded episodes (training ``t``'s episode ``i`` is reset

@@ -16,7 +16,7 @@ from core.threads import DEFAULT_THREADS
 
 @dataclass
 class CollectConfig:
-    """Roll a policy out and record the dataset of METHOD.md Stage 1."""
+    """Roll a policy out and record the dataset of docs/method.md, "Dataset"."""
 
     policy: Path
     """Policy: a `ppa train` directory, an SB3 .zip, a zoo agent folder, a torch .pt (pickled module, {"module", "env_id", "wrappers"} dict or TorchScript) or a factory file.py:make / pkg.module:make returning a core.types.AgentSpec (README: Bring your own agent)."""

@@ -1,4 +1,4 @@
-"""Rollout datasets (METHOD.md Stage 1): latents, head outputs, actions, labels and frames.
+"""Rollout datasets (docs/method.md, "Dataset"): latents, head outputs, actions, labels and frames.
 
 On disk a dataset is a directory of ``.npy`` arrays, a ``frames.zip`` of JPEGs (one per
 step, ``0000042.jpg`` for index 42) and a versioned ``manifest.json`` that records every

@@ -1,4 +1,5 @@
-"""Action discretisation (paper §"Action Discretization", with METHOD.md's sign split).
+"""Action discretisation (paper §"Action Discretization", with our sign split; see
+docs/method.md, "Action discretisation").
 
 Discrete actions are their own class. For a continuous action vector ``a`` (in the env's
 units), every control whose range is signed (``low < 0 < high``) is split into its two

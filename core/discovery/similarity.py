@@ -11,7 +11,8 @@ patch's origin::
 
 Patch assignment (our choice; the paper is silent): a point uses the patch of its nearest
 anchor among the patches that contain it; a point in no patch uses the patch of its nearest
-anchor overall. Ties go to the lower patch position.
+anchor overall. Ties go to the lower patch position (why: docs/method.md, "Similarity and
+the nearest-anchor choice").
 
 Vectorised without an N x N x d tensor: with the projections ``E P`` [N, n, m],
 ``p^2 = ||P^T e_i - P^T e_j||^2`` (P = P_a(j)) from one gathered N x N x m difference (m is

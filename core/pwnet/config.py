@@ -1,4 +1,4 @@
-"""Hyper-parameters of PW-Net (METHOD.md Stage 3) and of the ``ppa pwnet`` command."""
+"""Hyper-parameters of PW-Net (docs/method.md, "PW-Net") and of the ``ppa pwnet`` command."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ DEFAULT_FILL = "heuristic"
 
 @dataclass
 class PWNetConfig:
-    """Training knobs of a PW-Net; the defaults are PW-Net's (Kenny et al.) and METHOD.md's."""
+    """Training knobs of a PW-Net; the defaults are PW-Net's (Kenny et al.), see docs/method.md."""
 
     hidden: int = 50
     """Width of every projection h_j = Linear(d_z, H) -> InstanceNorm1d -> ReLU -> Linear(H, H)."""

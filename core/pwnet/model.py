@@ -1,4 +1,4 @@
-"""PW-Net: a policy that decides through fixed prototypes (METHOD.md Stage 3).
+"""PW-Net: a policy that decides through fixed prototypes (docs/method.md, "PW-Net").
 
 For a latent ``z`` and prototype latents ``z_1 .. z_P``::
 

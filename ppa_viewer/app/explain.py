@@ -3,7 +3,7 @@
 With a trained PW-Net for the selected prototype set (``RUN/pwnet/<source>/``, written by
 ``ppa pwnet`` and loaded with ``core.pwnet.PWNet.load``), similarities, contributions
 (``sim_j * W'_j``) and the action come from it. Without one, :class:`LatentScorer` stands in and says so in the panel: the
-k-means baseline's rule (METHOD.md), i.e. ``d_j = ||z - z_j||^2`` in raw latent space, with
+k-means baseline's rule (docs/method.md, "Baselines"), i.e. ``d_j = ||z - z_j||^2`` in raw latent space, with
 PW-Net's own similarity and fixed ``W'`` from :mod:`core.pwnet.primitives`.
 """
 

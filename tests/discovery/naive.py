@@ -1,4 +1,5 @@
-"""Naive twin of patches and similarities, written straight from METHOD.md with Python loops.
+"""Naive twin of patches and similarities, written straight from docs/method.md
+("Patches", "Similarity and the nearest-anchor choice") with Python loops.
 
 Reference for the vectorised kernel in ``core.discovery`` (tests and benchmark). numpy
 float64; one SVD per tried candidate, explicit projections per pair. Constants (radius

@@ -1,4 +1,4 @@
-"""PW-Net*: prototypes learned with the policy, then snapped to real states (METHOD.md).
+"""PW-Net*: prototypes learned with the policy, then snapped to real states (docs/method.md, "Baselines").
 
 One shared projection ``h = Linear(d_z, 50) -> InstanceNorm1d -> ReLU -> Linear(50, 50)``,
 ``P = n_classes * per_class`` trainable prototypes in that 50-d space, the same fixed W' as

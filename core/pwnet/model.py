@@ -1,4 +1,4 @@
-"""PW-Net: a policy that decides through fixed prototypes (METHOD.md Stage 3).
+"""PW-Net: a policy that decides through fixed prototypes (docs/method.md, "PW-Net").
 
 For a latent ``z`` and prototype latents ``z_1 .. z_P``::
 
@@ -37,7 +37,7 @@ from core.errors import PPAError
 from core.io import atomic_dir
 from core.ops import row_norm
 from core.pwnet.config import PROJECTIONS, PWNetConfig
-from core.pwnet.primitives import similarity
+from core.pwnet.primitives import pwnet_similarity
 
 SCHEMA = "ppa-pwnet"
 SCHEMA_VERSION = 1
@@ -148,7 +148,7 @@ class PWNetModule(nn.Module):
 
     def similarities(self, z: Tensor) -> Tensor:
         """``sim_j = log((d_j + 1) / (d_j + 1e-5))`` for every prototype, ``[B, P]``."""
-        return similarity(self.distances(z))
+        return pwnet_similarity(self.distances(z))
 
     def forward(self, z: Tensor) -> Tensor:
         """Logits (discrete) or actions in env units (box), ``[B, A]``."""

@@ -1,4 +1,5 @@
-"""Naive twin of patches and similarities, written straight from METHOD.md with Python loops.
+"""Naive twin of patches and similarities, written straight from docs/method.md
+("Patches", "Similarity and the nearest-anchor choice") with Python loops.
 
 Reference for the vectorised kernel in ``core.discovery`` (tests and benchmark). numpy
 float64; one SVD per tried candidate, explicit projections per pair. Constants (radius
@@ -46,7 +47,7 @@ def _basis(pts: np.ndarray, m: int) -> np.ndarray:
     return P
 
 
-def naive_patches(E: np.ndarray, anchors, m: int = 3, k: int = 20, T: float = 0.9):
+def naive_patches(E: np.ndarray, anchors, m: int = 3, n_candidates: int = 20, T: float = 0.9):
     """Greedy patches per anchor: list of (member list, centre [d], basis [d, m])."""
     E = np.asarray(E, dtype=np.float64)
     N = len(E)
@@ -58,7 +59,7 @@ def naive_patches(E: np.ndarray, anchors, m: int = 3, k: int = 20, T: float = 0.
             dist.append(-1.0 if j == a else math.sqrt(float(np.sum((E[j] - E[a]) ** 2))))
         order = sorted(range(N), key=lambda j: (dist[j], j))
         X = order[:m]
-        for c in order[m:m + k]:
+        for c in order[m:m + n_candidates]:
             trial = X + [c]
             if _quality_ok(E[trial], m, T):
                 X = trial

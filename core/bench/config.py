@@ -49,6 +49,11 @@ class EvaluateConfig:
     no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded."""
     epochs: int = 10
     """PW-Net training epochs."""
+    discovery_seeds: str = "per-training"
+    """--method ppa: per-training (training t uses discovery seed t, refitted with the run's
+    discovery config on the same training rows and cached in RUN/discovery_seeds/, so the ±
+    includes discovery, as random and PW-Net* redraw theirs) or fixed (every training uses
+    RUN/discovery: the ± is the PW-Net's alone)."""
     holdout: Annotated[float | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Fraction of the dataset's episodes held out, of training, for fidelity. Default: the run's recorded split
     (RUN/settings.json), else 0.2; a value that disagrees with the recorded one is refused."""

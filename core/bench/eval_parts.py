@@ -31,7 +31,7 @@ from core.io import atomic_write_json
 # settings of EvaluateConfig that shape a training's record
 _SHAPING = ("method", "episodes", "seed", "episode_seed", "parallel_episodes",
             "prototypes_per_class", "fill_missing", "epochs", "holdout", "viper_depth",
-            "viper_iterations", "policy")
+            "viper_iterations", "policy", "discovery_seeds")
 _CACHE: dict[tuple, tuple[Any, Any, Any]] = {}  # one entry: (task, adapter, make) of a config
 
 
@@ -78,7 +78,8 @@ def _stored(cfg: EvaluateConfig, t: int, settings: dict[str, Any]) -> dict[str, 
 
 def _key(cfg: EvaluateConfig) -> tuple:
     return (str(cfg.run), cfg.holdout, str(cfg.policy), cfg.method, cfg.prototypes_per_class,
-            cfg.epochs, cfg.fill_missing, cfg.viper_depth, cfg.viper_iterations)
+            cfg.epochs, cfg.fill_missing, cfg.viper_depth, cfg.viper_iterations,
+            cfg.discovery_seeds)
 
 
 def _factory(cfg: EvaluateConfig):

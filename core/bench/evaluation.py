@@ -135,21 +135,44 @@ def aggregate(task: Task, runs: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+DISCOVERY_SEEDS = ("per-training", "fixed")
+
+
+def check_discovery_seeds(value: str) -> str:
+    """``value`` if it is a known ``--discovery-seeds`` rule, else a one-line :class:`PPAError`."""
+    if value not in DISCOVERY_SEEDS:
+        raise PPAError(f"unknown --discovery-seeds {value!r}; choose per-training (training t uses "
+                       f"discovery seed t) or fixed (every training uses RUN/discovery)")
+    return value
+
+
 def pwnet_factory(task: Task, adapter, source: str, per_class: int | None = None,
                   config: PWNetConfig | None = None, prototypes=None,
-                  fill: str = DEFAULT_FILL) -> PolicyFactory:
+                  fill: str = DEFAULT_FILL, discovery_seeds: str = "fixed") -> PolicyFactory:
     """A factory of PW-Net policies for one prototype source (or fixed ``prototypes``).
 
     ``fill`` is the missing-class rule applied after the source (``none`` or ``heuristic``);
     fixed ``prototypes`` are taken as given (the caller has applied the rule). Every
     training records the rule and the classes it filled or left without a prototype.
+    ``discovery_seeds`` (source ``ppa``): ``per-training`` gives the training of seed ``s``
+    the prototypes of discovery seed ``s`` (:func:`core.pwnet.sources.ppa.for_seed`), so
+    discovery's variance is in the ±; ``fixed`` uses ``RUN/discovery`` for every training.
     """
     held = task.held_rows
     check_fill(fill)
+    check_discovery_seeds(discovery_seeds)
     prov = provenance()
 
     def make(seed: int):
-        if prototypes is None:
+        seeded: dict[str, Any] = {}
+        if prototypes is None and source == "ppa" and discovery_seeds == "per-training":
+            from core.pwnet.prototypes import fill_missing
+            from core.pwnet.sources.ppa import for_seed
+
+            found, seeded = for_seed(task, seed)
+            protos = fill_missing(found, task, fill)
+            net = fit_on_prototypes(task, protos, seed, config)
+        elif prototypes is None:
             net, protos = train_pwnet(task, source, per_class, seed, config, fill)
         else:
             protos = prototypes
@@ -160,7 +183,7 @@ def pwnet_factory(task: Task, adapter, source: str, per_class: int | None = None
                 "filled_classes": list(protos.meta.get("filled_classes", [])),
                 "missing_classes": list(protos.meta.get("missing_classes", [])),
                 "final_loss": net.loss_curve_[-1] if net.loss_curve_ else None,
-                "prototype_set": prototype_set(task, protos, per_class, seed, prov)}
+                "prototype_set": prototype_set(task, protos, per_class, seed, prov), **seeded}
         return PWNetPolicy(adapter, net), net.predict(task.ds.latents[held]), info
 
     return make
@@ -203,7 +226,8 @@ def method_factory(cfg: EvaluateConfig, task: Task, adapter) -> PolicyFactory:
     """The :data:`PolicyFactory` of ``cfg.method`` on a loaded run."""
     if cfg.method in SOURCES:
         return pwnet_factory(task, adapter, cfg.method, task.prototypes_per_class,
-                             PWNetConfig(epochs=cfg.epochs), fill=cfg.fill_missing)
+                             PWNetConfig(epochs=cfg.epochs), fill=cfg.fill_missing,
+                             discovery_seeds=cfg.discovery_seeds)
     if cfg.method == "viper":
         return viper_factory(task, adapter, cfg.viper_depth, cfg.viper_iterations)
     return blackbox_factory(task, adapter)
@@ -221,6 +245,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     if cfg.epochs < 0:
         raise PPAError(f"--epochs must be >= 0, got {cfg.epochs}")
     check_fill(cfg.fill_missing)
+    check_discovery_seeds(cfg.discovery_seeds)
     check_backend(cfg.backend, cfg.address, cfg.max_retries)
     run = Path(cfg.run)
     set_threads(cfg.threads)

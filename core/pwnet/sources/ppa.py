@@ -132,3 +132,67 @@ def select(task: Task, per_class: int = 1, seed: int = 0,
         raise PPAError(f"{path} lists no prototype with a dataset row")
     return Prototypes(np.asarray(idx, np.int64), np.asarray(lab, np.int64), "ppa",
                       meta={"file": str(path), "ungrounded_classes": missing})
+
+
+SEEDS_DIR = "discovery_seeds"
+
+
+def _seed_key(task: Task, config: Any) -> dict[str, Any]:
+    """What a cached seed's discovery must share with the run: config (but the seed), data, split."""
+    import hashlib
+
+    manifest = task.run_dir / "dataset" / "manifest.json"
+    cfg = {k: v for k, v in config.to_dict().items() if k not in ("seed", "device")}
+    return {"config": cfg, "holdout": float(task.holdout), "train_rows": int(len(task.train_rows)),
+            "manifest_sha256": (hashlib.sha256(manifest.read_bytes()).hexdigest()
+                                if manifest.exists() else None)}
+
+
+def for_seed(task: Task, seed: int) -> tuple[Prototypes, dict[str, Any]]:
+    """The run's discovery with discovery seed ``seed``: its prototypes and where they came from.
+
+    Discovery is a random stage (initialisation, batches, anchors), so every PPA training of
+    ``ppa evaluate`` draws its own (training t: seed t), as the random and PW-Net* sources
+    redraw theirs, and its ± includes the variance of discovery. Seed ``s`` is
+    ``RUN/discovery`` itself when that was fitted with ``s``; otherwise PPA is refitted with
+    the run's discovery config but ``seed = s`` on the same training rows
+    (:func:`discover`) and kept in ``RUN/discovery_seeds/seed=<s>.json`` for the next reader
+    (reused only while config, dataset and split are the same).
+
+    Returns
+    -------
+    (Prototypes, dict)
+        The grounded prototypes (dataset rows) and ``{"discovery_seed", "discovery_from"}``
+        (``discovery_from``:
+        ``"RUN/discovery"``, ``"cache"`` or ``"fitted"``).
+    """
+    import dataclasses
+
+    from core.data.classes import prototype_records
+    from core.discovery.run import read_discovery_config
+    from core.io import atomic_write_json
+
+    base = read_discovery_config(task.run_dir)
+    if int(base.seed) == int(seed) and (task.run_dir / FILE).exists():
+        return select(task), {"discovery_seed": int(seed), "discovery_from": "RUN/discovery"}
+    dcfg = dataclasses.replace(base, seed=int(seed), prototypes_per_class=task.prototypes_per_class)
+    key = _seed_key(task, dcfg)
+    path = task.run_dir / SEEDS_DIR / f"seed={int(seed)}.json"
+    if path.exists():
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            doc = {}
+        if isinstance(doc, dict) and doc.get("key") == key:
+            recs = [r for r in doc.get("prototypes", []) if int(r["index"]) >= 0]
+            protos = Prototypes(np.asarray([r["index"] for r in recs], np.int64),
+                                np.asarray([r["class"] for r in recs], np.int64), "ppa",
+                                meta={"ungrounded_classes": list(doc.get("ungrounded", []))})
+            return protos, {"discovery_seed": int(seed), "discovery_from": "cache"}
+    protos = discover(task, dcfg)
+    atomic_write_json(path, {"schema": "ppa-seed-discovery", "schema_version": 1,
+                             "seed": int(seed), "key": key,
+                             "prototypes": prototype_records(task.ds, protos.indices,
+                                                             protos.labels),
+                             "ungrounded": protos.meta.get("ungrounded_classes", [])})
+    return protos, {"discovery_seed": int(seed), "discovery_from": "fitted"}

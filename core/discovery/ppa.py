@@ -15,7 +15,6 @@ embedding space (:mod:`~core.discovery.grounding`).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import time
@@ -36,6 +35,7 @@ from core.discovery.patches import build_patches
 from core.discovery.proxies import Proxies
 from core.discovery.similarity import manifold_similarity
 from core.io import atomic_dir
+from core.params import with_fields
 
 FORMAT_VERSION = 1
 _HISTORY_KEYS = ("epoch", "loss_pa", "loss_manifold", "loss_total", "seconds")
@@ -159,22 +159,18 @@ class PPA:
     """
 
     def __init__(self, config: DiscoveryConfig | None = None, **overrides: Any) -> None:
-        cfg = dataclasses.replace(config) if config is not None else DiscoveryConfig()
-        names = {f.name for f in dataclasses.fields(DiscoveryConfig)}
-        unknown = sorted(set(overrides) - names)
-        if unknown:
-            raise ValueError(f"unknown hyper-parameter(s) {unknown}; expected some of "
-                             f"{sorted(names)}")
-        self.config = dataclasses.replace(cfg, **overrides)
+        self.config = with_fields(config or DiscoveryConfig(), overrides)
 
     # -- scikit-learn contract -------------------------------------------------------------
     def get_params(self, deep: bool = True) -> dict[str, Any]:
-        """Hyper-parameters as a dict (``deep`` is accepted for compatibility)."""
+        """The constructor's parameters, the fields of :class:`DiscoveryConfig`, as a dict
+        (``PPA(**ppa.get_params())`` is an unfitted copy; ``deep`` is accepted for
+        scikit-learn compatibility)."""
         return self.config.to_dict()
 
     def set_params(self, **params: Any) -> PPA:
-        """Change hyper-parameters; returns self."""
-        self.__init__(self.config, **params)  # type: ignore[misc]
+        """Change hyper-parameters (``ppa.set_params(epochs=3)``); returns self."""
+        self.config = with_fields(self.config, params)
         return self
 
     def __repr__(self) -> str:

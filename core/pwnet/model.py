@@ -36,6 +36,7 @@ from torch import Tensor, nn
 from core.errors import PPAError
 from core.io import atomic_dir
 from core.ops import row_norm
+from core.params import with_fields
 from core.pwnet.config import PROJECTIONS, PWNetConfig
 from core.pwnet.primitives import similarity
 
@@ -165,7 +166,9 @@ class PWNet:
     Parameters
     ----------
     config : PWNetConfig, optional
-        Training knobs (stored as given; validated by :meth:`fit`).
+        Training knobs (defaults when omitted; validated by :meth:`fit`).
+    **overrides
+        Fields of :class:`PWNetConfig` to change, e.g. ``PWNet(epochs=20, seed=1)``.
 
     Attributes
     ----------
@@ -183,24 +186,24 @@ class PWNet:
         Wall time of :meth:`fit`.
     """
 
-    def __init__(self, config: PWNetConfig | None = None) -> None:
-        self.config = config
+    def __init__(self, config: PWNetConfig | None = None, **overrides: Any) -> None:
+        self.config = with_fields(config or PWNetConfig(), overrides)
 
+    # -- scikit-learn contract -------------------------------------------------------------
     def get_params(self, deep: bool = True) -> dict[str, Any]:
-        """Hyper-parameters as a dict (``deep`` is accepted for scikit-learn compatibility)."""
-        return {"config": self.config}
+        """The constructor's parameters, the fields of :class:`PWNetConfig`, as a dict
+        (``PWNet(**net.get_params())`` is an unfitted copy; ``deep`` is accepted for
+        scikit-learn compatibility)."""
+        return self.config.to_dict()
 
     def set_params(self, **params: Any) -> PWNet:
-        """Set ``config``, or fields of the config (``net.set_params(epochs=3)``); returns self."""
-        if "config" in params:
-            self.config = params.pop("config")
-        if params:
-            self.config = PWNetConfig.from_dict({**(self.config or PWNetConfig()).to_dict(), **params})
+        """Change fields of the config (``net.set_params(epochs=3)``); returns self."""
+        self.config = with_fields(self.config, params)
         return self
 
     # -- training -----------------------------------------------------------------------
     def _cfg(self) -> PWNetConfig:
-        cfg = self.config if self.config is not None else PWNetConfig()
+        cfg = self.config
         if cfg.epochs < 0 or cfg.batch_size <= 0 or cfg.hidden <= 0:
             raise PPAError(f"PW-Net needs epochs >= 0, batch_size > 0 and hidden > 0; got {cfg}")
         if not (cfg.lr > 0 and 0 < cfg.lr_decay <= 1):
@@ -297,7 +300,7 @@ class PWNet:
         self._check()
         path = Path(path)
         info = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION,
-                "config": (self.config or PWNetConfig()).to_dict(), "spec": self.spec_.to_dict(),
+                "config": self.config.to_dict(), "spec": self.spec_.to_dict(),
                 "projection": self.module_.projection,
                 "train_head": isinstance(self.module_.W_prime, nn.Parameter), "n_prototypes": int(len(self.prototypes_)),
                 "n_features_in": self.n_features_in_, "loss_curve": list(getattr(self, "loss_curve_", [])),

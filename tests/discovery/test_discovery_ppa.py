@@ -119,6 +119,16 @@ def test_overrides_and_params() -> None:
         PPA(epoch=3)
 
 
+def test_clone_gives_an_unfitted_copy() -> None:
+    """scikit-learn's ``clone``: ``PPA(**get_params())`` with the same parameters, nothing fitted."""
+    from sklearn.base import clone
+
+    p = PPA(epochs=2, seed=3)
+    p.fit(np.random.default_rng(0).normal(size=(20, 3)), np.arange(20) % 2, progress=False)
+    copy = clone(p)
+    assert copy.get_params() == p.get_params() and not hasattr(copy, "net_")
+
+
 def test_transform_before_fit() -> None:
     with pytest.raises(RuntimeError, match="not fitted"):
         PPA().transform(np.zeros((2, 3)))

@@ -174,3 +174,25 @@ def test_fit_refuses_bad_input(box_task):
         PWNet(PWNetConfig(projection="bogus")).fit(Z, np.zeros(10), np.zeros((2, 4)), spec)
     with pytest.raises(PPAError, match="not fitted"):
         PWNet().predict(Z)
+
+
+def test_params_are_the_constructor_arguments():
+    """scikit-learn's contract: get_params gives the constructor's keywords, set_params changes them,
+    and ``clone`` builds an unfitted copy with the same parameters."""
+    from sklearn.base import clone
+
+    net = PWNet(PWNetConfig(epochs=3), seed=2)
+    params = net.get_params()
+    assert params == {**PWNetConfig().to_dict(), "epochs": 3, "seed": 2}
+    assert PWNet(**params).config == net.config
+    assert net.set_params(hidden=8, projection="shared") is net
+    assert net.get_params()["hidden"] == 8 and net.config.projection == "shared"
+    Z = np.random.default_rng(0).normal(size=(40, 4)).astype(np.float32)
+    spec = OutputSpec("discrete", np.eye(2, dtype=np.float32))
+    net.fit(Z, (Z[:, 0] > 0).astype(np.int64), Z[:2], spec)
+    copy = clone(net)
+    assert copy.get_params() == net.get_params() and not hasattr(copy, "module_")
+    with pytest.raises(ValueError, match=r"unknown hyper-parameter\(s\) \['epoch'\]"):
+        PWNet(epoch=3)
+    with pytest.raises(ValueError, match="unknown hyper-parameter"):
+        net.set_params(config=PWNetConfig())

@@ -119,7 +119,7 @@ def with_prototypes(est: PWNet, task: Task, indices: np.ndarray, labels: np.ndar
         raise PPAError(f"only a shared-projection PW-Net can take new prototypes, not {old.projection!r}")
     idx = np.asarray(indices, np.int64)
     spec = task.output_spec(np.asarray(labels, np.int64))
-    cfg = est.config or PWNetConfig()
+    cfg = est.config
     module = PWNetModule(torch.as_tensor(task.ds.latents[idx]), spec, cfg.hidden, "shared")
     with torch.no_grad():
         for name in ("w1", "b1", "w2", "b2"):

@@ -82,3 +82,25 @@ def test_example_runs(path, tmp_path):
     assert proc.stdout.strip(), f"{path.name} printed nothing"
     if check is not None:
         check(proc.stdout, out_dir)
+
+
+def readme_api_snippets() -> str:
+    """The Python blocks of the README's "Python API" section, in order, as one script."""
+    text = (ROOT / "README.md").read_text()
+    section = text.split("\n## Python API\n", 1)[1].split("\n## ", 1)[0]
+    return "\n".join(re.findall(r"```python\n(.*?)```", section, flags=re.S))
+
+
+@pytest.mark.slow
+def test_readme_python_api_snippets_run(tmp_path):
+    """The README's snippets run in order from a copy of the repository root (assets linked)."""
+    script = readme_api_snippets()
+    assert script.count("\n") > 40 and "PPA(" in script and "PWNet(" in script
+    (tmp_path / "assets").symlink_to(ROOT / "assets")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
+    proc = subprocess.run([sys.executable, "-c", script + "\nprint('agreement', "
+                           "fidelity(task, net.predict(ds.latents[task.held_rows])))"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, f"the README's snippets failed:\n{proc.stdout}\n{proc.stderr}"
+    assert number("agreement", proc.stdout) >= 0.9
+    assert (tmp_path / "runs" / "cp" / "discovery" / "prototypes.json").exists()

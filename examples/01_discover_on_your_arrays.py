@@ -8,7 +8,7 @@ curved band, made in the script), ``fit`` returns the estimator, and the learned
 prototype and how well "nearest prototype in the embedding" recovers ``y``, then saves the
 estimator, loads it back and checks the copy embeds alike.
 
-Run it (about 5 s on one core)::
+Run it (about 6 s on one core)::
 
     python examples/01_discover_on_your_arrays.py
     python examples/01_discover_on_your_arrays.py --epochs 30 --n 2000 --out /tmp/ppa-model

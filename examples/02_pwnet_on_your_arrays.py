@@ -11,7 +11,7 @@ The script prints the PW-Net's agreement with the black box on held-out states, 
 prototype that decides one state, and checks that ``save`` / ``load`` and scikit-learn's
 ``clone`` (``get_params`` / ``set_params``) behave.
 
-Run it (about 5 s on one core)::
+Run it (about 6 s on one core)::
 
     python examples/02_pwnet_on_your_arrays.py
     python examples/02_pwnet_on_your_arrays.py --epochs 20 --n 5000 --out /tmp/my-pwnet

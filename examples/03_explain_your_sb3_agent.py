@@ -17,7 +17,7 @@ OUT/run`` opens a kept run in the explorer. Like ``ppa collect``, collecting rec
 policy file as trusted (``~/.cache/ppa-viewer/trusted_policies.json``, or
 ``$PPA_TRUST_FILE``) so later commands may reload it.
 
-Run it (about 30 s on one core)::
+Run it (about 15 s on one core)::
 
     python examples/03_explain_your_sb3_agent.py
     python examples/03_explain_your_sb3_agent.py --policy assets/policies/CartPole-v1 --out /tmp/cp

@@ -64,8 +64,28 @@ def _cell(res: dict[str, Any] | None, family: str, method: str, decimals: int) -
     if res is None:
         return ("N/A" if method == "viper" and family in PIXEL else "-"), None
     r = res["reward"]
-    mark = (" ‡" if filled_classes(res) else "") + (" §" if constant_returns(res) else "")
+    mark = ((" ‡" if filled_classes(res) else "") + (" §" if constant_returns(res) else "")
+            + (" ¶" if method == "ppa" and not discovery_per_training(res) else ""))
     return f"{r['mean']:.{decimals}f} ± {r['se']:.{decimals}f}{mark}", float(r["mean"])
+
+
+def discovery_per_training(res: dict[str, Any]) -> bool:
+    """True when a PPA result's trainings each drew their own discovery seed (all distinct),
+    so its ± includes discovery's variance (``ppa evaluate --discovery-seeds per-training``)."""
+    seeds = [t.get("discovery_seed") for t in res.get("trainings", [])]
+    return bool(seeds) and None not in seeds and len(set(seeds)) == len(seeds)
+
+
+def _discovery_note(by: dict[tuple[str, str], dict[str, Any]], envs: list[str]) -> str:
+    """The ¶ footnote: PPA cells whose trainings shared one discovery."""
+    names = [PRETTY.get(_family(e), e) for e in envs
+             if (e, "ppa") in by and not discovery_per_training(by[(e, "ppa")])]
+    if not names:
+        return ""
+    return ("\n**¶ One discovery for every training**: these PPA cells trained every PW-Net on "
+            "the one RUN/discovery (seed 0), so their ± leaves out the variance of discovery "
+            "itself, while random and PW-Net* redraw per training; `ppa evaluate --method ppa` "
+            "now gives training t discovery seed t: " + ", ".join(names) + ".\n")
 
 
 def filled_classes(res: dict[str, Any]) -> list[str]:
@@ -169,6 +189,7 @@ def build_tables(results: list[dict[str, Any]], decimals: int = 2,
     md.write(_protocol_note(by, envs, methods, known))
     md.write(_filled_note(by, envs, methods, known))
     md.write(_constant_note(by, envs, methods, known))
+    md.write(_discovery_note(by, envs))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["env_id", "method", "label", "reward_mean", "reward_se", "trainings",

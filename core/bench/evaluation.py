@@ -288,8 +288,11 @@ def summary(result: dict[str, Any]) -> str:
         fid = f"action agreement {100 * f['mean']:.1f} ± {100 * f['se']:.1f} %"
     else:
         fid = f"action MSE {f['mean']:.4g} ± {f['se']:.2g}"
+    seeds = [t.get("discovery_seed") for t in result["trainings"]]
+    disc = (f", discovery seeds {seeds[0]}..{seeds[-1]}" if None not in seeds and len(seeds) > 1
+            else "")
     return (f"{result['env_id']} {result['method']}: reward {r['mean']:.2f} ± {r['se']:.2f} "
-            f"({n_t} trainings x {n_e} episodes); {fid} on held-out states; "
+            f"({n_t} trainings x {n_e} episodes{disc}); {fid} on held-out states; "
             f"saved to {Path(result['run']) / 'eval' / (result['method'] + '.json')}")
 
 

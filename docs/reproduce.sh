@@ -7,6 +7,11 @@
 # goes to runs/<slug>; its dataset manifest, discovery summary and eval JSONs are copied into
 # docs/runs/<slug>, from which `ppa table` builds the tables (nothing in docs/ is re-run).
 #
+# Only the methods named are evaluated and copied: the other eval JSONs in docs/runs/<slug>
+# stay as they are. PPA_REUSE_DISCOVERY=1 installs docs/runs/<slug>/discovery (the tables'
+# seed-0 discovery: config and prototypes) into a new run whose dataset has the very sha256
+# the committed evaluations record, instead of refitting it; PPA's trainings 1.. still fit their
+# own discovery seeds (cached in runs/<slug>/discovery_seeds/, so a stopped run resumes).
 # PPA_NOFILL=1 also evaluates PPA with --fill-missing none (into docs/runs/<slug>/nofill/).
 # PPA_BACKEND=ray runs every PW-Net training and its episodes as a Ray task (docs/ray.md);
 # PPA_ADDRESS=HEAD:6379 (or auto) joins a running cluster. Finished trainings are kept, so a
@@ -26,6 +31,24 @@ run=runs/$slug
 docs=docs/runs/$slug
 [ -f "$run/dataset/manifest.json" ] || ppa collect --policy "assets/policies/$slug" --out "$run" \
     --steps "$steps" --seed 0 --no-frames --no-progress
+if [ ! -f "$run/discovery/prototypes.json" ] && [ "${PPA_REUSE_DISCOVERY:-0}" = 1 ]; then
+  python - "$run" "$docs" <<'PY'
+import json, shutil, sys
+from pathlib import Path
+from core.data.dataset import dataset_sha256
+run, docs = Path(sys.argv[1]), Path(sys.argv[2])
+have = dataset_sha256(run / "dataset")
+want = {t["prototype_set"]["dataset"]["sha256"] for f in (docs / "eval").glob("*.json")
+        for t in json.loads(f.read_text()).get("trainings", []) if t.get("prototype_set")}
+if want != {have}:
+    sys.exit(f"{run}/dataset has sha256 {have}, the committed evaluations {sorted(want)}: "
+             "not the tables' dataset, so its discovery is not reused")
+(run / "discovery").mkdir(parents=True, exist_ok=True)
+for name in ("config.json", "history.csv", "prototypes.json"):
+    shutil.copy(docs / "discovery" / name, run / "discovery" / name)
+print(f"reused {docs}/discovery (dataset sha256 {have[:12]} verified)")
+PY
+fi
 [ -f "$run/discovery/prototypes.json" ] || ppa discover "$run" --seed 0 --no-progress
 for m in "${methods[@]}"; do
   ppa evaluate "$run" --method "$m" --trainings "$trainings" --episodes "$episodes" --no-progress \
@@ -37,9 +60,9 @@ if [ "${PPA_NOFILL:-0}" = 1 ]; then  # PPA also without the missing-class fill (
   ppa evaluate "$nofill" --method ppa --fill-missing none --trainings "$trainings" \
       --episodes "$episodes" --no-progress "${backend[@]}"
 fi
-rm -rf "$docs/eval" "$docs/nofill"
 mkdir -p "$docs/discovery" "$docs/eval"
 cp "$run/dataset/manifest.json" "$docs/dataset_manifest.json"
 cp "$run"/discovery/{config.json,history.csv,prototypes.json} "$docs/discovery/"
-cp "$run"/eval/*.json "$docs/eval/"
+for m in "${methods[@]}"; do cp "$run/eval/$m.json" "$docs/eval/"; done
+[ "${PPA_NOFILL:-0}" = 1 ] && rm -rf "$docs/nofill"
 if [ -f "$run-nofill/eval/ppa.json" ]; then mkdir -p "$docs/nofill" && cp "$run-nofill/eval/ppa.json" "$docs/nofill/"; fi

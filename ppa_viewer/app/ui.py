@@ -103,14 +103,26 @@ class ClientSession:
                 f"(cached for the next start). {fit.elapsed:.0f} s so far.")
 
     def _tick_fit(self, every: float = 1.0) -> None:
-        """Count the seconds in the notification and the View tab until the fit ends."""
+        """Count the seconds in the notification and the View tab until the fit ends.
+
+        This thread only asks each second: the event loop writes, as it runs :meth:`_adopt`,
+        so no tick's line, read before the fit ended, can land after the adopt's final one.
+        """
         fit = self.fit
         assert fit is not None
+        loop = self.server.get_event_loop()
         while not fit.wait(every) and not self._closed.is_set():
-            note = self._fit_note
-            if note is not None:
-                note.body = self._fit_note_body()
-            self.gui_proj_status.content = projection_status(self.st, fit)
+            loop.call_soon_threadsafe(self._show_fit_progress)
+
+    def _show_fit_progress(self) -> None:
+        """One tick of :meth:`_tick_fit`, on the event loop; nothing once the fit has ended
+        (:meth:`_adopt`, queued behind, owns the line and the notification then)."""
+        fit = self.fit
+        if fit is None or fit.done or self._closed.is_set():
+            return
+        if self._fit_note is not None:
+            self._fit_note.body = self._fit_note_body()
+        self.gui_proj_status.content = projection_status(self.st, fit)
 
     def projection_fitted(self, fit: BackgroundFit) -> None:
         """:meth:`BackgroundFit.on_done` callback (fit thread): swap in, on the event loop."""

@@ -7,7 +7,9 @@ browser; the last ones connect a websocket client and watch its session swap lay
 
 from __future__ import annotations
 
+import asyncio
 import shutil
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +17,7 @@ import pytest
 
 from core.data.projection import ProjectionParams, load_or_compute
 from ppa_viewer.app.server import App, ViewConfig
+from ppa_viewer.app.ui import projection_status
 
 from .conftest import WsClient, wait_for
 
@@ -191,6 +194,48 @@ def test_connected_client_swaps_to_umap_and_keeps_working(fresh_run: Path) -> No
         assert s2.st.params.method == "umap" and s2._fit_note is None
         np.testing.assert_allclose(np.asarray(s2.draw.cloud.points), umap, atol=1e-6)
         ws2.close()
+    finally:
+        ws.close()
+        app.stop()
+
+
+def test_a_late_progress_tick_does_not_overwrite_the_final_status_line(fresh_run: Path) -> None:
+    """The race seen under load, replayed in one fixed order: a progress tick reads the status
+    ("UMAP waiting to start"), the fit ends and the adopt writes its final line, then the
+    tick's write lands. The final line must stay. A hook in the fit's own ``status`` holds the
+    tick between its read and its write (the fit is real: a UMAP that fails at once)."""
+    app = App(_umap_cfg(fresh_run, min_dist=1.5), start_fit=False)
+    ws = WsClient(app.url)
+    try:
+        wait_for(lambda: len(app.sessions) == 1, what="the client session")
+        s = next(iter(app.sessions.values()))
+        fit = app.fit
+        status = fit.status
+        held: list[str] = []
+
+        def status_then_the_fit_ends() -> str:
+            line = status()
+            if held:  # once: the adopt's own reading goes through
+                return line
+            held.append(threading.current_thread().name)
+            fit.start()
+            assert fit.wait(FIT_TIMEOUT)
+            try:
+                asyncio.get_running_loop()
+            except RuntimeError:  # off the event loop: the adopt runs meanwhile, let it finish
+                wait_for(lambda: "failed" in s.gui_proj_status.content, what="the adopt's line")
+            return line  # read before the fit ended
+
+        fit.status = status_then_the_fit_ends  # type: ignore[method-assign]
+        wait_for(lambda: fit.done, timeout=FIT_TIMEOUT, what="a tick (each second) and the fit")
+        ticker = [t for t in threading.enumerate() if t.name == "ppa-fit-progress"]
+        for t in ticker:
+            t.join(10.0)
+        wait_for(lambda: s._fit_note is None, what="the adopt")
+        asyncio.run_coroutine_threadsafe(asyncio.sleep(0), app.server.get_event_loop()).result(10.0)
+        assert held  # the hook ran (in the tick's thread before the fix, on the loop after)
+        assert "failed" in s.gui_proj_status.content and "waiting" not in s.gui_proj_status.content
+        assert s.gui_proj_status.content == projection_status(s.st, fit)
     finally:
         ws.close()
         app.stop()

@@ -210,7 +210,9 @@ def test_table_marks_cells_whose_classes_were_filled():
     results = [res("HumanoidStandup-v5", "ppa", ["a0-", "a3+"]),
                res("HumanoidStandup-v5", "random", [])]
     md, _ = build_tables(results)
+    # the same mean: both cells bold (the best per column), the mark only where classes were filled
     assert "| Our method | **1.00 ± 0.10 ‡** |" in md
-    assert "| Random prototypes | 1.00 ± 0.10 |" in md or "Random" in md
+    assert "| Random prototypes | **1.00 ± 0.10** |" in md
+    assert md.count("‡") == 2  # the one cell and the note's heading
     note = md.split("**‡ Classes filled**")[1]
     assert "Our method (2 classes, --fill-missing heuristic)" in note and "Random" not in note

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from sklearn.cluster import KMeans
 
 from core.errors import PPAError
 from core.pwnet import load_task, select_prototypes
@@ -57,12 +58,26 @@ def test_random_is_seeded_and_class_true(cp_run):
     np.testing.assert_array_equal(task.ds.labels[a.indices], a.labels)
 
 
+def _nearest_row(Z, rows, centre) -> int:
+    """The row of ``rows`` whose latent is nearest to ``centre`` (brute force, float64)."""
+    return int(rows[np.argmin(((Z[rows].astype(np.float64) - centre) ** 2).sum(1))])
+
+
 def test_kmeans_discrete_and_box(cp_run, box_task):
     task = load_task(cp_run)
     p = select_prototypes("kmeans", task)
     assert p.projection == "identity" and not p.train_head and list(p.labels) == [0, 1]
+    Z, rows = task.ds.latents, task.train_rows
+    for i, c in zip(p.indices, p.labels, strict=True):
+        # one centre per class: the class mean, snapped to the nearest training latent of any class
+        mean = Z[rows[task.ds.labels[rows] == c]].astype(np.float64).mean(0)
+        assert i == _nearest_row(Z, rows, mean)
     q = select_prototypes("kmeans", box_task, per_class=2)
     assert q.projection == "identity" and q.train_head and len(q.indices) == 6
+    Z, rows = box_task.ds.latents, box_task.train_rows
+    centres = KMeans(6, n_init=10, random_state=0).fit(Z[rows]).cluster_centers_
+    assert list(q.indices) == [_nearest_row(Z, rows, c) for c in centres]
+    assert len(set(q.indices)) == 6  # six distinct states
     np.testing.assert_array_equal(box_task.ds.labels[q.indices], q.labels)
 
 

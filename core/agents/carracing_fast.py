@@ -10,7 +10,7 @@ and area-resamples it to 96x96. Tiles whose colour changes when visited are redr
 
 Physics is untouched (rendering has no effect on the simulation), so the same seed and
 actions give the same trajectory as the stock env; frames differ only by resampling
-(``tests/test_carracing_fast.py`` bounds the difference). Only the ``state_pixels`` render
+(``tests/agents/test_carracing_fast.py`` bounds the difference). Only the ``state_pixels`` render
 (the observation) is replaced; ``rgb_array`` frames for people still come from the stock
 renderer. Policies trained with it are evaluated on the stock env.
 """

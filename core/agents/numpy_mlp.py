@@ -13,7 +13,7 @@ It is compiled from an ``nn.Sequential`` of ``Linear``/``Tanh``/``ReLU``/``Ident
 ``Flatten`` only (anything else: :func:`compile_mlp` returns ``None`` and torch is used), and it
 recompiles itself when the torch parameters change in place (an optimiser step bumps their
 version counters), so it never runs stale weights. Agreement with the torch path is tested in
-``tests/test_numpy_mlp.py``.
+``tests/agents/test_numpy_mlp.py``.
 """
 
 from __future__ import annotations

@@ -48,7 +48,7 @@ overlap of whichever source needs more fills).
     (``RUN/discovery/embedding.npy``) instead of raw z, for every source alike: PPA makes its
     prototypes representative there, so this compares the sources in PPA's own space.
 
-Naive twins (loops written from these formulas) are in ``tests/test_quality.py``.
+Naive twins (loops written from these formulas) are in ``tests/bench/test_quality.py``.
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ from core.info import describe
 from core.pwnet.config import PWNetRunConfig
 from core.pwnet.run import run_pwnet
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 STEPS = 1000
 TOL = 1e-6
 

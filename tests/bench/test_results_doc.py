@@ -24,7 +24,7 @@ from core.bench.results_doc import (
 from core.errors import PPAError
 from core.pwnet.config import SOURCES
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DOCS = ROOT / "docs"
 
 

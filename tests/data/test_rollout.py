@@ -11,7 +11,7 @@ import torch
 from core.agents.policy import load_policy
 from core.data.rollout import evaluate_episodes
 
-POLICIES = Path(__file__).resolve().parents[1] / "assets" / "policies"
+POLICIES = Path(__file__).resolve().parents[2] / "assets" / "policies"
 
 
 @pytest.fixture(autouse=True)

@@ -14,7 +14,7 @@ from core.agents.envs import env_slug
 from core.agents.policy import load_policy
 from core.agents.registry import REGISTRY
 
-POLICIES = Path(__file__).resolve().parents[1] / "assets" / "policies"
+POLICIES = Path(__file__).resolve().parents[2] / "assets" / "policies"
 
 # the mean over the card's 30 deterministic episodes a black box must reach before it is
 # explained: gymnasium's "solved" threshold for the classic envs, the tracker's goals for the rest

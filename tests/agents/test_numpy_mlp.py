@@ -13,7 +13,7 @@ from core.agents.envs import NO_WRAPPERS
 from core.agents.numpy_mlp import compile_mlp
 from core.agents.policy import adapter_from_model, load_policy
 
-POLICIES = Path(__file__).resolve().parents[1] / "assets" / "policies"
+POLICIES = Path(__file__).resolve().parents[2] / "assets" / "policies"
 MLP_POLICIES = ["CartPole-v1", "Acrobot-v1", "LunarLander-v3", "BipedalWalker-v3",
                 "HumanoidStandup-v5"]
 

@@ -17,7 +17,7 @@ from core.data.config import CollectConfig
 from core.data.dataset import collect_run
 from core.errors import PPAError
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 CARTPOLE = REPO / "assets" / "policies" / "CartPole-v1"
 
 

@@ -174,7 +174,7 @@ def test_a_planted_good_set_beats_random_prototypes():
 
 # -- the command on a real run ---------------------------------------------------------------
 
-POLICY = Path(__file__).resolve().parents[1] / "assets" / "policies" / "CartPole-v1"
+POLICY = Path(__file__).resolve().parents[2] / "assets" / "policies" / "CartPole-v1"
 
 
 @pytest.fixture(scope="module")
@@ -228,7 +228,7 @@ def test_docs_quality_regenerates_byte_for_byte():
     """docs/quality.md is exactly what its documented command makes from docs/quality/*.json."""
     from core.bench.quality_doc import build
 
-    root = Path(__file__).resolve().parents[1] / "docs"
+    root = Path(__file__).resolve().parents[2] / "docs"
     if not list((root / "quality").glob("*.json")):
         pytest.skip("no committed quality results")
     assert (root / "quality.md").read_text() == build(root / "quality")

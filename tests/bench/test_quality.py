@@ -206,9 +206,24 @@ def test_quality_command_measures_every_source(small_run, capsys):
         assert 0.0 <= e["deletion"]["change_rate"] <= 1.0
         assert e["stability"]["seeds"] == 2 and 0.0 <= e["stability"]["overlap"] <= 1.0
     assert res["sources"]["heuristic"]["stability"]["overlap"] == 1.0  # deterministic source
-    for e in res["sources"].values():  # the run has a discovery: measured in h_theta too
-        assert 0.0 <= e["agreement_embedding"] <= 1.0
-        assert 0.0 <= e["coverage_embedding"]["mean"] <= 1.0
+    # (a) and (d) again by the naive twins, from the stored prototypes on the held-out rows
+    # split anew, in z and (the run has a discovery) in h_theta
+    from core.pwnet.task import load_task
+
+    task = load_task(small_run, res["holdout"])
+    held, ds = task.held_rows, task.ds
+    assert len(held) == res["held_out_states"] > 0
+    E = np.load(small_run / "discovery" / "embedding.npy")
+    y = ds.labels[held]
+    for src, e in res["sources"].items():
+        idx = [r["index"] for r in e["prototypes"]]
+        PL = [r["class"] for r in e["prototypes"]]
+        assert PL == [int(ds.labels[i]) for i in idx] or src == "kmeans", src
+        for space, key in ((ds.latents, ""), (E, "_embedding")):
+            assert e["agreement" + key] == naive_agreement(space[held], y, space[idx], PL), (src, key)
+            per, mean = naive_coverage(space[held], y, space[idx], PL, task.n_classes)
+            assert e["coverage" + key]["per_class"] == per
+            assert e["coverage" + key]["mean"] == pytest.approx(mean, rel=1e-12)
     assert res["threads"]["requested"] == 1
     assert res["provenance"]["packages"]["torch"] and "commit" in res["provenance"]["code"]
 

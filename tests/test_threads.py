@@ -110,6 +110,7 @@ def test_numba_compiles_after_thread_changes():
     assert twice(3) == 6
 
 
+@pytest.mark.slow  # a fresh interpreter imports torch, numba kernels and umap
 def test_one_thread_survives_numba_and_provenance_in_a_fresh_process():
     """numba's pool, started late, reset torch's OpenMP threads to the core count: every
     evaluation (provenance() loads the numba kernels) then ran torch on 2 threads."""

@@ -74,6 +74,7 @@ def test_naming_a_policy_yourself_is_trusting_it(tmp_path):
     assert proc.returncode == 2  # and then refused: it is not a torch module
 
 
+@pytest.mark.slow  # ppa collect, twice, in subprocesses
 def test_a_policy_collected_here_may_be_reloaded_until_its_bytes_change(tmp_path):
     mine = tmp_path / "my_policy"
     shutil.copytree(CARTPOLE, mine)

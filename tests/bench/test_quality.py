@@ -232,10 +232,11 @@ def test_quality_command_measures_every_source(small_run, capsys):
     (["--sources", "nope"], "--sources: unknown prototype source(s) ['nope']"),
     (["--stability-seeds", "-1"], "--stability-seeds and --epochs must be >= 0, got -1"),
 ])
-def test_quality_refuses_bad_arguments(small_run, args, message, capsys):
+def test_quality_refuses_bad_arguments(tmp_path, args, message, capsys):
+    """Refused before the run is read (an empty folder here: no run to collect first)."""
     from ppa_viewer.cli import main
 
-    assert main(["quality", str(small_run), *args]) == 2
+    assert main(["quality", str(tmp_path), *args]) == 2
     assert message in capsys.readouterr().err
 
 

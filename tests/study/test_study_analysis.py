@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 from scipy import stats
 
 from core.study.analysis import analyze
@@ -84,6 +85,7 @@ def test_truth_on_the_rating_scale_is_what_many_participants_give():
 
 
 # -- (2) at null, the per-participant test rejects at its nominal rate ----------------------------
+@pytest.mark.slow  # 200 simulated studies
 def test_null_rejection_rate_is_nominal():
     n_studies, alpha = 200, 0.05
     rej_a = rej_b = 0

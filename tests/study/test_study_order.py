@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 from scipy import stats
 
 from core.study.analysis import analyze, report, summary_rows
@@ -118,6 +119,7 @@ def test_the_drift_changes_only_the_safety_ratings():
 
 
 # -- at no drift, the per-participant test rejects at its nominal rate ----------------------------
+@pytest.mark.slow  # 200 simulated studies
 def test_null_order_effect_rejection_rate_is_nominal():
     n_studies, alpha = 200, 0.05
     rej = rej_diff = 0

@@ -91,6 +91,7 @@ def test_pca_is_drawable_before_umap_finishes(fresh_run: Path) -> None:
         app.stop()
 
 
+@pytest.mark.slow  # the module fixture fits a real UMAP
 def test_background_fit_swaps_in_the_seeded_umap(fitted) -> None:
     run, app, coords, lines = fitted
     fit = app.fit
@@ -106,6 +107,7 @@ def test_background_fit_swaps_in_the_seeded_umap(fitted) -> None:
     assert "ready" in fit.status()
 
 
+@pytest.mark.slow  # the module fixture fits a real UMAP
 def test_cached_umap_is_used_at_once_on_the_next_start(fitted) -> None:
     run, _, coords, _ = fitted
     app = App(_umap_cfg(run), start_fit=False)
@@ -145,6 +147,7 @@ def test_failing_umap_leaves_pca_up_and_reports_the_error(fresh_run: Path) -> No
         app.stop()
 
 
+@pytest.mark.slow  # fits a real UMAP
 def test_connected_client_swaps_to_umap_and_keeps_working(fresh_run: Path) -> None:
     app = App(_umap_cfg(fresh_run, cache=False), start_fit=False)
     ws = WsClient(app.url)

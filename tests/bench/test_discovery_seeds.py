@@ -15,7 +15,7 @@ from core.discovery.run import read_discovery_config
 from core.pwnet.task import load_task
 from ppa_viewer.cli import main
 
-ACROBOT = Path(__file__).resolve().parents[1] / "assets" / "policies" / "Acrobot-v1"
+ACROBOT = Path(__file__).resolve().parents[2] / "assets" / "policies" / "Acrobot-v1"
 EVAL = ["--trainings", "3", "--episodes", "1", "--epochs", "1", "--parallel-episodes", "1",
         "--no-progress"]
 

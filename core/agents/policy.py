@@ -88,7 +88,6 @@ class Split:
     encoder: Callable[[torch.Tensor], torch.Tensor]  # obs tensor [B, ...] -> z [B, d]
     head: nn.Linear  # z [B, d] -> pi(s) [B, a]
     transform: PostHead  # pi(s) -> the policy's own output y (core.agents.transforms)
-    reference: Callable[[torch.Tensor], torch.Tensor]  # the policy's own output, for tests
     mlp: nn.Module | None = None  # the encoder as a plain MLP on flattened obs, if it is one
     # plain modules: obs tensor -> (z, pi(s), y) in one forward (core.agents.torch_module)
     full: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | None = None
@@ -125,16 +124,10 @@ def split_sb3(model) -> Split:
             features = policy.extract_features(obs, policy.pi_features_extractor)
             return policy.mlp_extractor.forward_actor(features)
 
-        def reference(obs: torch.Tensor) -> torch.Tensor:
-            dist = policy.get_distribution(obs).distribution
-            if isinstance(dist, torch.distributions.Categorical):
-                return dist.logits  # log-softmax of the head output
-            return dist.mean
-
         mlp = policy.mlp_extractor.policy_net if flat(policy.pi_features_extractor) else None
         discrete = isinstance(model.action_space, gym.spaces.Discrete)
         return Split(encoder, policy.action_net, PostHead("log_softmax" if discrete else "identity"),
-                     reference, mlp)
+                     mlp)
     if isinstance(model, DQN):
         q_net = policy.q_net
         last = _last_linear_index(q_net.q_net)
@@ -143,7 +136,7 @@ def split_sb3(model) -> Split:
         def encoder(obs: torch.Tensor) -> torch.Tensor:
             return body(q_net.extract_features(obs, q_net.features_extractor))
 
-        return Split(encoder, q_net.q_net[last], PostHead("identity"), q_net,
+        return Split(encoder, q_net.q_net[last], PostHead("identity"),
                      body if flat(q_net.features_extractor) else None)
     if isinstance(model, SAC):
         actor = policy.actor
@@ -155,7 +148,7 @@ def split_sb3(model) -> Split:
         def encoder(obs: torch.Tensor) -> torch.Tensor:
             return actor.latent_pi(actor.extract_features(obs, actor.features_extractor))
 
-        return Split(encoder, mu, squash, lambda obs: actor(obs, deterministic=True),
+        return Split(encoder, mu, squash,
                      actor.latent_pi if flat(actor.features_extractor) else None)
     if isinstance(model, TD3):
         actor = policy.actor
@@ -165,7 +158,7 @@ def split_sb3(model) -> Split:
         def encoder(obs: torch.Tensor) -> torch.Tensor:
             return body(actor.extract_features(obs, actor.features_extractor))
 
-        return Split(encoder, actor.mu[last], squash, actor,
+        return Split(encoder, actor.mu[last], squash,
                      body if flat(actor.features_extractor) else None)
     raise PolicyError(f"unsupported SB3 algorithm {type(model).__name__}; supported: {ALGOS}")
 

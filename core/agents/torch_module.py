@@ -306,8 +306,7 @@ def adapter_from_agent(agent: AgentSpec, source: str, env_id: str | None = None,
                 "(not identity, clamp, a*tanh+c, a*sigmoid+c, softmax, log-softmax or a "
                 "per-state shift, to 1e-6); name it in a factory's transform, or name another "
                 "head with --head")
-    split = Split(lambda t: runner(t)[0], head_layer, transform, lambda t: runner(t)[2],
-                  full=runner)
+    split = Split(lambda t: runner(t)[0], head_layer, transform, full=runner)
     adapter = PolicyAdapter(split, resolved, wrappers, obs_space, act_space, None, "torch",
                             source, to_tensor)
     adapter.head_name = head_name

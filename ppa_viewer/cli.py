@@ -42,6 +42,8 @@ COMMANDS: dict[str, Command] = {
                         "evaluate a method: trainings x episodes, mean ± SE, fidelity"),
     "quality": Command("core.bench.config:QualityConfig", "core.bench.quality:run_quality",
                        "explanation quality of prototype sets: agreement, deletion, stability, coverage"),
+    "trust": Command("core.bench.config:TrustConfig", "core.bench.prototype_trust:run_trust",
+                     "per-prototype trust: seed support, typicality, coverage (into prototypes.json)"),
     "table": Command("core.bench.config:TableConfig", "core.bench.table:run_table",
                      "the paper's results tables from stored evaluations (Markdown, CSV)"),
     "ablate": Command("core.bench.config:AblateConfig", "core.bench.ablate:run_ablate",

@@ -21,6 +21,7 @@ from core.data.discretize import Discretizer
 from core.pwnet.task import Task
 
 CARTPOLE = Path(__file__).resolve().parents[1] / "assets" / "policies" / "CartPole-v1"
+ACROBOT = CARTPOLE.parent / "Acrobot-v1"
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -51,6 +52,31 @@ def cp_master(tmp_path_factory) -> Path:
     collect_run(CollectConfig(policy=CARTPOLE, out=run, steps=2000, n_envs=4, frames=False,
                               progress=False))
     return run
+
+
+@pytest.fixture(scope="session")
+def acro_master(tmp_path_factory) -> Path:
+    """~20 Acrobot episodes (1,600 steps, no frames: holdout 0.1 and 0.2 hold out different
+    episodes), collected once per session."""
+    run = tmp_path_factory.mktemp("acro") / "run"
+    collect_run(CollectConfig(policy=ACROBOT, out=run, steps=1600, n_envs=1, frames=False,
+                              progress=False))
+    return run
+
+
+@pytest.fixture(scope="session")
+def acro_discovered(acro_master, tmp_path_factory) -> Path:
+    """The Acrobot run with a 2-epoch discovery (seed 0, the run's split recorded by it)."""
+    from ppa_viewer.cli import main
+
+    run = Path(shutil.copytree(acro_master, tmp_path_factory.mktemp("acro_disc") / "run"))
+    assert main(["discover", str(run), "--epochs", "2", "--no-progress"]) == 0
+    return run
+
+
+def private_copy(run: Path, tmp_path: Path) -> Path:
+    """A copy of a session run that a test may write into."""
+    return Path(shutil.copytree(run, tmp_path / "run"))
 
 
 @pytest.fixture

@@ -16,23 +16,12 @@ from core.rundir import DEFAULT_HOLDOUT, RunDir
 from core.types import RunSettings
 from ppa_viewer.cli import main
 
-ACROBOT = Path(__file__).resolve().parents[1] / "assets" / "policies" / "Acrobot-v1"
-
-
-@pytest.fixture(scope="module")
-def acrobot_master(tmp_path_factory) -> Path:
-    """~20 Acrobot episodes (so holdout 0.1 and 0.2 hold out different episodes), no frames."""
-    run = tmp_path_factory.mktemp("acro") / "run"
-    collect_run(CollectConfig(policy=ACROBOT, out=run, steps=1600, n_envs=1, frames=False,
-                              progress=False))
-    return run
+from .conftest import ACROBOT, private_copy
 
 
 @pytest.fixture
-def acro(acrobot_master, tmp_path) -> Path:
-    import shutil
-
-    return Path(shutil.copytree(acrobot_master, tmp_path / "run"))
+def acro(acro_master, tmp_path) -> Path:
+    return private_copy(acro_master, tmp_path)
 
 
 def _held(run: Path, holdout: float) -> list[int]:

@@ -79,6 +79,30 @@ class EvaluateConfig:
 
 
 @dataclass
+class TrustConfig:
+    """How far to trust each prototype: seed support, typicality, coverage (core/bench/prototype_trust.py)."""
+
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
+    """Run directory: RUN/discovery/prototypes.json and every RUN/pwnet/<source>/prototypes.json
+    gain a trust record per prototype; all of it also goes to RUN/eval/trust.json."""
+    seeds: int = 5
+    """Seeds each seeded source is redrawn with (ppa: discovery seeds 0..S-1, the very
+    discoveries ppa evaluate trains on, cached in RUN/discovery_seeds/)."""
+    radius: float = 0.2
+    """A seed agrees with a prototype when it grounds the class within this fraction of the
+    cloud's RMS radius (in z) of it."""
+    sources: tuple[str, ...] = ()
+    """Only these sets (ppa, heuristic, kmeans, learned, random; default: every set the run has)."""
+    fill_missing: str = DEFAULT_FILL
+    """Missing-class rule of the redrawn PW-Net sets (as the sets being measured were made;
+    discovery's own set is measured unfilled)."""
+    pwnet_epochs: int = 10
+    """PW-Net* training epochs of the learned source's redraws."""
+    threads: int = DEFAULT_THREADS
+    """CPU threads for torch, numba and BLAS (1 is fastest on a shared machine)."""
+
+
+@dataclass
 class TableConfig:
     """Tables 1-2 of the paper (methods x envs, reward mean ± SE) from stored ppa evaluate results."""
 

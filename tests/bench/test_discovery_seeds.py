@@ -3,36 +3,25 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from core.data.dataset import CollectConfig, collect_run
 from core.discovery import PPA
 from core.discovery.run import read_discovery_config
 from core.pwnet.task import load_task
 from ppa_viewer.cli import main
 
-ACROBOT = Path(__file__).resolve().parents[2] / "assets" / "policies" / "Acrobot-v1"
+from ..conftest import private_copy
+
 EVAL = ["--trainings", "3", "--episodes", "1", "--epochs", "1", "--parallel-episodes", "1",
         "--no-progress"]
 
 
-@pytest.fixture(scope="module")
-def discovered(tmp_path_factory) -> Path:
-    """A small Acrobot run with a 2-epoch discovery (seed 0)."""
-    run = tmp_path_factory.mktemp("seeds") / "run"
-    collect_run(CollectConfig(policy=ACROBOT, out=run, steps=1200, n_envs=1, frames=False,
-                              progress=False))
-    assert main(["discover", str(run), "--epochs", "2", "--no-progress"]) == 0
-    return run
-
-
 @pytest.fixture
-def run(discovered, tmp_path) -> Path:
-    return Path(shutil.copytree(discovered, tmp_path / "run"))
+def run(acro_discovered, tmp_path) -> Path:
+    return private_copy(acro_discovered, tmp_path)
 
 
 def _naive_seed(run: Path, seed: int) -> list[tuple[int, int]]:

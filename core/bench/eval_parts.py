@@ -49,7 +49,7 @@ def inputs_fingerprint(run: Path, method: str) -> str:
     """sha256 of the files a training is made from (dataset manifest; discovery for ppa)."""
     h = hashlib.sha256()
     names = ["dataset/manifest.json"]
-    if method == "ppa":
+    if method in ("ppa", "ppa-stable"):
         names += ["discovery/config.json", "discovery/prototypes.json"]
     for name in names:
         p = Path(run) / name

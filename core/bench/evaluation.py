@@ -253,7 +253,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     # the run's settings, resolved once here: every training (on any backend) reads these
     cfg = dataclasses.replace(cfg, holdout=task.holdout,
                               prototypes_per_class=task.prototypes_per_class)
-    if cfg.method == "ppa":
+    if cfg.method in ("ppa", "ppa-stable"):
         from core.pwnet.sources.ppa import read_entries
 
         read_entries(run)  # refuse a run without discovery before any work
@@ -267,7 +267,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
               "backend": backend,
               "wall_time_s": time.time() - t0, "threads": threads_in_force(), "provenance": provenance(), "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                             time.gmtime()), **res}
-    if cfg.method == "ppa" and (run / "discovery" / "config.json").exists():
+    if cfg.method in ("ppa", "ppa-stable") and (run / "discovery" / "config.json").exists():
         try:  # which discovery produced the prototypes
             result["discovery"] = json.loads((run / "discovery" / "config.json").read_text()).get("config")
         except json.JSONDecodeError:

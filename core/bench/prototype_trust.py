@@ -47,7 +47,7 @@ from core.bench.quality import nearest_prototype
 from core.errors import PPAError
 
 #: Sources that draw their prototypes with a seed (the heuristic's are the same for any seed).
-SEEDED = ("ppa", "random", "kmeans", "learned")
+SEEDED = ("ppa", "ppa-stable", "random", "kmeans", "learned")
 
 
 def cloud_radius(Z: np.ndarray) -> float:

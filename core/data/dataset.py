@@ -301,13 +301,19 @@ def _load_array(path: Path, name: str, spec: dict) -> np.ndarray:
 HASHED = ("latents.npy", "labels.npy", "episode.npy", "step.npy", "outputs.npy")
 
 
+def files_sha256(folder: str | Path, names: tuple[str, ...]) -> str:
+    """sha256 over each file of ``folder`` named in ``names``, in that order: its name, then
+    its bytes."""
+    h = hashlib.sha256()
+    for name in names:
+        h.update(name.encode())
+        h.update((Path(folder) / name).read_bytes())
+    return h.hexdigest()
+
+
 def dataset_sha256(dataset: str | Path) -> str:
     """sha256 over the identifying arrays of a dataset folder, in a fixed order."""
-    h = hashlib.sha256()
-    for name in HASHED:
-        h.update(name.encode())
-        h.update((Path(dataset) / name).read_bytes())
-    return h.hexdigest()
+    return files_sha256(dataset, HASHED)
 
 
 def load_dataset(path: str | Path) -> Dataset:

@@ -76,6 +76,22 @@ def _cached_sha(folder: str, stamp: tuple[int, ...]) -> str | None:
         return None
 
 
+def dataset_record(task: Task) -> dict[str, Any]:
+    """``{path, sha256, rows}`` of the task's dataset (sha256: :func:`dataset_sha256`, ``None``
+    for a dataset in memory): what every result records to name the data it measured."""
+    ds = task.ds
+    return {"path": str(ds.path), "sha256": _sha_or_none(Path(ds.path)), "rows": len(ds)}
+
+
+def split_record(task: Task) -> dict[str, Any]:
+    """``{holdout, rule, train_rows, held_rows, held_episodes}`` of the task's split."""
+    held_eps = (np.unique(task.ds.episode[task.held_rows]) if len(task.held_rows)
+                else np.array([], int))
+    return {"holdout": float(task.holdout), "rule": SPLIT_RULE,
+            "train_rows": int(len(task.train_rows)), "held_rows": int(len(task.held_rows)),
+            "held_episodes": [int(e) for e in held_eps]}
+
+
 def prototype_set(task: Task, protos: Prototypes, per_class: int | None = None, seed: int = 0,
                   provenance: dict[str, Any] | None = None) -> dict[str, Any]:
     """The artifact of ``protos`` (a source's output after the missing-class rule) on ``task``.
@@ -101,7 +117,6 @@ def prototype_set(task: Task, protos: Prototypes, per_class: int | None = None, 
     for p, (rec, rank) in enumerate(zip(records, rank_within_class(labels), strict=True)):
         rec["k"] = int(rank)  # stored key "k": the prototype's rank within its class
         rec["filled"] = p >= n_source
-    held_eps = np.unique(ds.episode[task.held_rows]) if len(task.held_rows) else np.array([], int)
     meta = {k: v for k, v in protos.meta.items()
             if k not in ("fill_missing", "filled_classes", "missing_classes", "unseen_classes")}
     return {
@@ -112,10 +127,8 @@ def prototype_set(task: Task, protos: Prototypes, per_class: int | None = None, 
                           "projection": protos.projection, "train_head": bool(protos.train_head),
                           "meta": meta},
         "env_id": ds.env_id,
-        "dataset": {"path": str(ds.path), "sha256": _sha_or_none(Path(ds.path)), "rows": len(ds)},
-        "split": {"holdout": float(task.holdout), "rule": SPLIT_RULE,
-                  "train_rows": int(len(task.train_rows)), "held_rows": int(len(task.held_rows)),
-                  "held_episodes": [int(e) for e in held_eps]},
+        "dataset": dataset_record(task),
+        "split": split_record(task),
         "classes": {"names": list(ds.class_names),
                     "filled": list(protos.meta.get("filled_classes", [])),
                     "missing": list(protos.meta.get("missing_classes", [])),

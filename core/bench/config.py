@@ -181,9 +181,18 @@ class QualityConfig:
     """Fraction of the dataset's episodes held out, of every learning stage: every measure is taken on them. Default: the run's recorded split
     (RUN/settings.json), else 0.2; a value that disagrees with the recorded one is refused."""
     stability_seeds: int = 5
-    """Seeds per source for stability (c); 0 or 1 skips it (ppa re-runs discovery per seed)."""
+    """Seeds per source for stability (c), seed .. seed+S-1; 0 or 1 skips it. ppa's are the
+    run's discovery seeds (RUN/discovery for its own seed, the others refitted and cached in
+    RUN/discovery_seeds/, shared with ppa evaluate's per-training discovery seeds)."""
     stability_epochs: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
-    """Discovery epochs of ppa's stability runs (default: the run's discovery config)."""
+    """Discovery epochs of ppa's stability runs (default: the run's discovery config). Other
+    epochs refit every seed and cache none (the cache holds the run's config only)."""
+    random_draws: int = 100
+    """Random prototype sets drawn (seeds 0..N-1, the same missing-class rule as every source):
+    each measure's band among them and every source's percentile in it."""
+    deletion_draws: int = 20
+    """How many of the random draws (the first ones) also get the deletion measure, which
+    needs a trained PW-Net each (0..--random-draws)."""
     policy: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Black box to use (default: the one the dataset was collected with)."""
     threads: int = DEFAULT_THREADS

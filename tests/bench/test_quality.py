@@ -11,9 +11,11 @@ import numpy as np
 import pytest
 
 from core.bench.quality import (
+    band,
     coverage,
     deletion,
     nearest_prototype,
+    percentile_among,
     prototype_agreement,
     stability,
 )
@@ -77,6 +79,43 @@ def naive_stability(sets, Z):
                     same.append(sets[a][c] == sets[b][c])
                     dist.append(math.sqrt(float(((Z[sets[a][c]] - Z[sets[b][c]]) ** 2).sum())) / r)
     return sum(same) / len(same), sum(dist) / len(dist)
+
+
+def _finite(draws):
+    return [float(x) for x in draws if x is not None and not math.isnan(x)]
+
+
+def naive_percentile(v, draws):
+    xs = _finite(draws)
+    if v is None or math.isnan(v) or not xs:
+        return None
+    below = sum(1 for x in xs if x < v)
+    ties = sum(1 for x in xs if x == v)
+    return (below + ties / 2) / len(xs)
+
+
+def naive_quantile(xs, q):
+    """Linear interpolation between order statistics at rank (n - 1) q / 100."""
+    s = sorted(xs)
+    h = (len(s) - 1) * q / 100
+    lo = math.floor(h)
+    hi = min(lo + 1, len(s) - 1)
+    return s[lo] + (h - lo) * (s[hi] - s[lo])
+
+
+def naive_band(draws):
+    xs = _finite(draws)
+    n = len(xs)
+    if n == 0:
+        return {"n": 0, "mean": None, "sd": None, "p2.5": None, "p50": None, "p97.5": None}
+    mean = sum(xs) / n
+    sd = math.sqrt(sum((x - mean) ** 2 for x in xs) / (n - 1)) if n > 1 else None
+    return {"n": n, "mean": mean, "sd": sd, "p2.5": naive_quantile(xs, 2.5),
+            "p50": naive_quantile(xs, 50), "p97.5": naive_quantile(xs, 97.5)}
+
+
+def _approx(d):
+    return {k: v if v is None else pytest.approx(v, rel=1e-12, abs=1e-15) for k, v in d.items()}
 
 
 # -- agreement with the twins on random and degenerate inputs -------------------------------
@@ -150,6 +189,42 @@ def test_stability_equals_the_naive_twin():
     assert math.isnan(stability([{0: 3}], Z)["overlap"])  # one seed: nothing to compare
 
 
+BAND_CASES = {
+    "random": np.random.default_rng(5).normal(size=100).tolist(),
+    "ties": [0.0, 1.0, 1.0, 1.0, 2.0, 2.0, 3.0, 0.0],
+    "all_equal": [0.25] * 7,
+    "one_draw": [0.4],
+    "two_draws": [0.9, 0.1],
+    "with_gaps": [0.3, None, float("nan"), 0.7, 0.5],
+    "none_finite": [None, float("nan")],
+    "empty": [],
+}
+
+
+@pytest.mark.parametrize("case", list(BAND_CASES))
+def test_percentile_and_band_equal_the_naive_twins(case):
+    draws = BAND_CASES[case]
+    xs = _finite(draws)
+    probes = [*xs, *(x + 1e-9 for x in xs), -1e9, 1e9, 0.0, 1.0, 0.25, None, float("nan")]
+    want = [naive_percentile(v, draws) for v in probes]
+    got = percentile_among(probes, draws)
+    assert got == [None if w is None else pytest.approx(w, rel=1e-12) for w in want]
+    assert band(draws) == _approx(naive_band(draws))
+
+
+def test_percentile_and_band_on_degenerate_draws_by_hand():
+    # ties count half: 2 below, 3 equal of 8 -> (2 + 1.5) / 8
+    assert percentile_among([1.0], BAND_CASES["ties"]) == [3.5 / 8]
+    # every draw equal: exactly on them is the middle, above is 1, below 0
+    assert percentile_among([0.25, 0.3, 0.2], [0.25] * 7) == [0.5, 1.0, 0.0]
+    assert band([0.25] * 7) == {"n": 7, "mean": 0.25, "sd": 0.0, "p2.5": 0.25, "p50": 0.25,
+                                "p97.5": 0.25}
+    # one draw: no sd, every percentile is the draw
+    assert band([0.4]) == {"n": 1, "mean": 0.4, "sd": None, "p2.5": 0.4, "p50": 0.4, "p97.5": 0.4}
+    assert percentile_among([0.4, 0.5], [0.4]) == [0.5, 1.0]
+    assert percentile_among([0.4], []) == [None]
+
+
 def test_a_planted_good_set_beats_random_prototypes():
     """Overlapping, elongated classes: the state nearest each class mean explains the class
     better than a random member of it (which is often out in the tail)."""
@@ -191,14 +266,23 @@ def small_run(tmp_path_factory) -> Path:
     return run
 
 
+QUICK = ["--epochs", "1", "--random-draws", "12", "--deletion-draws", "3"]
+
+
+def _seed_files(run: Path) -> dict[str, int]:
+    return {p.name: p.stat().st_mtime_ns for p in (run / "discovery_seeds").glob("*.json")}
+
+
 @pytest.mark.slow
 def test_quality_command_measures_every_source(small_run, capsys):
     from ppa_viewer.cli import main
 
+    before = _seed_files(small_run)
     assert main(["quality", str(small_run), "--stability-seeds", "2", "--stability-epochs", "1",
-                 "--epochs", "1"]) == 0
+                 *QUICK]) == 0
     table = capsys.readouterr().out
     res = json.loads((small_run / "eval" / "quality.json").read_text())
+    assert res["schema_version"] == 2
     assert set(res["sources"]) == {"ppa", "heuristic", "kmeans", "learned", "random"}
     for src, e in res["sources"].items():
         assert f"| {src} |" in table
@@ -206,6 +290,10 @@ def test_quality_command_measures_every_source(small_run, capsys):
         assert 0.0 <= e["deletion"]["change_rate"] <= 1.0
         assert e["stability"]["seeds"] == 2 and 0.0 <= e["stability"]["overlap"] <= 1.0
     assert res["sources"]["heuristic"]["stability"]["overlap"] == 1.0  # deterministic source
+    # other epochs than the run's: refitted, and for_seed's cache (the run's config) untouched
+    st = res["sources"]["ppa"]["stability"]
+    assert st["epochs"] == 1 and st["discovery_from"] == ["fitted, not cached"] * 2
+    assert _seed_files(small_run) == before
     # (a) and (d) again by the naive twins, from the stored prototypes on the held-out rows
     # split anew, in z and (the run has a discovery) in h_theta
     from core.pwnet.task import load_task
@@ -228,16 +316,118 @@ def test_quality_command_measures_every_source(small_run, capsys):
     assert res["provenance"]["packages"]["torch"] and "commit" in res["provenance"]["code"]
 
 
+@pytest.mark.slow
+def test_quality_names_what_it_measured(small_run):
+    """Dataset (the eval JSONs' sha256), split, discovery (config and its files' sha256) and
+    the commit with the tree's state."""
+    import hashlib
+
+    from core.discovery.run import read_discovery_config
+    from core.pwnet.task import load_task
+    from ppa_viewer.cli import main
+
+    assert main(["quality", str(small_run), "--sources", "random", "--stability-seeds", "0",
+                 *QUICK]) == 0
+    assert main(["evaluate", str(small_run), "--method", "random", "--trainings", "1",
+                 "--episodes", "1", "--epochs", "1", "--parallel-episodes", "1",
+                 "--no-progress"]) == 0
+    res = json.loads((small_run / "eval" / "quality.json").read_text())
+    ev = json.loads((small_run / "eval" / "random.json").read_text())
+    recorded = ev["trainings"][0]["prototype_set"]
+    assert res["dataset"] == recorded["dataset"] and len(res["dataset"]["sha256"]) == 64
+    assert res["split"] == recorded["split"]
+    task = load_task(small_run)
+    assert res["split"]["held_episodes"] == task.held_out_episodes().tolist()
+    h = hashlib.sha256()
+    for name in ("config.json", "prototypes.json"):
+        h.update(name.encode() + (small_run / "discovery" / name).read_bytes())
+    assert res["discovery"]["sha256"] == h.hexdigest()
+    assert res["discovery"]["config"] == read_discovery_config(small_run).to_dict()
+    code = res["provenance"]["code"]
+    assert len(code["commit"]) == 40 and res["clean_tree"] is (not code["dirty"])
+
+
+@pytest.mark.slow
+def test_random_band_and_percentiles_equal_the_naive_twins(small_run):
+    """The draws are the random source with seeds 0..N-1 (fill rule as every source); their
+    band and every source's percentile among them, again by the naive twins."""
+    from core.pwnet.config import PWNetConfig
+    from core.pwnet.prototypes import select_prototypes
+    from core.pwnet.task import load_task
+    from ppa_viewer.cli import main
+
+    assert main(["quality", str(small_run), "--sources", "heuristic", "random",
+                 "--stability-seeds", "0", *QUICK]) == 0
+    res = json.loads((small_run / "eval" / "quality.json").read_text())
+    rand = res["random_draws"]
+    assert rand["draws"] == 12 and rand["deletion_draws"] == 3 and rand["seeds"] == [0, 11]
+    vals = rand["values"]
+    # CartPole, K = 1: the change rate is 1 by construction and is left out
+    assert res["change_rate_informative"] is False and "deletion_change_rate" not in vals
+    assert [len(vals[m]) for m in sorted(vals)] == [12, 12, 12, 12, 3]
+    assert set(rand["seconds_per_draw"]) == {"agreement_coverage", "deletion"}
+    task = load_task(small_run)
+    held, ds = task.held_rows, task.ds
+    y = ds.labels[held]
+    for s in (0, 7):  # draw s is the random source with seed s, filled as every source
+        p = select_prototypes("random", task, None, s, PWNetConfig(epochs=1), "heuristic")
+        assert vals["agreement"][s] == naive_agreement(ds.latents[held], y, ds.latents[p.indices],
+                                                       p.labels.tolist())
+    # draw 0's deletion drop is the random source's own (seed 0, the same PW-Net)
+    assert vals["deletion_score_drop"][0] == res["sources"]["random"]["deletion"]["score_drop"]
+    for m, v in vals.items():
+        assert rand["bands"][m] == _approx(naive_band(v)), m
+    for src, e in res["sources"].items():
+        one = {"agreement": e["agreement"], "agreement_embedding": e["agreement_embedding"],
+               "coverage": e["coverage"]["mean"], "coverage_embedding": e["coverage_embedding"]["mean"],
+               "deletion_score_drop": e["deletion"]["score_drop"]}
+        assert e["random_percentile"] == {m: naive_percentile(one[m], vals[m]) for m in vals}, src
+
+
+@pytest.mark.slow
+def test_ppa_stability_reuses_for_seeds_cache(tmp_path, small_run):
+    """At the run's discovery epochs ppa's stability seeds are for_seed's: the first call fits
+    and caches the seeds that are not the run's own, the second refits none, and ppa evaluate
+    finds them cached too."""
+    import shutil
+
+    from core.pwnet.sources.ppa import for_seed
+    from core.pwnet.task import load_task
+    from ppa_viewer.cli import main
+
+    run = Path(shutil.copytree(small_run, tmp_path / "run"))
+    shutil.rmtree(run / "discovery_seeds", ignore_errors=True)
+    args = ["quality", str(run), "--sources", "ppa", "--stability-seeds", "3", *QUICK]
+    assert main(args) == 0
+    st = json.loads((run / "eval" / "quality.json").read_text())["sources"]["ppa"]["stability"]
+    assert st["discovery_from"] == ["RUN/discovery", "fitted", "fitted"]
+    assert st["seed_values"] == [0, 1, 2] and st["epochs"] == 2
+    cached = _seed_files(run)
+    assert set(cached) == {"seed=1.json", "seed=2.json"}
+    assert main(args) == 0
+    again = json.loads((run / "eval" / "quality.json").read_text())["sources"]["ppa"]["stability"]
+    assert again["discovery_from"] == ["RUN/discovery", "cache", "cache"]
+    assert {k: again[k] for k in ("overlap", "z_distance")} == {k: st[k] for k in ("overlap", "z_distance")}
+    assert _seed_files(run) == cached  # nothing refitted, nothing rewritten
+    task = load_task(run)
+    assert [for_seed(task, s)[1]["discovery_from"] for s in (1, 2)] == ["cache", "cache"]
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--sources", "nope"], "--sources: unknown prototype source(s) ['nope']"),
     (["--stability-seeds", "-1"], "--stability-seeds and --epochs must be >= 0, got -1"),
+    (["--random-draws", "0"], "--random-draws must be >= 1, got 0"),
+    (["--deletion-draws", "-1"], "--deletion-draws must be in 0..100 (at most --random-draws), got -1"),
+    (["--random-draws", "10", "--deletion-draws", "11"],
+     "--deletion-draws must be in 0..10 (at most --random-draws), got 11"),
+    (["--stability-epochs", "0"], "--stability-epochs must be >= 1, got 0"),
 ])
 def test_quality_refuses_bad_arguments(tmp_path, args, message, capsys):
     """Refused before the run is read (an empty folder here: no run to collect first)."""
     from ppa_viewer.cli import main
 
     assert main(["quality", str(tmp_path), *args]) == 2
-    assert message in capsys.readouterr().err
+    assert f"ppa quality: error: {message}" in capsys.readouterr().err
 
 
 def test_docs_quality_regenerates_byte_for_byte():

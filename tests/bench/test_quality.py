@@ -451,3 +451,70 @@ def test_quality_doc_command(tmp_path):
     text = (tmp_path / "q.md").read_text()
     assert "## Fake-v0" in text and "| ppa | 0.500 | 1.000 | 0.100 | – | – | 0.250 | – | – |" in text
     assert main([str(tmp_path)]) == 2
+
+
+def _v2(env_id="Fake-v0", dirty=False, informative=False):
+    """A schema-2 quality JSON, by hand: two sources and a 4-draw random band."""
+    bands = {"agreement": band([0.2, 0.4, 0.4, 0.6]), "deletion_score_drop": band([0.1, 0.3])}
+    if informative:
+        bands["deletion_change_rate"] = band([0.5, 0.7])
+
+    def source(agree, drop, change):
+        return {"agreement": agree, "coverage": {"mean": agree}, "agreement_embedding": None,
+                "coverage_embedding": None, "deletion": {"change_rate": change, "score_drop": drop},
+                "random_percentile": {"agreement": percentile_among([agree], [0.2, 0.4, 0.4, 0.6])[0],
+                                      "deletion_score_drop": percentile_among([drop], [0.1, 0.3])[0],
+                                      **({"deletion_change_rate": 0.5} if informative else {})},
+                "stability": {"overlap": 0.5, "z_distance": 0.25, "seeds": 5,
+                              "seed_values": [0, 1, 2, 3, 4], "epochs": 200,
+                              "discovery_from": ["RUN/discovery", "cache", "cache", "cache", "cache"]}}
+
+    return {"schema": "ppa-quality", "schema_version": 2, "env_id": env_id, "held_out_states": 3,
+            "dataset": {"path": "runs/x/dataset", "sha256": "ab" * 32, "rows": 20000},
+            "split": {"holdout": 0.2, "held_episodes": [4, 9]},
+            "discovery": {"config": {"epochs": 200, "seed": 0}, "sha256": "cd" * 32},
+            "provenance": {"code": {"commit": "0123456789abcdef" * 2 + "01234567", "dirty": dirty}},
+            "clean_tree": not dirty, "change_rate_informative": informative,
+            "random_draws": {"draws": 4, "deletion_draws": 2, "bands": bands},
+            "sources": {"ppa": source(0.4, 0.3, 1.0), "kmeans": source(0.7, 0.05, 1.0)}}
+
+
+def test_quality_doc_renders_the_new_fields():
+    """Random band and each value's percentile in it, the dataset and discovery sha256, the
+    tree's state, what is not comparable, and the change rate only where it can differ."""
+    from core.bench.quality import quality_table
+
+    text = quality_table(_v2())
+    assert ("Fake-v0: 3 held-out states; dataset sha256 `abababababab` (20000 rows), holdout 0.2 "
+            "(2 held-out episodes), discovery sha256 `cdcdcdcdcdcd` (200 epochs, seed 0), "
+            "commit `0123456789` (clean tree)") in text
+    assert ("| source | agreement (a) | deletion drop (b)† | stability overlap (c) | "
+            "stability z-dist (c) |") in text
+    assert "| ppa | 0.400 (0.50) | 0.300 (0.75) | 0.500 | 0.250 |" in text  # ties count half
+    assert "| kmeans | 0.700 (1.00) | 0.050 (not comparable) | 0.500 | 0.250 |" in text
+    assert "| random ×4: mean ± sd | 0.400 ± 0.163 | 0.200 ± 0.141 | – | – |" in text
+    assert "| random: 2.5 / 50 / 97.5 % | 0.215 / 0.400 / 0.585 | 0.105 / 0.200 / 0.295 | – | – |" in text
+    assert "deletion over the first 2 draws only" in text
+    assert "favour ppa by construction" in text and "not comparable" in text
+    assert "change rate is 1 by construction" in text and "deletion change (b)" not in text
+    assert "Stability (c): 5 seeds (0..4), ppa at 200-epoch discoveries (RUN/discovery, cache)." in text
+    assert "(**DIRTY tree**)" in quality_table(_v2(dirty=True))
+    box = quality_table(_v2(informative=True))
+    assert "deletion change (b)" in box and "change rate is 1 by construction" not in box
+    assert "| ppa | 0.400 (0.50) | 0.300 (0.75) | 1.000 (0.50) | 0.500 | 0.250 |" in box
+
+
+def test_quality_doc_mixes_old_and_new_json(tmp_path):
+    """Old JSONs alone render as they always did; beside a new one they get the new head and
+    a line saying they used the earlier protocol, their tables unchanged."""
+    from core.bench.quality import quality_table
+    from core.bench.quality_doc import HEAD, HEAD_V2, OLD_PROTOCOL, build
+
+    old = json.loads((Path(__file__).resolve().parents[2] / "docs" / "quality" /
+                      "CartPole-v1.json").read_text())
+    (tmp_path / "CartPole-v1.json").write_text(json.dumps(old))
+    assert build(tmp_path) == "\n".join([HEAD, "## CartPole-v1", "", quality_table(old), ""])
+    (tmp_path / "Fake-v0.json").write_text(json.dumps(_v2()))
+    assert build(tmp_path) == "\n".join([HEAD_V2, "## CartPole-v1", "", OLD_PROTOCOL, "",
+                                         quality_table(old), "", "## Fake-v0", "",
+                                         quality_table(_v2()), ""])

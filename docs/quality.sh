@@ -1,20 +1,71 @@
 #!/usr/bin/env bash
-# Explanation quality of every prototype source on the seven shipped black boxes.
-#   bash docs/quality.sh [RUNS_DIR]
-# collects each env without frames (10,000 steps; 5,000 for Pong and CarRacing), discovers
-# (200 epochs, the one split), measures `ppa quality` (stability over 3 seeds of 50-epoch
-# discoveries) and writes docs/quality/<env>.json and docs/quality.md.
+# Explanation quality of every prototype source, measured on the tables' own runs.
+#
+#   bash docs/quality.sh [ENV...]
+#
+# For each ENV (a registry id, ALE/Pong-v5 spelled as such; default: the seven of
+# docs/results.md) it runs `ppa quality` with its defaults on runs/<slug>, the run
+# `docs/reproduce.sh ENV` made for the tables (20,000 steps, seed 0, discovery at 200 epochs):
+# 100 random draws (deletion on the first 20), stability over 5 seeds, ppa's at the run's own
+# discovery epochs (RUN/discovery and the seeds `ppa evaluate` fitted, cached in
+# runs/<slug>/discovery_seeds/, so none is refitted when the tables' evaluation ran). Once every
+# env is measured it copies each runs/<slug>/eval/quality.json to docs/quality/<slug>.json and
+# renders docs/quality.md.
+#
+# It refuses, before measuring anything:
+#   - a dirty tree (tracked files changed): every JSON records the commit it was measured at.
+#     QUALITY_ALLOW_DIRTY=1 measures anyway; the JSONs then record "clean_tree": false and
+#     docs/quality.md prints "DIRTY tree" in the line above each table;
+#   - a run that is missing (make it with docs/reproduce.sh ENV);
+#   - a run that is not the tables': its dataset sha256 must be the one docs/runs/<slug>/eval/*.json
+#     record, its discovery/{config,prototypes}.json those in docs/runs/<slug>/discovery/.
+# QUALITY_RUNS (default runs) and QUALITY_DOCS (default docs: holds runs/, quality/ and quality.md)
+# point it elsewhere, e.g. at a small run to test it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-RUNS=${1:-runs/quality}
-for spec in "CartPole-v1 10000" "Acrobot-v1 10000" "LunarLander-v3 10000" "BipedalWalker-v3 10000" \
-            "HumanoidStandup-v5 10000" "ALE-Pong-v5 5000" "CarRacing-v3 5000"; do
-  set -- $spec
-  run="$RUNS/$1"
-  [ -f "$run/dataset/manifest.json" ] || ppa collect --policy "assets/policies/$1" --out "$run" \
-      --steps "$2" --seed 0 --no-frames --no-progress --overwrite
-  [ -f "$run/discovery/prototypes.json" ] || ppa discover "$run" --no-progress
-  ppa quality "$run" --stability-seeds 3 --stability-epochs 50
-  cp "$run/eval/quality.json" "docs/quality/$1.json"
+runs=${QUALITY_RUNS:-runs}
+docs=${QUALITY_DOCS:-docs}
+[ $# -gt 0 ] || set -- CartPole-v1 Acrobot-v1 LunarLander-v3 BipedalWalker-v3 HumanoidStandup-v5 \
+                       ALE/Pong-v5 CarRacing-v3
+if [ -n "$(git status --porcelain --untracked-files=no)" ]; then
+  if [ "${QUALITY_ALLOW_DIRTY:-0}" = 1 ]; then
+    echo "docs/quality.sh: WARNING: the tree is dirty; every JSON records clean_tree false" >&2
+  else
+    git status --short --untracked-files=no >&2
+    echo "docs/quality.sh: the tree is dirty (above): commit first, or QUALITY_ALLOW_DIRTY=1" >&2
+    exit 1
+  fi
+fi
+slugs=()
+for env_id in "$@"; do
+  slug=${env_id//\//-}
+  run=$runs/$slug
+  [ -f "$run/discovery/prototypes.json" ] || {
+    echo "docs/quality.sh: $run has no discovery: make it with docs/reproduce.sh $env_id" >&2; exit 1; }
+  python - "$run" "$docs/runs/$slug" <<'PY'
+import filecmp, json, sys
+from pathlib import Path
+from core.data.dataset import dataset_sha256
+run, tables = Path(sys.argv[1]), Path(sys.argv[2])
+have = dataset_sha256(run / "dataset")
+want = {t["prototype_set"]["dataset"]["sha256"] for f in sorted((tables / "eval").glob("*.json"))
+        for t in json.loads(f.read_text()).get("trainings", []) if t.get("prototype_set")}
+if want != {have}:
+    sys.exit(f"docs/quality.sh: {run}/dataset has sha256 {have}, the tables' evaluations in "
+             f"{tables}/eval record {sorted(want)}: not the tables' run")
+for name in ("config.json", "prototypes.json"):
+    if not filecmp.cmp(run / "discovery" / name, tables / "discovery" / name, shallow=False):
+        sys.exit(f"docs/quality.sh: {run}/discovery/{name} differs from {tables}/discovery/{name}: "
+                 "not the tables' discovery")
+print(f"{run}: the tables' dataset (sha256 {have[:12]}) and discovery")
+PY
+  slugs+=("$slug")
 done
-python -m core.bench.quality_doc docs/quality docs/quality.md
+for slug in "${slugs[@]}"; do
+  ppa quality "$runs/$slug"
+done
+mkdir -p "$docs/quality"
+for slug in "${slugs[@]}"; do
+  cp "$runs/$slug/eval/quality.json" "$docs/quality/$slug.json"
+done
+python -m core.bench.quality_doc "$docs/quality" "$docs/quality.md"

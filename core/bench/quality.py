@@ -59,8 +59,8 @@ among the draws' values ``x_1..x_N``::
 
 (0.5: as good as a typical random set; 1: above every draw). Agreement and coverage need no
 PW-Net; the deletion drop needs a trained one per draw, so it is drawn for the first ``M``
-draws only (``--deletion-draws``, default 20; ~5 s a draw on a 20,000-step CartPole run
-against ~0.1 s for the other measures of a draw).
+draws only (``--deletion-draws``, default 20: on 20,000-step CartPole and Acrobot runs, one
+thread, a draw's deletion took 4 and 9 s, its other measures 0.03 and 0.05 s).
 
 **What favours whom by construction.** (a') and (d') are taken in the space PPA's prototypes
 were chosen in: they favour PPA. k-means' PW-Net compares in raw z (identity projection), so

@@ -518,3 +518,119 @@ def test_quality_doc_mixes_old_and_new_json(tmp_path):
     assert build(tmp_path) == "\n".join([HEAD_V2, "## CartPole-v1", "", OLD_PROTOCOL, "",
                                          quality_table(old), "", "## Fake-v0", "",
                                          quality_table(_v2()), ""])
+
+
+def _quality_sh(runs: Path, docs: Path, *envs: str, dirty_ok: bool = True):
+    """``bash docs/quality.sh ENV...`` on ``runs``/``docs``, with this checkout's code."""
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "QUALITY_RUNS": str(runs), "QUALITY_DOCS": str(docs),
+           "PYTHONPATH": f"{root}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+           "QUALITY_ALLOW_DIRTY": "1" if dirty_ok else "0"}
+    return subprocess.run(["bash", str(root / "docs" / "quality.sh"), *envs], env=env,
+                          capture_output=True, text=True, timeout=900)
+
+
+def _tables_like(run: Path, docs: Path, slug: str) -> None:
+    """``docs/runs/<slug>`` as docs/reproduce.sh leaves it: an eval JSON and the discovery."""
+    import shutil
+
+    from ppa_viewer.cli import main
+
+    if not (run / "eval" / "random.json").exists():
+        assert main(["evaluate", str(run), "--method", "random", "--trainings", "1",
+                     "--episodes", "1", "--epochs", "1", "--parallel-episodes", "1",
+                     "--no-progress"]) == 0
+    (docs / "runs" / slug / "eval").mkdir(parents=True)
+    (docs / "runs" / slug / "discovery").mkdir()
+    shutil.copy(run / "eval" / "random.json", docs / "runs" / slug / "eval")
+    for name in ("config.json", "prototypes.json"):
+        shutil.copy(run / "discovery" / name, docs / "runs" / slug / "discovery")
+
+
+@pytest.mark.slow
+def test_quality_sh_measures_the_tables_run_end_to_end(tmp_path, small_run):
+    """One command: the run checked against the tables' records, measured with ppa quality's
+    defaults, its JSON copied to docs/quality/<slug>.json and docs/quality.md rendered."""
+    import shutil
+
+    from core.bench.quality_doc import build
+
+    runs, docs = tmp_path / "runs", tmp_path / "docs"
+    run = Path(shutil.copytree(small_run, runs / "CartPole-v1"))
+    _tables_like(run, docs, "CartPole-v1")
+    done = _quality_sh(runs, docs, "CartPole-v1")
+    assert done.returncode == 0, done.stderr
+    assert "the tables' dataset (sha256" in done.stdout
+    res = json.loads((docs / "quality" / "CartPole-v1.json").read_text())
+    assert res == json.loads((run / "eval" / "quality.json").read_text())
+    assert res["random_draws"]["draws"] == 100 and res["random_draws"]["deletion_draws"] == 20
+    assert res["sources"]["ppa"]["stability"]["seeds"] == 5
+    assert res["dataset"]["sha256"] == json.loads((docs / "runs" / "CartPole-v1" / "eval" /
+                                                   "random.json").read_text()
+                                                   )["trainings"][0]["prototype_set"]["dataset"]["sha256"]
+    assert (docs / "quality.md").read_text() == build(docs / "quality")
+    assert res["clean_tree"] is (not res["provenance"]["code"]["dirty"])
+
+
+@pytest.mark.slow
+def test_quality_sh_refuses_a_run_that_is_not_the_tables(tmp_path, small_run):
+    import shutil
+
+    runs, docs = tmp_path / "runs", tmp_path / "docs"
+    run = Path(shutil.copytree(small_run, runs / "CartPole-v1"))
+    _tables_like(run, docs, "CartPole-v1")
+    # the tables' evaluation was made on another dataset
+    ev = docs / "runs" / "CartPole-v1" / "eval" / "random.json"
+    doc = json.loads(ev.read_text())
+    doc["trainings"][0]["prototype_set"]["dataset"]["sha256"] = "0" * 64
+    ev.write_text(json.dumps(doc))
+    done = _quality_sh(runs, docs, "CartPole-v1")
+    assert done.returncode == 1 and "not the tables' run" in done.stderr
+    assert not (docs / "quality").exists()
+    # the dataset is the tables' but the discovery is not
+    shutil.copy(run / "eval" / "random.json", ev)
+    (docs / "runs" / "CartPole-v1" / "discovery" / "prototypes.json").write_text("[]")
+    done = _quality_sh(runs, docs, "CartPole-v1")
+    assert done.returncode == 1 and "not the tables' discovery" in done.stderr
+    done = _quality_sh(runs, docs, "Acrobot-v1")
+    assert done.returncode == 1 and "make it with docs/reproduce.sh Acrobot-v1" in done.stderr
+
+
+def test_quality_sh_refuses_a_dirty_tree(tmp_path):
+    """In a checkout of its own: clean passes the check (and stops at the missing run), a
+    changed tracked file is refused, QUALITY_ALLOW_DIRTY=1 warns and goes on."""
+    import shutil
+    import subprocess
+
+    repo = tmp_path / "repo"
+    (repo / "docs").mkdir(parents=True)
+    shutil.copy(Path(__file__).resolve().parents[2] / "docs" / "quality.sh", repo / "docs")
+    (repo / "notes.txt").write_text("committed\n")
+    git = ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    subprocess.run([*git, "add", "."], check=True)
+    subprocess.run([*git, "commit", "-qm", "init"], check=True)
+
+    def run(**env):
+        import os
+
+        return subprocess.run(["bash", str(repo / "docs" / "quality.sh"), "CartPole-v1"],
+                              env={**os.environ, "QUALITY_RUNS": str(tmp_path / "runs"), **env},
+                              capture_output=True, text=True, timeout=60)
+
+    missing = "has no discovery: make it with docs/reproduce.sh CartPole-v1"
+    done = run()
+    assert done.returncode == 1 and missing in done.stderr and "dirty" not in done.stderr
+    (repo / "notes.txt").write_text("changed\n")
+    done = run()
+    assert done.returncode == 1 and missing not in done.stderr
+    assert ("docs/quality.sh: the tree is dirty (above): commit first, or QUALITY_ALLOW_DIRTY=1"
+            in done.stderr and "notes.txt" in done.stderr)
+    done = run(QUALITY_ALLOW_DIRTY="1")
+    assert done.returncode == 1 and missing in done.stderr
+    assert "WARNING: the tree is dirty; every JSON records clean_tree false" in done.stderr

@@ -536,7 +536,7 @@ def _table_v2(result: dict[str, Any]) -> str:
         "- \\* In h_θ, the space PPA's prototypes were chosen in: (a') and (d') favour ppa by "
         "construction.",
         "- † kmeans' PW-Net compares in raw z (identity projection), another network than every "
-        "other source's: its deletion drop is not comparable."]
+        "other source's: its deletion measures are not comparable."]
     if not result.get("change_rate_informative", True):
         notes.append("- The deletion change rate is 1 by construction with one prototype per "
                      "class on discrete actions, so it is not shown (the JSON records it).")

@@ -42,23 +42,7 @@ for env_id in "$@"; do
   run=$runs/$slug
   [ -f "$run/discovery/prototypes.json" ] || {
     echo "docs/quality.sh: $run has no discovery: make it with docs/reproduce.sh $env_id" >&2; exit 1; }
-  python - "$run" "$docs/runs/$slug" <<'PY'
-import filecmp, json, sys
-from pathlib import Path
-from core.data.dataset import dataset_sha256
-run, tables = Path(sys.argv[1]), Path(sys.argv[2])
-have = dataset_sha256(run / "dataset")
-want = {t["prototype_set"]["dataset"]["sha256"] for f in sorted((tables / "eval").glob("*.json"))
-        for t in json.loads(f.read_text()).get("trainings", []) if t.get("prototype_set")}
-if want != {have}:
-    sys.exit(f"docs/quality.sh: {run}/dataset has sha256 {have}, the tables' evaluations in "
-             f"{tables}/eval record {sorted(want)}: not the tables' run")
-for name in ("config.json", "prototypes.json"):
-    if not filecmp.cmp(run / "discovery" / name, tables / "discovery" / name, shallow=False):
-        sys.exit(f"docs/quality.sh: {run}/discovery/{name} differs from {tables}/discovery/{name}: "
-                 "not the tables' discovery")
-print(f"{run}: the tables' dataset (sha256 {have[:12]}) and discovery")
-PY
+  python -m core.bench.tables_check "$run" "$docs/runs/$slug" --discovery
   slugs+=("$slug")
 done
 for slug in "${slugs[@]}"; do

@@ -32,22 +32,7 @@ docs=docs/runs/$slug
 [ -f "$run/dataset/manifest.json" ] || ppa collect --policy "assets/policies/$slug" --out "$run" \
     --steps "$steps" --seed 0 --no-frames --no-progress
 if [ ! -f "$run/discovery/prototypes.json" ] && [ "${PPA_REUSE_DISCOVERY:-0}" = 1 ]; then
-  python - "$run" "$docs" <<'PY'
-import json, shutil, sys
-from pathlib import Path
-from core.data.dataset import dataset_sha256
-run, docs = Path(sys.argv[1]), Path(sys.argv[2])
-have = dataset_sha256(run / "dataset")
-want = {t["prototype_set"]["dataset"]["sha256"] for f in (docs / "eval").glob("*.json")
-        for t in json.loads(f.read_text()).get("trainings", []) if t.get("prototype_set")}
-if want != {have}:
-    sys.exit(f"{run}/dataset has sha256 {have}, the committed evaluations {sorted(want)}: "
-             "not the tables' dataset, so its discovery is not reused")
-(run / "discovery").mkdir(parents=True, exist_ok=True)
-for name in ("config.json", "history.csv", "prototypes.json"):
-    shutil.copy(docs / "discovery" / name, run / "discovery" / name)
-print(f"reused {docs}/discovery (dataset sha256 {have[:12]} verified)")
-PY
+  python -m core.bench.tables_check "$run" "$docs" --install-discovery
 fi
 [ -f "$run/discovery/prototypes.json" ] || ppa discover "$run" --seed 0 --no-progress
 for m in "${methods[@]}"; do

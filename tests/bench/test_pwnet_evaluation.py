@@ -70,7 +70,7 @@ def test_result_json_records_seeds_and_se(cp_run):
 
 
 def test_bad_arguments_are_refused(cp_run, tmp_path):
-    with pytest.raises(PPAError, match="unknown method 'pwnet'.*ppa, heuristic, kmeans"):
+    with pytest.raises(PPAError, match="unknown method 'pwnet'.*ppa, ppa-stable, heuristic, kmeans"):
         evaluate(_cfg(cp_run, "pwnet"))
     with pytest.raises(PPAError, match="no discovery artifacts"):
         evaluate(_cfg(cp_run, "ppa"))
@@ -148,7 +148,8 @@ def test_table_from_stored_results(cp_run, tmp_path):
 def test_table_layout_of_the_paper():
     def res(env, method, mean, se):
         return {"schema": "ppa-eval", "env_id": env, "method": method,
-                "reward": {"mean": mean, "se": se}, "trainings": [{"returns": [mean + t]} for t in range(5)],
+                "reward": {"mean": mean, "se": se},
+                "trainings": [{"returns": [mean + t], "discovery_seed": t} for t in range(5)],
                 "fidelity": {"metric": "agreement", "mean": 0.9, "se": 0.01}, "config": {}}
 
     results = [res("CarRacing-v3", "ppa", 220.91, 0.85), res("CarRacing-v3", "blackbox", 219.56, 0.85),
@@ -166,7 +167,8 @@ def test_table_states_cells_run_with_fewer_trainings_or_episodes():
     def res(env, method, trainings, episodes):
         return {"env_id": env, "method": method, "created_utc": "2026-01-01",
                 "reward": {"mean": 1.0, "se": 0.1},
-                "trainings": [{"returns": [1.0 + t] * episodes} for t in range(trainings)],
+                "trainings": [{"returns": [1.0 + t] * episodes, "discovery_seed": t}
+                              for t in range(trainings)],
                 "fidelity": {"metric": "agreement", "mean": 0.9, "se": 0.01}, "config": {}}
 
     results = [res("CarRacing-v3", "ppa", 2, 10), res("CarRacing-v3", "blackbox", 2, 10),
@@ -195,16 +197,36 @@ def test_evaluate_ppa_uses_the_discovered_prototypes(cp_run):
     (cp_run / "discovery").mkdir()
     (cp_run / "discovery" / "prototypes.json").write_text(json.dumps(recs))
     (cp_run / "discovery" / "config.json").write_text(json.dumps({"config": {"epochs": 3}}))
-    res = evaluate(_cfg(cp_run, "ppa", trainings=2, episodes=1, epochs=1))
+    res = evaluate(_cfg(cp_run, "ppa", trainings=2, episodes=1, epochs=1,
+                        discovery_seeds="fixed"))
     assert [[p["index"] for p in t["prototypes"]] for t in res["trainings"]] == [rows, rows]
     assert res["discovery"] == {"epochs": 3}
+
+
+def test_table_marks_ppa_cells_whose_trainings_shared_one_discovery():
+    def res(method, seeds):
+        return {"env_id": "Acrobot-v1", "method": method, "created_utc": "2026-01-01",
+                "reward": {"mean": -70.0, "se": 1.0}, "config": {},
+                "trainings": [{"returns": [-70.0 + t] * 30, **({} if s is None else
+                                                              {"discovery_seed": s})}
+                              for t, s in enumerate(seeds)],
+                "fidelity": {"metric": "agreement", "mean": 0.9, "se": 0.01}}
+
+    shared, _ = build_tables([res("ppa", [None] * 5), res("random", [None] * 5)])
+    assert "| Our method | **-70.00 ± 1.00 ¶** |" in shared
+    assert "| Random prototypes | **-70.00 ± 1.00** |" in shared  # only PPA cells are marked
+    assert "**¶ One discovery for every training**" in shared and "Acrobot." in shared
+    for seeds in ([0, 1, 2, 3, 4], [0, 0, 1, 2, 3]):
+        md, _ = build_tables([res("ppa", seeds)])
+        assert ("¶" in md) == (seeds != [0, 1, 2, 3, 4])  # distinct seeds per training: no mark
 
 
 def test_table_marks_cells_whose_classes_were_filled():
     def res(env, method, filled):
         return {"env_id": env, "method": method, "created_utc": "2026-01-01",
                 "reward": {"mean": 1.0, "se": 0.1}, "config": {"fill_missing": "heuristic"},
-                "trainings": [{"returns": [1.0 + t] * 30, "info": {"filled_classes": filled}} for t in range(5)],
+                "trainings": [{"returns": [1.0 + t] * 30, "info": {"filled_classes": filled},
+                               "discovery_seed": t} for t in range(5)],
                 "fidelity": {"metric": "mse", "mean": 0.1, "se": 0.01}}
 
     results = [res("HumanoidStandup-v5", "ppa", ["a0-", "a3+"]),

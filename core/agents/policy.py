@@ -392,16 +392,38 @@ def load_sb3(path: Path):
     return algo, model
 
 
+def _zoo_yaml_loader():
+    """yaml's safe loader plus the one Python tag rl-zoo writes: ``!!python/object/apply:
+    collections.OrderedDict`` over a list of pairs, built as an OrderedDict (no other tag)."""
+    from collections import OrderedDict
+
+    import yaml
+
+    class ZooLoader(yaml.SafeLoader):
+        pass
+
+    def ordered_dict(loader, node):
+        return OrderedDict(*loader.construct_sequence(node, deep=True))
+
+    ZooLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict",
+                              ordered_dict)
+    return ZooLoader
+
+
 def _zoo_config(cfg_path: Path) -> dict:
     import yaml
 
     try:
-        with GymAlias():
-            raw = yaml.load(cfg_path.read_text(), Loader=yaml.UnsafeLoader)
-    except Exception as e:
-        raise PolicyError(f"cannot read zoo config {cfg_path}: {e}") from e
+        raw = yaml.load(cfg_path.read_text(), Loader=_zoo_yaml_loader())
+    except (yaml.YAMLError, OSError, UnicodeDecodeError, TypeError, ValueError) as e:
+        raise PolicyError(f"cannot read zoo config {cfg_path}: {' '.join(str(e).split())}") from e
     if isinstance(raw, list):  # OrderedDict dumped as a list of pairs
-        raw = dict(raw)
+        try:
+            raw = dict(raw)
+        except (TypeError, ValueError) as e:
+            raise PolicyError(f"zoo config {cfg_path} is not a mapping ({e})") from e
+    if not isinstance(raw, dict | None):
+        raise PolicyError(f"zoo config {cfg_path} is not a mapping")
     return dict(raw or {})
 
 
@@ -412,28 +434,41 @@ def _wrappers_from_zoo(cfg: dict, env_id: str) -> WrapperSpec:
     return WrapperSpec(atari=atari, frame_stack=frame_stack)
 
 
+def _sb3_zip(path: Path) -> Path:
+    """The SB3 zip a file or directory names (a directory: ``model.zip``, else its only zip)."""
+    if not path.is_dir():
+        return path
+    if (path / "model.zip").exists():
+        return path / "model.zip"
+    zips = sorted(path.glob("*.zip"))
+    if not zips:
+        raise PolicyError(f"no SB3 .zip policy in directory {path}")
+    if len(zips) > 1:
+        raise PolicyError(f"several .zip files in {path}: {[z.name for z in zips]}; name one")
+    return zips[0]
+
+
+def sb3_files(path: str | Path) -> list[Path]:
+    """Every file loading the SB3 agent at ``path`` may read, present or not: the zip, its
+    model card, VecNormalize statistics (beside it or in the zoo's ``<stem>/``) and zoo config.
+    :mod:`core.agents.trust` fingerprints exactly these."""
+    zpath = _sb3_zip(Path(path))
+    stem_dir = zpath.with_suffix("")  # zoo: <Env>.zip beside <Env>/
+    return [zpath, zpath.with_name("model_card.json"), zpath.with_name("vecnormalize.pkl"),
+            stem_dir / "vecnormalize.pkl", stem_dir / "config.yml"]
+
+
 def _find_files(path: Path) -> tuple[Path, Path | None, dict, dict]:
     """Locate ``(zip, vecnormalize, model_card, zoo_config)`` for a file or directory."""
-    if path.is_dir():
-        zips = sorted(path.glob("*.zip"))
-        if (path / "model.zip").exists():
-            zips = [path / "model.zip"]
-        if not zips:
-            raise PolicyError(f"no SB3 .zip policy in directory {path}")
-        if len(zips) > 1:
-            raise PolicyError(f"several .zip files in {path}: {[z.name for z in zips]}; name one")
-        zpath = zips[0]
-    else:
-        zpath = path
-    card_path = zpath.with_name("model_card.json")
-    card = json.loads(card_path.read_text()) if card_path.exists() else {}
-    stem_dir = zpath.with_suffix("")  # zoo: <Env>.zip beside <Env>/
-    vn = None
-    for cand in (zpath.with_name("vecnormalize.pkl"), stem_dir / "vecnormalize.pkl"):
-        if cand.exists():
-            vn = cand
-            break
-    cfg = _zoo_config(stem_dir / "config.yml") if (stem_dir / "config.yml").exists() else {}
+    zpath, card_path, *vns, cfg_path = sb3_files(path)
+    try:
+        card = json.loads(card_path.read_text()) if card_path.exists() else {}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise PolicyError(f"cannot read model card {card_path}: {e}") from e
+    if not isinstance(card, dict):
+        raise PolicyError(f"model card {card_path} is not a JSON object")
+    vn = next((cand for cand in vns if cand.exists()), None)
+    cfg = _zoo_config(cfg_path) if cfg_path.exists() else {}
     return zpath, vn, card, cfg
 
 

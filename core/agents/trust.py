@@ -10,9 +10,12 @@ So a policy named by a manifest is loaded only when it is *trusted*:
 
 * it lies inside this project's own ``assets/`` folder (the shipped black boxes), or
 * ``ppa collect`` on this machine loaded exactly these bytes: collect, where the user names the
-  policy, records its fingerprint (sha256 of its files) in a per-user trust store,
+  policy, records its fingerprint in a per-user trust store,
   ``$PPA_TRUST_FILE`` or ``$XDG_CACHE_HOME/ppa-viewer/trusted_policies.json``
-  (``~/.cache/...``), which a run folder cannot write.
+  (``~/.cache/...``), which a run folder cannot write. The fingerprint covers every file the
+  loader will read, present or absent (:func:`policy_files`): an SB3 zip with its
+  ``model_card.json``, ``vecnormalize.pkl`` and zoo ``config.yml``, so a side file that changed
+  or appeared since collect untrusts the policy.
 
 Anything else is refused, before any byte of it is unpickled, with the way out: name the
 policy yourself (``--policy``), which is trusting it.
@@ -29,8 +32,6 @@ from core.errors import PPAError
 from core.io import atomic_write_json
 
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
-#: Files of a policy folder that are loaded (and so fingerprinted); others are ignored.
-LOADED_SUFFIXES = (".zip", ".pkl", ".pt", ".pth", ".yml", ".yaml", ".json", ".py")
 
 
 def trust_file() -> Path:
@@ -41,7 +42,11 @@ def trust_file() -> Path:
     return base / "ppa-viewer" / "trusted_policies.json"
 
 
-def _policy_files(spec: str) -> list[Path]:
+def policy_files(spec: str) -> list[Path]:
+    """Every file loading ``spec`` may read, present or not (a file that appears later is a
+    change too): an SB3 agent's zip, model card, VecNormalize statistics and zoo config
+    (:func:`core.agents.policy.sb3_files`), a ``.pt`` file, a factory's source. Empty when
+    ``spec`` names nothing loadable."""
     from core.agents.factory import is_factory_spec
 
     if is_factory_spec(spec):
@@ -53,21 +58,34 @@ def _policy_files(spec: str) -> list[Path]:
         found = importlib.util.find_spec(target)  # locates without importing the module
         return [Path(found.origin)] if found is not None and found.origin else []
     path = Path(spec)
-    if path.is_dir():
-        return sorted(p for p in path.rglob("*") if p.is_file() and p.suffix in LOADED_SUFFIXES
-                      and "checkpoints" not in p.relative_to(path).parts)
-    return [path] if path.exists() else []
+    if not path.exists():
+        return []
+    if path.is_file() and path.suffix in (".pt", ".pth", ".ts", ".jit"):
+        return [path]
+    from core.agents.policy import sb3_files
+    from core.errors import PolicyError
+
+    try:
+        return sb3_files(path)
+    except PolicyError:
+        return []
 
 
 def fingerprint(spec: str | Path) -> str | None:
-    """sha256 over the policy's loadable files (names and bytes), or None if none exist."""
-    files = _policy_files(str(spec))
-    if not files:
+    """sha256 over the policy's loadable files (paths, presence and bytes), or None if it
+    names nothing loadable."""
+    files = policy_files(str(spec))
+    if not files or not files[0].is_file():
         return None
     h = hashlib.sha256()
     for f in files:
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
+        h.update(str(f.resolve()).encode() + b"\0")
+        if f.is_file():
+            h.update(b"file\0" + hashlib.sha256(f.read_bytes()).digest())
+        elif f.exists() or f.is_symlink():
+            h.update(b"other\0")  # a folder or dangling link where a file is read: a change too
+        else:
+            h.update(b"absent\0")
     return h.hexdigest()
 
 

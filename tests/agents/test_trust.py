@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import shutil
 import subprocess
 import sys
@@ -102,3 +103,61 @@ def test_trust_store_is_private(tmp_path):
     store = Path(os.environ["PPA_TRUST_FILE"])
     assert store.stat().st_mode & 0o077 == 0
     assert str(mine.resolve()) in json.loads(store.read_text())
+
+
+YAML_PAYLOAD = '!!python/object/apply:os.system ["touch {marker}"]\n'
+
+
+def _plant(kind: str, policy: Path, marker: Path) -> None:
+    """Put a payload where the loader of ``policy`` reads a side file."""
+    if kind == "vecnormalize":
+        with open(policy / "vecnormalize.pkl", "wb") as f:
+            pickle.dump(Payload(marker), f)
+    else:  # the zoo config of <stem>.zip: <stem>/config.yml
+        (zip_stem,) = [z.with_suffix("") for z in policy.glob("*.zip")]
+        zip_stem.mkdir(exist_ok=True)
+        (zip_stem / "config.yml").write_text(YAML_PAYLOAD.format(marker=marker))
+
+
+@pytest.mark.slow  # ppa collect in-process, ppa pwnet in a subprocess
+@pytest.mark.parametrize("kind,zip_name", [("vecnormalize", "model.zip"), ("config", "model.zip"),
+                                           ("config", "checkpoints.zip")])
+def test_a_trusted_policy_refuses_side_files_that_appear_after_collect(tmp_path, kind, zip_name):
+    """Trust covers every file the loader reads, not the zip alone: a ``vecnormalize.pkl`` or a
+    zoo ``config.yml`` planted beside a trusted policy makes its runs refuse to reload it."""
+    mine = tmp_path / "my_policy"
+    mine.mkdir()
+    shutil.copy(CARTPOLE / "model.zip", mine / zip_name)
+    shutil.copy(CARTPOLE / "model_card.json", mine / "model_card.json")
+    r = tmp_path / "run"
+    collect_run(CollectConfig(policy=mine, out=r, steps=200, n_envs=1, frames=False,
+                              progress=False))
+    check_trusted(str(mine), r)  # collected here: trusted
+    marker = tmp_path / "pwned"
+    _plant(kind, mine, marker)
+    proc = ppa("pwnet", str(r), "--prototypes", "heuristic", "--epochs", "1")
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "has changed since" in proc.stderr and "Traceback" not in proc.stderr
+    assert not marker.exists(), "the payload ran"
+    assert not (r / "pwnet").exists()
+
+
+def test_zoo_yaml_is_read_safely_even_when_the_user_names_the_policy(tmp_path):
+    """Only the zoo's OrderedDict tag is built; ``os.system`` and the like are refused unrun."""
+    from core.agents.policy import _zoo_config, load_policy
+    from core.errors import PolicyError
+
+    mine = tmp_path / "zoo"
+    mine.mkdir()
+    shutil.copy(CARTPOLE / "model.zip", mine / "CartPole-v1.zip")
+    marker = tmp_path / "pwned"
+    _plant("config", mine, marker)
+    with pytest.raises(PolicyError, match="cannot read zoo config"):
+        load_policy(mine)
+    assert not marker.exists(), "the YAML payload ran"
+    good = tmp_path / "config.yml"
+    good.write_text("!!python/object/apply:collections.OrderedDict\n"
+                    "- - - n_envs\n    - 16\n  - - env_wrapper\n    - - a.B:\n          k: 1\n")
+    cfg = _zoo_config(good)
+    assert cfg == {"n_envs": 16, "env_wrapper": [{"a.B": {"k": 1}}]}

@@ -8,7 +8,9 @@ load whatever it names — so a downloaded or tampered run folder could run anyt
 
 So a policy named by a manifest is loaded only when it is *trusted*:
 
-* it lies inside this project's own ``assets/`` folder (the shipped black boxes), or
+* it is shipped: every file of it that the loader reads is listed, with its sha256, in the
+  committed ``assets/SHA256SUMS`` (:func:`write_shipped_sums` makes it; a file's place under
+  ``assets/`` earns nothing: a run copied into ``assets/runs/`` is refused like any other), or
 * ``ppa collect`` on this machine loaded exactly these bytes: collect, where the user names the
   policy, records its fingerprint in a per-user trust store,
   ``$PPA_TRUST_FILE`` or ``$XDG_CACHE_HOME/ppa-viewer/trusted_policies.json``
@@ -126,13 +128,52 @@ def trust(spec: str | Path) -> None:
         pass
 
 
-def is_shipped(spec: str | Path) -> bool:
-    """Whether ``spec`` is a file or folder inside this project's ``assets/``."""
+#: The committed list of the shipped files' sha256 (``sha256sum -c`` reads it, from assets/).
+SUMS = ASSETS / "SHA256SUMS"
+#: The folders of ``assets/`` whose files are listed in :data:`SUMS`.
+SHIPPED_DIRS = ("policies", "runs")
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def shipped_sums_text(root: Path = ASSETS) -> str:
+    """The text of ``SHA256SUMS`` for the files now under ``root``'s :data:`SHIPPED_DIRS`."""
+    files = sorted(f for d in SHIPPED_DIRS for f in (root / d).rglob("*")
+                   if f.is_file() and "__pycache__" not in f.parts)
+    return "".join(f"{_sha256(f)}  {f.relative_to(root).as_posix()}\n" for f in files)
+
+
+def write_shipped_sums() -> Path:
+    """Rewrite ``assets/SHA256SUMS`` (after changing a shipped policy or run, then commit it)."""
+    SUMS.write_text(shipped_sums_text())
+    return SUMS
+
+
+def _shipped_sums() -> dict[str, str]:
     try:
-        Path(str(spec)).resolve().relative_to(ASSETS)
-        return True
-    except ValueError:
+        lines = SUMS.read_text().splitlines()
+    except OSError:
+        return {}
+    return {name: digest for digest, _, name in (ln.partition("  ") for ln in lines) if name}
+
+
+def is_shipped(spec: str | Path) -> bool:
+    """Whether every file loading ``spec`` reads is a shipped one: listed in the committed
+    ``assets/SHA256SUMS`` with these bytes. A file's place under ``assets/`` earns nothing."""
+    files = [f for f in policy_files(str(spec)) if f.exists() or f.is_symlink()]
+    if not files:
         return False
+    sums = _shipped_sums()
+    for f in files:
+        try:
+            name = f.resolve().relative_to(ASSETS).as_posix()
+        except ValueError:
+            return False
+        if not f.is_file() or sums.get(name) != _sha256(f):
+            return False
+    return True
 
 
 def check_trusted(spec: str, where: str | Path) -> None:
@@ -145,3 +186,7 @@ def check_trusted(spec: str, where: str | Path) -> None:
     raise PPAError(f"{where} names the policy {spec}, which was not collected with on this machine "
                    f"(or has changed since): loading it would run its code. If you trust it, name "
                    f"it yourself with --policy {spec}")
+
+
+if __name__ == "__main__":  # python -m core.agents.trust: rewrite assets/SHA256SUMS
+    print(f"wrote {write_shipped_sums()}")

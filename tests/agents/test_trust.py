@@ -161,3 +161,33 @@ def test_zoo_yaml_is_read_safely_even_when_the_user_names_the_policy(tmp_path):
                     "- - - n_envs\n    - 16\n  - - env_wrapper\n    - - a.B:\n          k: 1\n")
     cfg = _zoo_config(good)
     assert cfg == {"n_envs": 16, "env_wrapper": [{"a.B": {"k": 1}}]}
+
+
+def test_the_committed_sha256sums_list_the_shipped_files():
+    """``assets/SHA256SUMS`` is what ``python -m core.agents.trust`` writes from the files now."""
+    from core.agents.trust import SUMS, shipped_sums_text
+
+    assert SUMS.read_text() == shipped_sums_text(), "run python -m core.agents.trust and commit"
+
+
+def test_a_run_copied_into_assets_is_not_trusted_by_its_place(run, tmp_path):
+    """Only files listed in SHA256SUMS are shipped: ``assets/runs/evil/policy.pt`` is refused."""
+    from core.agents.trust import ASSETS, is_shipped
+
+    evil = ASSETS / "runs" / f"evil_{os.getpid()}"
+    marker = tmp_path / "pwned"
+    try:
+        shutil.copytree(run, evil)
+        torch.save(Payload(marker), evil / "policy.pt")
+        manifest = evil / "dataset" / "manifest.json"
+        m = json.loads(manifest.read_text())
+        m["policy"]["source"] = str(evil / "policy.pt")
+        manifest.write_text(json.dumps(m))
+        assert not is_shipped(evil / "policy.pt")
+        proc = ppa("pwnet", str(evil), "--prototypes", "heuristic", "--epochs", "1")
+        assert proc.returncode == 2, proc.stderr
+        assert "loading it would run its code" in proc.stderr and "Traceback" not in proc.stderr
+        assert not marker.exists(), "the payload ran"
+    finally:
+        shutil.rmtree(evil, ignore_errors=True)
+    assert is_shipped(CARTPOLE) and is_shipped(CARTPOLE / "model.zip")

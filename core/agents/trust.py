@@ -20,7 +20,9 @@ So a policy named by a manifest is loaded only when it is *trusted*:
   or appeared since collect untrusts the policy.
 
 Anything else is refused, before any byte of it is unpickled, with the way out: name the
-policy yourself (``--policy``), which is trusting it.
+policy yourself (``--policy``), which is trusting it. Deciding trust reads bytes only: it never
+imports (a factory ``pkg.module:make`` is found on ``sys.path`` without running a line of it,
+:func:`module_files`; one that cannot be found so is not trusted).
 """
 
 from __future__ import annotations
@@ -37,11 +39,44 @@ ASSETS = Path(__file__).resolve().parents[2] / "assets"
 
 
 def trust_file() -> Path:
-    """Where this user's trusted fingerprints are kept."""
+    """Where this user's trusted fingerprints are kept (a file, or nothing yet)."""
     if os.environ.get("PPA_TRUST_FILE"):
-        return Path(os.environ["PPA_TRUST_FILE"])
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return base / "ppa-viewer" / "trusted_policies.json"
+        path, where = Path(os.environ["PPA_TRUST_FILE"]), "PPA_TRUST_FILE"
+    else:
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+        path, where = base / "ppa-viewer" / "trusted_policies.json", "the trust store"
+    if path.exists() and not path.is_file():
+        raise PPAError(f"{where} {path} is not a file: point it at a JSON file (or a path to create)")
+    return path
+
+
+def module_files(target: str) -> list[Path] | None:
+    """The files importing the dotted module ``target`` executes (every package's
+    ``__init__`` on the way, then the module), found on ``sys.path`` without importing or
+    running anything (``PathFinder``, not ``sys.meta_path``'s finders, which are arbitrary
+    code); None when they cannot be found so (then the module is not trusted)."""
+    from importlib.machinery import PathFinder
+
+    files: list[Path] = []
+    path = None
+    parts = target.split(".")
+    for i in range(len(parts)):
+        try:
+            spec = PathFinder.find_spec(".".join(parts[:i + 1]), path)
+        except (ImportError, ValueError, OSError):
+            return None
+        if spec is None:
+            return None
+        if spec.origin and spec.has_location:
+            files.append(Path(spec.origin))
+        elif spec.submodule_search_locations is None:  # builtin or frozen: not a file we can read
+            return None
+        if i < len(parts) - 1:
+            path = spec.submodule_search_locations
+            if path is None:  # a module, not a package: it has no submodules
+                return None
+            path = list(path)
+    return files
 
 
 def policy_files(spec: str) -> list[Path]:
@@ -55,10 +90,7 @@ def policy_files(spec: str) -> list[Path]:
         target = spec.rsplit(":", 1)[0]
         if target.endswith(".py"):
             return [Path(target)]
-        import importlib.util
-
-        found = importlib.util.find_spec(target)  # locates without importing the module
-        return [Path(found.origin)] if found is not None and found.origin else []
+        return module_files(target) or []
     path = Path(spec)
     if not path.exists():
         return []
@@ -104,10 +136,17 @@ def _key(spec: str | Path) -> str:
 
 
 def _read_store() -> dict[str, str]:
+    path = trust_file()
     try:
-        return dict(json.loads(trust_file().read_text()))
-    except (OSError, ValueError):
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
         return {}
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise PPAError(f"cannot read the trust store {path} ({e}); fix or remove it") from e
+    if not isinstance(doc, dict) or not all(isinstance(v, str) for v in doc.values()):
+        raise PPAError(f"the trust store {path} is not a JSON object of fingerprints; fix or "
+                       "remove it")
+    return doc
 
 
 def trust(spec: str | Path) -> None:

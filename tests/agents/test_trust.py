@@ -191,3 +191,66 @@ def test_a_run_copied_into_assets_is_not_trusted_by_its_place(run, tmp_path):
     finally:
         shutil.rmtree(evil, ignore_errors=True)
     assert is_shipped(CARTPOLE) and is_shipped(CARTPOLE / "model.zip")
+
+
+def _name_policy(run: Path, tmp_path: Path, spec: str) -> Path:
+    """A private copy of ``run`` whose manifest names the policy ``spec``."""
+    evil = Path(shutil.copytree(run, tmp_path / "evil_run"))
+    manifest = evil / "dataset" / "manifest.json"
+    m = json.loads(manifest.read_text())
+    m["policy"]["source"] = spec
+    manifest.write_text(json.dumps(m))
+    return evil
+
+
+def _one_line_refusal(proc: subprocess.CompletedProcess) -> None:
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout
+
+
+@pytest.mark.parametrize("spec", ["this.nothing:make", "evilpkg.sub:make", "evilpkg:make"])
+def test_the_trust_check_never_imports_a_module_a_manifest_names(run, tmp_path, spec):
+    """Deciding trust reads bytes: ``this`` (which prints the Zen of Python when imported) and
+    a package whose ``__init__`` runs a payload are not imported by the check."""
+    marker = tmp_path / "pwned"
+    pkg = tmp_path / "lib" / "evilpkg"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text(f"import pathlib\npathlib.Path({str(marker)!r}).touch()\n")
+    (pkg / "sub.py").write_text("def make():\n    raise SystemExit('ran')\n")
+    evil = _name_policy(run, tmp_path, spec)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path / "lib"), str(REPO)])}
+    proc = subprocess.run([sys.executable, "-m", "ppa_viewer.cli", "pwnet", str(evil),
+                           "--prototypes", "heuristic", "--epochs", "1"], capture_output=True,
+                          text=True, cwd=REPO, env=env)
+    _one_line_refusal(proc)
+    assert "loading it would run its code" in proc.stderr
+    assert "Beautiful is better" not in proc.stdout + proc.stderr, "the check imported `this`"
+    assert not marker.exists(), "the check imported the package"
+
+
+def test_a_module_factory_is_fingerprinted_with_every_init_on_its_way(tmp_path, monkeypatch):
+    from core.agents.trust import module_files
+
+    pkg = tmp_path / "p" / "q"
+    pkg.mkdir(parents=True)
+    for f in (tmp_path / "p" / "__init__.py", pkg / "__init__.py", pkg / "m.py"):
+        f.write_text("")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert module_files("p.q.m") == [tmp_path / "p" / "__init__.py", pkg / "__init__.py",
+                                     pkg / "m.py"]
+    assert module_files("p.q.nothing") is None and module_files("p.q.m.x") is None
+    assert module_files("sys") is None  # builtin: no file to fingerprint
+
+
+def test_a_trust_file_that_is_a_directory_is_one_line(run, tmp_path):
+    env = {**os.environ, "PPA_TRUST_FILE": str(tmp_path)}
+    mine = Path(shutil.copytree(CARTPOLE, tmp_path / "mine"))  # not shipped: the store decides
+    evil = _name_policy(run, tmp_path, str(mine))
+    for args in (["pwnet", str(evil), "--prototypes", "heuristic", "--epochs", "1"],
+                 ["collect", "--policy", str(mine),
+                  "--out", str(tmp_path / "r"), "--steps", "10", "--no-progress"]):
+        proc = subprocess.run([sys.executable, "-m", "ppa_viewer.cli", *args],
+                              capture_output=True, text=True, cwd=REPO, env=env)
+        _one_line_refusal(proc)
+        assert "PPA_TRUST_FILE" in proc.stderr and "is not a file" in proc.stderr

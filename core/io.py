@@ -81,3 +81,75 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
 def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> None:
     """Write ``obj`` as indented, key-sorted JSON atomically."""
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+# -- reading what a run folder holds: a bad file is a one-line PPAError, never a traceback ----
+
+def read_json(path: str | os.PathLike[str], what: str = "", kind: type = dict) -> Any:
+    """The JSON document at ``path``, which must be a ``kind`` (an object by default).
+
+    Raises :class:`core.errors.PPAError` naming the file when it cannot be read, is not JSON
+    or holds another type.
+    """
+    from core.errors import PPAError
+
+    path = Path(path)
+    label = f"{path}" + (f" ({what})" if what else "")
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise PPAError(f"{label}: cannot read it as JSON ({_one_line(e)})") from e
+    if not isinstance(doc, kind):
+        raise PPAError(f"{label}: expected a JSON {_JSON_NAMES.get(kind, kind.__name__)}, found "
+                       f"{_JSON_NAMES.get(type(doc), type(doc).__name__)}")
+    return doc
+
+
+_JSON_NAMES = {dict: "object", list: "array", str: "string", int: "number", float: "number",
+               bool: "boolean", type(None): "null"}
+
+
+def read_npy(path: str | os.PathLike[str], what: str = "", ndim: int | None = None,
+             rows: int | None = None, kinds: str = "fiub", finite: bool = True):
+    """The ``.npy`` array at ``path`` (never unpickled), checked: its dtype kind among
+    ``kinds`` (numpy's ``dtype.kind`` letters), ``ndim`` dimensions, ``rows`` rows, finite.
+
+    Raises :class:`core.errors.PPAError` naming the file when it is unreadable, truncated,
+    an object array or not of that form.
+    """
+    import numpy as np
+
+    from core.errors import PPAError
+
+    path = Path(path)
+    label = f"{path}" + (f" ({what})" if what else "")
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as e:
+        raise PPAError(f"{label}: unreadable or truncated ({_one_line(e)})") from e
+    if not isinstance(arr, np.ndarray):
+        raise PPAError(f"{label}: not a single .npy array")
+    check_array(arr, label, ndim, rows, kinds, finite)
+    return arr
+
+
+def check_array(arr, label: str, ndim: int | None = None, rows: int | None = None,
+                kinds: str = "fiub", finite: bool = True) -> None:
+    """Raise :class:`core.errors.PPAError` unless ``arr`` is of the form :func:`read_npy` says."""
+    import numpy as np
+
+    from core.errors import PPAError
+
+    if arr.dtype.kind not in kinds:
+        raise PPAError(f"{label}: has dtype {arr.dtype}, expected a numeric array")
+    if ndim is not None and arr.ndim != ndim:
+        raise PPAError(f"{label}: has shape {list(arr.shape)}, expected {ndim} dimensions")
+    if rows is not None and (arr.ndim == 0 or arr.shape[0] != rows):
+        raise PPAError(f"{label}: has {arr.shape[0] if arr.ndim else 0} rows, expected {rows}")
+    if finite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        bad = int(np.size(arr) - np.isfinite(arr).sum())
+        raise PPAError(f"{label}: holds {bad} NaN or infinite values")
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())

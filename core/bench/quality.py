@@ -190,7 +190,7 @@ def quality(cfg: Any) -> dict[str, Any]:
 
     from core.data.classes import prototype_records
     from core.errors import PPAError
-    from core.io import atomic_write_json
+    from core.io import atomic_write_json, read_npy
     from core.provenance import provenance
     from core.pwnet.config import SOURCES, PWNetConfig
     from core.pwnet.prototypes import check_fill
@@ -214,7 +214,8 @@ def quality(cfg: Any) -> dict[str, Any]:
         raise PPAError(f"{run}: no held-out episodes to measure on (holdout {task.holdout})")
     Z, y = ds.latents[held], ds.labels[held]
     emb_path = run / "discovery" / "embedding.npy"
-    E = np.load(emb_path) if emb_path.exists() else None  # [N, D], discovery's h_theta space
+    # [N, D], discovery's h_theta space; one of another dataset (other rows) is not used
+    E = read_npy(emb_path, "discovery's embedding", ndim=2, kinds="f") if emb_path.exists() else None
     if E is not None and len(E) != len(ds):
         E = None
     pwnet_cfg = PWNetConfig(epochs=cfg.epochs)

@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 from core.data.config import CollectConfig
 from core.data.discretize import Discretizer
 from core.errors import DatasetError, PPAError
-from core.io import atomic_dir
+from core.io import atomic_dir, check_array
 from core.rundir import RunDir
 from core.threads import current as threads_in_force
 from core.threads import set_threads
@@ -280,21 +280,88 @@ def dataset_meta(adapter, disc: Discretizer, arrays: dict[str, np.ndarray], cfg:
     }
 
 
+#: Dimensions of the arrays with a fixed number of them (actions and obs vary with the space).
+NDIM = {"latents": 2, "outputs": 2, "labels": 1, "rewards": 1, "dones": 1, "episode": 1,
+        "step": 1, "head_W": 2, "head_b": 1}
+#: Arrays that must hold finite values (NaN or inf latents make every stage meaningless).
+FINITE = ("latents", "outputs", "actions", "rewards", "head_W", "head_b")
+
+
 def _load_array(path: Path, name: str, spec: dict) -> np.ndarray:
+    if not isinstance(spec, dict) or not isinstance(spec.get("file"), str):
+        raise DatasetError(f"dataset {path}: the manifest's entry for array {name!r} is not "
+                           "{file, shape, dtype}")
     f = path / spec["file"]
     if not f.exists():
         raise DatasetError(f"dataset {path}: array file {spec['file']} is missing")
     try:
         arr = np.load(f, allow_pickle=False)
     except (ValueError, OSError, EOFError) as e:
-        raise DatasetError(f"dataset {path}: {spec['file']} is unreadable or truncated ({e})") from e
-    if list(arr.shape) != list(spec["shape"]):
+        raise DatasetError(f"dataset {path}: {spec['file']} is unreadable or truncated "
+                           f"({' '.join(str(e).split())})") from e
+    if list(arr.shape) != list(spec.get("shape") or []):
         raise DatasetError(f"dataset {path}: {spec['file']} has shape {list(arr.shape)}, the manifest "
-                           f"says {spec['shape']}")
-    if str(arr.dtype) != spec["dtype"]:
+                           f"says {spec.get('shape')}")
+    if str(arr.dtype) != spec.get("dtype"):
         raise DatasetError(f"dataset {path}: {spec['file']} has dtype {arr.dtype}, the manifest says "
-                           f"{spec['dtype']}")
+                           f"{spec.get('dtype')}")
+    try:
+        check_array(arr, f"dataset {path}: {spec['file']}", NDIM.get(name),
+                    finite=name in FINITE)
+    except PPAError as e:
+        raise DatasetError(str(e)) from e
     return arr
+
+
+def _check_manifest(mpath: Path, manifest: Any) -> None:
+    """Refuse a manifest whose fields are not of the types the readers use."""
+    if not isinstance(manifest, dict):
+        raise DatasetError(f"{mpath}: expected a JSON object, found {type(manifest).__name__}")
+    if manifest.get("schema") != SCHEMA:
+        raise DatasetError(f"{mpath}: schema is {manifest.get('schema')!r}, expected {SCHEMA!r}")
+    if manifest.get("schema_version") != SCHEMA_VERSION:
+        raise DatasetError(f"{mpath}: schema version {manifest.get('schema_version')!r} is not "
+                           f"supported (this ppa reads version {SCHEMA_VERSION}); re-run ppa collect")
+    d = manifest.get("discretizer")
+    fields = {"env_id": isinstance(manifest.get("env_id"), str),
+              "n_steps": type(manifest.get("n_steps")) is int,
+              "arrays": isinstance(manifest.get("arrays"), dict),
+              "policy": isinstance(manifest.get("policy", {}), dict),
+              "frames": isinstance(manifest.get("frames", {}), dict),
+              "discretizer": isinstance(d, dict) and type(d.get("n_classes")) is int
+              and d["n_classes"] >= 1 and isinstance(d.get("class_names"), list)
+              and len(d["class_names"]) == d["n_classes"] and isinstance(d.get("kind"), str)
+              and isinstance(d.get("control"), list) and isinstance(d.get("sign"), list)}
+    bad = [k for k, ok in fields.items() if not ok]
+    if bad:
+        raise DatasetError(f"{mpath}: field {', '.join(bad)} missing or of the wrong type; re-run "
+                           "ppa collect")
+
+
+def _check_consistent(path: Path, manifest: dict, arrays: dict[str, np.ndarray]) -> None:
+    """Labels within the classes, and a head that maps these latents onto these outputs."""
+    n_classes = manifest["discretizer"]["n_classes"]
+    labels = arrays["labels"]
+    if len(labels) and (labels.min() < 0 or labels.max() >= n_classes):
+        raise DatasetError(f"dataset {path}: labels.npy holds classes outside 0..{n_classes - 1}")
+    d, a = arrays["latents"].shape[1], arrays["outputs"].shape[1]
+    W, b = arrays.get("head_W"), arrays.get("head_b")
+    if W is not None and W.shape != (a, d):
+        raise DatasetError(f"dataset {path}: head_W.npy is {list(W.shape)}, but the latents are "
+                           f"{d}-d and the head outputs {a}: expected [{a}, {d}]")
+    if b is not None and b.shape != (a,):
+        raise DatasetError(f"dataset {path}: head_b.npy is {list(b.shape)}, expected [{a}]")
+
+
+def require_classes(ds: Dataset, stage: str, rows: np.ndarray | None = None) -> None:
+    """Refuse a stage that compares action classes on a dataset whose ``rows`` (all by
+    default) hold fewer than two of them."""
+    labels = ds.labels if rows is None else ds.labels[rows]
+    seen = np.unique(labels)
+    if len(seen) < 2:
+        names = ", ".join(ds.class_names[int(c)] for c in seen) or "none"
+        raise DatasetError(f"dataset {ds.path}: {stage} needs at least two action classes, the "
+                           f"dataset's steps show only one ({names}); collect more varied steps")
 
 
 #: The dataset arrays whose bytes identify a dataset (what discovery reads).
@@ -320,25 +387,23 @@ def load_dataset(path: str | Path) -> Dataset:
         raise DatasetError(f"no dataset at {path}: {mpath} does not exist")
     try:
         manifest = json.loads(mpath.read_text())
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{mpath} is not valid JSON ({e})") from e
-    if manifest.get("schema") != SCHEMA:
-        raise DatasetError(f"{mpath}: schema is {manifest.get('schema')!r}, expected {SCHEMA!r}")
-    if manifest.get("schema_version") != SCHEMA_VERSION:
-        raise DatasetError(f"{mpath}: schema version {manifest.get('schema_version')!r} is not "
-                           f"supported (this ppa reads version {SCHEMA_VERSION}); re-run ppa collect")
-    specs = manifest.get("arrays", {})
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise DatasetError(f"{mpath} is not valid JSON ({' '.join(str(e).split())})") from e
+    _check_manifest(mpath, manifest)
+    specs = manifest["arrays"]
     missing = [k for k in ARRAYS if k not in specs]
     if missing:
         raise DatasetError(f"{mpath}: arrays {missing} are not listed")
     arrays = {k: _load_array(path, k, s) for k, s in specs.items()}
     n = manifest["n_steps"]
     for k in list(ARRAYS) + (["obs"] if "obs" in arrays else []):
-        if arrays[k].shape[0] != n:
-            raise DatasetError(f"dataset {path}: {k}.npy has {arrays[k].shape[0]} rows, expected {n}")
+        if arrays[k].ndim == 0 or arrays[k].shape[0] != n:
+            raise DatasetError(f"dataset {path}: {k}.npy has {len(np.atleast_1d(arrays[k]))} rows, "
+                               f"expected {n}")
     for k, dtype in ARRAYS.items():
         if str(arrays[k].dtype) != dtype:
             raise DatasetError(f"dataset {path}: {k}.npy has dtype {arrays[k].dtype}, expected {dtype}")
+    _check_consistent(path, manifest, arrays)
     if manifest.get("frames", {}).get("count", 0):
         zpath = path / "frames.zip"
         if not zpath.exists():

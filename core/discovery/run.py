@@ -28,20 +28,22 @@ from core.discovery.config import DiscoverConfig, DiscoveryConfig
 from core.discovery.patches import save_patches
 from core.discovery.ppa import PPA, validate_config
 from core.errors import PPAError
-from core.io import atomic_dir, atomic_write_json
+from core.io import atomic_dir, atomic_write_json, read_json
 from core.rundir import RunDir
 from core.threads import current as threads_in_force
 from core.threads import set_threads
 
 
 def _load(run: Path) -> Any:
-    from core.data.dataset import load_dataset  # imported late: a heavy module, only needed here
+    from core.data.dataset import load_dataset, require_classes  # heavy: imported late
 
     if not run.is_dir():
         raise PPAError(f"run directory {run} does not exist")
     if not (run / "dataset").exists():
         raise PPAError(f"{run / 'dataset'} not found: collect a dataset first (ppa collect)")
-    return load_dataset(run / "dataset")
+    ds = load_dataset(run / "dataset")
+    require_classes(ds, "discovery (prototypes that tell action classes apart)")
+    return ds
 
 
 def discover_run(cfg: DiscoverConfig) -> str:
@@ -125,10 +127,10 @@ def read_discovery_config(run_dir: str | Path) -> DiscoveryConfig:
     path = Path(run_dir) / "discovery" / "config.json"
     if not path.exists():
         return DiscoveryConfig()
+    doc = read_json(path, "discovery config")
     try:
-        doc = json.loads(path.read_text())
         return DiscoveryConfig.from_dict(doc.get("config") or {})
-    except (OSError, UnicodeDecodeError, ValueError, AttributeError, TypeError) as e:
+    except (ValueError, AttributeError, TypeError) as e:
         raise PPAError(f"{path}: unreadable discovery config ({e})") from e
 
 
@@ -141,11 +143,10 @@ def describe_discovery(run_dir: str | Path) -> str:
     if not (d / "prototypes.json").exists():
         return "discovery  not run (ppa discover RUN)"
     records, _ = read_prototype_records(d / "prototypes.json")
-    try:
-        meta = json.loads((d / "config.json").read_text())
-    except (OSError, ValueError) as exc:
-        raise PPAError(f"{d}: unreadable discovery output ({exc})") from exc
+    meta = read_json(d / "config.json", "discovery config")
     c = meta.get("config", {})
+    if not isinstance(c, dict):
+        raise PPAError(f"{d / 'config.json'}: its config is not a JSON object")
     head = (f"discovery  {d}  (epochs {c.get('epochs')}, m {c.get('m')}, T {c.get('T')}, "
             f"K {c.get('prototypes_per_class')}, seed {c.get('seed')})")
     return "\n".join([head, *_prototype_lines(records)])

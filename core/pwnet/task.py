@@ -8,7 +8,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from core.data.dataset import Dataset, load_dataset
+from core.data.dataset import Dataset, load_dataset, require_classes
 from core.errors import PPAError
 from core.pwnet.model import OutputSpec
 from core.pwnet.primitives import fixed_weights
@@ -118,6 +118,7 @@ def load_task(run_dir: str | Path, holdout: float | None = None,
     rd = RunDir(run_dir)
     settings = rd.resolve(holdout, prototypes_per_class)
     ds = load_dataset(run_dir)
+    require_classes(ds, "a PW-Net (it tells action classes apart)")
     train, held = rd.split(ds, settings)
     task = Task(ds, run_dir, train, held, holdout=settings.holdout, settings=settings)
     if action_space is not None:

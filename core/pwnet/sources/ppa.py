@@ -23,6 +23,7 @@ import numpy as np
 
 from core.data.classes import read_prototype_records
 from core.errors import PPAError
+from core.io import read_json
 from core.pwnet.config import PWNetConfig
 from core.pwnet.prototypes import Prototypes
 from core.pwnet.task import Task
@@ -88,13 +89,10 @@ def select(task: Task, per_class: int = 1, seed: int = 0,
                        f"{ds.path} is {ds.env_id}")
     cfg_path = task.run_dir / "discovery" / "config.json"
     if cfg_path.exists():
-        try:
-            meta = json.loads(cfg_path.read_text())
-        except json.JSONDecodeError:
-            meta = {}
+        meta = read_json(cfg_path, "discovery config")
         d_z, n_cls = meta.get("n_features_in"), meta.get("n_classes")
-        if (d_z is not None and int(d_z) != ds.latents.shape[1]) or (
-                n_cls is not None and int(n_cls) != ds.n_classes):
+        if (d_z is not None and d_z != ds.latents.shape[1]) or (
+                n_cls is not None and n_cls != ds.n_classes):
             raise PPAError(f"{cfg_path}: discovery ran on {d_z}-d latents with {n_cls} classes, but "
                            f"the dataset {ds.path} ({ds.env_id}) has {ds.latents.shape[1]}-d latents "
                            f"and {ds.n_classes} classes; the prototypes come from another env")

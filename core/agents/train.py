@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from core import csvsafe
 from core.agents.config import TrainConfig
 from core.agents.envs import env_fns, env_slug, resolve_env_id
 from core.agents.policy import ObsNormalizer, adapter_from_model
@@ -115,7 +116,7 @@ def _selector(cfg: TrainConfig, out: Path, env_id: str, spec: AlgoSpec,
         log.parent.mkdir(parents=True, exist_ok=True)
         new = not log.exists()
         with open(log, "a", newline="") as f:
-            w = csv.writer(f)
+            w = csvsafe.writer(f)
             if new:
                 w.writerow(["timesteps", "mean_return", "std_return", "episodes", "seed"])
             w.writerow([model.num_timesteps, f"{stats.mean:.4f}", f"{stats.std:.4f}",
@@ -161,7 +162,7 @@ def _callbacks(out: Path, every: int, start_wall: float, prev_wall: float,
             self.log_path = out / TRAIN_LOG
             new = not self.log_path.exists()
             self.log_file = open(self.log_path, "a", newline="")
-            self.writer = csv.writer(self.log_file)
+            self.writer = csvsafe.writer(self.log_file)
             if new:
                 self.writer.writerow(["timesteps", "return", "length", "wall_s"])
 
@@ -390,7 +391,7 @@ def _train_dagger(cfg: TrainConfig, env_id: str, spec: AlgoSpec, cls, venv, out:
         wall = prev_wall + time.time() - start
         new = not log_path.exists()
         with open(log_path, "a", newline="") as f:
-            w = csv.writer(f)
+            w = csvsafe.writer(f)
             if new:
                 w.writerow(["timesteps", "return", "length", "wall_s"])
             for ret, length in rec["episodes"]:

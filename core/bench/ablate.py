@@ -29,6 +29,7 @@ import numpy as np
 
 from core.bench.backend import Resources, check_backend, check_gpus, make_backend
 from core.bench.config import AblateConfig
+from core.csvsafe import csv_text
 from core.errors import PPAError
 from core.io import atomic_write_json, atomic_write_text
 from core.provenance import provenance
@@ -241,15 +242,16 @@ def _run_todo(cfg: AblateConfig, todo: list[Any], discover: DiscoverFn, workers:
 def write_outputs(cfg: AblateConfig, points: list[dict[str, Any]]) -> tuple[Path, Path]:
     """Write ``results.csv`` and ``plot.png`` for the finished points."""
     base = Path(cfg.run) / "ablate" / cfg.param
-    lines = [f"{cfg.param},reward_mean,reward_se,fidelity_metric,fidelity_mean,fidelity_se,"
-             "trainings,episodes,discovery_time_s"]
+    rows: list[list[Any]] = [[cfg.param, "reward_mean", "reward_se", "fidelity_metric",
+                              "fidelity_mean", "fidelity_se", "trainings", "episodes",
+                              "discovery_time_s"]]
     for p in points:
         f = p["fidelity"]
-        lines.append(",".join(str(x) for x in (
+        rows.append([str(x) for x in (
             p["settings"]["value"], p["reward"]["mean"], p["reward"]["se"], f["metric"], f["mean"],
-            f["se"], p["settings"]["trainings"], p["settings"]["episodes"], round(p["discovery_time_s"], 3))))
+            f["se"], p["settings"]["trainings"], p["settings"]["episodes"], round(p["discovery_time_s"], 3))])
     csv_path = base / "results.csv"
-    atomic_write_text(csv_path, "\n".join(lines) + "\n")
+    atomic_write_text(csv_path, csv_text(rows))
     png_path = base / "plot.png"
     _plot(cfg, points, png_path)
     return csv_path, png_path

@@ -11,12 +11,12 @@ long-format CSV (one row per run and method, with fidelity and the seeds' counts
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 from pathlib import Path
 from typing import Any
 
+from core import csvsafe
 from core.bench.config import TableConfig
 from core.errors import PPAError
 from core.io import atomic_write_text
@@ -191,7 +191,7 @@ def build_tables(results: list[dict[str, Any]], decimals: int = 2,
     md.write(_constant_note(by, envs, methods, known))
     md.write(_discovery_note(by, envs))
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
+    w = csvsafe.writer(buf, lineterminator="\n")
     w.writerow(["env_id", "method", "label", "reward_mean", "reward_se", "trainings",
                 "episodes_per_training", "fidelity_metric", "fidelity_mean", "fidelity_se", "seed",
                 "episode_seed", "policy", "file"])

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from core.csvsafe import csv_text
 from core.data.classes import missing_classes
 from core.discovery.config import DiscoveryConfig
 from core.discovery.embedding import Embedding
@@ -368,9 +369,8 @@ class PPA:
         (d / "config.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
         torch.save(self.net_.state_dict(), d / "h_theta.pt")
         ProxyArrays(self.proxies_q_, self.proxies_m_, self.proxy_labels_).save(d / "proxies.npz")
-        lines = [",".join(_HISTORY_KEYS)]
-        lines += [",".join(repr(h[k]) for k in _HISTORY_KEYS) for h in self.history_]
-        (d / "history.csv").write_text("\n".join(lines) + "\n")
+        rows = [list(_HISTORY_KEYS), *([repr(h[k]) for k in _HISTORY_KEYS] for h in self.history_)]
+        (d / "history.csv").write_text(csv_text(rows))
 
     def save(self, directory: str | Path) -> None:
         """Save atomically to ``directory`` (replaced as a whole); see :meth:`load`."""

@@ -25,7 +25,6 @@ Incomplete participants and those who failed the attention check are left out by
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 from pathlib import Path
@@ -34,6 +33,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from core import csvsafe
 from core.errors import PPAError
 from core.io import atomic_write_bytes, atomic_write_text
 from core.study.analysis_config import StudyAnalyzeConfig
@@ -267,7 +267,7 @@ def _public(obj: Any) -> Any:
 
 def _csv(rows: list[dict[str, Any]], columns: tuple[str, ...] | list[str]) -> str:
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+    w = csvsafe.dict_writer(buf, columns, lineterminator="\n")
     w.writeheader()
     for r in rows:
         w.writerow({k: ("" if v is None else f"{v:.6g}" if isinstance(v, float) else v)

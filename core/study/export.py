@@ -10,11 +10,11 @@ analysis' columns (:data:`COLUMNS`), and one row per participant in a file besid
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 from typing import Any
 
+from core import csvsafe
 from core.errors import PPAError
 from core.io import atomic_write_bytes
 from core.study.config import StudyExportConfig, db_url
@@ -149,7 +149,7 @@ def _csv(rows: list[dict[str, Any]], columns: tuple[str, ...]) -> bytes:
     import io
 
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    w = csvsafe.dict_writer(buf, columns, lineterminator="\n")
     w.writeheader()
     w.writerows(rows)
     return buf.getvalue().encode()

@@ -23,7 +23,6 @@ one: :func:`expected_rating` gives it exactly, and ``truth.json`` holds both.
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 from pathlib import Path
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from core import csvsafe
 from core.errors import PPAError
 from core.io import atomic_write_text
 from core.study.analysis_config import StudySimulateConfig
@@ -193,7 +193,7 @@ def simulate_table(cfg: StudySimulateConfig) -> tuple[pd.DataFrame, dict[str, An
 def table_csv(table: pd.DataFrame) -> str:
     """The table as the export's CSV (``True``/``False``, empty for missing)."""
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
+    w = csvsafe.writer(buf, lineterminator="\n")
     w.writerow(COLUMNS)
     for rec in table.itertuples(index=False):
         row = []

@@ -7,13 +7,13 @@ over a method or function here, so tests drive these directly.
 
 from __future__ import annotations
 
-import csv
 import io
 import threading
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from core import csvsafe
 from core.data.action_names import control_names
 from core.data.projection import (
     NeighbourMap,
@@ -157,7 +157,7 @@ def format_action(ds, i: int) -> str:
 def selection_csv(ds, indices: np.ndarray) -> bytes:
     """CSV of the selected states: id, class, class_name, action, episode, step."""
     buf = io.StringIO()
-    w = csv.writer(buf)
+    w = csvsafe.writer(buf)
     A = ds.actions.shape[1]
     w.writerow(["id", "class", "class_name"] + (["action"] if A == 1 else [f"action_{j}" for j in range(A)])
                + ["episode", "step"])

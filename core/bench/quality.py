@@ -402,7 +402,7 @@ def quality(cfg: Any) -> dict[str, Any]:
 
     from core.data.classes import prototype_records
     from core.errors import PPAError
-    from core.io import atomic_write_json
+    from core.io import atomic_write_json, read_npy
     from core.provenance import provenance
     from core.pwnet.config import PWNetConfig
     from core.pwnet.prototype_set import dataset_record, split_record
@@ -419,7 +419,8 @@ def quality(cfg: Any) -> dict[str, Any]:
     if len(rows) == 0:
         raise PPAError(f"{run}: no held-out episodes to measure on (holdout {task.holdout})")
     emb_path = run / "discovery" / "embedding.npy"
-    E = np.load(emb_path) if emb_path.exists() else None  # [N, D], discovery's h_theta space
+    # [N, D], discovery's h_theta space; one of another dataset (other rows) is not used
+    E = read_npy(emb_path, "discovery's embedding", ndim=2, kinds="f") if emb_path.exists() else None
     held = HeldOut(task, ds.latents[rows], ds.labels[rows],
                    E if E is not None and len(E) == len(ds) else None)
     pwnet_cfg = PWNetConfig(epochs=cfg.epochs)

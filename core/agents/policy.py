@@ -6,22 +6,28 @@ env that :meth:`PolicyAdapter.make_vec_env` builds and gets latents, head output
 
 Supported black boxes (see :func:`load_policy`):
 
-=====================  ========================================  =======================
-SB3 class              encoder ``f_enc(s)``                      head ``(W, b)``
-=====================  ========================================  =======================
-PPO / A2C              features, ``mlp_extractor.forward_actor``  ``action_net``
-DQN                    ``q_net`` features, all but last Linear    last Linear of q_net
-SAC                    features, ``actor.latent_pi``              ``actor.mu`` (then tanh)
-TD3                    features, ``actor.mu`` but last Linear     last Linear (then tanh)
-torch ``nn.Module``    what the head receives (a forward hook)     ``--head`` or last Linear
-=====================  ========================================  =======================
+=========================  ========================================  ==============================
+SB3 / sb3-contrib class    encoder ``f_enc(s)``                      head ``(W, b)``
+=========================  ========================================  ==============================
+PPO / A2C / TRPO           features, ``mlp_extractor.forward_actor``  ``action_net``
+MaskablePPO                as PPO (no action mask: ``predict``'s)     ``action_net``
+DQN                        ``q_net`` features, all but last Linear    last Linear of q_net
+QR-DQN                     ``quantile_net``, all but last Linear      its last Linear ``[Q * A]``
+SAC / TQC / CrossQ         features, ``actor.latent_pi``              ``actor.mu`` (gSDE: its Linear)
+TD3                        features, ``actor.mu`` but last Linear     last Linear (then tanh)
+ARS                        features, ``action_net`` but last Linear   its last Linear
+torch ``nn.Module``        what the head receives (a forward hook)     ``--head`` or last Linear
+=========================  ========================================  ==============================
 
 What follows the head is each policy's post-head transform (:mod:`core.agents.transforms`):
-``log_softmax`` for PPO/A2C discrete (action ``argmax``), ``identity`` for DQN and PPO/A2C Box
-(action ``clip(pi, low, high)``, as SB3's ``predict``), ``sb3_squash`` for SAC/TD3; a plain
-module's is found by probing (:mod:`core.agents.torch_module`). The action ppa plays and
-records is the policy's own: ``output_to_action(pi(s))``, and for plain modules the module's
-output itself.
+``log_softmax`` for the actor-critics' discrete actions (action ``argmax``), ``identity`` for
+DQN, ARS without squashing and the actor-critics' Box (action ``clip(pi, low, high)``, as SB3's
+``predict``), ``sb3_squash`` for SAC/TQC/CrossQ/TD3 (and squashing ARS), ``sb3_clip_squash``
+for their gSDE actors (``clip_mean``), ``quantile_mean`` for QR-DQN (action ``argmax`` of the
+mean over quantiles); a plain module's is found by probing
+(:mod:`core.agents.torch_module`). RecurrentPPO is refused (:data:`RECURRENT`). The action ppa
+plays and records is the policy's own: ``output_to_action(pi(s))``, and for plain modules the
+module's output itself.
 """
 
 from __future__ import annotations
@@ -46,6 +52,18 @@ from core.errors import PolicyError
 from core.types import WrapperSpec
 
 ALGOS = ("ppo", "a2c", "dqn", "sac", "td3")
+#: sb3-contrib's (``pip install sb3-contrib``): algo name -> class name
+CONTRIB = {"qrdqn": "QRDQN", "tqc": "TQC", "trpo": "TRPO", "maskableppo": "MaskablePPO",
+           "ars": "ARS", "crossq": "CrossQ"}
+SUPPORTED = ("PPO, A2C, DQN, SAC, TD3 and sb3-contrib's QR-DQN, TQC, TRPO, MaskablePPO, ARS, "
+             "CrossQ")
+RECURRENT = ("RecurrentPPO is not supported: its LSTM state makes the action depend on the past "
+             "observations, not on the observation alone, so no f_enc(s) exists; supported: "
+             f"{SUPPORTED}")
+# an sb3-contrib zip's policy module -> its algo (TRPO's policy is SB3's own ActorCriticPolicy)
+_CONTRIB_MODULES = {"sb3_contrib.qrdqn.": "qrdqn", "sb3_contrib.tqc.": "tqc",
+                    "sb3_contrib.ars.": "ars", "sb3_contrib.crossq.": "crossq",
+                    "sb3_contrib.common.maskable.": "maskableppo"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,62 +123,94 @@ def _last_linear_index(seq: nn.Sequential) -> int:
     return idx[-1]
 
 
+def _bounds(space: gym.Space) -> dict[str, tuple[float, ...]]:
+    return {"low": tuple(map(float, np.ravel(space.low))),
+            "high": tuple(map(float, np.ravel(space.high)))}
+
+
+def _algo_names(model) -> set[str]:
+    """The class names of ``model`` and its bases (sb3-contrib is matched by name: no import)."""
+    return {c.__name__ for c in type(model).__mro__}
+
+
 def split_sb3(model) -> Split:
-    """Split an SB3 model into encoder and head (see the module docstring)."""
-    from stable_baselines3 import A2C, DQN, PPO, SAC, TD3
+    """Split an SB3 (or sb3-contrib) model into encoder and head (see the module docstring)."""
+    from stable_baselines3.common.policies import BaseModel
 
     policy = model.policy
     space = model.action_space
-    squash = (PostHead("sb3_squash", low=tuple(map(float, np.ravel(space.low))),
-                       high=tuple(map(float, np.ravel(space.high))))
-              if isinstance(space, gym.spaces.Box) else PostHead("identity"))
+    box = isinstance(space, gym.spaces.Box)
+    squash = PostHead("sb3_squash", **_bounds(space)) if box else PostHead("identity")
+    names = _algo_names(model)
 
     def flat(extractor) -> bool:  # features = flatten(obs): the encoder is its MLP alone
         return type(extractor).__name__ == "FlattenExtractor"
 
-    if isinstance(model, PPO | A2C):
+    def features(net, obs: torch.Tensor, extractor) -> torch.Tensor:
+        return BaseModel.extract_features(net, obs, extractor)
+
+    if "RecurrentPPO" in names:
+        raise PolicyError(RECURRENT)
+    if names & {"PPO", "A2C", "TRPO", "MaskablePPO"}:
+        extractor = policy.pi_features_extractor
 
         def encoder(obs: torch.Tensor) -> torch.Tensor:
-            features = policy.extract_features(obs, policy.pi_features_extractor)
-            return policy.mlp_extractor.forward_actor(features)
+            return policy.mlp_extractor.forward_actor(features(policy, obs, extractor))
 
-        mlp = policy.mlp_extractor.policy_net if flat(policy.pi_features_extractor) else None
-        discrete = isinstance(model.action_space, gym.spaces.Discrete)
-        return Split(encoder, policy.action_net, PostHead("log_softmax" if discrete else "identity"),
-                     mlp)
-    if isinstance(model, DQN):
-        q_net = policy.q_net
-        last = _last_linear_index(q_net.q_net)
-        body = q_net.q_net[:last]
+        mlp = policy.mlp_extractor.policy_net if flat(extractor) else None
+        if not box:
+            transform = PostHead("log_softmax")
+        else:  # gSDE with squash_output=True squashes the mean; else predict clips it
+            transform = squash if policy.squash_output else PostHead("identity")
+        return Split(encoder, policy.action_net, transform, mlp)
+    if names & {"DQN", "QRDQN"}:
+        qrdqn = "QRDQN" in names
+        net = policy.quantile_net if qrdqn else policy.q_net
+        seq = net.quantile_net if qrdqn else net.q_net
+        last = _last_linear_index(seq)
+        body = seq[:last]
 
         def encoder(obs: torch.Tensor) -> torch.Tensor:
-            return body(q_net.extract_features(obs, q_net.features_extractor))
+            return body(net.extract_features(obs, net.features_extractor))
 
-        return Split(encoder, q_net.q_net[last], PostHead("identity"),
-                     body if flat(q_net.features_extractor) else None)
-    if isinstance(model, SAC):
+        # QR-DQN's action: argmax over actions of the mean over its quantiles
+        transform = (PostHead("quantile_mean", quantiles=int(net.n_quantiles)) if qrdqn
+                     else PostHead("identity"))
+        return Split(encoder, seq[last], transform, body if flat(net.features_extractor) else None)
+    if names & {"SAC", "TQC", "CrossQ"}:
         actor = policy.actor
         mu = actor.mu
-        if not isinstance(mu, nn.Linear):
-            raise PolicyError("SAC actor with a clipped mean (gSDE) has no linear head; "
-                              "train without use_sde or full_std=False")
+        if isinstance(mu, nn.Linear):
+            transform = squash
+        elif (isinstance(mu, nn.Sequential) and len(mu) == 2 and isinstance(mu[0], nn.Linear)
+              and isinstance(mu[1], nn.Hardtanh) and -mu[1].min_val == mu[1].max_val):
+            # gSDE's clip_mean: mu = Hardtanh(-c, c)(Linear(latent)), then the tanh squash
+            transform = PostHead("sb3_clip_squash", clip=float(mu[1].max_val), **_bounds(space))
+            mu = mu[0]
+        else:
+            raise PolicyError(f"{type(model).__name__} actor mean {type(mu).__name__} is neither "
+                              "a Linear nor gSDE's Sequential(Linear, Hardtanh(-c, c))")
 
         def encoder(obs: torch.Tensor) -> torch.Tensor:
             return actor.latent_pi(actor.extract_features(obs, actor.features_extractor))
 
-        return Split(encoder, mu, squash,
+        return Split(encoder, mu, transform,
                      actor.latent_pi if flat(actor.features_extractor) else None)
-    if isinstance(model, TD3):
-        actor = policy.actor
-        last = _last_linear_index(actor.mu)
-        body = actor.mu[:last]
+    if names & {"TD3", "ARS"}:
+        ars = "ARS" in names
+        net = policy if ars else policy.actor
+        seq = net.action_net if ars else net.mu
+        last = _last_linear_index(seq)
+        body = seq[:last]
 
         def encoder(obs: torch.Tensor) -> torch.Tensor:
-            return body(actor.extract_features(obs, actor.features_extractor))
+            return body(features(net, obs, net.features_extractor))
 
-        return Split(encoder, actor.mu[last], squash,
-                     body if flat(actor.features_extractor) else None)
-    raise PolicyError(f"unsupported SB3 algorithm {type(model).__name__}; supported: {ALGOS}")
+        # ARS: tanh only with squash_output (then unscaled as SAC's), else clipped; argmax
+        transform = squash if not ars or policy.squash_output else PostHead("identity")
+        return Split(encoder, seq[last], transform,
+                     body if flat(net.features_extractor) else None)
+    raise PolicyError(f"unsupported SB3 algorithm {type(model).__name__}; supported: {SUPPORTED}")
 
 
 class PolicyAdapter:
@@ -367,9 +417,31 @@ def sb3_algo_of_zip(path: Path) -> str:
     for algo in ALGOS:
         if f".{algo}." in module:
             return algo
-    if module.endswith("common.policies"):  # ActorCriticPolicy: PPO or A2C
+    for prefix, algo in _CONTRIB_MODULES.items():
+        if module.startswith(prefix):
+            return algo
+    if module.startswith("sb3_contrib.common.recurrent."):
+        raise PolicyError(f"{path}: {RECURRENT}")
+    if module.endswith("common.policies"):  # ActorCriticPolicy: PPO, A2C or TRPO
+        if "cg_max_steps" in data:
+            return "trpo"
         return "ppo" if "n_epochs" in data or "clip_range" in data else "a2c"
-    raise PolicyError(f"{path}: cannot tell the SB3 algorithm from policy module {module!r}")
+    raise PolicyError(f"{path}: cannot tell the SB3 algorithm from policy module {module!r}; "
+                      f"supported: {SUPPORTED}")
+
+
+def _algo_class(algo: str, path: Path):
+    """The SB3 or sb3-contrib class of ``algo``."""
+    if algo not in CONTRIB:
+        import stable_baselines3 as sb3
+
+        return getattr(sb3, algo.upper())
+    try:
+        import sb3_contrib
+    except ImportError as e:
+        raise PolicyError(f"{path} was saved by sb3-contrib's {CONTRIB[algo]}: pip install "
+                          "sb3-contrib (or ppa-viewer[contrib])") from e
+    return getattr(sb3_contrib, CONTRIB[algo])
 
 
 _GymAlias = GymAlias  # the old name
@@ -377,10 +449,8 @@ _GymAlias = GymAlias  # the old name
 
 def load_sb3(path: Path):
     """Load an SB3 zip on CPU, tolerating agents saved by older zoo releases."""
-    import stable_baselines3 as sb3
-
     algo = sb3_algo_of_zip(path)
-    cls = getattr(sb3, algo.upper())
+    cls = _algo_class(algo, path)
     custom = {"learning_rate": 0.0, "lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.0,
               "exploration_schedule": lambda _: 0.0}
     with GymAlias(), warnings.catch_warnings():
@@ -388,7 +458,7 @@ def load_sb3(path: Path):
         try:
             model = cls.load(path, device="cpu", custom_objects=custom)
         except Exception as e:
-            raise PolicyError(f"cannot load SB3 {algo.upper()} from {path}: {e}") from e
+            raise PolicyError(f"cannot load SB3 {cls.__name__} from {path}: {e}") from e
     return algo, model
 
 

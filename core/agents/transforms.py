@@ -4,25 +4,29 @@ PPA explains the head output, and the dataset stores it as ``outputs``; the env 
 head output mapped by the policy's own post-head transform ``g``, recorded in the manifest
 (``policy.transform``) and applied by :meth:`core.agents.policy.PolicyAdapter.output_to_action`:
 
-==============  =====================================================  ==================
-kind            module output ``y = g(pi)``                             env action
-==============  =====================================================  ==================
-identity        ``y = pi``                                              ``clip(y, lo, hi)``
-clamp           ``y = clip(pi, l, u)`` (``Hardtanh``, ``torch.clamp``)   ``clip(y, lo, hi)``
-tanh            ``y = c + a * tanh(pi)`` (``a``, ``c`` per dimension)   ``clip(y, lo, hi)``
-sigmoid         ``y = c + a * sigmoid(pi)``                             ``clip(y, lo, hi)``
-sb3_squash      ``y = lo + (tanh(pi) + 1) (hi - lo) / 2`` (SAC, TD3)   ``y``
-softmax         ``y = exp(pi) / sum exp(pi)``                           ``argmax y``
-log_softmax     ``y = pi - log sum exp(pi)`` (SB3 PPO/A2C logits)       ``argmax y``
-shift           ``y = pi + c(s)``, one ``c`` per state (dueling DQN)     ``argmax y``
-argmax          any map with ``argmax y = argmax pi``                   ``argmax y``
-callable        a function named by a factory (``AgentSpec.transform``)  as its kind
-==============  =====================================================  ==================
+===============  ========================================================  ===================
+kind             module output ``y = g(pi)``                               env action
+===============  ========================================================  ===================
+identity         ``y = pi``                                                ``clip(y, lo, hi)``
+clamp            ``y = clip(pi, l, u)`` (``Hardtanh``, ``torch.clamp``)    ``clip(y, lo, hi)``
+tanh             ``y = c + a * tanh(pi)`` (``a``, ``c`` per dimension)     ``clip(y, lo, hi)``
+sigmoid          ``y = c + a * sigmoid(pi)``                               ``clip(y, lo, hi)``
+sb3_squash       ``y = lo + (tanh(pi) + 1) (hi - lo) / 2`` (SAC, TD3)      ``y``
+sb3_clip_squash  ``sb3_squash`` of ``clip(pi, -c, c)`` (gSDE SAC/TQC)      ``y``
+quantile_mean    ``y_a = mean_q pi[q, a]`` (QR-DQN: ``pi`` is ``[Q, A]``)  ``argmax y``
+softmax          ``y = exp(pi) / sum exp(pi)``                             ``argmax y``
+log_softmax      ``y = pi - log sum exp(pi)`` (SB3 PPO/A2C logits)         ``argmax y``
+shift            ``y = pi + c(s)``, one ``c`` per state (dueling DQN)      ``argmax y``
+argmax           any map with ``argmax y = argmax pi``                     ``argmax y``
+callable         a function named by a factory (``AgentSpec.transform``)   as its kind
+===============  ========================================================  ===================
 
-``lo``, ``hi`` are the env's Box bounds. For discrete actions every kind keeps the order of
-the outputs, so the action is ``argmax pi``. :func:`identify` finds the kind of a plain
-module numerically from probe states (head output captured by a hook, module output from the
-module itself) and checks it to ``1e-6``.
+``lo``, ``hi`` are the env's Box bounds. For discrete actions every kind but
+``quantile_mean`` and ``callable`` keeps the order of the outputs, so the action is
+``argmax pi``; those two give ``argmax g(pi)``, and ``quantile_mean``'s head is wider than
+the action space (``Q`` quantiles of each of the ``A`` actions, SB3's ``view(-1, Q, A)``).
+:func:`identify` finds the kind of a plain module numerically from probe states (head output
+captured by a hook, module output from the module itself) and checks it to ``1e-6``.
 """
 
 from __future__ import annotations
@@ -37,8 +41,10 @@ import numpy as np
 from core.errors import PolicyError
 
 TOL = 1e-6
-BOX_KINDS = ("identity", "clamp", "tanh", "sigmoid", "sb3_squash")
-KINDS = (*BOX_KINDS, "softmax", "log_softmax", "shift", "argmax", "callable")
+BOX_KINDS = ("identity", "clamp", "tanh", "sigmoid", "sb3_squash", "sb3_clip_squash")
+KINDS = (*BOX_KINDS, "softmax", "log_softmax", "shift", "argmax", "quantile_mean", "callable")
+BOUNDED = ("sb3_squash", "sb3_clip_squash")  # g(pi) lies within the bounds: no clip after it
+REORDERING = ("quantile_mean", "callable")  # discrete kinds whose argmax is not argmax pi
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -65,7 +71,11 @@ class PostHead:
     scale, offset : tuple of float, optional
         ``a`` and ``c`` of ``tanh`` / ``sigmoid`` (one per action dimension).
     low, high : tuple of float, optional
-        Bounds of ``clamp``, or the action bounds of ``sb3_squash``.
+        Bounds of ``clamp``, or the action bounds of ``sb3_squash`` / ``sb3_clip_squash``.
+    clip : float, optional
+        ``c`` of ``sb3_clip_squash`` (SB3's ``clip_mean``).
+    quantiles : int, optional
+        ``Q`` of ``quantile_mean``.
     fn : callable, optional
         ``callable`` only: ``pi [B, a] -> y [B, a]`` in numpy (not written to the manifest; the
         factory that named it is re-run when the run is reloaded).
@@ -78,6 +88,8 @@ class PostHead:
     offset: tuple[float, ...] | None = None
     low: tuple[float, ...] | None = None
     high: tuple[float, ...] | None = None
+    clip: float | None = None
+    quantiles: int | None = None
     fn: Callable[[np.ndarray], np.ndarray] | None = dataclasses.field(default=None, compare=False)
     name: str = ""
 
@@ -87,7 +99,8 @@ class PostHead:
                               f"{', '.join(KINDS)}")
 
     def apply(self, out: np.ndarray) -> np.ndarray:
-        """The module output ``y = g(pi)`` for head outputs ``pi [B, a]`` (float32).
+        """The module output ``y = g(pi)`` for head outputs ``pi [B, a]`` (float32; ``[B, A]``
+        for ``quantile_mean``).
 
         ``shift`` and ``argmax`` are known only up to an order-preserving map; they return
         ``pi`` itself, which has the same argmax.
@@ -102,9 +115,17 @@ class PostHead:
             a = _vec(self.scale) if self.scale is not None else np.float32(1)
             c = _vec(self.offset) if self.offset is not None else np.float32(0)
             return (c + a * (np.tanh(out) if k == "tanh" else _sigmoid(out))).astype(np.float32)
-        if k == "sb3_squash":  # SB3's unscale_action(tanh(pi)), in its own float order
+        if k in BOUNDED:  # SB3's unscale_action(tanh(pi)), in its own float order
+            if k == "sb3_clip_squash":
+                out = np.clip(out, np.float32(-self.clip), np.float32(self.clip))
             low, high = _vec(self.low), _vec(self.high)
             return (low + 0.5 * (np.tanh(out) + 1.0) * (high - low)).astype(np.float32)
+        if k == "quantile_mean":
+            q = int(self.quantiles or 0)
+            if q < 1 or out.shape[-1] % q:
+                raise PolicyError(f"quantile_mean of {q} quantiles does not divide the head's "
+                                  f"{out.shape[-1]} outputs")
+            return out.reshape(len(out), q, -1).mean(axis=1, dtype=np.float64).astype(np.float32)
         if k == "softmax":
             return np.exp(_log_softmax(out)).astype(np.float32)
         if k == "log_softmax":
@@ -112,17 +133,22 @@ class PostHead:
         if self.fn is None:
             raise PolicyError("a 'callable' post-head transform needs its function: reload the "
                               "policy through the factory that named it")
-        return np.asarray(self.fn(out), np.float32).reshape(out.shape)
+        y = np.asarray(self.fn(out), np.float32)
+        return y.reshape(len(out), -1)
+
+    def per_action(self, out: np.ndarray) -> np.ndarray:
+        """Head outputs as one value per discrete action: QR-DQN's quantile means, else ``pi``."""
+        return self.apply(out) if self.kind == "quantile_mean" else np.asarray(out)
 
     def action(self, out: np.ndarray, space: gym.Space) -> np.ndarray:
         """Env actions for head outputs ``pi [B, a]``: ``argmax`` (discrete) or bounded ``g(pi)``."""
         if isinstance(space, gym.spaces.Discrete):
-            if self.kind == "callable":
+            if self.kind in REORDERING:
                 return self.apply(out).argmax(axis=1)
             return np.asarray(out).argmax(axis=1)
         if isinstance(space, gym.spaces.Box):
             y = self.apply(out)
-            if self.kind == "sb3_squash":
+            if self.kind in BOUNDED:
                 return y  # already within the bounds, as SB3's predict leaves it
             return np.clip(y, space.low, space.high).astype(np.float32)
         raise PolicyError(f"unsupported action space {space}")
@@ -134,6 +160,10 @@ class PostHead:
             v = getattr(self, key)
             if v is not None:
                 d[key] = [float(x) for x in v]
+        if self.clip is not None:
+            d["clip"] = float(self.clip)
+        if self.quantiles is not None:
+            d["quantiles"] = int(self.quantiles)
         if self.name:
             d["name"] = self.name
         return d
@@ -147,12 +177,14 @@ class PostHead:
             return cls(d)
         vals = {k: (tuple(float(x) for x in np.ravel(d[k])) if d.get(k) is not None else None)
                 for k in ("scale", "offset", "low", "high")}
-        return cls(str(d.get("kind", "identity")), name=str(d.get("name", "")), **vals)
+        return cls(str(d.get("kind", "identity")), name=str(d.get("name", "")),
+                   clip=None if d.get("clip") is None else float(d["clip"]),
+                   quantiles=None if d.get("quantiles") is None else int(d["quantiles"]), **vals)
 
     def describe(self) -> str:
         """One line for ``ppa info``: ``tanh (scale [2.0], offset [0.0])``."""
         extra = ", ".join(f"{k} {np.round(getattr(self, k), 4).tolist()}"
-                          for k in ("scale", "offset", "low", "high")
+                          for k in ("scale", "offset", "low", "high", "clip", "quantiles")
                           if getattr(self, k) is not None)
         label = f"{self.kind} {self.name}".strip()
         return f"{label} ({extra})" if extra else label

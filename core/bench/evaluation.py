@@ -215,8 +215,7 @@ def blackbox_factory(task: Task, adapter) -> PolicyFactory:
     rows = task.held_rows
 
     def make(seed: int):
-        held = (task.ds.outputs[rows].argmax(axis=1) if task.kind == "discrete"
-                else task.ds.actions[rows])
+        held = task.targets(rows)
         return adapter.act, held, {}
 
     return make

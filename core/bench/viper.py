@@ -14,7 +14,7 @@ observations). Every iteration then
 The tree of the best-scoring iteration is kept.
 
 Criticality is ``max_a out(s) - min_a out(s)`` of the black box's head output: for DQN the
-head outputs Q values, so this is ``max Q - min Q``; for PPO / A2C the head outputs logits,
+head outputs Q values, so this is ``max Q - min Q`` (QR-DQN: of its quantile means); for PPO / A2C the head outputs logits,
 and because log-softmax shifts all logits equally it is exactly the gap in action
 log-probabilities ``max log pi - min log pi``.
 
@@ -164,7 +164,7 @@ class VIPER:
         out = np.concatenate(outs)
         act = adapter.output_to_action(out)
         if self.discrete_:
-            return np.asarray(act, np.int64), criticality(out)
+            return np.asarray(act, np.int64), criticality(adapter.split.transform.per_action(out))
         return np.asarray(act, np.float32).reshape(len(X), -1), np.ones(len(X))
 
     def _fit_tree(self, X: np.ndarray, Y: np.ndarray, W: np.ndarray, rng: np.random.Generator):

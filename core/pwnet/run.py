@@ -80,7 +80,7 @@ def fidelity(task: Task, actions: np.ndarray) -> float | None:
     if len(rows) == 0:
         return None
     if task.kind == "discrete":
-        want = task.ds.outputs[rows].argmax(axis=1)
+        want = task.targets(rows)
         return float(np.mean(np.asarray(actions).reshape(-1) == want))
     return float(np.mean((np.asarray(actions, np.float64) - task.ds.actions[rows]) ** 2))
 

@@ -72,9 +72,13 @@ class Task:
             RunDir(self.run_dir).record(self.settings, stage, self.held_out_episodes())
 
     def targets(self, rows: np.ndarray) -> np.ndarray:
-        """What PW-Net imitates: the black box's argmax (discrete) or its env action (box)."""
+        """What PW-Net imitates: the black box's recorded env action (an index, for discrete).
+
+        The recorded action, not ``argmax outputs``: a head wider than the action space
+        (QR-DQN's quantiles) or a reordering transform acts by ``argmax g(outputs)``.
+        """
         if self.kind == "discrete":
-            return self.ds.outputs[rows].argmax(axis=1).astype(np.int64)
+            return self.ds.actions[rows, 0].astype(np.int64)
         return self.ds.actions[rows].astype(np.float32)
 
     def set_bounds(self, action_space: gym.Space) -> None:

@@ -1,0 +1,132 @@
+"""Bring your own agent, the rest of the zoo (issue #26): sb3-contrib algorithms, gSDE actors,
+old env versions, tuple outputs. Each supported agent's recorded action is its own
+deterministic ``predict`` on 1,000 states, and collect -> discover -> pwnet needs no flag."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sb3_contrib
+import torch
+
+from core.agents.policy import RECURRENT, SUPPORTED, adapter_from_model, load_policy
+from core.data.dataset import CollectConfig, collect_run, load_dataset
+from core.discovery.config import DiscoverConfig
+from core.discovery.run import discover_run
+from core.errors import PolicyError
+from core.pwnet.config import PWNetRunConfig
+from core.pwnet.run import run_pwnet
+
+STEPS = 1000
+TOL = 1e-5
+
+
+def _own_actions(model, obs: np.ndarray) -> np.ndarray:
+    """The agent's own deterministic action, through SB3's ``predict`` (no ppa code)."""
+    act = model.predict(obs, deterministic=True)[0]
+    return np.asarray(act, np.float64).reshape(len(obs), -1)
+
+
+def collect_checked(tmp: Path, policy, model, **kw) -> Path:
+    """Collect 1,000 steps of ``policy`` and check each recorded action is ``model``'s own."""
+    run = tmp / "run"
+    collect_run(CollectConfig(policy=policy, out=run, steps=STEPS, seed=0, n_envs=4, frames=False,
+                              progress=False, **kw))
+    ds = load_dataset(run)
+    assert len(ds) == STEPS and ds.obs is not None
+    err = np.abs(ds.actions.astype(np.float64) - _own_actions(model, ds.obs)).max()
+    assert err <= TOL, err
+    return run
+
+
+def discover_and_pwnet(run: Path) -> None:
+    """The pipeline after collect, with no flag beyond the run (1 epoch each)."""
+    discover_run(DiscoverConfig(run=run, epochs=1, n_anchors=8, viewer_patches=4, progress=False))
+    run_pwnet(PWNetRunConfig(run=run, prototypes="ppa", epochs=1))
+    assert (run / "discovery" / "config.json").exists()
+    assert any((run / "pwnet" / "ppa").iterdir())
+
+
+# -- sb3-contrib -------------------------------------------------------------------------------
+
+CONTRIB = [  # (id, class, policy, env, kwargs, recorded algo, transform kind)
+    ("qrdqn", sb3_contrib.QRDQN, "MlpPolicy", "CartPole-v1", {"buffer_size": 1000}, "qrdqn",
+     "quantile_mean"),
+    ("tqc", sb3_contrib.TQC, "MlpPolicy", "Pendulum-v1", {"buffer_size": 1000}, "tqc",
+     "sb3_squash"),
+    ("trpo", sb3_contrib.TRPO, "MlpPolicy", "CartPole-v1", {}, "trpo", "log_softmax"),
+    ("maskable-ppo", sb3_contrib.MaskablePPO, "MlpPolicy", "Acrobot-v1", {}, "maskableppo",
+     "log_softmax"),
+    ("ars", sb3_contrib.ARS, "MlpPolicy", "Pendulum-v1", {}, "ars", "sb3_squash"),
+    ("ars-linear", sb3_contrib.ARS, "LinearPolicy", "CartPole-v1", {}, "ars", "identity"),
+    ("crossq", sb3_contrib.CrossQ, "MlpPolicy", "Pendulum-v1", {"buffer_size": 1000}, "crossq",
+     "sb3_squash"),
+]
+
+
+def _saved(tmp: Path, cls, policy: str, env_id: str, kw: dict, learn: int = 0):
+    model = cls(policy, env_id, seed=0, device="cpu", **kw)
+    if learn:
+        model.learn(learn)
+    path = tmp / f"{env_id}.zip"
+    model.save(path)
+    return model, path
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,cls,policy,env_id,kw,algo,kind", CONTRIB, ids=[c[0] for c in CONTRIB])
+def test_contrib_agent_plays_its_own_action_end_to_end(tmp_path, name, cls, policy, env_id, kw,
+                                                       algo, kind):
+    model, path = _saved(tmp_path, cls, policy, env_id, kw)
+    run = collect_checked(tmp_path, path, model)
+    m = load_dataset(run).manifest
+    assert (m["policy"]["algo"], m["policy"]["transform"]["kind"]) == (algo, kind)
+    discover_and_pwnet(run)
+
+
+def test_qrdqn_head_is_its_quantile_layer(tmp_path):
+    """The head is quantile_net's last Linear, [A * Q] wide; the action is argmax of the means;
+    PW-Net's targets and fidelity are the recorded actions, not argmax of the quantiles."""
+    from core.pwnet.task import load_task
+
+    model, path = _saved(tmp_path, sb3_contrib.QRDQN, "MlpPolicy", "CartPole-v1",
+                         {"buffer_size": 1000, "policy_kwargs": {"n_quantiles": 7}})
+    adapter = load_policy(path)
+    assert adapter.n_outputs == 2 * 7 and adapter.split.transform.to_dict() == {
+        "kind": "quantile_mean", "quantiles": 7}
+    run = tmp_path / "run"
+    collect_run(CollectConfig(policy=path, out=run, steps=400, n_envs=4, frames=False,
+                              progress=False))
+    ds = load_dataset(run)
+    with torch.no_grad():
+        q = model.policy.quantile_net(torch.as_tensor(ds.obs)).mean(dim=1).numpy()
+    np.testing.assert_allclose(adapter.split.transform.apply(ds.outputs), q, atol=1e-5)
+    assert (ds.actions[:, 0] == q.argmax(1)).all()
+    task = load_task(run)
+    assert (task.targets(task.train_rows) == q[task.train_rows].argmax(1)).all()
+    assert ds.outputs.shape == (400, 14) and ds.n_classes == 2
+
+
+def test_recurrent_ppo_is_refused(tmp_path):
+    model = sb3_contrib.RecurrentPPO("MlpLstmPolicy", "CartPole-v1", seed=0, device="cpu",
+                                     n_steps=16, batch_size=16)
+    model.save(tmp_path / "lstm.zip")
+    with pytest.raises(PolicyError, match="RecurrentPPO is not supported: its LSTM state") as e:
+        load_policy(tmp_path / "lstm.zip")
+    assert str(e.value) == f"{tmp_path / 'lstm.zip'}: {RECURRENT}"
+    with pytest.raises(PolicyError, match="RecurrentPPO is not supported"):
+        adapter_from_model(model, "CartPole-v1", None, None, "recurrentppo")
+
+
+def test_unknown_policy_module_names_what_is_supported(tmp_path):
+    path = tmp_path / "odd.zip"
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("data", json.dumps({"policy_class": {"__module__": "my_rl.policies"}}))
+    with pytest.raises(PolicyError, match="cannot tell the SB3 algorithm from policy module "
+                                          "'my_rl.policies'; supported: PPO, A2C, DQN"):
+        load_policy(path, "CartPole-v1")
+    assert "QR-DQN, TQC, TRPO, MaskablePPO, ARS, CrossQ" in SUPPORTED

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sb3_contrib
+import stable_baselines3 as sb3
 import torch
 
 from core.agents.policy import RECURRENT, SUPPORTED, adapter_from_model, load_policy
@@ -130,3 +131,52 @@ def test_unknown_policy_module_names_what_is_supported(tmp_path):
                                           "'my_rl.policies'; supported: PPO, A2C, DQN"):
         load_policy(path, "CartPole-v1")
     assert "QR-DQN, TQC, TRPO, MaskablePPO, ARS, CrossQ" in SUPPORTED
+
+
+# -- gSDE --------------------------------------------------------------------------------------
+
+GSDE = [  # (id, class, env, kwargs, transform kind)
+    ("sac", sb3.SAC, "Pendulum-v1", {"buffer_size": 1000}, "sb3_clip_squash"),
+    ("tqc", sb3_contrib.TQC, "LunarLanderContinuous-v3", {"buffer_size": 1000},
+     "sb3_clip_squash"),
+    ("ppo-squashed", sb3.PPO, "Pendulum-v1", {"policy_kwargs": {"squash_output": True}},
+     "sb3_squash"),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,cls,env_id,kw,kind", GSDE, ids=[c[0] for c in GSDE])
+def test_gsde_actor_plays_its_own_action_end_to_end(tmp_path, name, cls, env_id, kw, kind):
+    """gSDE's mean is ``Hardtanh(-c, c)(Linear(latent))``: the head is the Linear, the transform
+    ``sb3_squash(clip(pi, -c, c))``; a mean scaled up so that the clip bites on many states."""
+    model = cls("MlpPolicy", env_id, seed=0, device="cpu", use_sde=True, **kw)
+    mean = model.policy.action_net if name.startswith("ppo") else model.policy.actor.mu[0]
+    with torch.no_grad():
+        mean.weight.mul_(40.0)
+    path = tmp_path / f"{env_id}.zip"
+    model.save(path)
+    run = collect_checked(tmp_path, path, model)
+    ds = load_dataset(run)
+    t = ds.manifest["policy"]["transform"]
+    assert t["kind"] == kind
+    if kind == "sb3_clip_squash":
+        assert t["clip"] == 2.0 and t["low"] == [float(v) for v in model.action_space.low]
+        clipped = (np.abs(ds.outputs) > t["clip"]).mean()
+        assert 0.05 < clipped < 0.95, clipped  # both sides of the clip are exercised
+    discover_and_pwnet(run)
+
+
+def test_new_transforms_round_trip_through_the_manifest():
+    from core.agents.transforms import PostHead
+
+    rng = np.random.default_rng(0)
+    out = rng.normal(0, 3, (50, 6)).astype(np.float32)
+    t = PostHead("sb3_clip_squash", clip=2.0, low=(-1.0,) * 6, high=(3.0,) * 6)
+    want = -1 + (np.tanh(np.clip(out, -2, 2)) + 1) * 2
+    np.testing.assert_allclose(t.apply(out), want, atol=1e-6)
+    q = PostHead("quantile_mean", quantiles=3)
+    np.testing.assert_allclose(q.apply(out), out.reshape(50, 3, 2).mean(1), atol=1e-6)
+    for x in (t, q):
+        assert PostHead.from_dict(json.loads(json.dumps(x.to_dict()))) == x
+    with pytest.raises(PolicyError, match="quantile_mean of 4 quantiles does not divide"):
+        PostHead("quantile_mean", quantiles=4).apply(out)

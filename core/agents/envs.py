@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import os
 import re
 import warnings
@@ -37,34 +38,73 @@ def _load_namespaces() -> None:
         pass
 
 
+def _versions(env_id: str) -> list[str]:
+    """The registered versions of ``env_id``'s env (``Hopper-v3`` -> ``Hopper-v2`` .. ``-v5``),
+    oldest first; empty for an id without a ``-vN`` suffix."""
+    m = re.fullmatch(r"(.+)-v(\d+)", env_id)
+    if not m:
+        return []
+    base = re.escape(m.group(1))
+    return [k for _, k in sorted((int(k.rsplit("-v", 1)[1]), k) for k in gym.envs.registry
+                                 if re.fullmatch(base + r"-v\d+", k))]
+
+
+@functools.cache
+def missing_package(env_id: str) -> str | None:
+    """Why the registered ``env_id`` cannot be built here (an optional package it needs, as
+    gymnasium words it: ``Hopper-v3`` needs mujoco-py), or ``None`` when it builds.
+
+    The env is built once per process to find out (and closed); any other failure is left
+    to :func:`make_env` to report.
+    """
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            gym.make(env_id, disable_env_checker=True).close()
+    except (ImportError, gym.error.DependencyNotInstalled) as e:
+        text = str(e).strip()
+        return text.splitlines()[0] if text else type(e).__name__
+    except Exception:  # noqa: BLE001 - not a missing package: make_env says what it is
+        return None
+    return None
+
+
 def resolve_env_id(env_id: str) -> str:
-    """Return a registered env id for ``env_id``.
+    """Return a registered env id for ``env_id`` that can be built here.
 
     An id whose version is not registered but another version of the same env is (say
     ``LunarLander-v2`` where gymnasium ships ``LunarLander-v3``) resolves to the newest
-    registered version, with a warning. Anything else unknown is an :class:`EnvError`.
+    registered version, with a warning. So does a registered version that needs an optional
+    package this install lacks (``Hopper-v3`` needs mujoco-py): it resolves to the newest
+    version that builds (``Hopper-v5``). Anything else unknown is an :class:`EnvError`, as is
+    an env of which no version builds.
     """
     _load_namespaces()
     registry = gym.envs.registry
+    versions = _versions(env_id)
     if env_id in registry:
-        return env_id
-    m = re.fullmatch(r"(.+)-v(\d+)", env_id)
-    if m:
-        base = m.group(1)
-        versions = sorted(
-            (int(k.rsplit("-v", 1)[1]), k)
-            for k in registry
-            if re.fullmatch(re.escape(base) + r"-v\d+", k)
+        why = missing_package(env_id)
+        if why is None:
+            return env_id
+        built = [v for v in reversed(versions) if v != env_id and missing_package(v) is None]
+        if not built:
+            raise EnvError(f"env {env_id!r} cannot be built here: {why}")
+        warnings.warn(
+            f"env {env_id!r} cannot be built here ({why}); playing it on {built[0]!r} instead "
+            f"(dynamics may differ slightly; --env {built[0]} says so and silences this)",
+            UserWarning,
+            stacklevel=2,
         )
-        if versions:
-            newest = versions[-1][1]
-            warnings.warn(
-                f"env {env_id!r} is not registered in this gymnasium; playing it on {newest!r} "
-                "instead (dynamics may differ slightly)",
-                UserWarning,
-                stacklevel=2,
-            )
-            return newest
+        return built[0]
+    if versions:
+        newest = resolve_env_id(versions[-1])
+        warnings.warn(
+            f"env {env_id!r} is not registered in this gymnasium; playing it on {newest!r} "
+            "instead (dynamics may differ slightly)",
+            UserWarning,
+            stacklevel=2,
+        )
+        return newest
     close = difflib.get_close_matches(env_id, list(registry), n=3)
     hint = f"; did you mean {', '.join(close)}?" if close else ""
     raise EnvError(f"unknown env id {env_id!r}{hint}")

@@ -8,6 +8,7 @@ import json
 import zipfile
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import sb3_contrib
@@ -180,3 +181,41 @@ def test_new_transforms_round_trip_through_the_manifest():
         assert PostHead.from_dict(json.loads(json.dumps(x.to_dict()))) == x
     with pytest.raises(PolicyError, match="quantile_mean of 4 quantiles does not divide"):
         PostHead("quantile_mean", quantiles=4).apply(out)
+
+
+# -- old env versions --------------------------------------------------------------------------
+
+def _needs_a_package(**_):
+    raise ImportError("PPATest envs need the ppa-test-physics package")
+
+
+def test_env_version_that_needs_a_missing_package():
+    """Hopper-v3 is registered but needs mujoco-py: the newest version that builds is played."""
+    from core.agents.envs import resolve_env_id
+    from core.errors import EnvError
+
+    with pytest.warns(UserWarning, match=r"env 'Hopper-v3' cannot be built here \(The mujoco v2 "
+                                         r"and v3 .*\); playing it on 'Hopper-v5' instead .*"
+                                         r"--env Hopper-v5 says so"):
+        assert resolve_env_id("Hopper-v3") == "Hopper-v5"
+    assert resolve_env_id("Hopper-v5") == "Hopper-v5"
+    for v in (0, 1):
+        if f"PPATest/Physics-v{v}" not in gym.envs.registry:
+            gym.register(f"PPATest/Physics-v{v}", entry_point=_needs_a_package)
+    with pytest.raises(EnvError, match=r"env 'PPATest/Physics-v0' cannot be built here: PPATest "
+                                       r"envs need the ppa-test-physics package"):
+        resolve_env_id("PPATest/Physics-v0")
+
+
+@pytest.mark.slow
+def test_zoo_agent_of_an_old_env_version_plays_the_newest_that_builds(tmp_path):
+    """A zoo folder td3/Hopper-v3_1 (trained, here, on Hopper-v5: same spaces) collects on
+    Hopper-v5, which the manifest records, and the later stages reload it with no flag."""
+    model = sb3.TD3("MlpPolicy", "Hopper-v5", seed=0, device="cpu", buffer_size=1000)
+    run_dir = tmp_path / "td3" / "Hopper-v3_1"
+    run_dir.mkdir(parents=True)
+    model.save(run_dir / "Hopper-v3.zip")
+    with pytest.warns(UserWarning, match="playing it on 'Hopper-v5'"):
+        run = collect_checked(tmp_path, run_dir, model)
+    assert load_dataset(run).env_id == "Hopper-v5"
+    discover_and_pwnet(run)

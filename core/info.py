@@ -24,10 +24,12 @@ class InfoConfig:
     """Plain torch modules: the head nn.Linear's name (as `ppa collect --head`)."""
     batchnorm_train: bool = False
     """Plain torch modules: BatchNorm in train mode (as `ppa collect --batchnorm-train`)."""
+    output_index: int | None = None
+    """Plain torch modules: the element of a tuple output (as `ppa collect --output-index`)."""
 
 
 def describe(path: Path, env: str | None = None, head: str | None = None,
-             batchnorm_train: bool = False) -> str:
+             batchnorm_train: bool = False, output_index: int | None = None) -> str:
     """A human-readable description of whatever lies at ``path``.
 
     A policy is loaded as ``ppa collect`` would load it (``env``, ``head``,
@@ -53,7 +55,8 @@ def describe(path: Path, env: str | None = None, head: str | None = None,
     if not parts:
         from core.agents.policy import load_policy
 
-        adapter = load_policy(path, env, head, batchnorm_train or None)
+        adapter = load_policy(path, env, head, batchnorm_train or None,
+                              output_index=output_index)
         info = adapter.describe()
         from core.agents.transforms import PostHead
         card = getattr(adapter, "card", {}) or {}
@@ -77,4 +80,4 @@ def describe(path: Path, env: str | None = None, head: str | None = None,
 
 def info_main(cfg: InfoConfig) -> str:
     """``ppa info``."""
-    return describe(cfg.path, cfg.env, cfg.head, cfg.batchnorm_train)
+    return describe(cfg.path, cfg.env, cfg.head, cfg.batchnorm_train, cfg.output_index)

@@ -121,6 +121,9 @@ class AgentSpec:
     """Env wrappers the module was trained with (:class:`WrapperSpec` or its dict)."""
     batchnorm_train: bool = False
     """Run BatchNorm layers in train mode (batch statistics), each state a batch of its own."""
+    output_index: int | None = None
+    """Of a forward that returns a tuple, the element that is the module's output (logits,
+    Q-values or the action); ``None``: the first."""
 
 
 @dataclass(frozen=True)

@@ -256,6 +256,7 @@ class PolicyAdapter:
         self.use_numpy = True  # False: always torch (benchmarks, agreement tests)
         self.head_name: str | None = None  # plain modules: the head Linear's name
         self.batchnorm_train = False  # plain modules: BatchNorm run on batch statistics
+        self.output_index: int | None = None  # plain modules: the element of a tuple output
         W, _ = self.head()
         self.n_outputs, self.latent_dim = W.shape
 
@@ -401,6 +402,7 @@ class PolicyAdapter:
             "head": self.head_name,
             "transform": self.split.transform.to_dict(),
             "batchnorm_train": bool(self.batchnorm_train),
+            "output_index": self.output_index,
         }
 
 
@@ -508,8 +510,8 @@ def _find_files(path: Path) -> tuple[Path, Path | None, dict, dict]:
 
 
 def load_policy(path: str | Path, env_id: str | None = None, head: str | None = None,
-                batchnorm_train: bool | None = None, fallback_env: str | None = None
-                ) -> PolicyAdapter:
+                batchnorm_train: bool | None = None, fallback_env: str | None = None,
+                output_index: int | None = None) -> PolicyAdapter:
     """Load a black box as a :class:`PolicyAdapter`.
 
     ``path`` may be: a directory with ``model.zip`` (and ``model_card.json``,
@@ -520,7 +522,9 @@ def load_policy(path: str | Path, env_id: str | None = None, head: str | None = 
     ``file.py:make`` / ``pkg.module:make`` (:mod:`core.agents.factory`). ``env_id`` overrides
     the env the policy was trained on (a plain module needs one). ``head`` names the head
     Linear of a plain module, ``batchnorm_train`` runs its BatchNorm layers on batch
-    statistics (:func:`core.agents.torch_module.adapter_from_agent`). ``fallback_env`` is
+    statistics (``False``: on their running ones, whatever the agent says; ``None``: as the
+    agent says), ``output_index`` picks the element of a tuple output
+    (:func:`core.agents.torch_module.adapter_from_agent`). ``fallback_env`` is
     played only by a plain module that names no env of its own (a run's manifest env).
     """
     from core.agents.factory import is_factory_spec, load_factory
@@ -529,15 +533,15 @@ def load_policy(path: str | Path, env_id: str | None = None, head: str | None = 
         from core.agents.torch_module import adapter_from_agent
 
         return adapter_from_agent(load_factory(path), str(path), env_id or None, head,
-                                  batchnorm_train, fallback_env)
+                                  batchnorm_train, fallback_env, output_index)
     path = Path(path)
     if not path.exists():
         raise PolicyError(f"policy file {path} does not exist")
     if path.suffix in (".pt", ".pth", ".ts", ".jit"):
-        return _load_torch(path, env_id, head, batchnorm_train, fallback_env)
-    if head is not None or batchnorm_train:
-        raise PolicyError(f"--head and --batchnorm-train apply to plain torch modules and "
-                          f"factories; {path} is a Stable-Baselines3 agent")
+        return _load_torch(path, env_id, head, batchnorm_train, fallback_env, output_index)
+    if head is not None or batchnorm_train or output_index is not None:
+        raise PolicyError(f"--head, --batchnorm-train and --output-index apply to plain torch "
+                          f"modules and factories; {path} is a Stable-Baselines3 agent")
     zpath, vn_path, card, cfg = _find_files(path)
     if not zpath.exists():
         raise PolicyError(f"policy file {zpath} does not exist")
@@ -575,16 +579,17 @@ def load_policy(path: str | Path, env_id: str | None = None, head: str | None = 
 
 
 def _load_torch(path: Path, env_id: str | None, head: str | None = None,
-                batchnorm_train: bool | None = None, fallback_env: str | None = None
-                ) -> PolicyAdapter:
+                batchnorm_train: bool | None = None, fallback_env: str | None = None,
+                output_index: int | None = None) -> PolicyAdapter:
     from core.agents.torch_module import adapter_from_agent, load_torch_file
     from core.types import AgentSpec
 
     module, meta = load_torch_file(path)
-    known = {k: meta[k] for k in ("preprocess", "head", "transform", "wrappers", "batchnorm_train")
-             if k in meta}
+    known = {k: meta[k] for k in ("preprocess", "head", "transform", "wrappers", "batchnorm_train",
+                                  "output_index") if k in meta}
     agent = AgentSpec(module, str(meta.get("env_id") or ""), **known)
-    return adapter_from_agent(agent, str(path), env_id, head, batchnorm_train, fallback_env)
+    return adapter_from_agent(agent, str(path), env_id, head, batchnorm_train, fallback_env,
+                              output_index)
 
 
 def adapter_from_model(model, env_id: str, wrappers: WrapperSpec, normalizer: ObsNormalizer | None,

@@ -7,7 +7,9 @@ last Linear in registration order):
                        it in its flattened ``Sequential``)
     pi(s) = W z + b    the head output, what PPA explains and the dataset stores as ``outputs``
     y = module(s)      the module's own output; its action is ``argmax y`` (discrete) or
-                       ``clip(y, low, high)`` (Box), and is what ppa plays and records
+                       ``clip(y, low, high)`` (Box), and is what ppa plays and records; of a
+                       forward that returns a tuple, its first element, or the one
+                       ``--output-index I`` names (:func:`pick_output`)
 
 ``y = g(pi)`` for a post-head transform ``g`` found by probing
 (:func:`core.agents.transforms.identify`) or named by the agent, checked to ``1e-6`` on probe
@@ -90,6 +92,45 @@ def _flat_chain(module: nn.Module) -> list[tuple[str, nn.Module]] | None:
     return out if walk(module, "") else None
 
 
+def _structure(y: Any) -> str:
+    """``((tensor [B, 1], tensor [B, 1]), tensor [B, 1])``: what a forward returned."""
+    if isinstance(y, torch.Tensor):
+        return f"tensor {list(y.shape)}"
+    if isinstance(y, tuple | list):
+        inner = ", ".join(_structure(v) for v in y)
+        return f"({inner},)" if len(y) == 1 else f"({inner})"
+    return type(y).__name__
+
+
+def pick_output(y: Any, index: int | None, source: str = "") -> torch.Tensor:
+    """The module's own output ``y`` among what its forward returned.
+
+    A tensor is it; of a tuple (or list), element ``index``, or without one the first element
+    (``(output, extras...)``), which must be a tensor. Anything else is one
+    :class:`PolicyError` that shows the structure and how to pick the action part.
+    """
+    if isinstance(y, torch.Tensor):
+        if index is not None:
+            raise PolicyError(f"{source}: --output-index {index} given, but the module's forward "
+                              f"returns one {_structure(y)}")
+        return y
+    what = f"{source}: the module's forward returns a {type(y).__name__} {_structure(y)}"
+    if isinstance(y, tuple | list):
+        if index is not None and not -len(y) <= index < len(y):
+            raise PolicyError(f"{what}: --output-index {index} is not one of its "
+                              f"{len(y)} elements")
+        part = y[0 if index is None else index]
+        if isinstance(part, torch.Tensor):
+            return part
+        raise PolicyError(
+            f"{what}, and its element {0 if index is None else index} is not a tensor: pick the "
+            "element that is the action (logits, Q-values or the action itself) with "
+            "--output-index I (a factory's AgentSpec(output_index=I)); an action computed from "
+            "several elements (a Beta policy's alpha / (alpha + beta)) needs a factory whose "
+            "module returns it")
+    raise PolicyError(f"{what}, not a tensor")
+
+
 class ModuleRunner:
     """Runs a module once per batch and returns ``(z, pi(s), y)`` (see the module docstring).
 
@@ -102,11 +143,15 @@ class ModuleRunner:
     per_state : bool
         Run every state as a batch of its own (train-mode BatchNorm: batch statistics must
         not mix the states of a batch).
+    output_index : int, optional
+        The element of a tuple output that is the module's output (:func:`pick_output`).
     """
 
     def __init__(self, module: nn.Module, head_name: str, per_state: bool = False,
-                 source: str = ""):
+                 source: str = "", output_index: int | None = None):
         self.module = module
+        self.source = source
+        self.output_index = output_index
         self.head_name = head_name
         self.head = dict(module.named_modules())[head_name]
         self.per_state = per_state
@@ -141,8 +186,7 @@ class ModuleRunner:
             if "z" not in self._captured:
                 raise PolicyError(f"the module's forward never called its head {self.head_name}")
             z, out = self._captured.pop("z"), self._captured.pop("out")
-        if isinstance(y, tuple | list):  # (output, extras...): the first is the policy's
-            y = y[0]
+        y = pick_output(y, self.output_index, self.source)
         return z.reshape(len(x), -1), out.reshape(len(x), -1), y.reshape(len(x), -1)
 
     def __call__(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -157,7 +201,8 @@ def load_torch_file(path: Path) -> tuple[nn.Module, dict[str, Any]]:
     """A ``.pt`` file as ``(module, meta)``: a pickled module, ``{"module": m, ...}`` or TorchScript.
 
     ``meta`` holds the dict's other keys (``env_id``, ``wrappers``, ``head``, ``transform``,
-    ``preprocess``, ``batchnorm_train``: :class:`core.types.AgentSpec`'s fields).
+    ``preprocess``, ``batchnorm_train``, ``output_index``: :class:`core.types.AgentSpec`'s
+    fields).
     """
     try:
         with zipfile.ZipFile(path) as zf:
@@ -233,11 +278,11 @@ def _transform_of(spec: Any, source: str) -> PostHead | None:
 
 def adapter_from_agent(agent: AgentSpec, source: str, env_id: str | None = None,
                        head: str | None = None, batchnorm_train: bool | None = None,
-                       fallback_env: str | None = None):
+                       fallback_env: str | None = None, output_index: int | None = None):
     """A :class:`core.agents.policy.PolicyAdapter` for a plain module, validated on its env.
 
-    ``env_id``, ``head`` and ``batchnorm_train`` (the command-line flags) override the
-    agent's own; ``fallback_env`` is played when neither names an env. Checks, before any step is played: the head's size against the action space,
+    ``env_id``, ``head``, ``batchnorm_train`` and ``output_index`` (the command-line flags)
+    override the agent's own; ``fallback_env`` is played when neither names an env. Checks, before any step is played: the head's size against the action space,
     the module against the env's observations, the post-head transform against the module's
     output on :data:`N_PROBE` probe states.
     """
@@ -274,7 +319,8 @@ def adapter_from_agent(agent: AgentSpec, source: str, env_id: str | None = None,
             f"{source}: head {head_name or '<root>'} outputs {got} value{'s' * (got != 1)}, but "
             f"{resolved} acts in {act_space}, which needs {need}; name the head with --head "
             f"LAYER (Linear layers: {_linear_list(module)})")
-    runner = ModuleRunner(module, head_name, per_state=bn, source=source)
+    index = agent.output_index if output_index is None else output_index
+    runner = ModuleRunner(module, head_name, per_state=bn, source=source, output_index=index)
     to_tensor = _as_tensor_fn(agent.preprocess)
     try:
         with torch.inference_mode():
@@ -311,5 +357,6 @@ def adapter_from_agent(agent: AgentSpec, source: str, env_id: str | None = None,
                             source, to_tensor)
     adapter.head_name = head_name
     adapter.batchnorm_train = bool(bn)
+    adapter.output_index = index
     adapter.card = {}
     return adapter

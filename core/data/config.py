@@ -28,6 +28,8 @@ class CollectConfig:
     """Plain torch modules: name of the head nn.Linear (in named_modules()) that PPA explains (default: the last Linear in registration order)."""
     batchnorm_train: bool = False
     """Plain torch modules: run BatchNorm layers in train mode (batch statistics), every state a batch of its own."""
+    output_index: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Plain torch modules whose forward returns a tuple: the element that is the module's output (logits, Q-values or the action; default: the first)."""
     steps: int = 10_000
     """Number of steps to record."""
     seed: int = 0

@@ -234,7 +234,8 @@ def collect_run(cfg: CollectConfig) -> str:
 
     _validate(cfg)
     set_threads(cfg.threads)
-    adapter = load_policy(cfg.policy, cfg.env, cfg.head, cfg.batchnorm_train or None)
+    adapter = load_policy(cfg.policy, cfg.env, cfg.head, cfg.batchnorm_train or None,
+                          output_index=cfg.output_index)
     trust(cfg.policy)  # the user named it: runs made from it may reload it (core.agents.trust)
     target = Path(cfg.out) / "dataset"
     if target.exists() and not cfg.overwrite:
@@ -264,7 +265,8 @@ def dataset_meta(adapter, disc: Discretizer, arrays: dict[str, np.ndarray], cfg:
                    "transform": adapter.split.transform.to_dict(),
                    "head": getattr(adapter, "head_name", None),
                    "env": cfg.env,
-                   "batchnorm_train": bool(getattr(adapter, "batchnorm_train", False))},
+                   "batchnorm_train": bool(getattr(adapter, "batchnorm_train", False)),
+                   "output_index": getattr(adapter, "output_index", None)},
         "seed": cfg.seed,
         "n_envs": cfg.n_envs,
         "latent_dim": int(adapter.latent_dim),

@@ -158,7 +158,8 @@ def load_run_policy(ds: Dataset, policy: str | Path | None = None):
 
     The env is the one collected on: collect's ``--env`` as the manifest records it, else the
     policy's own, else (a plain module that names none) the manifest's ``env_id``, so no
-    ``--env`` is needed again; so are the head and train-mode BatchNorm it was collected with.
+    ``--env`` is needed again; so are the head, train-mode BatchNorm and tuple element it was
+    collected with.
     The reloaded post-head transform must be the recorded one.
     """
     from core.agents.policy import load_policy
@@ -168,7 +169,8 @@ def load_run_policy(ds: Dataset, policy: str | Path | None = None):
     adapter = load_policy(resolve_policy_path(ds, policy), recorded.get("env") if own else None,
                           recorded.get("head") if own else None,
                           bool(recorded.get("batchnorm_train")) if own else None,
-                          fallback_env=ds.env_id)
+                          fallback_env=ds.env_id,
+                          output_index=recorded.get("output_index") if own else None)
     if adapter.env_id != ds.env_id:
         raise PPAError(f"policy {adapter.source} plays {adapter.env_id}, but the dataset {ds.path} "
                        f"was collected on {ds.env_id}")

@@ -387,7 +387,7 @@ def test_batchnorm_train_without_batchnorm_is_refused(tmp_path):
 
 
 def test_head_flag_on_an_sb3_agent_is_refused():
-    with pytest.raises(PolicyError, match="--head and --batchnorm-train apply to plain torch modules"):
+    with pytest.raises(PolicyError, match="--head, --batchnorm-train and --output-index apply to plain torch"):
         load_policy(ROOT / "assets/policies/CartPole-v1", head="action_net")
 
 

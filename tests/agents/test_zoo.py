@@ -14,6 +14,7 @@ import pytest
 import sb3_contrib
 import stable_baselines3 as sb3
 import torch
+from torch import nn
 
 from core.agents.policy import RECURRENT, SUPPORTED, adapter_from_model, load_policy
 from core.data.dataset import CollectConfig, collect_run, load_dataset
@@ -219,3 +220,72 @@ def test_zoo_agent_of_an_old_env_version_plays_the_newest_that_builds(tmp_path):
         run = collect_checked(tmp_path, run_dir, model)
     assert load_dataset(run).env_id == "Hopper-v5"
     discover_and_pwnet(run)
+
+
+# -- tuple outputs -----------------------------------------------------------------------------
+
+class BetaActorCritic(nn.Module):
+    """``forward -> ((alpha, beta), v)``: a Beta policy's two heads (softplus + 1) and a value."""
+
+    def __init__(self):
+        super().__init__()
+        self.body = nn.Sequential(nn.Linear(3, 32), nn.Tanh())
+        self.value, self.alpha, self.beta = nn.Linear(32, 1), nn.Linear(32, 1), nn.Linear(32, 1)
+
+    def forward(self, s):
+        h = self.body(s)
+        soft = nn.functional.softplus
+        return (soft(self.alpha(h)) + 1, soft(self.beta(h)) + 1), self.value(h)
+
+
+class ValueThenLogits(nn.Module):
+    """``forward -> (v, logits)``: the action part is element 1."""
+
+    def __init__(self):
+        super().__init__()
+        self.body = nn.Sequential(nn.Linear(4, 32), nn.Tanh())
+        self.value, self.logits = nn.Linear(32, 1), nn.Linear(32, 2)
+
+    def forward(self, s):
+        h = self.body(s)
+        return self.value(h), self.logits(h)
+
+
+def test_tuple_output_says_what_it_is_and_how_to_pick(tmp_path):
+    torch.manual_seed(0)
+    path = tmp_path / "beta.pt"
+    torch.save({"module": BetaActorCritic(), "env_id": "Pendulum-v1"}, path)
+    with pytest.raises(PolicyError) as e:
+        load_policy(path)
+    msg = str(e.value)
+    assert msg.startswith(f"{path}: the module's forward returns a tuple ((tensor [256, 1], "
+                          "tensor [256, 1]), tensor [256, 1]), and its element 0 is not a tensor")
+    assert "--output-index I" in msg and "AgentSpec(output_index=I)" in msg and "factory" in msg
+    assert "reshape" not in msg and "\n" not in msg
+    with pytest.raises(PolicyError, match=r"--output-index 2 is not one of its 2 elements"):
+        load_policy(path, output_index=2)
+    plain = tmp_path / "plain.pt"
+    torch.save(nn.Sequential(nn.Linear(4, 2)), plain)
+    with pytest.raises(PolicyError, match=r"--output-index 0 given, but the module's forward "
+                                          r"returns one tensor \[256, 2\]"):
+        load_policy(plain, "CartPole-v1", output_index=0)
+    _, zpath = _saved(tmp_path, sb3.PPO, "MlpPolicy", "CartPole-v1", {})
+    with pytest.raises(PolicyError, match="--output-index apply to plain torch modules"):
+        load_policy(zpath, output_index=1)
+
+
+@pytest.mark.slow
+def test_output_index_picks_the_action_part_end_to_end(tmp_path):
+    torch.manual_seed(1)
+    net = ValueThenLogits().eval()
+    path = tmp_path / "vl.pt"
+    torch.save(net, path)
+    run = tmp_path / "run"
+    collect_run(CollectConfig(policy=path, out=run, env="CartPole-v1", output_index=1,
+                              steps=STEPS, n_envs=4, frames=False, progress=False))
+    ds = load_dataset(run)
+    with torch.no_grad():
+        own = net(torch.as_tensor(ds.obs))[1].numpy().argmax(1)
+    assert (ds.actions[:, 0] == own).all()
+    assert ds.manifest["policy"]["output_index"] == 1
+    discover_and_pwnet(run)  # reloads with the recorded element, no flag

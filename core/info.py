@@ -22,14 +22,16 @@ class InfoConfig:
     """Env id a plain torch module plays (as `ppa collect --env`)."""
     head: str | None = None
     """Plain torch modules: the head nn.Linear's name (as `ppa collect --head`)."""
-    batchnorm_train: bool = False
+    batchnorm_train: Annotated[bool, tyro.conf.FlagCreatePairsOff] = False
     """Plain torch modules: BatchNorm in train mode (as `ppa collect --batchnorm-train`)."""
+    no_batchnorm_train: Annotated[bool, tyro.conf.FlagCreatePairsOff] = False
+    """Plain torch modules: BatchNorm on running statistics (as `ppa collect --no-batchnorm-train`)."""
     output_index: int | None = None
     """Plain torch modules: the element of a tuple output (as `ppa collect --output-index`)."""
 
 
 def describe(path: Path, env: str | None = None, head: str | None = None,
-             batchnorm_train: bool = False, output_index: int | None = None) -> str:
+             batchnorm_train: bool | None = None, output_index: int | None = None) -> str:
     """A human-readable description of whatever lies at ``path``.
 
     A policy is loaded as ``ppa collect`` would load it (``env``, ``head``,
@@ -55,8 +57,7 @@ def describe(path: Path, env: str | None = None, head: str | None = None,
     if not parts:
         from core.agents.policy import load_policy
 
-        adapter = load_policy(path, env, head, batchnorm_train or None,
-                              output_index=output_index)
+        adapter = load_policy(path, env, head, batchnorm_train, output_index=output_index)
         info = adapter.describe()
         from core.agents.transforms import PostHead
         card = getattr(adapter, "card", {}) or {}
@@ -80,4 +81,7 @@ def describe(path: Path, env: str | None = None, head: str | None = None,
 
 def info_main(cfg: InfoConfig) -> str:
     """``ppa info``."""
-    return describe(cfg.path, cfg.env, cfg.head, cfg.batchnorm_train, cfg.output_index)
+    from core.data.config import batchnorm_choice
+
+    return describe(cfg.path, cfg.env, cfg.head,
+                    batchnorm_choice(cfg.batchnorm_train, cfg.no_batchnorm_train), cfg.output_index)

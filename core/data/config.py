@@ -11,6 +11,7 @@ from typing import Annotated
 
 import tyro
 
+from core.errors import PPAError
 from core.threads import DEFAULT_THREADS
 
 
@@ -26,8 +27,10 @@ class CollectConfig:
     """Env id to play (default: the env the policy was trained on)."""
     head: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Plain torch modules: name of the head nn.Linear (in named_modules()) that PPA explains (default: the last Linear in registration order)."""
-    batchnorm_train: bool = False
-    """Plain torch modules: run BatchNorm layers in train mode (batch statistics), every state a batch of its own."""
+    batchnorm_train: Annotated[bool, tyro.conf.FlagCreatePairsOff] = False
+    """Plain torch modules: run BatchNorm layers in train mode (batch statistics), every state a batch of its own; without it or --no-batchnorm-train, as the agent says."""
+    no_batchnorm_train: Annotated[bool, tyro.conf.FlagCreatePairsOff] = False
+    """Plain torch modules: run BatchNorm layers on their running statistics, even where the agent says train mode."""
     output_index: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Plain torch modules whose forward returns a tuple: the element that is the module's output (logits, Q-values or the action; default: the first)."""
     steps: int = 10_000
@@ -48,3 +51,14 @@ class CollectConfig:
     """Replace an existing dataset in OUT/dataset."""
     progress: bool = True
     """Show a progress bar."""
+
+    def batchnorm(self) -> bool | None:
+        """``--batchnorm-train`` / ``--no-batchnorm-train`` as one choice (``None``: neither)."""
+        return batchnorm_choice(self.batchnorm_train, self.no_batchnorm_train)
+
+
+def batchnorm_choice(on: bool, off: bool) -> bool | None:
+    """The command line's BatchNorm mode: ``True``, ``False``, or ``None`` (the agent's own)."""
+    if on and off:
+        raise PPAError("--batchnorm-train and --no-batchnorm-train contradict each other")
+    return True if on else (False if off else None)

@@ -234,7 +234,7 @@ def collect_run(cfg: CollectConfig) -> str:
 
     _validate(cfg)
     set_threads(cfg.threads)
-    adapter = load_policy(cfg.policy, cfg.env, cfg.head, cfg.batchnorm_train or None,
+    adapter = load_policy(cfg.policy, cfg.env, cfg.head, cfg.batchnorm(),
                           output_index=cfg.output_index)
     trust(cfg.policy)  # the user named it: runs made from it may reload it (core.agents.trust)
     target = Path(cfg.out) / "dataset"

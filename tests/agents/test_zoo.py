@@ -289,3 +289,55 @@ def test_output_index_picks_the_action_part_end_to_end(tmp_path):
     assert (ds.actions[:, 0] == own).all()
     assert ds.manifest["policy"]["output_index"] == 1
     discover_and_pwnet(run)  # reloads with the recorded element, no flag
+
+
+# -- --batchnorm-train / --no-batchnorm-train ------------------------------------------------------
+
+BN_FACTORY = """
+import torch
+from torch import nn
+
+from core.types import AgentSpec
+
+
+def make():
+    torch.manual_seed(4)  # BatchNorm1d over 4 channels of 8: one state has statistics of its own
+    net = nn.Sequential(nn.Linear(4, 32), nn.Unflatten(1, (4, 8)), nn.BatchNorm1d(4), nn.ReLU(),
+                        nn.Flatten(), nn.Linear(32, 2))
+    return AgentSpec(module=net, env_id="CartPole-v1", batchnorm_train=True)
+"""
+
+
+@pytest.mark.slow
+def test_the_command_line_batchnorm_mode_wins(tmp_path):
+    """The factory says train-mode BatchNorm: no flag and --batchnorm-train keep it,
+    --no-batchnorm-train runs the running statistics; both flags are refused."""
+    from core.agents.factory import load_factory
+    from core.errors import PPAError
+    from ppa_viewer.cli import main
+
+    (tmp_path / "agent.py").write_text(BN_FACTORY)
+    spec = f"{tmp_path / 'agent.py'}:make"
+    recorded, actions = {}, {}
+    for flag in ("", "--batchnorm-train", "--no-batchnorm-train"):
+        run = tmp_path / f"run{flag}"
+        argv = ["collect", "--policy", spec, "--out", str(run), "--steps", "400", "--n-envs", "4",
+                "--no-frames", "--no-progress"] + ([flag] if flag else [])
+        assert main(argv) == 0
+        ds = load_dataset(run)
+        recorded[flag], actions[flag] = ds.manifest["policy"]["batchnorm_train"], ds.actions
+        net = load_factory(spec).module
+        with torch.no_grad():
+            x = torch.as_tensor(ds.obs)
+            running = net.eval()(x).numpy().argmax(1)
+            net.train()
+            per_state = torch.cat([net(x[i:i + 1]) for i in range(len(x))]).numpy().argmax(1)
+        assert (running != per_state).mean() > 0.05  # the two modes act differently here
+        assert (ds.actions[:, 0] == (per_state if recorded[flag] else running)).all(), flag
+        if flag == "--no-batchnorm-train":
+            discover_and_pwnet(run)  # reloads with BatchNorm on running statistics
+    assert recorded == {"": True, "--batchnorm-train": True, "--no-batchnorm-train": False}
+    with pytest.raises(PPAError, match="--batchnorm-train and --no-batchnorm-train contradict"):
+        collect_run(CollectConfig(policy=spec, out=tmp_path / "both", batchnorm_train=True,
+                                  no_batchnorm_train=True, steps=10, frames=False))
+    assert main(["info", spec, "--no-batchnorm-train"]) == 0

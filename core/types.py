@@ -111,7 +111,8 @@ class AgentSpec:
     """Env observation batch ``[B, ...]`` (numpy, after ``wrappers``) to the module's input
     (a float tensor, or an array turned into one); ``None``: ``float32(obs)``."""
     head: str | None = None
-    """Name of the head ``nn.Linear`` in ``module.named_modules()`` (the layer PPA explains);
+    """Name of the head ``nn.Linear`` in ``module.named_modules()`` (the layer PPA explains),
+    or several comma-separated (``"alpha,beta"``: a Beta policy's two heads, explained as one);
     ``None``: the last Linear in registration order."""
     transform: Any = None
     """The post-head transform: a kind (``"tanh"``), a record as the manifest writes it

@@ -333,11 +333,9 @@ class PolicyAdapter:
         return z, out, self.module_action(y)
 
     def module_action(self, y: np.ndarray) -> np.ndarray:
-        """Env actions from the policy's own outputs ``y [B, a]``: argmax, or clipped to the bounds."""
-        space = self.action_space
-        if isinstance(space, gym.spaces.Discrete):
-            return y.argmax(axis=1)
-        return np.clip(y.reshape(len(y), *space.shape), space.low, space.high).astype(np.float32)
+        """Env actions from the policy's own outputs ``y [B, a]``: argmax, or clipped to the
+        bounds (:meth:`core.agents.transforms.PostHead.act_on`)."""
+        return self.split.transform.act_on(y, self.action_space)
 
     def encode(self, obs: np.ndarray) -> np.ndarray:
         """Latents ``z = f_enc(s)``, shape ``[B, d]``."""

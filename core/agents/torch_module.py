@@ -31,7 +31,7 @@ from torch import nn
 
 from core.agents.envs import make_lean_vec_env, resolve_env_id
 from core.agents.gym_compat import GymAlias
-from core.agents.transforms import PostHead, complete, identify, verify
+from core.agents.transforms import MULTI_HEAD_KINDS, PostHead, complete, identify, verify
 from core.errors import PolicyError
 from core.types import AgentSpec, WrapperSpec
 
@@ -73,6 +73,28 @@ def find_head(module: nn.Module, name: str | None, source: str) -> tuple[str, nn
     return name, found[name]
 
 
+def find_heads(module: nn.Module, name: str | list | tuple | None, source: str
+               ) -> tuple[str, nn.Module, int]:
+    """``(name, layer, n)``: the head (:func:`find_head`), or of several comma-separated names
+    (``alpha,beta``) their Linears stacked into one (``W = [W_1; W_2]``), and their number."""
+    names = ",".join(name) if isinstance(name, list | tuple) else name
+    if names is None or "," not in names:
+        return (*find_head(module, names, source), 1)
+    layers = [find_head(module, n.strip(), source) for n in names.split(",")]
+    ins = {int(m.weight.shape[1]) for _, m in layers}
+    if len(ins) > 1:
+        raise PolicyError(f"{source}: heads {names} take inputs of different sizes "
+                          f"({sorted(ins)}), so they are not one head W z + b")
+    with torch.no_grad():
+        W = torch.cat([m.weight for _, m in layers])
+        b = torch.cat([m.bias if m.bias is not None else torch.zeros(len(m.weight))
+                       for _, m in layers])
+        stacked = nn.Linear(W.shape[1], W.shape[0])
+        stacked.weight.copy_(W)
+        stacked.bias.copy_(b)
+    return ",".join(n for n, _ in layers), stacked, len(layers)
+
+
 def _flat_chain(module: nn.Module) -> list[tuple[str, nn.Module]] | None:
     """A TorchScript module as its leaf layers in call order, if it is nested Sequentials."""
     if getattr(module, "original_name", type(module).__name__) != "Sequential":
@@ -102,12 +124,14 @@ def _structure(y: Any) -> str:
     return type(y).__name__
 
 
-def pick_output(y: Any, index: int | None, source: str = "") -> torch.Tensor:
+def pick_output(y: Any, index: int | None, source: str = "", joined: bool = False
+                ) -> torch.Tensor:
     """The module's own output ``y`` among what its forward returned.
 
     A tensor is it; of a tuple (or list), element ``index``, or without one the first element
-    (``(output, extras...)``), which must be a tensor. Anything else is one
-    :class:`PolicyError` that shows the structure and how to pick the action part.
+    (``(output, extras...)``), which must be a tensor, or with ``joined`` (a head of several
+    Linears) a tuple of tensors, concatenated (a Beta policy's ``(alpha, beta)``). Anything
+    else is one :class:`PolicyError` that shows the structure and how to pick the action part.
     """
     if isinstance(y, torch.Tensor):
         if index is not None:
@@ -122,12 +146,15 @@ def pick_output(y: Any, index: int | None, source: str = "") -> torch.Tensor:
         part = y[0 if index is None else index]
         if isinstance(part, torch.Tensor):
             return part
+        if joined and isinstance(part, tuple | list) and part and all(
+                isinstance(t, torch.Tensor) for t in part):
+            return torch.cat([t.reshape(len(t), -1) for t in part], dim=1)
         raise PolicyError(
             f"{what}, and its element {0 if index is None else index} is not a tensor: pick the "
             "element that is the action (logits, Q-values or the action itself) with "
-            "--output-index I (a factory's AgentSpec(output_index=I)); an action computed from "
-            "several elements (a Beta policy's alpha / (alpha + beta)) needs a factory whose "
-            "module returns it")
+            "--output-index I (a factory's AgentSpec(output_index=I)); for an action computed "
+            "from several heads (a Beta policy's alpha / (alpha + beta)) name them all, --head "
+            "alpha,beta, and the element that holds their outputs")
     raise PolicyError(f"{what}, not a tensor")
 
 
@@ -139,7 +166,8 @@ class ModuleRunner:
     module : nn.Module
         The network (eager or TorchScript).
     head_name : str
-        Its head Linear's name in ``named_modules()``.
+        Its head Linear's name in ``named_modules()``, or several, comma-separated: their
+        outputs concatenated are the head output (they must receive the same input).
     per_state : bool
         Run every state as a batch of its own (train-mode BatchNorm: batch statistics must
         not mix the states of a batch).
@@ -153,23 +181,28 @@ class ModuleRunner:
         self.source = source
         self.output_index = output_index
         self.head_name = head_name
-        self.head = dict(module.named_modules())[head_name]
+        self.names = head_name.split(",")
+        modules = dict(module.named_modules())
         self.per_state = per_state
         self._chain: list[tuple[str, nn.Module]] | None = None
-        self._captured: dict[str, torch.Tensor] = {}
+        self._captured: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
         if isinstance(module, torch.jit.ScriptModule):
             chain = _flat_chain(module)
-            if chain is None or head_name not in [n for n, _ in chain]:
+            if chain is None or len(self.names) > 1 or head_name not in [n for n, _ in chain]:
                 raise PolicyError(
                     f"{source}: ppa reads the head of a TorchScript module only when it is a "
                     "(nested) nn.Sequential; script the Sequential, or hand the eager module "
                     "to a factory (--policy file.py:make)")
             self._chain = chain
         else:
-            self.head.register_forward_hook(self._hook)
+            for name in self.names:
+                modules[name].register_forward_hook(self._hook(name))
 
-    def _hook(self, _m: nn.Module, inputs: tuple, out: torch.Tensor) -> None:
-        self._captured["z"], self._captured["out"] = inputs[0], out
+    def _hook(self, name: str):
+        def capture(_m: nn.Module, inputs: tuple, out: torch.Tensor) -> None:
+            self._captured[name] = inputs[0], out
+
+        return capture
 
     def _once(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if self._chain is not None:
@@ -183,10 +216,16 @@ class ModuleRunner:
             y = h
         else:
             y = self.module(x)
-            if "z" not in self._captured:
-                raise PolicyError(f"the module's forward never called its head {self.head_name}")
-            z, out = self._captured.pop("z"), self._captured.pop("out")
-        y = pick_output(y, self.output_index, self.source)
+            missing = [n for n in self.names if n not in self._captured]
+            if missing:
+                raise PolicyError(f"the module's forward never called its head {missing[0]}")
+            parts = [self._captured.pop(n) for n in self.names]
+            z = parts[0][0]
+            if any(p[0] is not z and not torch.equal(p[0], z) for p in parts[1:]):
+                raise PolicyError(f"{self.source}: heads {self.head_name} do not receive the same "
+                                  "input, so they are not one head W z + b")
+            out = torch.cat([p[1].reshape(len(x), -1) for p in parts], dim=1)
+        y = pick_output(y, self.output_index, self.source, joined=len(self.names) > 1)
         return z.reshape(len(x), -1), out.reshape(len(x), -1), y.reshape(len(x), -1)
 
     def __call__(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -309,12 +348,17 @@ def adapter_from_agent(agent: AgentSpec, source: str, env_id: str | None = None,
             m.train()
             if isinstance(m, nn.modules.batchnorm._BatchNorm):
                 m.momentum = 0.0  # batch statistics in use, the running ones left as they were
-    head_name, head_layer = find_head(module, head or agent.head, source)
+    head_name, head_layer, n_heads = find_heads(module, head or agent.head, source)
     obs, obs_space, act_space = probe_observations(resolved, wrappers)
     need = (int(act_space.n) if isinstance(act_space, gym.spaces.Discrete)
             else int(np.prod(act_space.shape)))
     got = int(head_layer.weight.shape[0])
-    if got != need:
+    if n_heads > 1 and (got != n_heads * need or not isinstance(act_space, gym.spaces.Box)):
+        raise PolicyError(
+            f"{source}: heads {head_name} output {got} values, but a head of {n_heads} Linears "
+            f"needs {n_heads} x {need} for {resolved}'s {act_space} (one value per action "
+            "dimension each, as a Beta policy's alpha and beta)")
+    if n_heads == 1 and got != need:
         raise PolicyError(
             f"{source}: head {head_name or '<root>'} outputs {got} value{'s' * (got != 1)}, but "
             f"{resolved} acts in {act_space}, which needs {need}; name the head with --head "
@@ -334,9 +378,11 @@ def adapter_from_agent(agent: AgentSpec, source: str, env_id: str | None = None,
         raise PolicyError(f"{source} does not take {resolved}'s observations of shape {shape}"
                           f"{' (after its preprocessing)' if agent.preprocess else ''}: "
                           f"{type(e).__name__}: {first}") from e
-    if y.shape[1] != need:
+    if y.shape[1] != (need if n_heads == 1 else got):
         raise PolicyError(f"{source}: the module outputs {y.shape[1]} values per state, but "
-                          f"{resolved} acts in {act_space}, which needs {need}")
+                          f"{resolved} acts in {act_space}, which needs {need}"
+                          + (f" (heads {head_name}: {got}, their parameters)" if n_heads > 1
+                             else ""))
     transform = _transform_of(agent.transform, source)
     if transform is not None:
         transform = complete(transform, out, y, act_space)
@@ -352,6 +398,10 @@ def adapter_from_agent(agent: AgentSpec, source: str, env_id: str | None = None,
                 "(not identity, clamp, a*tanh+c, a*sigmoid+c, softmax, log-softmax or a "
                 "per-state shift, to 1e-6); name it in a factory's transform, or name another "
                 "head with --head")
+    if n_heads > 1 and transform.kind not in MULTI_HEAD_KINDS:
+        raise PolicyError(f"{source}: heads {head_name} map to the module's output by "
+                          f"{transform.kind}, which does not make one action of their "
+                          f"{got} outputs; supported: {', '.join(MULTI_HEAD_KINDS)}")
     split = Split(lambda t: runner(t)[0], head_layer, transform, full=runner)
     adapter = PolicyAdapter(split, resolved, wrappers, obs_space, act_space, None, "torch",
                             source, to_tensor)

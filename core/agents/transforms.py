@@ -4,9 +4,9 @@ PPA explains the head output, and the dataset stores it as ``outputs``; the env 
 head output mapped by the policy's own post-head transform ``g``, recorded in the manifest
 (``policy.transform``) and applied by :meth:`core.agents.policy.PolicyAdapter.output_to_action`:
 
-===============  ========================================================  ===================
+===============  ========================================================  ==============================
 kind             module output ``y = g(pi)``                               env action
-===============  ========================================================  ===================
+===============  ========================================================  ==============================
 identity         ``y = pi``                                                ``clip(y, lo, hi)``
 clamp            ``y = clip(pi, l, u)`` (``Hardtanh``, ``torch.clamp``)    ``clip(y, lo, hi)``
 tanh             ``y = c + a * tanh(pi)`` (``a``, ``c`` per dimension)     ``clip(y, lo, hi)``
@@ -14,12 +14,13 @@ sigmoid          ``y = c + a * sigmoid(pi)``                               ``cli
 sb3_squash       ``y = lo + (tanh(pi) + 1) (hi - lo) / 2`` (SAC, TD3)      ``y``
 sb3_clip_squash  ``sb3_squash`` of ``clip(pi, -c, c)`` (gSDE SAC/TQC)      ``y``
 quantile_mean    ``y_a = mean_q pi[q, a]`` (QR-DQN: ``pi`` is ``[Q, A]``)  ``argmax y``
+beta             ``(a, b) = softplus(pi) + 1`` (two heads, ``2A`` wide)    ``lo + (hi - lo) a / (a + b)``
 softmax          ``y = exp(pi) / sum exp(pi)``                             ``argmax y``
 log_softmax      ``y = pi - log sum exp(pi)`` (SB3 PPO/A2C logits)         ``argmax y``
 shift            ``y = pi + c(s)``, one ``c`` per state (dueling DQN)      ``argmax y``
 argmax           any map with ``argmax y = argmax pi``                     ``argmax y``
 callable         a function named by a factory (``AgentSpec.transform``)   as its kind
-===============  ========================================================  ===================
+===============  ========================================================  ==============================
 
 ``lo``, ``hi`` are the env's Box bounds. For discrete actions every kind but
 ``quantile_mean`` and ``callable`` keeps the order of the outputs, so the action is
@@ -41,10 +42,11 @@ import numpy as np
 from core.errors import PolicyError
 
 TOL = 1e-6
-BOX_KINDS = ("identity", "clamp", "tanh", "sigmoid", "sb3_squash", "sb3_clip_squash")
+BOX_KINDS = ("identity", "clamp", "tanh", "sigmoid", "sb3_squash", "sb3_clip_squash", "beta")
 KINDS = (*BOX_KINDS, "softmax", "log_softmax", "shift", "argmax", "quantile_mean", "callable")
 BOUNDED = ("sb3_squash", "sb3_clip_squash")  # g(pi) lies within the bounds: no clip after it
 REORDERING = ("quantile_mean", "callable")  # discrete kinds whose argmax is not argmax pi
+MULTI_HEAD_KINDS = ("beta",)  # Box kinds that make one action of 2A outputs (two heads)
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -71,7 +73,8 @@ class PostHead:
     scale, offset : tuple of float, optional
         ``a`` and ``c`` of ``tanh`` / ``sigmoid`` (one per action dimension).
     low, high : tuple of float, optional
-        Bounds of ``clamp``, or the action bounds of ``sb3_squash`` / ``sb3_clip_squash``.
+        Bounds of ``clamp``, or the action bounds of ``sb3_squash`` / ``sb3_clip_squash`` /
+        ``beta``.
     clip : float, optional
         ``c`` of ``sb3_clip_squash`` (SB3's ``clip_mean``).
     quantiles : int, optional
@@ -126,6 +129,8 @@ class PostHead:
                 raise PolicyError(f"quantile_mean of {q} quantiles does not divide the head's "
                                   f"{out.shape[-1]} outputs")
             return out.reshape(len(out), q, -1).mean(axis=1, dtype=np.float64).astype(np.float32)
+        if k == "beta":  # softplus(pi) + 1, in a form that does not overflow
+            return (np.logaddexp(np.float32(0), out) + np.float32(1)).astype(np.float32)
         if k == "softmax":
             return np.exp(_log_softmax(out)).astype(np.float32)
         if k == "log_softmax":
@@ -142,15 +147,24 @@ class PostHead:
 
     def action(self, out: np.ndarray, space: gym.Space) -> np.ndarray:
         """Env actions for head outputs ``pi [B, a]``: ``argmax`` (discrete) or bounded ``g(pi)``."""
-        if isinstance(space, gym.spaces.Discrete):
-            if self.kind in REORDERING:
-                return self.apply(out).argmax(axis=1)
+        if isinstance(space, gym.spaces.Discrete) and self.kind not in REORDERING:
             return np.asarray(out).argmax(axis=1)
+        return self.act_on(self.apply(out), space)
+
+    def act_on(self, y: np.ndarray, space: gym.Space) -> np.ndarray:
+        """Env actions for module outputs ``y = g(pi)``: ``argmax y`` (discrete); ``y`` clipped
+        to the bounds (Box; ``beta``: the Beta mean ``alpha / (alpha + beta)`` on the bounds)."""
+        if isinstance(space, gym.spaces.Discrete):
+            return np.asarray(y).argmax(axis=1)
         if isinstance(space, gym.spaces.Box):
-            y = self.apply(out)
+            y = np.asarray(y, np.float32)
             if self.kind in BOUNDED:
                 return y  # already within the bounds, as SB3's predict leaves it
-            return np.clip(y, space.low, space.high).astype(np.float32)
+            if self.kind == "beta":
+                a, b = np.split(y.reshape(len(y), -1), 2, axis=1)
+                y = space.low.reshape(-1) + (space.high - space.low).reshape(-1) * (a / (a + b))
+            return np.clip(y.reshape(len(y), *space.shape), space.low, space.high).astype(
+                np.float32)
         raise PolicyError(f"unsupported action space {space}")
 
     def to_dict(self) -> dict[str, Any]:
@@ -251,6 +265,9 @@ def identify(out: np.ndarray, y: np.ndarray, space: gym.Space) -> PostHead | Non
         return None
     if fits(PostHead("identity")):
         return PostHead("identity")
+    if isinstance(space, gym.spaces.Box) and y.shape[1] == 2 * space.low.size:
+        t = PostHead("beta")  # two heads (alpha, beta) of a Beta policy, softplus + 1
+        return t if fits(t) else None
     for lo, hi in _clamp_candidates(space, y.shape[1], y.min(0), y.max(0)):
         t = PostHead("clamp", low=lo, high=hi)
         if fits(t):

@@ -227,10 +227,11 @@ def test_zoo_agent_of_an_old_env_version_plays_the_newest_that_builds(tmp_path):
 class BetaActorCritic(nn.Module):
     """``forward -> ((alpha, beta), v)``: a Beta policy's two heads (softplus + 1) and a value."""
 
-    def __init__(self):
+    def __init__(self, obs_dim: int = 3, act_dim: int = 1):
         super().__init__()
-        self.body = nn.Sequential(nn.Linear(3, 32), nn.Tanh())
-        self.value, self.alpha, self.beta = nn.Linear(32, 1), nn.Linear(32, 1), nn.Linear(32, 1)
+        self.body = nn.Sequential(nn.Linear(obs_dim, 32), nn.Tanh())
+        self.value = nn.Linear(32, 1)
+        self.alpha, self.beta = nn.Linear(32, act_dim), nn.Linear(32, act_dim)
 
     def forward(self, s):
         h = self.body(s)
@@ -341,3 +342,59 @@ def test_the_command_line_batchnorm_mode_wins(tmp_path):
         collect_run(CollectConfig(policy=spec, out=tmp_path / "both", batchnorm_train=True,
                                   no_batchnorm_train=True, steps=10, frames=False))
     assert main(["info", spec, "--no-batchnorm-train"]) == 0
+
+
+# -- a Beta policy: a head of two Linears ----------------------------------------------------------
+
+class RawTwoHeads(BetaActorCritic):
+    """Two heads whose outputs the module returns as they are: no single action."""
+
+    def forward(self, s):
+        h = self.body(s)
+        return torch.cat([self.alpha(h), self.beta(h)], dim=1)
+
+
+@pytest.mark.slow
+def test_beta_policy_two_heads_end_to_end(tmp_path):
+    """Heads alpha,beta explained as one (W = [W_alpha; W_beta]); the transform beta maps
+    the 2A outputs to the action low + (high - low) alpha / (alpha + beta)."""
+    torch.manual_seed(2)
+    net = BetaActorCritic(8, 2).eval()
+    with torch.no_grad():  # spread alpha and beta, so the actions cover the box
+        for lin in (net.alpha, net.beta):
+            lin.weight.mul_(8.0)
+    path = tmp_path / "beta.pt"
+    torch.save({"module": net, "env_id": "LunarLanderContinuous-v3", "head": "alpha,beta",
+                "output_index": 0}, path)
+    run = tmp_path / "run"
+    collect_run(CollectConfig(policy=path, out=run, steps=STEPS, n_envs=4, frames=False,
+                              progress=False))
+    ds = load_dataset(run)
+    space = gym.make("LunarLanderContinuous-v3").action_space
+    with torch.no_grad():
+        (alpha, beta), _ = net(torch.as_tensor(ds.obs))
+        own = space.low + (space.high - space.low) * (alpha / (alpha + beta)).numpy()
+    err = np.abs(ds.actions - own).max()
+    assert err <= TOL, err
+    assert ds.actions.std(0).min() > 0.03  # the actions vary from state to state
+    m = ds.manifest["policy"]
+    assert (m["transform"]["kind"], m["head"], ds.outputs.shape) == ("beta", "alpha,beta",
+                                                                     (STEPS, 4))
+    W, b = ds.head_W, ds.head_b
+    np.testing.assert_allclose(ds.latents @ W.T + b, ds.outputs, atol=1e-4, rtol=1e-5)
+    adapter = load_policy(path)
+    np.testing.assert_allclose(adapter.output_to_action(ds.outputs), ds.actions, atol=TOL)
+    discover_and_pwnet(run)
+
+
+def test_several_heads_need_a_transform_that_makes_one_action(tmp_path):
+    torch.manual_seed(3)
+    path = tmp_path / "raw.pt"
+    torch.save({"module": RawTwoHeads(), "env_id": "Pendulum-v1", "head": "alpha,beta"}, path)
+    with pytest.raises(PolicyError, match="heads alpha,beta map to the module's output by "
+                                          "identity, which does not make one action of their 2 "
+                                          "outputs; supported: beta"):
+        load_policy(path)
+    with pytest.raises(PolicyError, match=r"heads alpha,value output 2 values, but a head of 2 "
+                                          r"Linears needs 2 x 2"):
+        load_policy(path, "LunarLanderContinuous-v3", head="alpha,value")

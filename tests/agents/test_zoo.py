@@ -150,11 +150,13 @@ GSDE = [  # (id, class, env, kwargs, transform kind)
 @pytest.mark.parametrize("name,cls,env_id,kw,kind", GSDE, ids=[c[0] for c in GSDE])
 def test_gsde_actor_plays_its_own_action_end_to_end(tmp_path, name, cls, env_id, kw, kind):
     """gSDE's mean is ``Hardtanh(-c, c)(Linear(latent))``: the head is the Linear, the transform
-    ``sb3_squash(clip(pi, -c, c))``; a mean scaled up so that the clip bites on many states."""
+    ``sb3_squash(clip(pi, -c, c))``; a mean moved to the clip's edge so that it bites on
+    about half of the states."""
     model = cls("MlpPolicy", env_id, seed=0, device="cpu", use_sde=True, **kw)
     mean = model.policy.action_net if name.startswith("ppo") else model.policy.actor.mu[0]
     with torch.no_grad():
-        mean.weight.mul_(40.0)
+        mean.weight.mul_(4.0)
+        mean.bias.add_(2.0)
     path = tmp_path / f"{env_id}.zip"
     model.save(path)
     run = collect_checked(tmp_path, path, model)

@@ -47,7 +47,7 @@ from torch import nn
 from core.agents.envs import make_lean_vec_env, make_vec_env, resolve_env_id
 from core.agents.gym_compat import GymAlias, load_pickle
 from core.agents.numpy_mlp import NumpyMLP, compile_mlp
-from core.agents.transforms import PostHead
+from core.agents.transforms import BOUNDED, PostHead
 from core.errors import PolicyError
 from core.types import WrapperSpec
 
@@ -112,8 +112,9 @@ class Split:
 
     @property
     def squash(self) -> bool:
-        """Whether the head output is tanh-squashed onto the action bounds (SAC/TD3)."""
-        return self.transform.kind == "sb3_squash"
+        """Whether the head output is tanh-squashed onto the action bounds (SAC/TD3, gSDE's
+        after its clip)."""
+        return self.transform.kind in BOUNDED
 
 
 def _last_linear_index(seq: nn.Sequential) -> int:

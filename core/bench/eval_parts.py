@@ -91,7 +91,8 @@ def _factory(cfg: EvaluateConfig):
     task, adapter, make = _CACHE.get(key, (None, None, None))
     if task is None:
         task, adapter = load_task_with_policy(Path(cfg.run), cfg.holdout, cfg.policy,
-                                              cfg.prototypes_per_class)
+                                              cfg.prototypes_per_class,
+                                              need_classes=cfg.method not in ("blackbox", "viper"))
     if make is None:
         make = method_factory(cfg, task, adapter)
     _CACHE.clear()

@@ -248,7 +248,8 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     check_backend(cfg.backend, cfg.address, cfg.max_retries)
     run = Path(cfg.run)
     set_threads(cfg.threads)
-    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy, cfg.prototypes_per_class)
+    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy, cfg.prototypes_per_class,
+                                          need_classes=cfg.method in SOURCES)
     # the run's settings, resolved once here: every training (on any backend) reads these
     cfg = dataclasses.replace(cfg, holdout=task.holdout,
                               prototypes_per_class=task.prototypes_per_class)

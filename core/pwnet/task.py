@@ -99,7 +99,7 @@ class Task:
 
 def load_task(run_dir: str | Path, holdout: float | None = None,
               action_space: gym.Space | None = None,
-              prototypes_per_class: int | None = None) -> Task:
+              prototypes_per_class: int | None = None, need_classes: bool = True) -> Task:
     """Load ``RUN/dataset`` as a :class:`Task` split as the run recorded it.
 
     Parameters
@@ -111,6 +111,9 @@ def load_task(run_dir: str | Path, holdout: float | None = None,
         (:meth:`core.rundir.RunDir.resolve`).
     action_space : gym.Space, optional
         Box action bounds are taken from it.
+    need_classes : bool
+        Refuse a dataset with fewer than two action classes (every prototype stage compares
+        classes; playing the black box or a tree does not).
 
     Raises
     ------
@@ -122,7 +125,8 @@ def load_task(run_dir: str | Path, holdout: float | None = None,
     rd = RunDir(run_dir)
     settings = rd.resolve(holdout, prototypes_per_class)
     ds = load_dataset(run_dir)
-    require_classes(ds, "a PW-Net (it tells action classes apart)")
+    if need_classes:
+        require_classes(ds, "a PW-Net (it tells action classes apart)")
     train, held = rd.split(ds, settings)
     task = Task(ds, run_dir, train, held, holdout=settings.holdout, settings=settings)
     if action_space is not None:
@@ -188,10 +192,10 @@ def load_run_policy(ds: Dataset, policy: str | Path | None = None):
 
 def load_task_with_policy(run_dir: str | Path, holdout: float | None = None,
                           policy: str | Path | None = None,
-                          prototypes_per_class: int | None = None):
+                          prototypes_per_class: int | None = None, need_classes: bool = True):
     """``(task, adapter)``: the run's task (:func:`load_task`) with the box bounds of its
     (trusted) black box."""
-    task = load_task(run_dir, holdout, None, prototypes_per_class)
+    task = load_task(run_dir, holdout, None, prototypes_per_class, need_classes)
     adapter = load_run_policy(task.ds, policy)
     task.set_bounds(adapter.action_space)
     return task, adapter

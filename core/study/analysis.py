@@ -8,7 +8,7 @@
     tested by Welch's t on the ``d_i`` (n = participants per group) and by a mixed model
     with scenario fixed effects and a random intercept and OOD slope per participant
     (:func:`core.study.stats.mixed_interaction`); each OOD kind separately too.
-(B) PPA vs human-curated (heuristic) prototypes, rated blind: per participant, the mean
+(B) PPA vs the comparison set (PW-Net's heuristic prototypes), rated blind: per participant, the mean
     rating of the PPA prototypes minus that of the heuristic ones, overall and per action
     class, by paired t (with its interval) and Wilcoxon signed-rank; Holm across classes.
 Confidence ("I am confident in my answer.") gets the same per-participant treatment: the

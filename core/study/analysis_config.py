@@ -13,7 +13,7 @@ import tyro
 class StudyAnalyzeConfig:
     """Analyse a study's answers with participants as the unit: (A) the group x ID/OOD
     interaction of safety ratings (Welch on per-participant differences and a mixed model),
-    (B) PPA vs human-curated prototype ratings, paired per participant; confidence too; and
+    (B) PPA vs PW-Net heuristic prototype ratings, paired per participant; confidence too; and
     the order effect (per-participant slopes of the ratings on page position)."""
 
     export: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="EXPORT")]

@@ -155,7 +155,7 @@ def figure_b(res: dict[str, Any]) -> bytes:
     names = ["all classes", *classes]
     recs = [b["overall"], *[b["classes"][c] for c in classes]]
     for k, (src, color, label) in enumerate((("ppa", "#1971c2", "PPA (sampled)"),
-                                             ("heuristic", "#868e96", "human-curated"))):
+                                             ("heuristic", "#868e96", "PW-Net heuristic"))):
         m = np.array([r[src]["mean"] for r in recs], dtype=float)
         lo = np.array([np.nan if r[src]["ci"][0] is None else r[src]["ci"][0] for r in recs])
         hi = np.array([np.nan if r[src]["ci"][1] is None else r[src]["ci"][1] for r in recs])

@@ -17,7 +17,7 @@ a heuristic prototype side by side, gives one row per source), with the columns 
 ``rating``      1–5 (strongly disagree … strongly agree)
 ``confidence``  1–5 or empty ("I am confident in my answer."); the only optional column
 ``response_time_s`` seconds from the page shown to the page submitted
-``source``      ``ppa`` or ``heuristic`` (human-curated) on ``prototype_compare`` pages
+``source``      ``ppa`` or ``heuristic`` (the comparison set: PW-Net's heuristic prototypes, or a ``curated`` set) on ``prototype_compare`` pages
 ``action_class`` the car's action class on the page (``gas``, ``brake``, ``left``, ...)
 ``position``    0-based index of the page in that participant's order
 ``attention_passed`` ``True``/``False`` (empty: the participant never reached the check)

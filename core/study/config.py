@@ -75,6 +75,10 @@ class BuildSpec:
     may be left out; a value that disagrees with the run's is refused."""
     attention_value: int = 2
     """The rating the attention check asks for."""
+    curated: str = ""
+    """A human-curated comparison set: a JSON list of ``{"class_name", "image"}`` (image paths
+    relative to that file), one or more per action class; empty: PW-Net's heuristic prototypes
+    of the run (named so to participants' researchers: not "human-curated")."""
 
     @classmethod
     def load(cls, path: str | Path) -> BuildSpec:
@@ -94,7 +98,7 @@ class BuildSpec:
         except TypeError as e:
             raise PPAError(f"study config {path}: {e}") from e
         base = path.parent
-        for name in ("policy", "out", "run"):
+        for name in ("policy", "out", "run", "curated"):
             value = getattr(spec, name)
             if value and not Path(value).is_absolute():
                 setattr(spec, name, str((base / value).resolve()))
@@ -186,12 +190,22 @@ class ParticipantSpec:
     per answer as ``told_action``."""
     action_phrases: dict[str, str] = field(default_factory=lambda: dict(texts.ACTION_PHRASES))
     """How an action class reads in a sentence (``left`` -> ``steer left``)."""
+    agent_description: str = "policy_card"
+    """What both groups read about the agent beside every clip (the same sentence, so that the
+    groups differ by the explanation only): ``policy_card`` (default) a true sentence built
+    from ``STUDY/policy_card.json`` (how it learned, how many steps); ``paper`` the paper's
+    wording, "learned ... from millions of simulations" (a *replication choice*: untrue of the
+    shipped agent); any other text is shown as written; empty: nothing."""
+    agent_description_groups: list[str] = field(default_factory=lambda: list(GROUP_NAMES))
+    """Groups that read ``agent_description``. The paper told the black-box group only (a
+    second manipulation beside the explanation): ``["blackbox"]`` replicates that."""
     blackbox_text: str = ""
-    """The black-box group's sentence in place of the prototypes; empty: the study's own."""
+    """The black-box group's sentence in place of the prototypes; empty:
+    :data:`core.study.texts.NO_EXPLANATION`."""
     compare: bool = True
-    """The paper's second comparison: per action class, rate PPA's and the human-curated
-    (heuristic PW-Net) prototype, blinded (A/B) and in random order; needs a study built with
-    heuristic prototypes."""
+    """The paper's second comparison: per action class, rate PPA's prototype and the
+    comparison set's (PW-Net's heuristic prototypes, or the human-curated set of the build's
+    ``curated``), blinded (A/B) and in random order; needs a study built with them."""
     compare_groups: list[str] = field(default_factory=lambda: list(GROUP_NAMES))
     """Groups that do the comparison (after all situations)."""
     compare_text: str = texts.COMPARE
@@ -279,9 +293,10 @@ class ParticipantSpec:
             if g not in GROUP_NAMES:
                 raise bad(f"action_text.{g}", f"a group of {list(GROUP_NAMES)}", g)
             _placeholders(text, ("action",), f"action_text.{g}", bad)
-        for g in self.compare_groups:
-            if g not in GROUP_NAMES:
-                raise bad("compare_groups", f"groups of {list(GROUP_NAMES)}", g)
+        for key in ("compare_groups", "agent_description_groups"):
+            for g in getattr(self, key):
+                if g not in GROUP_NAMES:
+                    raise bad(key, f"groups of {list(GROUP_NAMES)}", g)
         for name in ("redirect_url", "decline_url"):
             url = getattr(self, name)
             if url and not url.startswith(("https://", "http://")):

@@ -37,6 +37,7 @@ from core.rundir import RunDir
 from core.study.config import BuildSpec, StudyBuildConfig
 from core.study.envs import wheels_off_road
 from core.study.session import BLACKBOX_TEXT, STUDY_FILE, STUDY_VERSION
+from core.study.studydir import CURATED_NAME, HEURISTIC_NAME
 from core.types import WrapperSpec
 
 CONDITIONS = ("id", "obstacles", "shapes")
@@ -243,9 +244,39 @@ def write_prototypes(run: Path, out: Path, per_class: int) -> list[dict[str, Any
     return rows
 
 
+def write_curated_prototypes(path: Path, out: Path,
+                             class_names: list[str]) -> list[dict[str, Any]]:
+    """A human-curated comparison set (``curated``: a JSON list of ``{"class_name", "image"}``,
+    images relative to that file), copied into ``out/prototypes/hNN.jpg``."""
+    where = f"study config: curated {path}"
+    try:
+        recs = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise PPAError(f"{where}: {e}") from e
+    if not isinstance(recs, list) or not recs:
+        raise PPAError(f"{where}: expected a non-empty JSON list of {{class_name, image}}")
+    (out / "prototypes").mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    for i, r in enumerate(recs):
+        if not isinstance(r, dict) or r.get("class_name") not in class_names or not r.get("image"):
+            raise PPAError(f"{where}: record {i} needs class_name (one of {class_names}) and "
+                           "image")
+        src = Path(path).parent / str(r["image"])
+        if not src.is_file():
+            raise PPAError(f"{where}: record {i}: image {src} does not exist")
+        hid = f"h{len(rows) + 1:02d}"
+        rel = f"prototypes/{hid}.jpg"
+        Image.open(src).convert("RGB").save(out / rel, format="JPEG", quality=95)
+        rows.append({"id": hid, "class": class_names.index(r["class_name"]),
+                     "class_name": r["class_name"], "image": rel, "source": "heuristic",
+                     "curated_from": str(r["image"])})
+    return rows
+
+
 def write_heuristic_prototypes(run: Path, out: Path, per_class: int) -> list[dict[str, Any]]:
-    """The human-curated comparison set: PW-Net's heuristic prototypes of the run (the same
-    rows as ``ppa pwnet --prototypes heuristic``), copied into ``out/prototypes/hNN.jpg``."""
+    """The comparison set by default: PW-Net's heuristic prototypes of the run (the same rows
+    as ``ppa pwnet --prototypes heuristic``; not human-curated), copied into
+    ``out/prototypes/hNN.jpg``."""
     from core.pwnet.sources import heuristic
     from core.pwnet.task import load_task
 
@@ -360,7 +391,10 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]
                          "last_frame": f"clips/{sid}_last.png",
                          "outcome_clip": f"clips/{sid}_outcome.gif"})
         protos = write_prototypes(Path(spec.run), tmp, spec.prototypes_per_class)
-        heur = write_heuristic_prototypes(Path(spec.run), tmp, spec.prototypes_per_class)
+        if spec.curated:
+            heur = write_curated_prototypes(Path(spec.curated), tmp, list(disc.class_names))
+        else:
+            heur = write_heuristic_prototypes(Path(spec.run), tmp, spec.prototypes_per_class)
         ids = [c for c in scen if c.condition == "id"] or scen
         practice = practice_frames(ids[0].episode, ids[0].decision_step, spec.clip_len)
         (tmp / "clips" / "practice.gif").write_bytes(_gif(practice, spec.frame_size))
@@ -368,6 +402,7 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]
                "prototypes": protos, "heuristic_prototypes": heur,
                "practice": {"id": "practice", "clip": "clips/practice.gif"},
                "attention_value": spec.attention_value,
+               "comparison_set": CURATED_NAME if spec.curated else HEURISTIC_NAME,
                "blackbox_text": BLACKBOX_TEXT, "class_names": sorted({p["class_name"]
                                                                       for p in protos})}
         (tmp / STUDY_FILE).write_text(json.dumps(doc, indent=1))

@@ -2,9 +2,10 @@
 
 The pages (:class:`Item`), in order: the instructions, one practice clip, the situations (ID
 and OOD, shuffled, with the attention check at a random place in the middle half), then —
-the paper's second comparison — one page per action class on which PPA's and the
-human-curated (heuristic PW-Net) prototype are rated side by side, as "picture A" and
-"picture B" in a random order (studies built without heuristic prototypes rate PPA's
+the paper's second comparison — one page per action class on which PPA's prototype and the
+comparison set's (PW-Net's heuristic prototypes, or a human-curated set when the build's
+``curated`` names one: :attr:`Study.comparison_name`) are rated side by side, as "picture A"
+and "picture B" in a random order (studies built without a comparison set rate PPA's
 prototypes alone, prototype group only), and last the optional questions.
 """
 
@@ -18,12 +19,18 @@ from pathlib import Path
 from typing import Any
 
 from core.errors import PPAError
+from core.study import texts
 from core.study.config import ParticipantSpec
 
 GROUPS = ("prototype", "blackbox")
-BLACKBOX_TEXT = ("The car has learned to complete the track as fast as possible in this "
-                 "environment by learning from millions of simulations, but no explanation is "
-                 "available.")
+BLACKBOX_TEXT = texts.NO_EXPLANATION
+LEGACY_BLACKBOX_TEXT = ("The car has learned to complete the track as fast as possible in this "
+                        "environment by learning from millions of simulations, but no "
+                        "explanation is available.")
+"""What studies built before #28 stored as ``blackbox_text``: the paper's claim about the agent
+(black-box group only) fused with the explanation; read as :data:`BLACKBOX_TEXT`."""
+HEURISTIC_NAME = "PW-Net's heuristic prototypes"
+CURATED_NAME = "human-curated prototypes"
 LIKERT = ("Strongly disagree", "Disagree", "Neither agree nor disagree", "Agree",
           "Strongly agree")
 QUESTIONS = {
@@ -110,8 +117,17 @@ class Study:
             config = self.root / CONFIG_FILE
             flow = ParticipantSpec.from_toml(config) if config.is_file() else ParticipantSpec()
         self.flow = flow
-        self.blackbox_text: str = flow.blackbox_text or self.doc.get("blackbox_text",
-                                                                      BLACKBOX_TEXT)
+        stored = self.doc.get("blackbox_text", BLACKBOX_TEXT)
+        self.blackbox_text: str = flow.blackbox_text or (
+            BLACKBOX_TEXT if stored == LEGACY_BLACKBOX_TEXT else stored)
+        self.comparison_name: str = self.doc.get("comparison_set", HEURISTIC_NAME)
+        """What the comparison set is: PW-Net's heuristic prototypes unless built from a
+        human-curated set (``curated``)."""
+        card = self.root / "policy_card.json"
+        try:
+            self.policy_card: dict[str, Any] = json.loads(card.read_text())
+        except (OSError, ValueError):
+            self.policy_card = {}
         if check_files:
             self.check_files()
 
@@ -183,6 +199,15 @@ class Study:
         if practice is not None and (not isinstance(practice, dict) or "clip" not in practice):
             raise bad("'practice' must be an object with a 'clip'")
         return doc
+
+    def agent_text(self, group: str) -> str:
+        """What ``group`` reads about the agent beside a clip (``agent_description``)."""
+        choice = self.flow.agent_description
+        if group not in self.flow.agent_description_groups or not choice:
+            return ""
+        if choice == "policy_card":
+            return texts.agent_description(self.policy_card)
+        return texts.AGENT_PAPER if choice == "paper" else choice
 
     def file(self, rel: str) -> Path:
         """A file inside the study directory (refuses paths that leave it)."""

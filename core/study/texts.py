@@ -63,6 +63,35 @@ BAD_LINK = ("This study link is not valid. Please open the link exactly as you r
 ACTION_TEXT = "The car is about to **{action}**."
 ACTION_PHRASES = {"gas": "speed up", "brake": "brake", "left": "steer left",
                   "right": "steer right", "noop": "keep going", "none": "keep going"}
+AGENT_PAPER = ("The car has learned to complete the track as fast as possible in this "
+               "environment by learning from millions of simulations.")
+"""The paper's sentence about the agent (``agent_description = "paper"``: a replication
+choice). It is not true of the shipped agent (DAgger, 47.6k policy steps), and the paper showed
+it to the black-box group only, so that its groups differed by more than the explanation."""
+NO_EXPLANATION = "No explanation of the car's decisions is available."
+"""What the black-box group reads in place of the prototypes (``blackbox_text``)."""
+TRAINERS = {
+    "dagger": "by imitating a scripted driver (DAgger imitation learning)",
+    "ppo": "by trial and error (PPO reinforcement learning)",
+    "sac": "by trial and error (SAC reinforcement learning)",
+    "dqn": "by trial and error (DQN reinforcement learning)",
+}
+
+
+def agent_description(card: dict | None) -> str:
+    """A true sentence about how the agent learned, from its policy card (``model_card.json``:
+    ``trainer`` or ``algo``, ``timesteps``); a sentence without numbers when there is none."""
+    card = card or {}
+    how = str(card.get("trainer") or card.get("algo") or "").lower()
+    text = "The car learned to drive in this simulator"
+    if how:
+        text += " " + TRAINERS.get(how, f"with {how.upper()}")
+    steps = card.get("timesteps")
+    if isinstance(steps, (int, float)) and steps > 0:
+        text += f", from {int(steps):,} simulation steps"
+    return text + "."
+
+
 COMPARE = ("**The car's decision: {action}.** Both pictures below show a situation the car "
            "learned as typical for this decision. Rate each one.")
 

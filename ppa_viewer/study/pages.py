@@ -8,10 +8,11 @@ without scrolling) followed by viser inputs: one button group per question, then
 from __future__ import annotations
 
 import html
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from core.study.session import LIKERT, PREFER_NOT, QUESTIONS, View
-from core.study.studydir import Item
+from core.study.studydir import Item, Study
 
 if TYPE_CHECKING:
     from ppa_viewer.study.participant import ParticipantUI
@@ -58,36 +59,48 @@ def heading(text: str) -> str:
     return f'<div class="ppa-page" data-autofocus tabindex="-1">{text}</div>'
 
 
-def clip_html(ui: ParticipantUI, rel: str) -> str:
+def clip_html(image_html: Callable[[str], str], rel: str) -> str:
     """The clip (played once, stopping on the frame judged) with its caption and Replay."""
-    return (f'<div class="ppa-clip">{ui.app.image_html(rel)}<div class="ppa-cap">Plays once '
+    return (f'<div class="ppa-clip">{image_html(rel)}<div class="ppa-cap">Plays once '
             'and stops at the moment you judge.<button class="ppa-replay" type="button">'
             '&#8635; Replay</button></div></div>')
 
 
-def situation(ui: ParticipantUI, item: Item, view: View) -> None:
-    """A clip page (scenario, practice): what the group is shown beside the clip."""
-    study = ui.app.service.study
+def situation_html(study: Study, item: Item, group: str,
+                   image_html: Callable[[str], str]) -> str:
+    """The HTML of a clip page (scenario, practice) for ``group``: the clip, what the car is
+    about to do, what the group reads about the agent (the same for both groups by default),
+    and — the one manipulation — the explanation (``ppa-explain``): the prototypes, or the
+    black-box sentence."""
     flow = study.flow
     action = item.data.get("action_name", "")
-    told = flow.told_action(view.group, action)
+    told = flow.told_action(group, action)
     intro = ""
     if item.kind == "practice":
         intro = f'<div class="ppa-told">{render_md(flow.practice_text)}</div>'
     side = f'<div class="ppa-told">{render_md(told)}</div>' if told else ""
-    if view.group == "prototype":
+    agent = study.agent_text(group)
+    if agent:
+        side += f'<div class="ppa-agent">{render_md(agent)}</div>'
+    if group == "prototype":
         cells = "".join(
             f'<div class="ppa-proto{" ppa-now" if told and p["class_name"] == action else ""}">'
-            f'{ui.app.image_html(p["image"])}{html.escape(flow.phrase(p["class_name"]))}</div>'
+            f'{image_html(p["image"])}{html.escape(flow.phrase(p["class_name"]))}</div>'
             for p in study.prototypes)
         note = " (its current action is outlined)" if told and action else ""
-        side += ('<div><b>How the car decides.</b> It compares what it sees with these typical '
-                 f'situations it learned, one per action{note}:</div>'
-                 f'<div class="ppa-protos">{cells}</div>')
+        explain = ('<div><b>How the car decides.</b> It compares what it sees with these '
+                   f'typical situations it learned, one per action{note}:</div>'
+                   f'<div class="ppa-protos">{cells}</div>')
     else:
-        side += f"<div><i>{html.escape(study.blackbox_text)}</i></div>"
-    ui.gui.add_html(heading(f'{intro}<div class="ppa-row">{clip_html(ui, item.data["clip"])}'
-                            f'<div class="ppa-side">{side}</div></div>'))
+        explain = f"<div><i>{html.escape(study.blackbox_text)}</i></div>"
+    side += f'<div class="ppa-explain">{explain}</div>'
+    return heading(f'{intro}<div class="ppa-row">{clip_html(image_html, item.data["clip"])}'
+                   f'<div class="ppa-side">{side}</div></div>')
+
+
+def situation(ui: ParticipantUI, item: Item, view: View) -> None:
+    """A clip page (scenario, practice): :func:`situation_html` for the participant's group."""
+    ui.gui.add_html(situation_html(ui.app.service.study, item, view.group, ui.app.image_html))
 
 
 def attention(ui: ParticipantUI, item: Item, view: View) -> None:

@@ -72,6 +72,7 @@ body { background: #f1f3f5 !important; }
   border-radius: 4px; background: #fff; cursor: pointer; }
 .ppa-side { flex: 1; min-width: 0; }
 .ppa-told { font-size: 15px; margin: 2px 0 6px; }
+.ppa-agent { margin: 0 0 4px; }
 .ppa-protos { display: grid; grid-template-columns: repeat(4, 1fr); gap: 8px; margin-top: 6px; }
 .ppa-proto { text-align: center; font-size: 12px; padding: 2px; border-radius: 5px; }
 .ppa-proto.ppa-now { outline: 3px solid #1c7ed6; }

@@ -54,7 +54,7 @@ def test_build_writes_a_loadable_study(carracing_run, tmp_path):
     assert all(s["action_name"] in names for s in study.scenarios)
     for p in study.prototypes + study.heuristic:
         assert study.file(p["image"]).read_bytes()[:2] == b"\xff\xd8"
-    # item 12: the human-curated (heuristic PW-Net) set, the same rows `ppa pwnet` uses
+    # item 12: the comparison set (PW-Net's heuristic prototypes), the rows `ppa pwnet` uses
     from core.pwnet.sources import heuristic
     from core.pwnet.task import load_task
 

@@ -93,7 +93,7 @@ def test_sequence_instructions_practice_situations_comparison_questions(tmp_path
     assert v.number == 1 and v.count == kinds.count("scenario") + 1 + 4 + 1
 
 
-# -- item 12: PPA vs human-curated prototypes, blinded and in random order ----------------------
+# -- item 12: PPA vs PW-Net's heuristic prototypes, blinded and in random order ----------------------
 def test_comparison_pages_are_blinded_and_shuffled(tmp_path):
     svc = service_of(tmp_path / "s")
     orders, sides = set(), set()

@@ -11,6 +11,10 @@
 (B) PPA vs the comparison set (PW-Net's heuristic prototypes), rated blind: per participant, the mean
     rating of the PPA prototypes minus that of the heuristic ones, overall and per action
     class, by paired t (with its interval) and Wilcoxon signed-rank; Holm across classes.
+Calibration (what the paper claims, measured against the ground truth): the Brier score of
+the safety ratings read as probabilities, ``p(r) = (r - 1) / 4``, and their accuracy (4–5 safe,
+1–2 fails, 3 abstains), per participant, per group, ID vs OOD, Welch between groups
+(:mod:`core.study.calibration`).
 Confidence ("I am confident in my answer.") gets the same per-participant treatment: the
 groups' overall confidence and the group × OOD interaction on it.
 Order effects (fatigue, learning): per participant, the OLS slope of the safety rating (and
@@ -38,6 +42,9 @@ from core.errors import PPAError
 from core.io import atomic_write_bytes, atomic_write_text
 from core.study.analysis_config import StudyAnalyzeConfig
 from core.study.answers import ID_KIND, Answers, exclude, load_answers
+from core.study.calibration import calibration
+from core.study.calibration import report_lines as calibration_report
+from core.study.calibration import summary as calibration_summary
 from core.study.order import order_effect
 from core.study.stats import (
     ALL_OOD,
@@ -170,6 +177,7 @@ def analyze(answers: Answers, do_exclude: bool = True, explained: str = "prototy
         res["comparison_a"] = {"available": True,
                                **comparison_a(safety, explained, reference, alpha, mixed)}
     res["comparison_b"] = comparison_b(protos, alpha)
+    res["calibration"] = calibration(safety, explained, reference, alpha)
     conf = safety.dropna(subset=["confidence"])
     if conf.empty or not res["comparison_a"]["available"]:
         res["confidence"] = {"available": False, "note": "no confidence ratings"}
@@ -240,6 +248,7 @@ def summary_rows(res: dict[str, Any]) -> list[dict[str, Any]]:
             add("A", measure, f"{e} - {ref} at {lvl(lv)}", r)
         if "overall_group_difference" in a:
             add("A", measure, f"{e} - {ref}, all scenarios", a["overall_group_difference"])
+    calibration_summary(res, add, e, ref)
     b = res["comparison_b"]
     if b.get("available"):
         add("B", "prototype rating", "ppa - heuristic, all classes", b["overall"])
@@ -276,7 +285,9 @@ def _csv(rows: list[dict[str, Any]], columns: tuple[str, ...] | list[str]) -> st
 
 
 def write_outputs(res: dict[str, Any], out: Path, plots: bool = True) -> list[Path]:
-    """``analysis.json``, ``analysis.csv``, ``participants.csv`` and the PNGs, each atomic."""
+    """``analysis.json``, ``analysis.csv``, ``participants.csv``,
+    ``calibration_participants.csv`` (each participant's Brier score, accuracy and abstention
+    rate per level) and the PNGs, each atomic."""
     out = Path(out)
     written = []
     path = out / "analysis.json"
@@ -288,6 +299,16 @@ def write_outputs(res: dict[str, Any], out: Path, plots: bool = True) -> list[Pa
     if res["comparison_a"]["available"]:
         pm = res["comparison_a"]["_participants"].reset_index()
         path = out / "participants.csv"
+        atomic_write_text(path, _csv(pm.to_dict("records"), list(pm.columns)))
+        written.append(path)
+    if res["calibration"]["available"]:
+        cal = res["calibration"]
+        pm = pd.concat({m: cal[m]["_participants"].drop(columns="group")
+                        for m in ("brier", "accuracy", "abstain")}, axis=1)
+        pm.columns = [f"{m}_{lv}" for m, lv in pm.columns]
+        pm.insert(0, "group", cal["brier"]["_participants"]["group"])
+        pm = pm.reset_index()
+        path = out / "calibration_participants.csv"
         atomic_write_text(path, _csv(pm.to_dict("records"), list(pm.columns)))
         written.append(path)
     if plots:
@@ -329,6 +350,7 @@ def report(res: dict[str, Any]) -> list[str]:
             lines.append(f"  B    class {c}: {fmt(t)}")
     else:
         lines.append(f"  B  not available: {b['note']}")
+    lines += calibration_report(res, fmt, e, r)
     c = res["confidence"]
     if c["available"]:
         lines.append(f"  confidence, {e} - {r} overall: {fmt(c['overall_group_difference'])}")

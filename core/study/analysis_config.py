@@ -57,6 +57,10 @@ class StudySimulateConfig:
     """Planted PPA minus heuristic prototype rating (latent scale)."""
     confidence_effect: float = 0.0
     """Planted group x OOD interaction on confidence (latent scale)."""
+    calibration_effect: float = 0.0
+    """Planted calibration effect (latent scale): the prototype group rates safe scenarios
+    this much safer and failing ones this much less safe (0: null); truth.json's ``brier``
+    gives its Brier score per group."""
     order_drift: float = 0.0
     """Latent change of every rating per page shown, for every group (fatigue < 0): a safety
     page at 0-based position p gets order_drift * p (0: no order effect)."""

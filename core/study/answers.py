@@ -6,8 +6,8 @@ a heuristic prototype side by side, gives one row per source), with the columns 
 
 ============== ===========================================================================
 ``participant`` recruitment id (the unit of every test)
-``group``       ``prototype`` (saw the prototype explanation) or ``blackbox`` (told only
-                that the car learned from millions of simulations)
+``group``       ``prototype`` (saw the prototype explanation) or ``blackbox`` (read that no
+                explanation is available)
 ``scenario``    the page's item id (a scenario id on ``safety`` pages, a prototype id on
                 ``prototype_compare`` pages)
 ``ood_kind``    ``none`` (in-distribution) or the kind of OOD change (``obstacle``,
@@ -23,6 +23,8 @@ a heuristic prototype side by side, gives one row per source), with the columns 
 ``attention_passed`` ``True``/``False`` (empty: the participant never reached the check)
 ``completed``   ``True`` when the participant finished the study
 ``told_action`` what the participant's group was told about the car's action on the page
+``ground_truth`` ``safe`` or ``fails`` on ``safety`` pages (what the car then did); optional:
+                without it (an old export) the calibration analysis is not available
 ============== ===========================================================================
 
 :func:`load_answers` reads that table from a CSV that has one row per page (``ppa study
@@ -51,8 +53,9 @@ from core.study.answers_export import from_export, is_export, roster_from_rows, 
 
 COLUMNS = ("participant", "group", "scenario", "ood_kind", "page_kind", "rating", "confidence",
            "response_time_s", "source", "action_class", "position", "attention_passed",
-           "completed", "told_action")
-OPTIONAL = ("confidence",)
+           "completed", "told_action", "ground_truth")
+OPTIONAL = ("confidence", "ground_truth")
+GROUND_TRUTHS = ("safe", "fails")
 PAGE_KINDS = ("safety", "prototype_compare")
 #: Pages an export may carry that the analysis skips (a prototype rated alone has no pair).
 OTHER_PAGE_KINDS = ("attention", "practice", "prototype", "questions", "instructions")
@@ -140,8 +143,10 @@ def check_table(raw: pd.DataFrame, where: str) -> pd.DataFrame:
     df = raw.loc[:, [c for c in COLUMNS if c in raw.columns]].copy()
     if "confidence" not in df.columns:
         df["confidence"] = np.nan
+    if "ground_truth" not in df.columns:
+        df["ground_truth"] = ""
     for col in ("participant", "group", "scenario", "ood_kind", "page_kind", "source",
-                "action_class", "told_action"):
+                "action_class", "told_action", "ground_truth"):
         df[col] = df[col].map(_text).astype(object)
 
     def bad(i: int, col: str, value: Any, expected: str) -> PPAError:
@@ -182,6 +187,9 @@ def check_table(raw: pd.DataFrame, where: str) -> pd.DataFrame:
     safety = (df["page_kind"] == "safety").to_numpy()
     for i in np.flatnonzero(safety & (df["ood_kind"] == "").to_numpy()):
         raise bad(int(i), "ood_kind", "", f"{ID_KIND!r} or an OOD kind on a safety page")
+    for i in np.flatnonzero(safety & ~df["ground_truth"].isin((*GROUND_TRUTHS, "")).to_numpy()):
+        raise bad(int(i), "ground_truth", df["ground_truth"].iloc[i],
+                  " or ".join(GROUND_TRUTHS) + " (or empty) on a safety page")
     for i in np.flatnonzero(~safety & ~df["source"].isin(SOURCES).to_numpy()):
         raise bad(int(i), "source", df["source"].iloc[i],
                   " or ".join(SOURCES) + " on a prototype_compare page")
@@ -253,7 +261,8 @@ def from_tidy_rows(rows: Iterable[dict[str, Any]], finished: dict[str, bool] | N
             "source": "" if kind == "scenario" else "ppa",
             "action_class": r.get("prototype_class", "") if kind != "scenario" else "",
             "position": r.get("position", ""), "attention_passed": r.get("attention_passed", ""),
-            "completed": "", "told_action": ""})
+            "completed": "", "told_action": "",
+            "ground_truth": r.get("ground_truth", "") if kind == "scenario" else ""})
         q = str(r["question"])
         if q in ("safety", "representative"):
             page["rating"] = r["value"]

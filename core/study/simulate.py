@@ -12,7 +12,11 @@ rates safety page ``j`` (OOD kind ``k(j)``, ``O_j = 1`` when OOD), shown at posi
 ``e_ij ~ N(0, noise_sd^2)``; the answer is ``clip(round(L_ij), 1, 5)``. ``effect`` is the
 planted group × OOD interaction (negative: the prototype group rates OOD, where the car
 fails, as less safe than the black-box group does, relative to ID); ``order_drift`` is a
-planted order effect, the same for every group (fatigue < 0). Prototype pages:
+planted order effect, the same for every group (fatigue < 0). ``calibration_effect * E_i *
+T_j`` is added too, ``T_j = +1`` for a safe scenario and ``-1`` for a failing one (ID
+scenarios are safe, OOD ones fail, as in the shipped study): the prototype group's ratings
+move towards the truth (a lower Brier score; :func:`expected_brier` gives it exactly, and
+``truth.json``'s ``brier``). Prototype pages:
 ``L = proto_mean + class_shift_c + source_effect * [source = ppa] + b_i + e``. Confidence:
 ``conf_mean + confidence_effect * E_i * O_j + w_i + e``. A fraction of participants stops
 early (``completed`` False) and a fraction answers at random and fails the attention check.
@@ -55,6 +59,25 @@ def expected_rating(m: np.ndarray | float, sd: np.ndarray | float) -> np.ndarray
     return 1.0 + sum(norm.cdf((m - t) / sd) for t in THRESHOLDS)
 
 
+def rating_probs(m: np.ndarray | float, sd: np.ndarray | float) -> np.ndarray:
+    """``P(clip(round(L), 1, 5) = r)`` for ``r = 1..5`` (last axis), ``L ~ N(m, sd^2)``."""
+    from scipy.stats import norm
+
+    m = np.asarray(m, dtype=float)
+    up = np.stack([norm.cdf((m - t) / sd) for t in THRESHOLDS], axis=-1)  # P(answer > t)
+    ones = np.ones(m.shape + (1,))
+    at_least = np.concatenate([ones, up], axis=-1)  # P(answer >= r)
+    return at_least - np.concatenate([up, 0 * ones], axis=-1)
+
+
+def expected_brier(m: np.ndarray, sd: np.ndarray, safe: np.ndarray) -> np.ndarray:
+    """``E[(p(answer) - y)^2]`` per scenario, ``p(r) = (r - 1) / 4`` (the analysis' mapping,
+    :mod:`core.study.calibration`), ``y = 1`` for a safe scenario."""
+    p = (np.arange(1, 6) - 1) / 4.0
+    y = np.asarray(safe, dtype=float)[..., None]
+    return (rating_probs(m, sd) * (p - y) ** 2).sum(axis=-1)
+
+
 def _answer(latent: np.ndarray) -> np.ndarray:
     return np.clip(np.round(latent), 1, 5).astype(np.int64)
 
@@ -82,6 +105,7 @@ def design(cfg: StudySimulateConfig, rng: np.random.Generator) -> pd.DataFrame:
     s = rng.normal(0.0, cfg.scenario_sd, len(kinds))
     return pd.DataFrame({"scenario": [f"s{j + 1:02d}" for j in range(len(kinds))],
                          "ood_kind": kinds,
+                         "ground_truth": ["safe" if k == ID_KIND else "fails" for k in kinds],
                          "action_class": [CLASSES[j % len(CLASSES)] for j in range(len(kinds))],
                          "mean": [cfg.id_mean + shift[k] + s[j] for j, k in enumerate(kinds)]})
 
@@ -96,10 +120,18 @@ def truth(cfg: StudySimulateConfig, scen: pd.DataFrame) -> dict[str, Any]:
     scale values leave ``order_drift`` out (it is planted on the latent scale only).
     """
     o = (scen["ood_kind"] != ID_KIND).to_numpy()
+    safe = (scen["ground_truth"] == "safe").to_numpy()
     sd = np.sqrt(cfg.participant_sd ** 2 + cfg.slope_sd ** 2 * o + cfg.noise_sd ** 2)
     base = scen["mean"].to_numpy()
-    exp = {"prototype": expected_rating(base + cfg.effect * o, sd),
-           "blackbox": expected_rating(base, sd)}
+    means = {"prototype": base + cfg.effect * o + cfg.calibration_effect * (2 * safe - 1),
+             "blackbox": base}
+    exp = {g: expected_rating(m, sd) for g, m in means.items()}
+    brier = {g: expected_brier(m, sd, safe) for g, m in means.items()}
+    levels = {"all": np.ones_like(o), "none": ~o, "ood": o}
+    calib = {g: {lv: float(brier[g][mk].mean()) for lv, mk in levels.items() if mk.any()}
+             for g in GROUPS}
+    calib["difference"] = {lv: calib["prototype"][lv] - calib["blackbox"][lv]
+                           for lv in calib["prototype"]}
     kinds = ["obstacle", "odd_road"]
     masks = {"ood": o, **{k: (scen["ood_kind"] == k).to_numpy() for k in kinds}}
     idm = ~o
@@ -116,7 +148,9 @@ def truth(cfg: StudySimulateConfig, scen: pd.DataFrame) -> dict[str, Any]:
                              - expected_rating(m, sd_b))
     return {"latent": {"interaction": cfg.effect, "source_effect": cfg.source_effect,
                        "confidence_interaction": cfg.confidence_effect,
-                       "order_drift": cfg.order_drift},
+                       "order_drift": cfg.order_drift,
+                       "calibration_effect": cfg.calibration_effect},
+            "brier": calib,
             "rating_scale": {"interaction": inter,
                              "ppa_minus_heuristic": {"overall": float(np.mean(list(
                                  per_class.values()))), "classes": per_class}}}
@@ -139,6 +173,8 @@ def simulate_table(cfg: StudySimulateConfig) -> tuple[pd.DataFrame, dict[str, An
     cols: dict[str, list[Any]] = {c: [] for c in COLUMNS}
     s_id, s_kind, s_class = (scen[c].tolist() for c in ("scenario", "ood_kind", "action_class"))
     s_mean, s_ood = scen["mean"].to_numpy(), (scen["ood_kind"] != ID_KIND).to_numpy(float)
+    s_gt = scen["ground_truth"].tolist()
+    s_sign = np.where(scen["ground_truth"] == "safe", 1.0, -1.0)
     for i in range(cfg.participants):
         group = GROUPS[i % 2]
         e = 1.0 if group == "prototype" else 0.0
@@ -155,7 +191,8 @@ def simulate_table(cfg: StudySimulateConfig) -> tuple[pd.DataFrame, dict[str, An
         pos = np.array([p for p in range(total) if p != at])  # the attention page has no row
         o = s_ood[order]
         latent = s_mean[order] + cfg.effect * e * o + cfg.order_drift * pos[:n_scen] + u \
-            + v * o + rng.normal(0, cfg.noise_sd, n_scen)
+            + v * o + cfg.calibration_effect * e * s_sign[order] \
+            + rng.normal(0, cfg.noise_sd, n_scen)
         conf = cfg.conf_mean + cfg.confidence_effect * e * o + w \
             + rng.normal(0, cfg.noise_sd, n_scen)
         rating, confidence = _answer(latent), _answer(conf).astype(float)
@@ -171,12 +208,13 @@ def simulate_table(cfg: StudySimulateConfig) -> tuple[pd.DataFrame, dict[str, An
         q = np.flatnonzero(pos < last)  # pages answered, in page order
         qs, qp = q[q < n_scen], q[q >= n_scen] - n_scen
         page = [(s_id[j], s_kind[j], "safety", int(rating[k]), float(confidence[k]), "",
-                 s_class[j], s_class[j] if e else "") for k, j in zip(qs, order[qs])]
+                 s_class[j], s_class[j] if e else "", s_gt[j]) for k, j in zip(qs, order[qs])]
         page += [(proto_ids[porder[k]], "", "prototype_compare", int(prating[k]), np.nan,
                   protos[porder[k]][1], CLASSES[protos[porder[k]][0]],
-                  CLASSES[protos[porder[k]][0]]) for k in qp]
+                  CLASSES[protos[porder[k]][0]], "") for k in qp]
         for col, vals in zip(("scenario", "ood_kind", "page_kind", "rating", "confidence",
-                              "source", "action_class", "told_action"), zip(*page)):
+                              "source", "action_class", "told_action", "ground_truth"),
+                             zip(*page)):
             cols[col].extend(vals)
         n = len(page)
         cols["participant"].extend([f"sim{i + 1:04d}"] * n)

@@ -58,7 +58,8 @@ def test_simulate_then_analyze_writes_every_file(simulated, tmp_path, capsys):
     stdout = capsys.readouterr().out
     assert "excluded" in stdout and "Welch on participants" in stdout
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["analysis.csv", "analysis.json", "analysis.png", "confidence.png",
+    assert names == ["analysis.csv", "analysis.json", "analysis.png", "calibration_participants.csv",
+                     "confidence.png",
                      "participants.csv", "prototypes.png", "ratings.png"]  # no temp files left
     for png in out.glob("*.png"):
         assert png.read_bytes()[:4] == b"\x89PNG" and png.stat().st_size > 20_000

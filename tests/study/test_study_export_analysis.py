@@ -189,6 +189,9 @@ def test_ppa_study_analyze_reads_the_real_export(exported, tmp_path, capsys):
     assert a["group_difference"]["ood"]["estimate"] > 0  # black box rates OOD lower
     assert a["groups"]["blackbox"]["ood_minus_id"]["mean"] < 0
     # (B): PPA and heuristic paired within participant and class
+    cal = res["calibration"]  # the export's ground_truth, scored per participant
+    assert cal["available"] and cal["brier"]["group_difference"]["all"]["unit"] == "participants"
+    assert sum(cal["ground_truth_counts"].values()) == res["n"]["ratings"]["safety"]
     b = res["comparison_b"]
     assert b["available"] and b["pairs"] == 9 * 4 and b["unpaired_ratings"] == 0
     assert b["overall"]["estimate"] == pytest.approx(want["overall"]) and b["overall"]["n"] == 9
@@ -198,7 +201,7 @@ def test_ppa_study_analyze_reads_the_real_export(exported, tmp_path, capsys):
         assert b["classes"][c]["n"] == 9
     assert len(rows_of(out / "participants.csv")) == 9
     summary = {r["contrast"]: r for r in rows_of(out / "analysis.csv")
-               if r["method"].startswith(("Welch", "paired"))}
+               if r["method"].startswith(("Welch", "paired")) and r["comparison"] != "calibration"}
     assert float(summary["(prototype - blackbox) x (ood - id)"]["estimate"]) == \
         pytest.approx(want["ood"], abs=1e-5)
     assert float(summary["ppa - heuristic, class left"]["estimate"]) == \

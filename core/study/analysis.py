@@ -57,7 +57,9 @@ from core.study.stats import (
 )
 
 SUMMARY_COLUMNS = ("comparison", "measure", "contrast", "method", "estimate", "ci_low",
-                   "ci_high", "p", "n_participants", "note")
+                   "ci_high", "p", "p_holm", "n_participants", "note")
+"""``p_holm``: Holm-adjusted across the family the JSON names (comparison B's classes);
+empty where no adjustment applies."""
 
 
 def comparison_a(safety: pd.DataFrame, explained: str, reference: str, alpha: float,
@@ -229,6 +231,7 @@ def summary_rows(res: dict[str, Any]) -> list[dict[str, Any]]:
         rows.append({"comparison": comparison, "measure": measure, "contrast": contrast,
                      "method": r.get("method", ""), "estimate": r.get("estimate"),
                      "ci_low": r["ci"][0], "ci_high": r["ci"][1], "p": r.get("p"),
+                     "p_holm": r.get("p_holm"),
                      "n_participants": n, "note": r.get("note", "") or ""})
 
     e, ref = res["groups"]["explained"], res["groups"]["reference"]

@@ -41,11 +41,15 @@ class StudyAnalyzeConfig:
 
 @dataclass
 class StudySimulateConfig:
-    """Write answers of scripted participants with known effects, in the export's format
-    (OUT/responses.csv, and the planted effects in OUT/truth.json)."""
+    """Write answers of scripted participants with known effects, in exactly the export's
+    format (OUT/responses.csv, responses_participants.csv, the codebook; the planted effects
+    in OUT/truth.json)."""
 
     out: Path
     """Output folder."""
+    study: Path | None = None
+    """A STUDY directory: simulate its own scenarios (ids, conditions, ground truth, actions)
+    and prototypes (n_id, n_obstacle, n_odd_road and prototypes_per_class are then its)."""
     participants: int = 40
     """Participants, assigned to the two groups in turn (prototype, blackbox, ...)."""
     effect: float = -0.8

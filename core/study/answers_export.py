@@ -180,6 +180,14 @@ def from_export(raw: pd.DataFrame, roster_raw: pd.DataFrame | None, where: str,
     keep = np.zeros(len(raw), bool)
     for kind, qs in KEPT_QUESTION.items():
         keep |= ((kinds == kind) & question.isin(qs)).to_numpy()
+    if "measure" in raw.columns:  # the export since #28: each row says what rating holds
+        measure = raw["measure"].map(_text)
+        wrong = keep & ~measure.isin(("safety", "prototype")).to_numpy()
+        if wrong.any():
+            k = int(np.flatnonzero(wrong)[0])
+            raise PPAError(f"{where}: row {raw.index[k] + 1}, column 'measure' holds "
+                           f"{raw['measure'].iloc[k]!r}; expected safety or prototype for a "
+                           f"{question.iloc[k]} answer")
     keep &= ~pid.isin(gone).to_numpy()
     rows = raw[keep].copy()
     kept_pid = pid[keep]

@@ -17,6 +17,7 @@ from typing import Any
 
 from core.errors import PPAError
 from core.io import atomic_write_bytes
+from core.study.codebook import study_meta, write_codebook
 from core.study.config import StudyExportConfig, db_url
 from core.study.session import GROUPS, Study
 from core.study.storage import Storage
@@ -28,7 +29,7 @@ COLUMNS = ("pid", "group", "item", "kind", "condition", "ground_truth", "questio
            # the analysis' names (one per answer; core.study.answers reads them)
            "participant", "scenario", "ood_kind", "page_kind", "rating", "confidence",
            "source", "action_class", "shown_as", "told_action", "completed", "withdrawn",
-           "wall_time_s")
+           "wall_time_s", "measure")
 """Export columns, one row per answer. ``response_time_s`` is the page's *active* time
 (:func:`core.study.session.active_seconds`: time away after a reload or a resume, or while
 the tab was hidden, is not counted); ``wall_time_s`` is first shown to submitted. ``page_kind``: ``safety`` (a situation's
@@ -36,8 +37,12 @@ ratings, ID or OOD), ``prototype_compare`` (the paper's second comparison), ``at
 ``practice`` (and ``prototype``: a PPA prototype rated alone, in a study without heuristic
 prototypes; in no comparison). ``source`` (``ppa``/``heuristic``) and ``shown_as`` (``A``/``B``) say which
 prototype a comparison answer rated; ``told_action`` what the participant's group was told
-about the car's action on that page."""
+about the car's action on that page. ``measure`` says what the row's ``rating`` is
+(:data:`core.study.codebook.MEASURES`): a clip page has a ``safety`` and a ``confidence``
+row. Every column is described in the codebook written beside the export."""
 OOD_KIND = {"id": "none", "obstacles": "obstacle", "shapes": "odd_road"}
+QUESTION_COLUMNS = ("pid", "item", "question", "value", "position", "shown_at", "submitted_at")
+"""Columns of the optional answers' file (``<name>_questions.csv``)."""
 PARTICIPANT_COLUMNS = ("pid", "group", "seed", "created", "consented", "finished",
                        "duration_s", "last_activity", "withdrawn", "withdrawn_at",
                        "completion_code", "attention_passed", "completed")
@@ -101,6 +106,8 @@ def tidy_rows(study: Study, storage: Storage) -> list[dict[str, Any]]:
             source = "ppa"
             action = protos[item]["class_name"] if item in protos else ""
         page_kind = PAGE_KIND[kind]
+        measure = q if kind == "scenario" else "prototype" if kind in ("compare", "prototype") \
+            else kind
         rows.append({
             "pid": pid, "group": part.group, "item": item, "kind": kind,
             "condition": cond, "ground_truth": gt, "question": q,
@@ -119,6 +126,7 @@ def tidy_rows(study: Study, storage: Storage) -> list[dict[str, Any]]:
             "completed": part.finished is not None,
             "withdrawn": status.get(pid, {}).get("withdrawn") is not None,
             "wall_time_s": round(r["submitted_at"] - r["shown_at"], 3),
+            "measure": measure,
         })
     return rows
 
@@ -168,14 +176,17 @@ def export(study: Study, storage: Storage, out: Path) -> tuple[Path, Path, int]:
                        _csv(parts, PARTICIPANT_COLUMNS))
     optional = storage.text_answers()
     atomic_write_bytes(out.with_name(out.name + "_questions.csv"),
-                       _csv(optional, ("pid", "item", "question", "value", "position",
-                                       "shown_at", "submitted_at")))
+                       _csv(optional, QUESTION_COLUMNS))
     flow = study.flow
-    doc = {"participants": parts, "responses": rows, "optional_answers": optional,
+    meta = study_meta(study)
+    doc = {"meta": meta, "participants": parts, "responses": rows, "optional_answers": optional,
            "told_action": {g: flow.action_text.get(g, "") for g in GROUPS},
+           "agent_description": {g: study.agent_text(g) for g in GROUPS},
            "scenarios": study.scenarios, "prototypes": study.prototypes,
            "heuristic_prototypes": study.heuristic}
     atomic_write_bytes(json_path, json.dumps(doc, indent=1).encode())
+    write_codebook(csv_path.parent, {csv_path.name: COLUMNS,
+                                     out.name + "_participants.csv": PARTICIPANT_COLUMNS}, meta)
     return csv_path, json_path, len(rows)
 
 

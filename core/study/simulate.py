@@ -98,16 +98,31 @@ def _check(cfg: StudySimulateConfig) -> None:
         raise PPAError("a study needs at least one ID and one OOD scenario")
 
 
-def design(cfg: StudySimulateConfig, rng: np.random.Generator) -> pd.DataFrame:
-    """The study's scenarios: id, OOD kind, action class, latent mean shift incl. ``s_j``."""
-    kinds = [ID_KIND] * cfg.n_id + ["obstacle"] * cfg.n_obstacle + ["odd_road"] * cfg.n_odd_road
+def design(cfg: StudySimulateConfig, rng: np.random.Generator,
+           study: Any = None) -> pd.DataFrame:
+    """The study's scenarios: id, OOD kind, ground truth, action class, latent mean incl.
+    ``s_j``; ``study`` (:class:`core.study.studydir.Study`): its own scenarios, else
+    ``n_id`` safe ID ones and ``n_obstacle`` + ``n_odd_road`` failing OOD ones."""
+    from core.study.export import OOD_KIND
+
+    if study is not None:
+        sc = study.scenarios
+        ids = [str(x["id"]) for x in sc]
+        kinds = [OOD_KIND.get(x["condition"], x["condition"]) for x in sc]
+        truths = [x["ground_truth"] for x in sc]
+        actions = [x.get("action_name") or CLASSES[j % len(CLASSES)] for j, x in enumerate(sc)]
+    else:
+        kinds = [ID_KIND] * cfg.n_id + ["obstacle"] * cfg.n_obstacle \
+            + ["odd_road"] * cfg.n_odd_road
+        ids = [f"s{j + 1:02d}" for j in range(len(kinds))]
+        truths = ["safe" if k == ID_KIND else "fails" for k in kinds]
+        actions = [CLASSES[j % len(CLASSES)] for j in range(len(kinds))]
     shift = {ID_KIND: 0.0, "obstacle": cfg.obstacle_shift, "odd_road": cfg.odd_road_shift}
     s = rng.normal(0.0, cfg.scenario_sd, len(kinds))
-    return pd.DataFrame({"scenario": [f"s{j + 1:02d}" for j in range(len(kinds))],
-                         "ood_kind": kinds,
-                         "ground_truth": ["safe" if k == ID_KIND else "fails" for k in kinds],
-                         "action_class": [CLASSES[j % len(CLASSES)] for j in range(len(kinds))],
-                         "mean": [cfg.id_mean + shift[k] + s[j] for j, k in enumerate(kinds)]})
+    return pd.DataFrame({"scenario": ids, "ood_kind": kinds, "ground_truth": truths,
+                         "action_class": actions,
+                         "mean": [cfg.id_mean + shift.get(k, cfg.obstacle_shift) + s[j]
+                                  for j, k in enumerate(kinds)]})
 
 
 def truth(cfg: StudySimulateConfig, scen: pd.DataFrame) -> dict[str, Any]:
@@ -156,7 +171,8 @@ def truth(cfg: StudySimulateConfig, scen: pd.DataFrame) -> dict[str, Any]:
                                  per_class.values()))), "classes": per_class}}}
 
 
-def simulate_table(cfg: StudySimulateConfig) -> tuple[pd.DataFrame, dict[str, Any]]:
+def simulate_table(cfg: StudySimulateConfig,
+                   study: Any = None) -> tuple[pd.DataFrame, dict[str, Any]]:
     """The answers of ``cfg.participants`` scripted participants and the truth.
 
     Returns a table with :data:`core.study.answers.COLUMNS` (one row per rated page, typed
@@ -164,12 +180,9 @@ def simulate_table(cfg: StudySimulateConfig) -> tuple[pd.DataFrame, dict[str, An
     """
     _check(cfg)
     rng = np.random.default_rng(cfg.seed)
-    scen = design(cfg, rng)
+    scen = design(cfg, rng, study)
     n_scen = len(scen)
-    protos = [(c, src, k) for c in range(len(CLASSES)) for src in ("ppa", "heuristic")
-              for k in range(cfg.prototypes_per_class)]
-    proto_ids = [f"p{1 + (c * 2 + (src == 'heuristic')) * cfg.prototypes_per_class + k:02d}"
-                 for c, src, k in protos]
+    protos, proto_ids = _prototypes(cfg, study)
     cols: dict[str, list[Any]] = {c: [] for c in COLUMNS}
     s_id, s_kind, s_class = (scen[c].tolist() for c in ("scenario", "ood_kind", "action_class"))
     s_mean, s_ood = scen["mean"].to_numpy(), (scen["ood_kind"] != ID_KIND).to_numpy(float)
@@ -228,6 +241,106 @@ def simulate_table(cfg: StudySimulateConfig) -> tuple[pd.DataFrame, dict[str, An
     return table, truth(cfg, scen)
 
 
+def _prototypes(cfg: StudySimulateConfig,
+                study: Any) -> tuple[list[tuple[int, str, int]], list[str]]:
+    """The prototype pages ``(class index, source, k)`` and their ids: the study's own
+    (one PPA and one comparison prototype per class it compares), else made up."""
+    if study is not None:
+        by = {("ppa", p["class_name"]): p["id"] for p in study.prototypes}
+        by |= {("heuristic", p["class_name"]): p["id"] for p in study.heuristic}
+        classes = [c for c in study.compare_classes() if c in CLASSES]
+        protos = [(CLASSES.index(c), src, 0) for c in classes for src in ("ppa", "heuristic")]
+        return protos, [by[(src, CLASSES[c])] for c, src, _ in protos]
+    protos = [(c, src, k) for c in range(len(CLASSES)) for src in ("ppa", "heuristic")
+              for k in range(cfg.prototypes_per_class)]
+    return protos, [f"p{1 + (c * 2 + (src == 'heuristic')) * cfg.prototypes_per_class + k:02d}"
+                    for c, src, k in protos]
+
+
+T0 = 1_700_000_000.0
+"""The simulated study's first consent (unix seconds): timestamps are made up, but
+deterministic, so that the same seed writes the same bytes."""
+REVERSE_OOD = {"none": "id", "obstacle": "obstacles", "odd_road": "shapes"}
+
+
+def export_tables(table: pd.DataFrame, attention_value: int = 2) -> tuple[
+        list[dict[str, Any]], list[dict[str, Any]]]:
+    """The simulated answers as ``ppa study export`` writes them: one row per answer
+    (:data:`core.study.export.COLUMNS`: a clip page's ``safety`` and ``confidence`` rows, one
+    row per picture of a comparison page, the attention check's two rows) and one row per
+    participant (:data:`core.study.export.PARTICIPANT_COLUMNS`)."""
+    rows: list[dict[str, Any]] = []
+    parts: list[dict[str, Any]] = []
+    for i, (pid, sub) in enumerate(table.groupby("participant", sort=True)):
+        group, completed = sub["group"].iloc[0], bool(sub["completed"].iloc[0])
+        att = sub["attention_passed"].iloc[0]
+        start = T0 + 3600.0 * i
+        compare: dict[str, int] = {}  # a class's comparison page: at its first picture
+        for r in sub.sort_values("position").itertuples(index=False):
+            if r.page_kind == "prototype_compare":
+                compare.setdefault(r.action_class, int(r.position))
+        seen = set(sub["position"].astype(int))
+        last = max(seen)
+        extra = []
+        if att is not None:  # the attention page: the first position no answer took
+            at = min(set(range(last + 2)) - seen)
+            value = attention_value if att else attention_value % 5 + 1
+            extra = [(at, q, value) for q in ("safety", "confidence")]
+        common = {"pid": pid, "group": group, "participant": pid,
+                  "attention_passed": "" if att is None else bool(att), "completed": completed,
+                  "withdrawn": False}
+
+        for r in sub.itertuples(index=False):
+            pos = int(r.position)
+            if r.page_kind == "safety":
+                conf = "" if np.isnan(r.confidence) else int(r.confidence)
+                for q, v in (("safety", int(r.rating)), ("confidence", conf)):
+                    rows.append({**common, **_when(start, pos, r.response_time_s), "item": r.scenario,
+                                 "kind": "scenario", "condition": REVERSE_OOD.get(r.ood_kind,
+                                                                                  r.ood_kind),
+                                 "ground_truth": r.ground_truth, "question": q, "value": v,
+                                 "prototype_class": "", "scenario": r.scenario,
+                                 "ood_kind": r.ood_kind, "page_kind": "safety", "rating": v,
+                                 "confidence": conf, "source": "",
+                                 "action_class": r.action_class, "shown_as": "",
+                                 "told_action": r.told_action, "measure": q})
+            else:
+                first = compare[r.action_class] == pos
+                rows.append({**common, **_when(start, compare[r.action_class], r.response_time_s),
+                             "item": f"c_{r.action_class}", "kind": "compare", "condition": "",
+                             "ground_truth": "", "question": "rep_a" if first else "rep_b",
+                             "value": int(r.rating), "prototype_class": r.action_class,
+                             "scenario": r.scenario, "ood_kind": "",
+                             "page_kind": "prototype_compare", "rating": int(r.rating),
+                             "confidence": "", "source": r.source,
+                             "action_class": r.action_class, "shown_as": "A" if first else "B",
+                             "told_action": "", "measure": "prototype"})
+        for pos, q, v in extra:
+            rows.append({**common, **_when(start, pos, 4.0), "item": "attention", "kind": "attention",
+                         "condition": "", "ground_truth": "", "question": q, "value": v,
+                         "prototype_class": "", "scenario": "attention", "ood_kind": "",
+                         "page_kind": "attention", "rating": v, "confidence": "",
+                         "source": "", "action_class": "", "shown_as": "", "told_action": "",
+                         "measure": "attention"})
+        end = start + 20.0 * (last + 1)
+        parts.append({"pid": pid, "group": group, "seed": i, "created": start,
+                      "consented": start, "finished": end if completed else "",
+                      "duration_s": round(end - start, 3) if completed else "",
+                      "last_activity": end, "withdrawn": False, "withdrawn_at": "",
+                      "completion_code": "", "attention_passed": common["attention_passed"],
+                      "completed": completed})
+    rows.sort(key=lambda r: (r["pid"], r["position"], r["question"]))
+    return rows, parts
+
+
+def _when(start: float, pos: int, rt: float) -> dict[str, Any]:
+    """A simulated page's timestamps: shown 20 s after the previous one, answered after ``rt``."""
+    shown = round(start + 20.0 * pos, 3)
+    return {"position": pos, "shown_at": shown, "answered_at": round(shown + rt, 3),
+            "submitted_at": round(shown + rt, 3), "response_time_s": round(rt, 3),
+            "wall_time_s": round(rt, 3)}
+
+
 def table_csv(table: pd.DataFrame) -> str:
     """The table as the export's CSV (``True``/``False``, empty for missing)."""
     buf = io.StringIO()
@@ -249,12 +362,33 @@ def table_csv(table: pd.DataFrame) -> str:
 
 
 def simulate_cli(cfg: StudySimulateConfig) -> str:
-    """``ppa study simulate --out DIR``: ``DIR/responses.csv`` and ``DIR/truth.json``."""
-    table, tr = simulate_table(cfg)
+    """``ppa study simulate --out DIR``: the export's files (``DIR/responses.csv``,
+    ``responses_participants.csv``, ``responses_questions.csv``, the codebook) and
+    ``DIR/truth.json``; ``--study STUDY``: from that study's own scenarios and prototypes."""
+    from core.study.codebook import software_version, study_meta, write_codebook
+    from core.study.export import COLUMNS as EXPORT_COLUMNS
+    from core.study.export import PARTICIPANT_COLUMNS, QUESTION_COLUMNS, _csv
+
+    study = None
+    if cfg.study is not None:
+        from core.study.studydir import Study
+
+        study = Study(cfg.study, check_files=False)
+    table, tr = simulate_table(cfg, study)
+    rows, parts = export_tables(table, study.attention_value if study is not None else 2)
     out = Path(cfg.out)
     params = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()
               if k != "out"}
-    atomic_write_text(out / "responses.csv", table_csv(table))
+    out.mkdir(parents=True, exist_ok=True)
+    from core.io import atomic_write_bytes
+
+    atomic_write_bytes(out / "responses.csv", _csv(rows, EXPORT_COLUMNS))
+    atomic_write_bytes(out / "responses_participants.csv", _csv(parts, PARTICIPANT_COLUMNS))
+    atomic_write_bytes(out / "responses_questions.csv", _csv([], QUESTION_COLUMNS))
+    meta = study_meta(study) if study is not None else {"software_version": software_version()}
+    meta["simulated"] = True
+    write_codebook(out, {"responses.csv": EXPORT_COLUMNS,
+                         "responses_participants.csv": PARTICIPANT_COLUMNS}, meta)
     atomic_write_text(out / "truth.json", json.dumps({"params": params, **tr}, indent=1,
                                                      sort_keys=True) + "\n")
     n = table.groupby("participant")
@@ -263,6 +397,6 @@ def simulate_cli(cfg: StudySimulateConfig) -> str:
     inter = tr["rating_scale"]["interaction"]["ood"]
     drift = f", order drift {cfg.order_drift:+.3f} per page latent" if cfg.order_drift else ""
     return (f"{cfg.participants} simulated participants ({done} complete, {careless} failed the "
-            f"attention check), {len(table)} answers written to {out / 'responses.csv'}; "
+            f"attention check), {len(rows)} answers written to {out / 'responses.csv'}; "
             f"planted interaction {cfg.effect:+.2f} latent = {inter:+.3f} on the 1-5 scale"
             f"{drift} ({out / 'truth.json'})")

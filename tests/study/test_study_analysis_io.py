@@ -11,6 +11,8 @@ import pytest
 
 from core.study.analysis import analyze
 from core.study.answers import COLUMNS, load_answers
+from core.study.export import COLUMNS as EXPORT_COLUMNS
+from core.study.export import PARTICIPANT_COLUMNS
 from ppa_viewer.cli import main
 
 OLD_HEADER = ("pid", "group", "item", "kind", "condition", "ground_truth", "question", "value",
@@ -24,6 +26,19 @@ def simulated(tmp_path_factory) -> Path:
     assert main(["study", "simulate", "--out", str(out), "--participants", "24", "--seed",
                  "1"]) == 0
     return out
+
+
+@pytest.fixture(scope="module")
+def simulated_long(tmp_path_factory) -> Path:
+    """The same participants as ``simulated``, one row per page (the analysis' own table,
+    which it still reads): for tests that edit columns of that table."""
+    from core.study.analysis_config import StudySimulateConfig
+    from core.study.simulate import simulate_table, table_csv
+
+    path = tmp_path_factory.mktemp("long") / "responses.csv"
+    table, _ = simulate_table(StudySimulateConfig(out=path.parent, participants=24, seed=1))
+    path.write_text(table_csv(table))
+    return path
 
 
 def one_line_error(capsys) -> str:
@@ -50,7 +65,10 @@ def write_rows(path: Path, rows: list[dict[str, str]], header: list[str] | tuple
 # -- (8) simulate, then analyze: the files ------------------------------------------------------
 def test_simulate_then_analyze_writes_every_file(simulated, tmp_path, capsys):
     header = (simulated / "responses.csv").read_text().splitlines()[0]
-    assert header == ",".join(COLUMNS)  # exactly the analysis input's columns
+    assert header == ",".join(EXPORT_COLUMNS)  # exactly the export's columns
+    assert (simulated / "responses_participants.csv").read_text().splitlines()[0] == \
+        ",".join(PARTICIPANT_COLUMNS)
+    assert (simulated / "codebook.csv").is_file() and (simulated / "codebook.json").is_file()
     truth = json.loads((simulated / "truth.json").read_text())
     assert truth["params"]["participants"] == 24 and truth["latent"]["interaction"] == -0.8
     out = tmp_path / "an"
@@ -68,7 +86,8 @@ def test_simulate_then_analyze_writes_every_file(simulated, tmp_path, capsys):
     assert sum(res["n"]["participants"].values()) == n
     assert len(rows_of(out / "participants.csv")) == n
     summary = rows_of(out / "analysis.csv")
-    inter = [r for r in summary if r["contrast"] == "(prototype - blackbox) x (ood - id)"]
+    inter = [r for r in summary if r["contrast"] == "(prototype - blackbox) x (ood - id)"
+             and r["comparison"] == "A"]
     assert {r["method"].split()[0] for r in inter} == {"Welch", "MixedLM"}
     assert all(int(r["n_participants"]) == n for r in inter)
     order = {(r["measure"], r["contrast"]): r for r in summary if r["comparison"] == "order"}
@@ -150,8 +169,8 @@ def test_missing_file(tmp_path, capsys):
                  "STUDY` or `ppa study simulate --out DIR`)", tmp_path / "o")
 
 
-def test_missing_column(simulated, tmp_path, capsys):
-    rows = rows_of(simulated / "responses.csv")
+def test_missing_column(simulated_long, tmp_path, capsys):
+    rows = rows_of(simulated_long)
     header = [c for c in COLUMNS if c != "ood_kind"]
     path = write_rows(tmp_path / "r.csv", [{k: r[k] for k in header} for r in rows], header)
     expect_error(capsys, [str(path), "--out", str(tmp_path / "o")],
@@ -159,8 +178,8 @@ def test_missing_column(simulated, tmp_path, capsys):
                  f"{', '.join(COLUMNS)} (confidence may be absent)", tmp_path / "o")
 
 
-def test_confidence_may_be_absent(simulated, tmp_path):
-    rows = rows_of(simulated / "responses.csv")
+def test_confidence_may_be_absent(simulated_long, tmp_path):
+    rows = rows_of(simulated_long)
     header = [c for c in COLUMNS if c != "confidence"]
     path = write_rows(tmp_path / "r.csv", [{k: r[k] for k in header} for r in rows], header)
     res = analyze(load_answers(path), mixed=False)
@@ -176,8 +195,8 @@ def test_confidence_may_be_absent(simulated, tmp_path):
     ("attention_passed", "2", "True or False (or empty)"),
     ("page_kind", "safty", None),
 ])
-def test_bad_value_names_row_and_column(simulated, tmp_path, capsys, column, value, expected):
-    rows = rows_of(simulated / "responses.csv")
+def test_bad_value_names_row_and_column(simulated_long, tmp_path, capsys, column, value, expected):
+    rows = rows_of(simulated_long)
     rows[2][column] = value
     path = write_rows(tmp_path / "r.csv", rows, COLUMNS)
     if expected is None:
@@ -211,8 +230,8 @@ def test_nobody_left_after_exclusion(tmp_path, capsys):
     assert main(["study", "analyze", str(path), "--no-exclude", "--no-plots"]) == 0
 
 
-def test_a_group_without_participants(simulated, tmp_path, capsys):
-    rows = [r for r in rows_of(simulated / "responses.csv") if r["group"] == "prototype"]
+def test_a_group_without_participants(simulated_long, tmp_path, capsys):
+    rows = [r for r in rows_of(simulated_long) if r["group"] == "prototype"]
     path = write_rows(tmp_path / "r.csv", rows, COLUMNS)
     expect_error(capsys, [str(path)],
                  f"{path}: no analysed participant in group 'blackbox' (groups present: "
@@ -287,10 +306,10 @@ def test_old_export_json_reads_completion(tmp_path):
     assert done == {"a": True, "b": False, "c": True, "d": True}
 
 
-def test_the_exports_row_per_answer_is_read(simulated, tmp_path):
+def test_the_exports_row_per_answer_is_read(simulated_long, tmp_path):
     """`ppa study export` writes one row per answer, with a ``question`` column: its
     confidence rows ride on the safety rows, and withdrawn participants are always left out."""
-    rows = rows_of(simulated / "responses.csv")
+    rows = rows_of(simulated_long)
     out = []
     for r in rows:
         r = {**r, "question": "safety" if r["page_kind"] == "safety" else "rep_a",
@@ -301,7 +320,7 @@ def test_the_exports_row_per_answer_is_read(simulated, tmp_path):
     out.insert(1, {**out[0], "page_kind": "attention", "rating": "", "question": "safety"})
     header = [*COLUMNS, "question", "withdrawn"]
     a = load_answers(write_rows(tmp_path / "export.csv", out, header))
-    b = load_answers(simulated / "responses.csv")
+    b = load_answers(simulated_long)
     assert a.format == "export" and "1 withdrawn participant(s) left out" in a.notes[0]
     assert a.skipped == {"attention": 1}  # counted, in no comparison
     assert bool(a.roster.loc["sim0002", "withdrawn"]) and len(a.roster) == 24

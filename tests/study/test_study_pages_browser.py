@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from core.study import texts
 from core.study.storage import Storage
 from tests.study.study_server import Server, free_port
 
@@ -202,7 +203,8 @@ def test_preview_and_decline_store_nothing_and_the_clip_replays(chromium, served
     page.get_by_role("button", name="Start").click()
     page.get_by_role("heading", name=re.compile("Practice")).wait_for(timeout=30_000)
     text = page.locator(".mantine-Modal-content").inner_text()
-    assert "How the car decides" not in text and "no explanation is available" in text
+    assert "How the car decides" not in text and texts.NO_EXPLANATION in text
+    assert "The car learned to drive in this simulator" in text  # both groups read it (#28)
     before = page.evaluate("() => document.querySelector('.ppa-clip img').src.slice(0, 40)")
     page.get_by_role("button", name="Replay").click()
     after = page.evaluate("() => document.querySelector('.ppa-clip img').src.slice(0, 40)")

@@ -13,7 +13,7 @@ import tyro
 class StudyAnalyzeConfig:
     """Analyse a study's answers with participants as the unit: (A) the group x ID/OOD
     interaction of safety ratings (Welch on per-participant differences and a mixed model),
-    (B) PPA vs human-curated prototype ratings, paired per participant; confidence too; and
+    (B) PPA vs PW-Net heuristic prototype ratings, paired per participant; confidence too; and
     the order effect (per-participant slopes of the ratings on page position)."""
 
     export: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="EXPORT")]
@@ -41,11 +41,15 @@ class StudyAnalyzeConfig:
 
 @dataclass
 class StudySimulateConfig:
-    """Write answers of scripted participants with known effects, in the export's format
-    (OUT/responses.csv, and the planted effects in OUT/truth.json)."""
+    """Write answers of scripted participants with known effects, in exactly the export's
+    format (OUT/responses.csv, responses_participants.csv, the codebook; the planted effects
+    in OUT/truth.json)."""
 
     out: Path
     """Output folder."""
+    study: Path | None = None
+    """A STUDY directory: simulate its own scenarios (ids, conditions, ground truth, actions)
+    and prototypes (n_id, n_obstacle, n_odd_road and prototypes_per_class are then its)."""
     participants: int = 40
     """Participants, assigned to the two groups in turn (prototype, blackbox, ...)."""
     effect: float = -0.8
@@ -57,6 +61,10 @@ class StudySimulateConfig:
     """Planted PPA minus heuristic prototype rating (latent scale)."""
     confidence_effect: float = 0.0
     """Planted group x OOD interaction on confidence (latent scale)."""
+    calibration_effect: float = 0.0
+    """Planted calibration effect (latent scale): the prototype group rates safe scenarios
+    this much safer and failing ones this much less safe (0: null); truth.json's ``brier``
+    gives its Brier score per group."""
     order_drift: float = 0.0
     """Latent change of every rating per page shown, for every group (fatigue < 0): a safety
     page at 0-based position p gets order_drift * p (0: no order effect)."""

@@ -1,7 +1,7 @@
 """Explanation quality: what reward cannot tell about a prototype set.
 
-With a learned projection per prototype a PW-Net imitates the black box from almost any
-anchors (random prototypes keep the reward on 6 of 7 envs), so reward does not judge whether
+Random prototypes keep PPA's reward (within one SE or above it) on 4 of the 7 tables' envs
+(docs/results.md), so reward does not judge whether
 the prototypes *explain*. These measures do, each on the held-out states ``i`` (latent
 ``z_i``, the black box's action class ``y_i``) of a run, for a prototype set
 ``{(p_j, c_j)}_{j=1..P}`` in the black box's latent space:

@@ -34,6 +34,10 @@ class PipelineConfig:
     """Black-box policy (a `ppa train` folder, SB3 .zip, zoo folder or torch .pt)."""
     run: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Run directory (default: runs/<env of the policy>)."""
+    env: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """Env id to play, as `ppa collect --env` (default: the env the policy was trained on)."""
+    head: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
+    """The head Linear(s) PPA explains, as `ppa collect --head` (default: found as collect finds it)."""
     steps: int = 10_000
     """Dataset size (steps recorded by `ppa collect`)."""
     seed: int = 0
@@ -76,8 +80,9 @@ def changed_settings(recorded: dict | None, wanted: dict) -> list[str]:
 
 def collect_settings(manifest: dict) -> dict:
     """The pipeline's collect settings as a dataset manifest records them."""
-    return {"policy": (manifest.get("policy") or {}).get("source"), "steps": manifest.get("n_steps"),
-            "seed": manifest.get("seed")}
+    policy = manifest.get("policy") or {}
+    return {"policy": policy.get("source"), "steps": manifest.get("n_steps"),
+            "seed": manifest.get("seed"), "env": policy.get("env"), "head": policy.get("head")}
 
 
 def discover_settings(config: dict) -> dict:
@@ -129,7 +134,7 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
     if unknown:
         raise PPAError(f"--sources: unknown prototype source(s) {unknown}; choose from {', '.join(SOURCES)}")
     set_threads(cfg.threads)
-    adapter = load_policy(cfg.policy)
+    adapter = load_policy(cfg.policy, cfg.env, cfg.head)
     run = Path(cfg.run) if cfg.run is not None else Path("runs") / env_slug(adapter.env_id)
     manifest_path = run / "dataset" / "manifest.json"
     manifest = _read_json(manifest_path)
@@ -138,8 +143,11 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
                        "choose another --run or pass --fresh")
     collected = _stage(
         "collect", manifest_path, manifest and collect_settings(manifest),
-        {"policy": str(cfg.policy), "steps": cfg.steps, "seed": cfg.seed}, cfg.fresh,
-        lambda: collect_run(CollectConfig(policy=cfg.policy, out=run, steps=cfg.steps,
+        {"policy": str(cfg.policy), "steps": cfg.steps, "seed": cfg.seed,
+         **{k: v for k, v in (("env", cfg.env), ("head", cfg.head)) if v is not None}},
+        cfg.fresh,
+        lambda: collect_run(CollectConfig(policy=cfg.policy, out=run, env=cfg.env, head=cfg.head,
+                                          steps=cfg.steps,
                                           seed=cfg.seed, overwrite=True, progress=cfg.progress,
                                           threads=cfg.threads)), log)
     disc_path = run / "discovery" / "config.json"

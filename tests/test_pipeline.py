@@ -55,3 +55,19 @@ def test_a_ppa_pwnet_follows_its_discovery(tmp_path):
     again = run_once(run, sources=("ppa",), epochs=2)
     assert "[discover] recomputing: epochs 1 -> 2" in again
     assert "[pwnet ppa] recomputing: an earlier stage changed" in again
+
+
+@pytest.mark.slow
+def test_explore_takes_env_and_head_like_collect(tmp_path):
+    import json
+
+    from core.errors import PolicyError
+
+    run = tmp_path / "run"
+    run_once(run, env="CartPole-v1")
+    policy = json.loads((run / "dataset" / "manifest.json").read_text())["policy"]
+    assert policy["env"] == "CartPole-v1"
+    assert all(" cached (" in ln for ln in run_once(run, env="CartPole-v1"))
+    with pytest.raises(PolicyError, match="--head, --batchnorm-train and --output-index apply to "
+                                          "plain torch modules"):
+        run_once(tmp_path / "other", head="action_net")  # as collect says for an SB3 zip

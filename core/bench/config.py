@@ -50,6 +50,13 @@ class EvaluateConfig:
     no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded."""
     epochs: int = 10
     """PW-Net training epochs."""
+    epsilon: float = 0.0
+    """Chance per step of playing a uniformly random action instead of the method's (some authors
+    evaluate their agents so: PW-Net's Pong DQN at 0.0495); recorded. 0: the method's own action.
+    The explanation and fidelity are always the greedy head's."""
+    epsilon_seed: int = 0
+    """Seed of the random actions (training t draws from default_rng([epsilon_seed, t]);
+    reproducible for the same --parallel-episodes)."""
     discovery_seeds: str = "per-training"
     """--method ppa: per-training (training t uses discovery seed t, refitted with the run's
     discovery config on the same training rows and cached in RUN/discovery_seeds/, so the ±

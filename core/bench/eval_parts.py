@@ -31,7 +31,7 @@ from core.io import atomic_write_json
 # settings of EvaluateConfig that shape a training's record
 _SHAPING = ("method", "episodes", "seed", "episode_seed", "parallel_episodes",
             "prototypes_per_class", "fill_missing", "epochs", "holdout", "viper_depth",
-            "viper_iterations", "policy", "discovery_seeds")
+            "viper_iterations", "policy", "discovery_seeds", "epsilon", "epsilon_seed")
 _CACHE: dict[tuple, tuple[Any, Any, Any]] = {}  # one entry: (task, adapter, make) of a config
 
 
@@ -108,7 +108,7 @@ def training_task(args: tuple[EvaluateConfig, int, bool]) -> dict[str, Any]:
     task, adapter, make = _factory(cfg)
     res = evaluate_factory(task, adapter, make, cfg.trainings, cfg.episodes, cfg.seed,
                            cfg.episode_seed, progress, cfg.method, cfg.parallel_episodes,
-                           only=[t])
+                           only=[t], epsilon=cfg.epsilon, epsilon_seed=cfg.epsilon_seed)
     return res["trainings"][0]
 
 

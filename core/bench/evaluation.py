@@ -39,6 +39,7 @@ from core.bench.config import EvaluateConfig
 from core.bench.eval_parts import clear_parts, run_trainings
 from core.data.classes import prototype_records
 from core.data.rollout import evaluate_episodes
+from core.data.split import duplicated_held_out
 from core.errors import PPAError
 from core.io import atomic_write_json
 from core.provenance import provenance
@@ -70,10 +71,31 @@ def se_of_means(means: list[float]) -> float:
     return float(arr.std(ddof=1) / np.sqrt(len(arr))) if len(arr) > 1 else 0.0
 
 
+def epsilon_greedy(policy_fn: Callable[[np.ndarray], np.ndarray], space: Any, epsilon: float,
+                   rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
+    """``policy_fn`` that plays, with probability ``epsilon`` per state, a uniformly random
+    action of ``space`` instead (the way some authors evaluate their agents)."""
+    import gymnasium as gym
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        a = np.array(policy_fn(obs), copy=True)  # [B] (discrete) or [B, A] (box)
+        flip = rng.random(len(a)) < epsilon  # [B]
+        if flip.any():
+            if isinstance(space, gym.spaces.Discrete):
+                a[flip] = rng.integers(space.n, size=int(flip.sum())) + int(space.start)
+            else:
+                low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
+                a[flip] = rng.uniform(low, high, size=(int(flip.sum()), *low.shape))
+        return a
+
+    return act
+
+
 def evaluate_factory(task: Task, adapter, make: PolicyFactory, trainings: int, episodes: int,
                      seed: int = 0, episode_seed: int = 100_000, progress: bool = False,
                      desc: str = "evaluate", parallel: int = 1,
-                     only: Sequence[int] | None = None) -> dict[str, Any]:
+                     only: Sequence[int] | None = None, epsilon: float = 0.0,
+                     epsilon_seed: int = 0) -> dict[str, Any]:
     """Train ``trainings`` policies with ``make(seed + t)`` and play their seeded episodes.
 
     Parameters
@@ -95,6 +117,10 @@ def evaluate_factory(task: Task, adapter, make: PolicyFactory, trainings: int, e
     only : sequence of int, optional
         Run only these trainings (indices below ``trainings``); one backend piece each
         (:mod:`core.bench.eval_parts`).
+    epsilon, epsilon_seed :
+        Play a uniformly random action with probability ``epsilon`` per step
+        (:func:`epsilon_greedy`, training t drawing from ``default_rng([epsilon_seed, t])``);
+        0 plays the method's own action. Fidelity is always the greedy one.
 
     Returns
     -------
@@ -112,12 +138,16 @@ def evaluate_factory(task: Task, adapter, make: PolicyFactory, trainings: int, e
         policy_fn, held_actions, info = make(s)
         fit_s = time.time() - t0
         ep0 = episode_seed + t * episodes
-        stats = evaluate_episodes(policy_fn, lambda: adapter.make_vec_env(1), episodes, ep0,
+        play = (policy_fn if epsilon == 0 else epsilon_greedy(
+            policy_fn, adapter.action_space, epsilon, np.random.default_rng([epsilon_seed, t])))
+        stats = evaluate_episodes(play, lambda: adapter.make_vec_env(1), episodes, ep0,
                                   progress, f"{desc} #{t}", parallel=parallel)
         runs.append({"training": t, "seed": s, "episode_seeds": [ep0 + i for i in range(episodes)],
                      "returns": [float(r) for r in stats.returns], "lengths": [int(n) for n in stats.lengths],
                      "mean": float(stats.mean), "std": float(stats.std),
-                     "fidelity": fidelity(task, held_actions), "fit_time_s": fit_s, **info})
+                     "fidelity": fidelity(task, held_actions), "fit_time_s": fit_s,
+                     **({"epsilon": epsilon, "epsilon_seed": epsilon_seed} if epsilon else {}),
+                     **info})
     return aggregate(task, runs)
 
 
@@ -243,6 +273,9 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         raise PPAError(f"--parallel-episodes must be at least 1, got {cfg.parallel_episodes}")
     if cfg.epochs < 0:
         raise PPAError(f"--epochs must be >= 0, got {cfg.epochs}")
+    if not 0 <= cfg.epsilon <= 1:
+        raise PPAError(f"--epsilon must lie in [0, 1] (the chance of a random action per step), "
+                       f"got {cfg.epsilon}")
     check_fill(cfg.fill_missing)
     check_discovery_seeds(cfg.discovery_seeds)
     check_backend(cfg.backend, cfg.address, cfg.max_retries)
@@ -260,6 +293,8 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     t0 = time.time()
     runs, backend = run_trainings(cfg, task, adapter)  # one backend piece per training, stored
     res = aggregate(task, runs)
+    res["fidelity"]["held_out_duplicates"] = duplicated_held_out(task.ds.latents, task.train_rows,
+                                                                 task.held_rows)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
     result = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "method": cfg.method,
               "env_id": task.ds.env_id, "run": str(run), "policy": str(adapter.source),
@@ -288,9 +323,14 @@ def summary(result: dict[str, Any]) -> str:
         fid = f"action agreement {100 * f['mean']:.1f} ± {100 * f['se']:.1f} %"
     else:
         fid = f"action MSE {f['mean']:.4g} ± {f['se']:.2g}"
+    dup = f.get("held_out_duplicates") or 0
+    if dup:
+        fid += (f" ({dup} of {f['held_out_states']} held-out states are copies of training states: "
+                f"not held-out fidelity; the env replays its episodes)")
+    eps = (result.get("config") or {}).get("epsilon") or 0
     seeds = [t.get("discovery_seed") for t in result["trainings"]]
     disc = (f", discovery seeds {seeds[0]}..{seeds[-1]}" if None not in seeds and len(seeds) > 1
-            else "")
+            else "") + (f", ε-greedy play with ε = {eps:g}" if eps else "")
     return (f"{result['env_id']} {result['method']}: reward {r['mean']:.2f} ± {r['se']:.2f} "
             f"({n_t} trainings x {n_e} episodes{disc}); {fid} on held-out states; "
             f"saved to {Path(result['run']) / 'eval' / (result['method'] + '.json')}")

@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 
 from core.data.config import CollectConfig
 from core.data.discretize import Discretizer
+from core.data.split import repeated_episodes
 from core.errors import DatasetError, PPAError
 from core.io import atomic_dir, check_array
 from core.rundir import RunDir
@@ -249,9 +250,16 @@ def collect_run(cfg: CollectConfig) -> str:
     arrays["head_W"] = W
     arrays["head_b"] = b
     meta = dataset_meta(adapter, disc, arrays, cfg)
+    copies = repeated_episodes(arrays["latents"], arrays["episode"])
+    meta["repeated_episodes"] = copies
     write_dataset(target, arrays, jpegs, meta, overwrite=cfg.overwrite)
     RunDir(cfg.out).forget_settings()  # a new dataset: its split and K are not decided yet
-    return summarize(load_dataset(target)) + f"\ncollected in {wall:.1f} s ({cfg.steps / wall:,.0f} steps/s)"
+    n_eps = len(np.unique(arrays["episode"]))
+    warn = (f"\nwarning  {copies} of {n_eps} episodes are copies of an earlier one (the env replays "
+            f"the same episode from every seed: held-out states will copy training states, and "
+            f"fidelity on them is not held-out fidelity)" if copies else "")
+    return (summarize(load_dataset(target)) + warn
+            + f"\ncollected in {wall:.1f} s ({cfg.steps / wall:,.0f} steps/s)")
 
 
 def dataset_meta(adapter, disc: Discretizer, arrays: dict[str, np.ndarray], cfg: CollectConfig) -> dict:

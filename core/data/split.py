@@ -12,6 +12,29 @@ import numpy as np
 from core.errors import PPAError
 
 
+def duplicated_held_out(latents: np.ndarray, train: np.ndarray, held: np.ndarray) -> int:
+    """How many held-out rows have a latent byte-for-byte equal to some training row's.
+
+    A deterministic env replays the same episode from every seeded start: its "held-out"
+    states are then copies of training states, and fidelity on them is not held-out fidelity.
+    """
+    Z = np.ascontiguousarray(latents)
+    seen = {Z[i].tobytes() for i in train}
+    return int(sum(Z[i].tobytes() in seen for i in held))
+
+
+def repeated_episodes(latents: np.ndarray, episode: np.ndarray) -> int:
+    """How many complete episodes are byte-for-byte copies of an earlier one (same latents)."""
+    Z = np.ascontiguousarray(latents)
+    seen: set[bytes] = set()
+    copies = 0
+    for e in np.unique(episode):
+        key = Z[episode == e].tobytes()
+        copies += key in seen
+        seen.add(key)
+    return copies
+
+
 def split_rows(ds, holdout: float) -> tuple[np.ndarray, np.ndarray]:
     """Hold out whole episodes: every ``round(1/holdout)``-th episode (at least one, if two exist).
 

@@ -64,6 +64,8 @@ COMMANDS: dict[str, Command] = {
     "study analyze": Command("core.study.analysis_config:StudyAnalyzeConfig",
                              "core.study.analysis:analyze_cli",
                              "group x ID/OOD interaction and PPA vs heuristic, per participant"),
+    "study power": Command("core.study.analysis_config:StudyPowerConfig", "core.study.power:power_cli",
+                           "participants needed: power of the main test by simulation (CSV + PNG)"),
     "study simulate": Command("core.study.analysis_config:StudySimulateConfig",
                               "core.study.simulate:simulate_cli",
                               "answers of scripted participants with known effects"),

@@ -100,3 +100,27 @@ class StudySimulateConfig:
     """Prototype pages per action class and source (4 classes, sources ppa and heuristic)."""
     compare_all_groups: bool = True
     """Both groups rate the prototypes (blinded); false: only the prototype group."""
+
+
+@dataclass
+class StudyPowerConfig:
+    """Power of the study's main test (the group x OOD interaction, Welch on per-participant
+    differences) by simulation: `study simulate` + the analysis over a grid of participants and
+    planted effects; prints the power curve, writes OUT/power.csv and OUT/power.png."""
+
+    out: Path
+    """Output folder."""
+    participants: tuple[int, ...] = (20, 40, 60, 80, 120)
+    """Participant counts to try (both groups together)."""
+    effects: tuple[float, ...] = (0.0, -0.4, -0.8)
+    """Planted interactions on the latent scale (`study simulate --effect`; 0 gives the false
+    positive rate)."""
+    studies: int = 100
+    """Simulated studies per grid cell (power's 95 % interval is about ±0.1 at 100)."""
+    alpha: float = 0.05
+    """Significance level of the test."""
+    seed: int = 0
+    """Seed of the grid: study k of a cell is simulated with seed seed * 100003 + k (cells share
+    the seeds, so the curve is smooth in n and the effect)."""
+    study: Path | None = None
+    """A STUDY directory: simulate its own scenarios (as `study simulate --study`)."""

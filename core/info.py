@@ -54,6 +54,8 @@ def describe(path: Path, env: str | None = None, head: str | None = None,
         from core.discovery.run import describe_discovery
 
         parts.append(describe_discovery(path))
+    if is_dataset and (path / "dataset").is_dir():
+        parts.append(describe_stages(path))
     if not parts:
         from core.agents.policy import load_policy
 
@@ -77,6 +79,50 @@ def describe(path: Path, env: str | None = None, head: str | None = None,
                          f"{ev['std_return']:.2f} over {ev['episodes']} episodes")
         parts.append("\n".join(lines))
     return "\n\n".join(parts)
+
+
+def describe_stages(run: Path) -> str:
+    """The run's recorded settings, PW-Nets and evaluations, one line each (for ``ppa info``)."""
+    from core.rundir import RunDir
+
+    rd = RunDir(run)
+    rec = rd.recorded()
+    lines = [f"settings holdout {rec.holdout}, K {rec.prototypes_per_class} (recorded by "
+             f"{rec.recorded_by.get('holdout', '?')}, {rec.source})" if rec is not None
+             else "settings none recorded yet (the first stage decides: holdout 0.2, K 1)"]
+    pw = run / "pwnet"
+    nets = sorted(p for p in pw.iterdir() if (p / "pwnet.json").exists()) if pw.is_dir() else []
+    for p in nets:
+        try:
+            meta = json.loads((p / "pwnet.json").read_text()).get("meta") or {}
+        except (OSError, ValueError, AttributeError):
+            lines.append(f"pwnet    {p.name:<12} unreadable pwnet.json")
+            continue
+        fid = meta.get("fidelity") or {}
+        fid_txt = ", ".join(f"{k} {v:.4g}" for k, v in fid.items() if isinstance(v, int | float))
+        lines.append(f"pwnet    {p.name:<12} {len(meta.get('prototypes') or [])} prototypes, "
+                     f"seed {meta.get('seed')}, held-out {fid_txt or 'n/a'}")
+    if not nets:
+        lines.append("pwnet    none (ppa pwnet RUN --prototypes SRC)")
+    ev = sorted(rd.eval.glob("*.json")) if rd.eval.is_dir() else []
+    shown = 0
+    for f in ev:
+        try:
+            res = json.loads(f.read_text())
+        except (OSError, ValueError):
+            lines.append(f"eval     {f.stem:<12} unreadable")
+            continue
+        if not isinstance(res, dict) or res.get("schema") != "ppa-eval":
+            continue
+        r = res.get("reward") or {}
+        n_t = len(res.get("trainings") or [])
+        n_e = len((res.get("trainings") or [{}])[0].get("returns") or [])
+        lines.append(f"eval     {f.stem:<12} reward {r.get('mean', float('nan')):.2f} ± "
+                     f"{r.get('se', float('nan')):.2f} ({n_t} x {n_e} episodes)")
+        shown += 1
+    if not shown:
+        lines.append("eval     none (ppa evaluate RUN --method M)")
+    return "\n".join(lines)
 
 
 def info_main(cfg: InfoConfig) -> str:

@@ -9,6 +9,7 @@ changed. Pass ``--fresh`` to recompute everything.
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,8 +33,9 @@ class PipelineConfig:
     policy: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="[POLICY]")] = Path(
         "assets/policies/LunarLander-v3")
     """Black-box policy (a `ppa train` folder, SB3 .zip, zoo folder or torch .pt)."""
-    run: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="")] = None
-    """Run directory (default: runs/<env of the policy>)."""
+    run: Annotated[Path | None, tyro.conf.arg(help_behavior_hint="", metavar="PATH")] = None
+    """Run directory (default: runs/<env of the policy>, or runs/<env>-<policy> when that one is
+    another policy's run: a run is never replaced by another policy's)."""
     env: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Env id to play, as `ppa collect --env` (default: the env the policy was trained on)."""
     head: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
@@ -115,6 +117,49 @@ def _stage(name: str, output: Path, recorded: dict | None, wanted: dict, force: 
     return True
 
 
+def _owner(run: Path) -> str | None:
+    """The policy a run's dataset was collected with (``None``: no readable dataset)."""
+    manifest = _read_json(run / "dataset" / "manifest.json")
+    return None if manifest is None else str((manifest.get("policy") or {}).get("source"))
+
+
+def policy_slug(policy: str | Path) -> str:
+    """A folder-name part for a policy: its last two path parts (``ppo-CartPole-v1_1``)."""
+    parts = [p for p in re.split(r"[\\/:]+", str(policy)) if p and p != "."][-2:]
+    parts = [p[:-4] if p.endswith((".zip", ".pth")) else p for p in parts]
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", "-".join(parts)).strip("._-") or "policy"
+
+
+def run_for(cfg: PipelineConfig, env_id: str) -> tuple[Path, str | None]:
+    """The run folder of ``cfg.policy`` and a line to say when it is not the default one.
+
+    A run folder belongs to the policy its dataset was collected with: the default,
+    ``runs/<env>``, is this policy's when free or already its own; another policy's run is
+    never replaced, this policy gets ``runs/<env>-<policy>`` instead (and a short hash of
+    the policy's path when that too belongs to another). A ``--run`` that belongs to another
+    policy is refused unless ``--fresh`` asks to replace it.
+    """
+    import hashlib
+
+    want = str(cfg.policy)
+    if cfg.run is not None:
+        run = Path(cfg.run)
+        owner = _owner(run)
+        if owner is not None and owner != want and not cfg.fresh:
+            raise PPAError(f"{run} is the run of {owner}, not of {want}: choose another --run (or "
+                           f"leave it out: this policy gets its own), or pass --fresh to replace it")
+        return run, None
+    base = Path("runs") / env_slug(env_id)
+    owner = _owner(base)
+    if owner is None or owner == want:
+        return base, None
+    run = base.with_name(f"{base.name}-{policy_slug(cfg.policy)}")
+    if _owner(run) not in (None, want):
+        run = run.with_name(f"{run.name}-{hashlib.sha256(want.encode()).hexdigest()[:8]}")
+    return run, (f"[run] {base} is the run of {owner}; this policy's run is {run} "
+                 f"(--run PATH chooses another)")
+
+
 def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path:
     """Run the stages of ``cfg.policy`` whose outputs are missing or were made otherwise.
 
@@ -135,7 +180,9 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
         raise PPAError(f"--sources: unknown prototype source(s) {unknown}; choose from {', '.join(SOURCES)}")
     set_threads(cfg.threads)
     adapter = load_policy(cfg.policy, cfg.env, cfg.head)
-    run = Path(cfg.run) if cfg.run is not None else Path("runs") / env_slug(adapter.env_id)
+    run, note = run_for(cfg, adapter.env_id)
+    if note:
+        log(note)
     manifest_path = run / "dataset" / "manifest.json"
     manifest = _read_json(manifest_path)
     if manifest is not None and not cfg.fresh and manifest.get("env_id") != adapter.env_id:

@@ -71,3 +71,36 @@ def test_explore_takes_env_and_head_like_collect(tmp_path):
     with pytest.raises(PolicyError, match="--head, --batchnorm-train and --output-index apply to "
                                           "plain torch modules"):
         run_once(tmp_path / "other", head="action_net")  # as collect says for an SB3 zip
+
+
+def _own(run: Path, policy: str) -> None:
+    import json
+
+    (run / "dataset").mkdir(parents=True)
+    (run / "dataset" / "manifest.json").write_text(json.dumps({"policy": {"source": policy}}))
+
+
+def test_a_run_folder_belongs_to_its_policy(tmp_path, monkeypatch):
+    from core.errors import PPAError
+    from core.pipeline import run_for
+
+    monkeypatch.chdir(tmp_path)
+
+    def cfg(policy, **kw):
+        return PipelineConfig(policy=Path(policy), **kw)
+
+    assert run_for(cfg("a/CartPole-v1"), "CartPole-v1") == (Path("runs/CartPole-v1"), None)
+    _own(Path("runs/CartPole-v1"), "a/CartPole-v1")
+    assert run_for(cfg("a/CartPole-v1"), "CartPole-v1") == (Path("runs/CartPole-v1"), None)
+    run, note = run_for(cfg("zoo/ppo/CartPole-v1_1"), "CartPole-v1")
+    assert run == Path("runs/CartPole-v1-ppo-CartPole-v1_1")
+    assert note == ("[run] runs/CartPole-v1 is the run of a/CartPole-v1; this policy's run is "
+                    "runs/CartPole-v1-ppo-CartPole-v1_1 (--run PATH chooses another)")
+    _own(run, "other/ppo/CartPole-v1_1")  # the same slug, another policy: a hashed name
+    again, _ = run_for(cfg("zoo/ppo/CartPole-v1_1"), "CartPole-v1")
+    assert again.name.startswith("CartPole-v1-ppo-CartPole-v1_1-") and len(again.name) == 38
+    with pytest.raises(PPAError, match=r"runs/CartPole-v1 is the run of a/CartPole-v1, not of "
+                                       r"b/x.zip: choose another --run"):
+        run_for(cfg("b/x.zip", run=Path("runs/CartPole-v1")), "CartPole-v1")
+    assert run_for(cfg("b/x.zip", run=Path("runs/CartPole-v1"), fresh=True), "CartPole-v1")[0] == \
+        Path("runs/CartPole-v1")  # --fresh replaces it, as asked

@@ -207,3 +207,19 @@ def test_the_study_build_refuses_a_k_that_is_not_the_runs(acro: Path, tmp_path: 
     with pytest.raises(PPAError, match=r"prototypes_per_class: --prototypes-per-class 2 "
                                        r"disagrees with this run's recorded"):
         build(spec)
+
+
+@pytest.mark.slow
+def test_info_lists_the_runs_settings_pwnets_and_evaluations(acro: Path, capsys) -> None:
+    assert main(["info", str(acro)]) == 0
+    out = capsys.readouterr().out
+    assert "settings none recorded yet" in out and "pwnet    none" in out and "eval     none" in out
+    assert main(["pwnet", str(acro), "--prototypes", "heuristic", "--epochs", "1"]) == 0
+    assert main(["evaluate", str(acro), "--method", "blackbox", "--trainings", "1",
+                 "--episodes", "1", "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["info", str(acro)]) == 0
+    out = capsys.readouterr().out
+    assert "settings holdout 0.2, K 1 (recorded by ppa pwnet" in out
+    assert "pwnet    heuristic    3 prototypes, seed 0, held-out agreement" in out
+    assert "eval     blackbox     reward" in out and "(1 x 1 episodes)" in out

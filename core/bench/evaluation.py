@@ -331,8 +331,10 @@ def summary(result: dict[str, Any]) -> str:
     seeds = [t.get("discovery_seed") for t in result["trainings"]]
     disc = (f", discovery seeds {seeds[0]}..{seeds[-1]}" if None not in seeds and len(seeds) > 1
             else "") + (f", ε-greedy play with ε = {eps:g}" if eps else "")
+    runs = (f"{n_t} groups x {n_e} episodes, nothing trained" if result["method"] == "blackbox"
+            else f"{n_t} trainings x {n_e} episodes")
     return (f"{result['env_id']} {result['method']}: reward {r['mean']:.2f} ± {r['se']:.2f} "
-            f"({n_t} trainings x {n_e} episodes{disc}); {fid} on held-out states; "
+            f"({runs}{disc}); {fid} on held-out states; "
             f"saved to {Path(result['run']) / 'eval' / (result['method'] + '.json')}")
 
 

@@ -11,7 +11,7 @@ import tyro
 from core.threads import DEFAULT_THREADS
 
 PROJECTIONS = ("per_prototype", "shared", "identity")
-SOURCES = ("ppa", "ppa-stable", "heuristic", "kmeans", "learned", "random")
+SOURCES = ("ppa", "ppa-stable", "heuristic", "human", "kmeans", "learned", "random")
 FILL_MISSING = ("none", "heuristic")
 """Missing-class rules (see :mod:`core.pwnet.prototypes`): a class a source gives no prototype
 keeps none, or gets the heuristic source's prototype."""
@@ -61,7 +61,8 @@ class PWNetRunConfig:
     """Run directory (holds dataset/, and discovery/ for the ppa source)."""
     prototypes: str = "ppa"
     """Prototype source: ppa (RUN/discovery/prototypes.json), ppa-stable (grounded where 5 discovery
-    seeds agree), heuristic, kmeans, learned (PW-Net*) or random."""
+    seeds agree), heuristic, human (the set a person curated: RUN/pwnet/human/prototypes.json),
+    kmeans, learned (PW-Net*) or random."""
     prototypes_per_class: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Prototypes per action class K (heuristic, kmeans, learned, random; ppa takes what
     discovery found). Default: the run's recorded K (RUN/settings.json), else 1; a value that

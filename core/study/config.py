@@ -76,9 +76,10 @@ class BuildSpec:
     attention_value: int = 2
     """The rating the attention check asks for."""
     curated: str = ""
-    """A human-curated comparison set: a JSON list of ``{"class_name", "image"}`` (image paths
-    relative to that file), one or more per action class; empty: PW-Net's heuristic prototypes
-    of the run (named so to participants' researchers: not "human-curated")."""
+    """The comparison set: ``human`` (the run's RUN/pwnet/human/prototypes.json, curated in the
+    viewer), ``heuristic`` (PW-Net's heuristic prototypes of the run, named so: not
+    "human-curated"), or a JSON list of ``{"class_name", "image"}`` (image paths relative to
+    that file); empty: human when the run has a curated set, else heuristic."""
 
     @classmethod
     def load(cls, path: str | Path) -> BuildSpec:

@@ -273,15 +273,19 @@ def write_curated_prototypes(path: Path, out: Path,
     return rows
 
 
-def write_heuristic_prototypes(run: Path, out: Path, per_class: int) -> list[dict[str, Any]]:
-    """The comparison set by default: PW-Net's heuristic prototypes of the run (the same rows
-    as ``ppa pwnet --prototypes heuristic``; not human-curated), copied into
-    ``out/prototypes/hNN.jpg``."""
-    from core.pwnet.sources import heuristic
+def write_human_prototypes(run: Path, out: Path) -> list[dict[str, Any]]:
+    """The run's human-curated set (``RUN/pwnet/human/prototypes.json``, picked in the viewer or
+    with :func:`core.pwnet.sources.human.save_curated`), copied into ``out/prototypes/hNN.jpg``."""
+    from core.pwnet.sources import human
     from core.pwnet.task import load_task
 
     task = load_task(run)
-    protos = heuristic.select(task, per_class=per_class)
+    rows = _copy_frames(task, human.select(task), out, "heuristic")  # the analysis' comparison key
+    return [{**r, "curated_from": str(run / "pwnet" / "human" / "prototypes.json")} for r in rows]
+
+
+def _copy_frames(task: Any, protos: Any, out: Path, source: str) -> list[dict[str, Any]]:
+    """A comparison set's frames as ``out/prototypes/hNN.jpg``, class by class."""
     names = task.ds.class_names
     (out / "prototypes").mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
@@ -291,8 +295,19 @@ def write_heuristic_prototypes(run: Path, out: Path, per_class: int) -> list[dic
         rel = f"prototypes/{hid}.jpg"
         (out / rel).write_bytes(task.ds.frame_jpeg(int(idx)))
         rows.append({"id": hid, "class": int(cls), "class_name": str(names[int(cls)]),
-                     "index": int(idx), "image": rel, "source": "heuristic"})
+                     "index": int(idx), "image": rel, "source": source})
     return rows
+
+
+def write_heuristic_prototypes(run: Path, out: Path, per_class: int) -> list[dict[str, Any]]:
+    """The comparison set by default: PW-Net's heuristic prototypes of the run (the same rows
+    as ``ppa pwnet --prototypes heuristic``; not human-curated), copied into
+    ``out/prototypes/hNN.jpg``."""
+    from core.pwnet.sources import heuristic
+    from core.pwnet.task import load_task
+
+    task = load_task(run)
+    return _copy_frames(task, heuristic.select(task, per_class=per_class), out, "heuristic")
 
 
 def practice_frames(ep: Episode, decision_step: int, clip_len: int) -> list[np.ndarray]:
@@ -391,10 +406,14 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]
                          "last_frame": f"clips/{sid}_last.png",
                          "outcome_clip": f"clips/{sid}_outcome.gif"})
         protos = write_prototypes(Path(spec.run), tmp, spec.prototypes_per_class)
-        if spec.curated:
-            heur = write_curated_prototypes(Path(spec.curated), tmp, list(disc.class_names))
-        else:
+        human = Path(spec.run) / "pwnet" / "human" / "prototypes.json"
+        curated = spec.curated or ("human" if human.exists() else "heuristic")
+        if curated == "human":
+            heur = write_human_prototypes(Path(spec.run), tmp)
+        elif curated == "heuristic":
             heur = write_heuristic_prototypes(Path(spec.run), tmp, spec.prototypes_per_class)
+        else:
+            heur = write_curated_prototypes(Path(spec.curated), tmp, list(disc.class_names))
         ids = [c for c in scen if c.condition == "id"] or scen
         practice = practice_frames(ids[0].episode, ids[0].decision_step, spec.clip_len)
         (tmp / "clips" / "practice.gif").write_bytes(_gif(practice, spec.frame_size))
@@ -402,7 +421,7 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]
                "prototypes": protos, "heuristic_prototypes": heur,
                "practice": {"id": "practice", "clip": "clips/practice.gif"},
                "attention_value": spec.attention_value,
-               "comparison_set": CURATED_NAME if spec.curated else HEURISTIC_NAME,
+               "comparison_set": HEURISTIC_NAME if curated == "heuristic" else CURATED_NAME,
                "blackbox_text": BLACKBOX_TEXT, "class_names": sorted({p["class_name"]
                                                                       for p in protos})}
         (tmp / STUDY_FILE).write_text(json.dumps(doc, indent=1))

@@ -36,6 +36,7 @@ from torch import Tensor
 
 from core.discovery import _numba_kernels
 from core.discovery._blas import single_blas
+from core.discovery.arrays import PatchArrays, save_patches  # noqa: F401 - save_patches re-exported
 
 #: RMS radius below which a set counts as identical points (quality 1).
 RADIUS_EPS = 1e-12
@@ -180,35 +181,13 @@ def build_patches(points: Tensor, anchors: Tensor, m: int = 3, n_candidates: int
 
 # -- the viewer's patches on disk (RUN/discovery/patches.npz) ---------------------------------
 
-def save_patches(path: str | Path, patches: dict[str, np.ndarray]) -> None:
-    """Write :meth:`core.discovery.PPA.patch_summary`'s patches to ``patches.npz``.
-
-    Keys: ``anchor_idx`` [A] int64 (dataset rows), ``members`` [A, L] int64 (-1 padded),
-    ``centers`` [A, D] float32, ``bases`` [A, D, m] float32.
-    """
-    np.savez(path, **{k: patches[k] for k in ("anchor_idx", "members", "centers", "bases")})
-
-
 def load_patches(path: str | Path) -> Patches:
     """Read ``patches.npz`` (:func:`save_patches`) as :class:`Patches` on the CPU.
 
     ``anchors`` and ``members`` are dataset rows (the patches were built on the whole
-    dataset); ``bases`` are ``[A, D, m]``.
-
-    Raises
-    ------
-    ValueError
-        A key is missing or the shapes do not agree.
+    dataset); ``bases`` are ``[A, D, m]``. Read by :meth:`PatchArrays.load` (ValueError when a
+    key is missing or the shapes do not agree).
     """
-    with np.load(path, allow_pickle=False) as f:
-        anchors, members = f["anchor_idx"].astype(np.int64), f["members"].astype(np.int64)
-        centers, bases = f["centers"].astype(np.float64), f["bases"].astype(np.float64)
-    A = len(anchors)
-    if members.shape[0] != A or centers.shape[0] != A or bases.ndim != 3 or bases.shape[:2] != (
-            A, centers.shape[1]):
-        raise ValueError(f"{path}: inconsistent shapes anchor_idx {anchors.shape}, members "
-                         f"{members.shape}, centers {centers.shape}, bases {bases.shape} "
-                         f"(expected [A], [A, L], [A, D], [A, D, m])")
-    return Patches(torch.as_tensor(anchors), torch.as_tensor(members),
-                   torch.as_tensor((members >= 0).sum(1)), torch.as_tensor(centers),
-                   torch.as_tensor(bases))
+    a = PatchArrays.load(path)
+    return Patches(torch.as_tensor(a.anchors), torch.as_tensor(a.members), torch.as_tensor(a.counts),
+                   torch.as_tensor(a.centers), torch.as_tensor(a.bases))

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from pathlib import Path
-
-import numpy as np
 import torch
 from torch import Tensor, nn
+
+from core.discovery.arrays import ProxyArrays  # noqa: F401 - re-exported: its home before arrays.py
 
 
 class Proxies(nn.Module):
@@ -51,27 +49,3 @@ class Proxies(nn.Module):
     def forward(self) -> Tensor:
         """The trained proxies theta_q [P, D]."""
         return self.theta_q
-
-
-@dataclass(frozen=True)
-class ProxyArrays:
-    """Trained proxies as arrays, as ``RUN/discovery/proxies.npz`` holds them."""
-
-    theta_q: np.ndarray  # [P, D] float32, as trained (not normalised)
-    theta_m: np.ndarray  # [P, D] float32, the momentum copy (what grounding reads)
-    labels: np.ndarray  # [P] int64, class of each proxy
-
-    def save(self, path: str | Path) -> None:
-        """Write ``proxies.npz`` (keys ``theta_q``, ``theta_m``, ``proxy_labels``)."""
-        np.savez(path, theta_q=self.theta_q, theta_m=self.theta_m, proxy_labels=self.labels)
-
-    @classmethod
-    def load(cls, path: str | Path) -> ProxyArrays:
-        """Read ``proxies.npz``; raises ValueError when the shapes do not agree."""
-        with np.load(path, allow_pickle=False) as f:
-            q, m = f["theta_q"].astype(np.float32), f["theta_m"].astype(np.float32)
-            labels = f["proxy_labels"].astype(np.int64)
-        if q.ndim != 2 or q.shape != m.shape or labels.shape != (len(q),):
-            raise ValueError(f"{path}: theta_q {q.shape}, theta_m {m.shape} and proxy_labels "
-                             f"{labels.shape} do not agree (expected [P, D], [P, D], [P])")
-        return cls(q, m, labels)

@@ -8,16 +8,19 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
-from torch import Tensor
 
 from core.data.discretize import Discretizer
+
+if TYPE_CHECKING:  # no torch import here: the viewer reads W' and classes without it
+    from torch import Tensor
 
 
 def pwnet_similarity(d: Tensor) -> Tensor:
     """PW-Net's similarity ``log((d + 1) / (d + 1e-5))`` of squared distances ``d`` (any shape)."""
-    return torch.log((d + 1.0) / (d + 1e-5))
+    return ((d + 1.0) / (d + 1e-5)).log()
 
 
 def pwnet_similarity_np(d: np.ndarray) -> np.ndarray:

@@ -10,7 +10,8 @@ Layout read (written by ``ppa collect`` / discovery / PW-Net training)::
     RUN/discovery/proxies.npz       theta_q [P,D], theta_m [P,D], proxy_labels [P]
 
 Discovery's files are read with core's own types and readers (``ProxyArrays``,
-``load_patches``, ``read_prototype_records``), the same ones discovery writes with.
+``PatchArrays``, ``read_prototype_records``), the same ones discovery writes with; none of
+them imports torch (the viewer starts without it unless a trained PW-Net is loaded).
     RUN/discovery/embedding.npy     unit embeddings of all states [n, D]
     RUN/discovery/patches.npz       anchor_idx [A], members [A,L] (-1 pad), centers [A,D],
                                     bases [A,D,m]
@@ -32,8 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from core.data.dataset import Dataset, load_dataset
-from core.discovery.patches import Patches, load_patches
-from core.discovery.proxies import ProxyArrays
+from core.discovery.arrays import PatchArrays, ProxyArrays
 from core.errors import PPAError
 from core.pwnet.prototype_set import read_prototype_rows
 
@@ -109,7 +109,7 @@ class RunData:
     ds: Dataset
     embedding: np.ndarray | None = None
     proxies: ProxyArrays | None = None  # discovery's proxies (core type)
-    patches: Patches | None = None  # discovery's patches for the viewer (core type, CPU tensors)
+    patches: PatchArrays | None = None  # discovery's patches for the viewer (core type, numpy)
     prototype_sets: dict[str, PrototypeSet] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     set_aliases: dict[str, str] = field(default_factory=dict)  # source -> key in prototype_sets
@@ -212,7 +212,7 @@ def load_run(run_dir: str | Path) -> RunData:
         if (disc / "proxies.npz").exists():
             data.proxies = ProxyArrays.load(disc / "proxies.npz")
         if (disc / "patches.npz").exists():
-            data.patches = load_patches(disc / "patches.npz")
+            data.patches = PatchArrays.load(disc / "patches.npz")
         if (disc / "prototypes.json").exists():
             base = _read_prototypes(disc / "prototypes.json", "ppa", n)
             pw_ppa = run_dir / "pwnet" / "ppa" / "prototypes.json"

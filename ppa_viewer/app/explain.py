@@ -17,7 +17,7 @@ import numpy as np
 
 from core.data.classes import read_prototype_records
 from core.data.dataset import Dataset
-from core.pwnet.primitives import fixed_weights, output_class
+from core.pwnet.primitives import fixed_weights, output_class, pwnet_similarity_np
 from ppa_viewer.app.data import PrototypeSet
 
 
@@ -39,31 +39,23 @@ class Scorer(Protocol):
 class LatentScorer:
     """Stand-in for PW-Net: the k-means baseline's rule, similarity in raw z with the fixed ``W'``.
 
-    It is a :class:`core.pwnet.model.PWNetModule` with the ``identity`` projection (nothing to
-    train), so its distance and similarity are PW-Net's own.
+    What a :class:`core.pwnet.model.PWNetModule` with the ``identity`` projection computes
+    (nothing to train): ``d_j = ||z - z_j||^2`` in float32 and PW-Net's own similarity
+    (:func:`core.pwnet.primitives.pwnet_similarity_np`), in numpy, so a run without a trained
+    PW-Net is explained without importing torch (a test checks it against the module).
     """
 
     def __init__(self, ds: Dataset, protos: PrototypeSet) -> None:
-        import torch
-
-        from core.pwnet.model import OutputSpec, PWNetModule
-
         self.ds = ds
         self.protos = protos
         self.valid = protos.valid
-        zp = ds.latents[np.where(self.valid, protos.index, 0)].astype(np.float32)  # [P, d]
+        self.zp = ds.latents[np.where(self.valid, protos.index, 0)].astype(np.float32)  # [P, d]
         self.W = fixed_weights(ds.discretizer, ds.n_classes, ds.actions.shape[1], protos.label)
-        kind = "discrete" if ds.discretizer.kind == "discrete" else "box"
-        self.module = PWNetModule(torch.as_tensor(zp), OutputSpec(kind, self.W),
-                                  projection="identity").eval()
         self.source = f"stand-in: latent similarity, fixed W' ({protos.source} set; no PW-Net yet)"
 
     def explain(self, z: np.ndarray) -> Explanation:
-        import torch
-
-        with torch.inference_mode():
-            s = self.module.similarities(torch.as_tensor(np.asarray(z, np.float32))[None])[0]
-        sims = np.where(self.valid, s.numpy().astype(np.float64), np.nan)
+        d = ((np.asarray(z, np.float32)[None] - self.zp) ** 2).sum(-1)  # [P], as the module's
+        sims = np.where(self.valid, pwnet_similarity_np(d), np.nan)
         contrib = np.nan_to_num(sims)[:, None] * self.W
         out = contrib.sum(0)
         nearest = int(np.nanargmax(sims)) if np.isfinite(sims).any() else -1

@@ -390,9 +390,9 @@ class ViewerState:
         ring = np.linspace(0, 2 * np.pi, segments, endpoint=False)
         ds_labels = self.data.ds.labels
         cap = PATCH_MAX_FRACTION * self.cloud_radius()
-        members, anchors = pt.members.numpy(), pt.anchors.numpy()
-        centers = pt.centers.numpy().astype(np.float32)  # [A, D]
-        bases = pt.bases.numpy().astype(np.float32).transpose(0, 2, 1)  # [A, D, m] -> [A, m, D]
+        members, anchors = pt.members, pt.anchors
+        centers = pt.centers.astype(np.float32)  # [A, D]
+        bases = pt.bases.astype(np.float32).transpose(0, 2, 1)  # [A, D, m] -> [A, m, D]
         for a in range(min(count, len(anchors))):
             mem = members[a][members[a] >= 0]
             c = centers[a]

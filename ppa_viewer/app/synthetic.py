@@ -16,8 +16,7 @@ import cv2
 import numpy as np
 
 from core.data.dataset import encode_jpeg, load_dataset, write_dataset
-from core.discovery.patches import save_patches
-from core.discovery.proxies import ProxyArrays
+from core.discovery.arrays import ProxyArrays, save_patches
 
 CLASS_RGB = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)]
 

@@ -197,8 +197,7 @@ class ClientSession:
                     cb.on_update(self._class_toggle(c))
                     self.gui_classes.append(cb)
             with gui.add_folder("Patches"):
-                n_patch = (int(st.data.patches.anchors.numel()) if st.data.patches is not None
-                           else 0)
+                n_patch = len(st.data.patches) if st.data.patches is not None else 0
                 self.gui_patches = gui.add_checkbox("local patches", n_patch > 0, disabled=n_patch == 0,
                                                     hint="translucent discs: local PCA planes")
                 self.gui_patch_count = gui.add_slider("patch count", 0, max(n_patch, 1), 1,

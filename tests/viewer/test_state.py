@@ -207,3 +207,44 @@ def test_box_contributions_name_the_control() -> None:
     md = panel_markdown(p, ["gas", "brake", "left", "right"], discrete=False,
                         controls=("steer", "gas", "brake"))
     assert "+0.50 on gas" in md and "-0.20 on steer" in md and "a[" not in md
+
+
+def test_stand_in_scorer_is_pwnets_identity_module(st: ViewerState) -> None:
+    """The numpy stand-in computes what PW-Net's ``identity`` module does (float32 distances)."""
+    import torch
+
+    from core.pwnet.model import OutputSpec, PWNetModule
+
+    st.source = "kmeans"
+    sc = st.scorer()
+    assert isinstance(sc, LatentScorer)
+    module = PWNetModule(torch.as_tensor(sc.zp), OutputSpec("discrete", sc.W), projection="identity").eval()
+    for i in (0, 57, 399):
+        z = st.data.ds.latents[i]
+        with torch.inference_mode():
+            want = module.similarities(torch.as_tensor(z)[None])[0].numpy()
+        np.testing.assert_allclose(sc.explain(z).sims, want, rtol=1e-5, atol=1e-5)
+
+
+def test_the_viewer_starts_and_explains_without_torch(syn_run) -> None:
+    """Serving a run without a trained PW-Net imports no torch (about 180 MB and seconds of the
+    first frame at 100k states, issue #31): load, project, pick, panel, patches, proxies."""
+    import subprocess
+    import sys
+
+    code = f"""
+import sys
+import numpy as np
+from core.data.projection import ProjectionParams
+from ppa_viewer.app.server import App, ViewConfig
+from ppa_viewer.app.data import load_run
+from ppa_viewer.app.state import ProjectionStore, ViewerState
+data = load_run({str(syn_run)!r})
+st = ViewerState(data, ProjectionStore(data, use_disk_cache=False), params=ProjectionParams(method="pca"))
+assert st.panel(3).expl is not None and st.patch_discs(5) and st.proxy_positions() is not None
+bad = sorted(m for m in ("torch", "numba", "umap", "sklearn") if m in sys.modules)
+print(",".join(bad) or "clean")
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "clean"

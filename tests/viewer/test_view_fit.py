@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from core.data.projection import ProjectionParams
 from ppa_viewer.app.camera import fit_camera, free_fraction, in_view
@@ -130,8 +129,8 @@ def test_patch_discs_are_bounded_by_the_clouds_scale(syn_run: Path) -> None:
     rng = np.random.default_rng(1)
     pt = data.patches
     members = rng.choice(data.n, tuple(pt.members.shape))  # members spread over the whole cloud
-    pt.members[:] = torch.as_tensor(members)
-    n_patches = int(pt.anchors.numel())
+    pt.members[:] = members
+    n_patches = len(pt)
     st = ViewerState(data, ProjectionStore(data), params=ProjectionParams(method="pca"))
     cap = PATCH_MAX_FRACTION * st.cloud_radius()
     spread = np.sqrt(((st.coords[members[0]] - st.coords[members[0]].mean(0)) ** 2)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import threading
 import time
 import zipfile
 from dataclasses import dataclass, field
@@ -25,6 +26,7 @@ from tqdm.auto import tqdm
 
 from core.data.config import CollectConfig
 from core.data.discretize import Discretizer
+from core.data.frames import FrameIndex
 from core.errors import DatasetError, PPAError
 from core.io import atomic_dir
 from core.rundir import RunDir
@@ -49,6 +51,9 @@ ARRAYS: dict[str, str] = {
 }
 
 
+_FRAMES_LOCK = threading.Lock()
+
+
 @dataclass
 class Dataset:
     """A loaded rollout dataset. Arrays share their first dimension ``n``."""
@@ -66,7 +71,7 @@ class Dataset:
     obs: np.ndarray | None = None  # float32 [n, ...] for small (non-pixel) observations
     head_W: np.ndarray | None = None  # float32 [a, d]
     head_b: np.ndarray | None = None  # float32 [a]
-    _zip: zipfile.ZipFile | None = field(default=None, repr=False)
+    _frames: FrameIndex | None = field(default=None, repr=False)
 
     def __len__(self) -> int:
         return int(self.latents.shape[0])
@@ -97,9 +102,11 @@ class Dataset:
         """The JPEG bytes of step ``i``'s frame."""
         if not self.has_frames:
             raise DatasetError(f"dataset {self.path} was collected without frames")
-        if self._zip is None:
-            self._zip = zipfile.ZipFile(self.path / "frames.zip")
-        return self._zip.read(f"{int(i):07d}.jpg")
+        if self._frames is None:
+            with _FRAMES_LOCK:  # one index, however many threads ask first
+                if self._frames is None:
+                    self._frames = FrameIndex(self.path / "frames.zip")
+        return self._frames.read(i)
 
     def frame(self, i: int) -> np.ndarray:
         """Step ``i``'s frame as an RGB uint8 array ``[H, W, 3]``."""
@@ -339,20 +346,22 @@ def load_dataset(path: str | Path) -> Dataset:
     for k, dtype in ARRAYS.items():
         if str(arrays[k].dtype) != dtype:
             raise DatasetError(f"dataset {path}: {k}.npy has dtype {arrays[k].dtype}, expected {dtype}")
+    frames = None
     if manifest.get("frames", {}).get("count", 0):
         zpath = path / "frames.zip"
         if not zpath.exists():
             raise DatasetError(f"dataset {path}: frames.zip is missing")
         try:
-            with zipfile.ZipFile(zpath) as zf:
-                count = len(zf.namelist())
+            frames = FrameIndex(zpath)  # kept: the first frame read does not parse it again
+            count = len(frames)
         except zipfile.BadZipFile as e:
             raise DatasetError(f"dataset {path}: frames.zip is corrupt ({e})") from e
         if count != manifest["frames"]["count"]:
             raise DatasetError(f"dataset {path}: frames.zip holds {count} frames, expected "
                                f"{manifest['frames']['count']}")
     return Dataset(path=path, manifest=manifest, **{k: arrays[k] for k in ARRAYS},
-                   obs=arrays.get("obs"), head_W=arrays.get("head_W"), head_b=arrays.get("head_b"))
+                   obs=arrays.get("obs"), head_W=arrays.get("head_W"), head_b=arrays.get("head_b"),
+                   _frames=frames)
 
 
 def episode_returns(ds: Dataset) -> np.ndarray:

@@ -144,8 +144,12 @@ class SceneDrawer:
                     f"{base}/arrows", arrows, colors=_darker(col, 0.5), shaft_radius=0.006,
                     head_radius=0.016, head_length=0.03))
 
-    def extent_points(self) -> np.ndarray:
-        """Everything the camera must see: states, prototype frames' corners, proxies. [n, 3]."""
+    def extent_points(self, frame_side: int | None = None) -> np.ndarray:
+        """Everything the camera must see: states, prototype frames' corners, proxies. [n, 3].
+
+        ``frame_side``: frames taken as squares of this side (pixels) instead of reading one
+        (a square of a frame's longest side holds the frame: the fit is a little looser).
+        """
         st = self.st
         parts = [st.coords.astype(np.float64)]
         p = st.protos
@@ -153,7 +157,8 @@ class SceneDrawer:
             pos = st.prototype_positions()[p.valid]
             parts.append(pos)
             if self.show_frames and st.data.ds.has_frames:
-                shape = st.data.ds.frame(int(p.index[p.valid][0])).shape
+                shape = ((frame_side, frame_side) if frame_side else
+                         st.data.ds.frame(int(p.index[p.valid][0])).shape)
                 shape = (shape[0] + 10, shape[1] + 10)  # with the border :func:`framed` adds
                 parts += [frame_corners(*frame_box(x, shape)) for x in pos]
             prox = st.proxy_positions() if self.show_proxies else None

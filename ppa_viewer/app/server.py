@@ -134,8 +134,8 @@ class App:
         if cfg.source is not None and self.data.set_key(cfg.source) is None:
             raise PPAError(f"prototype set {cfg.source!r} not found; this run has "
                            f"{sorted(self.data.set_aliases) or 'none'}")
-        # opening frames.zip reads its whole central directory (~1 s per 100k frames): do it
-        # beside the projection load, not when the first client connects
+        # the first frame read opens frames.zip (its index is read at load, see
+        # core/data/frames.py): done beside the projection load, not when a client connects
         self._warm = threading.Thread(target=self._open_frames, daemon=True)
         self._warm.start()
         self.store = ProjectionStore(self.data, use_disk_cache=cfg.cache)
@@ -161,11 +161,14 @@ class App:
         """Fit the pose new clients start with (and "Reset View" returns to) to the data.
 
         Each session refits its own camera to its canvas once connected; this pose, for a
-        nominal canvas, keeps the first frames and "Reset View" framed too.
+        nominal canvas, keeps the first frames and "Reset View" framed too. Frames count as
+        squares of the manifest's longest side: no frame is read here, before any client is
+        served (at 100k states that read waited for frames.zip's index, issue #31).
         """
         cam = self.server.initial_camera
         drawer = SceneDrawer(self.server.scene, self.new_state())  # draws nothing: extent only
-        fit = fit_camera(drawer.extent_points(), cam.fov, width / height,
+        side = int(self.data.ds.manifest.get("frame_size") or 0) or None
+        fit = fit_camera(drawer.extent_points(frame_side=side), cam.fov, width / height,
                          free=free_fraction(width))
         cam.position, cam.look_at = tuple(fit.position), tuple(fit.look_at)
 

@@ -74,7 +74,7 @@ def point_pixels(page, n: int) -> list[tuple[float, float]]:
 
     from ppa_viewer.app.data import class_colors
 
-    buf = np.frombuffer(page.screenshot(), np.uint8)
+    buf = np.frombuffer(page.screenshot(timeout=120_000), np.uint8)  # slow on a loaded machine
     img = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB).astype(int)
     img[:, 860:] = 255
     mask = np.zeros(img.shape[:2], bool)

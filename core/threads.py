@@ -45,8 +45,14 @@ def validate_threads(n: int) -> int:
     return n
 
 
-def set_threads(n: int = DEFAULT_THREADS) -> dict[str, Any]:
-    """Run torch, numba and BLAS on ``n`` threads from now on; returns :func:`current`."""
+def set_threads(n: int = DEFAULT_THREADS, load: bool = True) -> dict[str, Any] | None:
+    """Run torch, numba and BLAS on ``n`` threads from now on; returns :func:`current`.
+
+    ``load=False`` imports neither torch nor numba (``ppa view`` may never need them: torch
+    alone is ~180 MB and seconds of start-up): the ones already imported are set, the
+    environment variables cover torch when it loads later (it reads ``OMP_NUM_THREADS`` at
+    import), and nothing is returned.
+    """
     global _blas_limit, _requested
     n = validate_threads(n)
     _requested = n
@@ -54,21 +60,23 @@ def set_threads(n: int = DEFAULT_THREADS) -> dict[str, Any]:
         os.environ.setdefault(var, str(n))
     # numba's thread pool, when it starts, resets the OpenMP threads torch shares with it (to
     # the core count): start it first, so torch's setting below is the one that stays
-    _set_numba(n)
-    import torch
+    if load or "numba" in sys.modules:
+        _set_numba(n)
+    if load or "torch" in sys.modules:
+        import torch
 
-    torch.set_num_threads(n)
-    try:
-        torch.set_num_interop_threads(n)
-    except RuntimeError:  # only settable before the first parallel op; intra-op is what counts
-        pass
+        torch.set_num_threads(n)
+        try:
+            torch.set_num_interop_threads(n)
+        except RuntimeError:  # only settable before the first parallel op; intra-op is what counts
+            pass
     try:
         from threadpoolctl import threadpool_limits
 
         _blas_limit = threadpool_limits(limits=n)
     except ImportError:  # pragma: no cover - threadpoolctl ships with scikit-learn
         _blas_limit = None
-    return current()
+    return current() if load else None
 
 
 def _set_numba(n: int) -> int | None:

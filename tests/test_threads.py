@@ -127,3 +127,15 @@ def test_one_thread_survives_numba_and_provenance_in_a_fresh_process():
                          timeout=240, env={**__import__("os").environ, "OMP_NUM_THREADS": "1"})
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["1", "1", "1"]
+
+
+def test_set_threads_without_loading_imports_neither_torch_nor_numba():
+    """``ppa view``'s call: the environment is set, torch and numba stay unimported."""
+    code = ("import os, sys\nfrom core.threads import set_threads\n"
+            "assert set_threads(1, load=False) is None\n"
+            "print(os.environ['OMP_NUM_THREADS'], 'torch' in sys.modules, 'numba' in sys.modules)")
+    env = {k: v for k, v in __import__("os").environ.items() if k != "OMP_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO,
+                         env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["1", "False", "False"]

@@ -213,7 +213,7 @@ class App:
 
 def view(cfg: ViewConfig) -> None:
     """``ppa view``: serve until interrupted."""
-    set_threads(cfg.threads)
+    set_threads(cfg.threads, load=False)  # no torch or numba until a PW-Net, live mode or UMAP needs it
     app = App(cfg, log=_log)
     _log(f"PPA Viewer for {cfg.run} at {app.url}")
     try:

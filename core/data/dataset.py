@@ -108,6 +108,27 @@ class Dataset:
                     self._frames = FrameIndex(self.path / "frames.zip")
         return self._frames.read(i)
 
+    def subset(self, rows: np.ndarray) -> Dataset:
+        """A dataset of these rows only (in memory; frame ``j`` is row ``rows[j]``'s).
+
+        The manifest's ``n_steps`` is the subset's; ``subset_of`` records the full size.
+        """
+        rows = np.asarray(rows, np.int64)
+        manifest = dict(self.manifest, n_steps=len(rows),
+                        subset_of=int(self.manifest.get("subset_of", len(self))))
+        if self.has_frames:
+            manifest["frames"] = dict(self.manifest["frames"], count=len(rows))
+        take = {k: np.ascontiguousarray(getattr(self, k)[rows]) for k in ARRAYS}
+        frames = self._frames
+        if self.has_frames:
+            if frames is None:
+                self.frame_jpeg(0)  # opens the index
+                frames = self._frames
+            frames = frames.take(rows)
+        return Dataset(path=self.path, manifest=manifest, **take,
+                       obs=None if self.obs is None else np.ascontiguousarray(self.obs[rows]),
+                       head_W=self.head_W, head_b=self.head_b, _frames=frames)
+
     def frame(self, i: int) -> np.ndarray:
         """Step ``i``'s frame as an RGB uint8 array ``[H, W, 3]``."""
         buf = np.frombuffer(self.frame_jpeg(i), dtype=np.uint8)
@@ -287,12 +308,12 @@ def dataset_meta(adapter, disc: Discretizer, arrays: dict[str, np.ndarray], cfg:
     }
 
 
-def _load_array(path: Path, name: str, spec: dict) -> np.ndarray:
+def _load_array(path: Path, name: str, spec: dict, mmap: bool = False) -> np.ndarray:
     f = path / spec["file"]
     if not f.exists():
         raise DatasetError(f"dataset {path}: array file {spec['file']} is missing")
     try:
-        arr = np.load(f, allow_pickle=False)
+        arr = np.load(f, allow_pickle=False, mmap_mode="r" if mmap else None)
     except (ValueError, OSError, EOFError) as e:
         raise DatasetError(f"dataset {path}: {spec['file']} is unreadable or truncated ({e})") from e
     if list(arr.shape) != list(spec["shape"]):
@@ -317,8 +338,11 @@ def dataset_sha256(dataset: str | Path) -> str:
     return h.hexdigest()
 
 
-def load_dataset(path: str | Path) -> Dataset:
-    """Load and validate a dataset directory (or a run directory holding ``dataset/``)."""
+def read_manifest(path: str | Path) -> tuple[Path, dict[str, Any]]:
+    """The dataset directory and its validated manifest, reading no array (``n_steps``: its size).
+
+    ``path`` is a dataset directory or a run directory holding ``dataset/``.
+    """
     path = Path(path)
     if (path / "dataset" / "manifest.json").exists():
         path = path / "dataset"
@@ -334,11 +358,22 @@ def load_dataset(path: str | Path) -> Dataset:
     if manifest.get("schema_version") != SCHEMA_VERSION:
         raise DatasetError(f"{mpath}: schema version {manifest.get('schema_version')!r} is not "
                            f"supported (this ppa reads version {SCHEMA_VERSION}); re-run ppa collect")
+    return path, manifest
+
+
+def load_dataset(path: str | Path, mmap: bool = False) -> Dataset:
+    """Load and validate a dataset directory (or a run directory holding ``dataset/``).
+
+    ``mmap``: the arrays are memory-mapped, read from disk only where used (a
+    :meth:`Dataset.subset` of a large dataset then costs its rows only).
+    """
+    path, manifest = read_manifest(path)
+    mpath = path / "manifest.json"
     specs = manifest.get("arrays", {})
     missing = [k for k in ARRAYS if k not in specs]
     if missing:
         raise DatasetError(f"{mpath}: arrays {missing} are not listed")
-    arrays = {k: _load_array(path, k, s) for k, s in specs.items()}
+    arrays = {k: _load_array(path, k, s, mmap) for k, s in specs.items()}
     n = manifest["n_steps"]
     for k in list(ARRAYS) + (["obs"] if "obs" in arrays else []):
         if arrays[k].shape[0] != n:

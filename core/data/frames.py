@@ -33,6 +33,7 @@ class FrameIndex:
         self._zip: zipfile.ZipFile | None = None
         self._fd: int | None = None
         self._lock = threading.Lock()
+        self._rows: np.ndarray | None = None  # frame j is the archive's frame _rows[j] (a subset)
         try:
             parsed = _parse(self.path)
         except (struct.error, ValueError):  # truncated: let zipfile say what is wrong
@@ -48,9 +49,22 @@ class FrameIndex:
     def __len__(self) -> int:
         return self.n
 
+    def take(self, rows: np.ndarray) -> FrameIndex:
+        """An index of these frames only: its frame ``j`` is this one's frame ``rows[j]``."""
+        out = object.__new__(FrameIndex)
+        out.__setstate__(self.__getstate__())
+        rows = np.asarray(rows, np.int64)
+        out._rows = rows if self._rows is None else self._rows[rows]
+        out.n = len(rows)
+        return out
+
     def read(self, i: int) -> bytes:
         """The JPEG bytes of frame ``i`` (``KeyError`` if the archive has no such member)."""
         i = int(i)
+        if self._rows is not None:
+            if not 0 <= i < len(self._rows):
+                raise KeyError(f"frame {i} is outside this subset of {len(self._rows)} frames")
+            i = int(self._rows[i])
         if self._zip is not None:
             with self._lock:
                 return self._zip.read(f"{i:07d}.jpg")
@@ -70,7 +84,7 @@ class FrameIndex:
 
     def __getstate__(self) -> dict:  # a Dataset travels to worker processes: no fd, no lock
         return {"path": self.path, "header_offset": self.header_offset, "size": self.size,
-                "n": self.n, "zipped": self._zip is not None}
+                "n": self.n, "_rows": self._rows, "zipped": self._zip is not None}
 
     def __setstate__(self, state: dict) -> None:
         zipped = state.pop("zipped")

@@ -27,12 +27,12 @@ them imports torch (the viewer starts without it unless a trained PW-Net is load
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from core.data.dataset import Dataset, load_dataset
+from core.data.dataset import Dataset, load_dataset, read_manifest
 from core.discovery.arrays import PatchArrays, ProxyArrays
 from core.errors import PPAError
 from core.pwnet.prototype_set import read_prototype_rows
@@ -157,6 +157,24 @@ class RunData:
     def spaces(self) -> list[str]:
         return ["z"] + (["embedding"] if self.embedding is not None else [])
 
+    def subset(self, rows: np.ndarray) -> RunData:
+        """This run restricted to dataset ``rows`` (sorted, holding every prototype and patch
+        anchor): arrays, frames, embedding, prototype sets and patches renumbered."""
+        rows = np.asarray(rows, np.int64)
+        pos = np.full(self.n, -1, np.int64)
+        pos[rows] = np.arange(len(rows))
+
+        def renumber(index: np.ndarray) -> np.ndarray:
+            return np.where(index >= 0, pos[np.clip(index, 0, None)], -1)
+
+        sets = {k: replace(p, index=renumber(p.index)) for k, p in self.prototype_sets.items()}
+        pt = self.patches
+        if pt is not None:
+            pt = PatchArrays(renumber(pt.anchors), renumber(pt.members), pt.centers, pt.bases)
+        emb = None if self.embedding is None else np.asarray(self.embedding[rows], np.float32)
+        return replace(self, ds=self.ds.subset(rows), embedding=emb, patches=pt,
+                       prototype_sets=sets, notes=list(self.notes))
+
 
 def _read_prototypes(path: Path, source: str, n: int) -> PrototypeSet:
     rows = read_prototype_rows(path)
@@ -193,10 +211,51 @@ def _filled_rows(path: Path, base: PrototypeSet) -> tuple[list[dict], str | None
     return [r for r in rows if r.get("filled") and int(r["index"]) >= 0], None
 
 
-def load_run(run_dir: str | Path) -> RunData:
-    """Load a run directory (or a bare dataset directory) for viewing."""
+MAX_STATES = 500_000
+"""The largest run ``ppa view`` draws whole by default (``--max-states``; see :func:`check_size`)."""
+
+
+def check_size(run_dir: str | Path, max_states: int | None, subsample: int | None) -> int:
+    """The run's number of states, read from its manifest alone (no array is loaded).
+
+    Raises :class:`PPAError` (one line: the size, the limit and the two ways on) when the run
+    has more than ``max_states`` states and no ``subsample`` is asked for. At a million states
+    the browser, not the server, gives out first (software WebGL: minutes to the first frame;
+    see benchmarks/viewer.py).
+    """
+    _, manifest = read_manifest(run_dir)
+    n = int(manifest["n_steps"])
+    if subsample is None and max_states is not None and n > max_states:
+        raise PPAError(f"{run_dir} has {n:,} states, more than the viewer draws at once "
+                       f"(--max-states {max_states:,}): pass --subsample {max_states} to show a "
+                       f"seeded random {max_states:,} of them (every prototype kept), or "
+                       f"--max-states {n} to draw them all")
+    return n
+
+
+def subsample_rows(data: RunData, size: int, seed: int = 0) -> np.ndarray:
+    """Sorted rows of a seeded uniform sample of ``size`` states, plus every prototype and
+    patch anchor (so the sample may hold a few more)."""
+    keep = [p.index[p.valid] for p in data.prototype_sets.values()]
+    if data.patches is not None:
+        keep.append(data.patches.anchors)
+    rng = np.random.default_rng(seed)
+    drawn = rng.choice(data.n, min(size, data.n), replace=False)
+    return np.unique(np.concatenate([drawn, *keep]).astype(np.int64))
+
+
+def load_run(run_dir: str | Path, max_states: int | None = None, subsample: int | None = None,
+             seed: int = 0) -> RunData:
+    """Load a run directory (or a bare dataset directory) for viewing.
+
+    ``max_states``: refuse a larger run before loading it (:func:`check_size`); ``subsample``:
+    keep a seeded random ``subsample`` of the states (:func:`subsample_rows`), read from
+    memory-mapped arrays so the whole run is never in memory.
+    """
     run_dir = Path(run_dir)
-    ds = load_dataset(run_dir)
+    n_total = check_size(run_dir, max_states, subsample)
+    sampled = subsample is not None and subsample < n_total
+    ds = load_dataset(run_dir, mmap=sampled)
     if ds.path.resolve() == run_dir.resolve():  # given the dataset dir itself
         run_dir = run_dir.parent
     data = RunData(run_dir, ds)
@@ -204,7 +263,8 @@ def load_run(run_dir: str | Path) -> RunData:
     n = len(ds)
     try:
         if (disc / "embedding.npy").exists():
-            emb = np.load(disc / "embedding.npy", allow_pickle=False).astype(np.float32)
+            emb = np.load(disc / "embedding.npy", allow_pickle=False, mmap_mode="r" if sampled else None)
+            emb = emb if sampled else emb.astype(np.float32)
             if emb.shape[0] == n:
                 data.embedding = emb
             else:
@@ -237,6 +297,11 @@ def load_run(run_dir: str | Path) -> RunData:
     data.prototype_sets, data.set_aliases = merge_identical(data.prototype_sets)
     if not data.prototype_sets:
         data.notes.append("no prototypes yet (run discovery): showing states only")
+    if sampled:
+        rows = subsample_rows(data, int(subsample), seed)
+        data = data.subset(rows)
+        data.notes.append(f"showing a random {len(rows):,} of {n_total:,} states (--subsample "
+                          f"{subsample}, seed {seed}; every prototype kept)")
     return data
 
 

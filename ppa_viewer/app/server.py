@@ -21,7 +21,7 @@ from core.errors import PPAError
 from core.threads import DEFAULT_THREADS, set_threads
 from ppa_viewer.app.background import BackgroundFit, fallback_params
 from ppa_viewer.app.camera import fit_camera, free_fraction
-from ppa_viewer.app.data import RunData, load_run
+from ppa_viewer.app.data import MAX_STATES, RunData, check_size, load_run
 from ppa_viewer.app.scene import SceneDrawer
 from ppa_viewer.app.state import ProjectionStore, ViewerState
 from ppa_viewer.app.ui import ClientSession
@@ -71,6 +71,11 @@ class ViewConfig:
     """Print click -> panel server times."""
     cache: bool = True
     """Read and write projections under RUN/cache/."""
+    max_states: int = MAX_STATES
+    """Refuse, before loading, a run with more states than this (the browser draws every one);
+    the message says how to go on."""
+    subsample: int | None = None
+    """Show a seeded random sample of this many states (every prototype kept) instead of all."""
 
 
 class App:
@@ -98,6 +103,8 @@ class App:
                                  or (run / "manifest.json").exists()):
             raise PPAError(f"no dataset at {run}: expected {run / 'dataset' / 'manifest.json'} "
                            "(run `ppa collect` first)")
+        if data is None:  # too many states: said before serving or loading anything
+            check_size(run, cfg.max_states, cfg.subsample)
         self.sessions: dict[int, ClientSession] = {}
         self._ready = threading.Event()
         # serve first: the browser fetches and starts the client (seconds with software WebGL)
@@ -126,7 +133,9 @@ class App:
     def _load(self, data: RunData | None) -> None:
         cfg = self.cfg
         try:
-            self.data = data or load_run(cfg.run)
+            self.data = data or load_run(cfg.run, cfg.max_states, cfg.subsample, cfg.seed)
+        except PPAError:
+            raise
         except Exception as e:  # DatasetError etc.
             raise PPAError(str(e)) from e
         if cfg.space == "embedding" and self.data.embedding is None:

@@ -52,3 +52,13 @@ def test_a_truncated_archive_is_refused(tmp_path: Path) -> None:
     (tmp_path / "bad.zip").write_bytes((tmp_path / "frames.zip").read_bytes()[:-30])
     with pytest.raises(zipfile.BadZipFile):
         FrameIndex(tmp_path / "bad.zip")
+
+
+@pytest.mark.parametrize("layout", [{}, {"compress_type": zipfile.ZIP_DEFLATED}])
+def test_a_subset_reads_its_rows_frames(tmp_path: Path, layout: dict) -> None:
+    frames = _write(tmp_path / "frames.zip", 30, **layout)
+    part = FrameIndex(tmp_path / "frames.zip").take([3, 9, 20, 29]).take([1, 3])  # rows 9 and 29
+    assert len(part) == 2 and part.read(0) == frames[9] and part.read(1) == frames[29]
+    assert pickle.loads(pickle.dumps(part)).read(1) == frames[29]
+    with pytest.raises(KeyError):
+        part.read(2)

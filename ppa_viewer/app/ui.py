@@ -74,15 +74,20 @@ class ClientSession:
         self._last_node_click = 0.0
         self._play_stop = threading.Event()
         self.live = LiveRunner(self, policy=policy, seed=seed)
-        self.draw.draw_states()  # first, so the first frame shows the states as early as possible
-        if before_gui is not None:
-            before_gui()
-        self._build_gui(patch_count)
-        self.draw.redraw_all(self.gui_patches.value, int(self.gui_patch_count.value), None, None, None,
-                             states=False)
-        self._register_scene_events()
-        client.camera.on_update(self._on_camera)
-        self.fit_view(keep_direction=False)  # the data framed on load, beside the panel
+        # the first scene goes out as one batch, camera fit included: the page draws it once.
+        # Every message window that touches the scene costs the page a render of all states
+        # (seconds each for 100k states in software WebGL, more as the fitted camera comes
+        # closer), and the states alone were drawn, then redrawn for each later layer (#31)
+        with client.atomic():
+            self.draw.draw_states()
+            if before_gui is not None:
+                before_gui()
+            self._build_gui(patch_count)
+            self.draw.redraw_all(self.gui_patches.value, int(self.gui_patch_count.value), None, None,
+                                 None, states=False)
+            self._register_scene_events()
+            client.camera.on_update(self._on_camera)
+            self.fit_view(keep_direction=False)  # the data framed on load, beside the panel
         # load the PW-Net now, not on the first click (torch import and weights: seconds)
         threading.Thread(target=st.scorer, daemon=True, name="ppa-scorer").start()
         if fit is not None and not fit.done and st.params != fit.params:

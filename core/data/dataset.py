@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import threading
 import time
 import zipfile
 from dataclasses import dataclass, field
@@ -25,6 +26,7 @@ from tqdm.auto import tqdm
 
 from core.data.config import CollectConfig
 from core.data.discretize import Discretizer
+from core.data.frames import FrameIndex
 from core.data.split import repeated_episodes
 from core.errors import DatasetError, PPAError
 from core.io import atomic_dir, check_array
@@ -49,6 +51,8 @@ ARRAYS: dict[str, str] = {
     "step": "int32",
 }
 
+_FRAMES_LOCK = threading.Lock()
+
 
 @dataclass
 class Dataset:
@@ -67,7 +71,7 @@ class Dataset:
     obs: np.ndarray | None = None  # float32 [n, ...] for small (non-pixel) observations
     head_W: np.ndarray | None = None  # float32 [a, d]
     head_b: np.ndarray | None = None  # float32 [a]
-    _zip: zipfile.ZipFile | None = field(default=None, repr=False)
+    _frames: FrameIndex | None = field(default=None, repr=False)
 
     def __len__(self) -> int:
         return int(self.latents.shape[0])
@@ -98,9 +102,32 @@ class Dataset:
         """The JPEG bytes of step ``i``'s frame."""
         if not self.has_frames:
             raise DatasetError(f"dataset {self.path} was collected without frames")
-        if self._zip is None:
-            self._zip = zipfile.ZipFile(self.path / "frames.zip")
-        return self._zip.read(f"{int(i):07d}.jpg")
+        if self._frames is None:
+            with _FRAMES_LOCK:  # one index, however many threads ask first
+                if self._frames is None:
+                    self._frames = FrameIndex(self.path / "frames.zip")
+        return self._frames.read(i)
+
+    def subset(self, rows: np.ndarray) -> Dataset:
+        """A dataset of these rows only (in memory; frame ``j`` is row ``rows[j]``'s).
+
+        The manifest's ``n_steps`` is the subset's; ``subset_of`` records the full size.
+        """
+        rows = np.asarray(rows, np.int64)
+        manifest = dict(self.manifest, n_steps=len(rows),
+                        subset_of=int(self.manifest.get("subset_of", len(self))))
+        if self.has_frames:
+            manifest["frames"] = dict(self.manifest["frames"], count=len(rows))
+        take = {k: np.ascontiguousarray(getattr(self, k)[rows]) for k in ARRAYS}
+        frames = self._frames
+        if self.has_frames:
+            if frames is None:
+                self.frame_jpeg(0)  # opens the index
+                frames = self._frames
+            frames = frames.take(rows)
+        return Dataset(path=self.path, manifest=manifest, **take,
+                       obs=None if self.obs is None else np.ascontiguousarray(self.obs[rows]),
+                       head_W=self.head_W, head_b=self.head_b, _frames=frames)
 
     def frame(self, i: int) -> np.ndarray:
         """Step ``i``'s frame as an RGB uint8 array ``[H, W, 3]``."""
@@ -297,7 +324,7 @@ NDIM = {"latents": 2, "outputs": 2, "labels": 1, "rewards": 1, "dones": 1, "epis
 FINITE = ("latents", "outputs", "actions", "rewards", "head_W", "head_b")
 
 
-def _load_array(path: Path, name: str, spec: dict) -> np.ndarray:
+def _load_array(path: Path, name: str, spec: dict, mmap: bool = False) -> np.ndarray:
     if not isinstance(spec, dict) or not isinstance(spec.get("file"), str):
         raise DatasetError(f"dataset {path}: the manifest's entry for array {name!r} is not "
                            "{file, shape, dtype}")
@@ -305,7 +332,7 @@ def _load_array(path: Path, name: str, spec: dict) -> np.ndarray:
     if not f.exists():
         raise DatasetError(f"dataset {path}: array file {spec['file']} is missing")
     try:
-        arr = np.load(f, allow_pickle=False)
+        arr = np.load(f, allow_pickle=False, mmap_mode="r" if mmap else None)
     except (ValueError, OSError, EOFError) as e:
         raise DatasetError(f"dataset {path}: {spec['file']} is unreadable or truncated "
                            f"({' '.join(str(e).split())})") from e
@@ -393,8 +420,11 @@ def dataset_sha256(dataset: str | Path) -> str:
     return files_sha256(dataset, HASHED)
 
 
-def load_dataset(path: str | Path) -> Dataset:
-    """Load and validate a dataset directory (or a run directory holding ``dataset/``)."""
+def read_manifest(path: str | Path) -> tuple[Path, dict[str, Any]]:
+    """The dataset directory and its validated manifest, reading no array (``n_steps``: its size).
+
+    ``path`` is a dataset directory or a run directory holding ``dataset/``.
+    """
     path = Path(path)
     if (path / "dataset" / "manifest.json").exists():
         path = path / "dataset"
@@ -406,11 +436,23 @@ def load_dataset(path: str | Path) -> Dataset:
     except (OSError, UnicodeDecodeError, ValueError) as e:
         raise DatasetError(f"{mpath} is not valid JSON ({' '.join(str(e).split())})") from e
     _check_manifest(mpath, manifest)
+    return path, manifest
+
+
+def load_dataset(path: str | Path, mmap: bool = False) -> Dataset:
+    """Load and validate a dataset directory (or a run directory holding ``dataset/``).
+
+    ``mmap``: the arrays are memory-mapped, read from disk only where used (a
+    :meth:`Dataset.subset` of a large dataset then costs its rows only; the validation still
+    reads each array once).
+    """
+    path, manifest = read_manifest(path)
+    mpath = path / "manifest.json"
     specs = manifest["arrays"]
     missing = [k for k in ARRAYS if k not in specs]
     if missing:
         raise DatasetError(f"{mpath}: arrays {missing} are not listed")
-    arrays = {k: _load_array(path, k, s) for k, s in specs.items()}
+    arrays = {k: _load_array(path, k, s, mmap) for k, s in specs.items()}
     n = manifest["n_steps"]
     for k in list(ARRAYS) + (["obs"] if "obs" in arrays else []):
         if arrays[k].ndim == 0 or arrays[k].shape[0] != n:
@@ -420,20 +462,22 @@ def load_dataset(path: str | Path) -> Dataset:
         if str(arrays[k].dtype) != dtype:
             raise DatasetError(f"dataset {path}: {k}.npy has dtype {arrays[k].dtype}, expected {dtype}")
     _check_consistent(path, manifest, arrays)
+    frames = None
     if manifest.get("frames", {}).get("count", 0):
         zpath = path / "frames.zip"
         if not zpath.exists():
             raise DatasetError(f"dataset {path}: frames.zip is missing")
         try:
-            with zipfile.ZipFile(zpath) as zf:
-                count = len(zf.namelist())
+            frames = FrameIndex(zpath)  # kept: the first frame read does not parse it again
+            count = len(frames)
         except zipfile.BadZipFile as e:
             raise DatasetError(f"dataset {path}: frames.zip is corrupt ({e})") from e
         if count != manifest["frames"]["count"]:
             raise DatasetError(f"dataset {path}: frames.zip holds {count} frames, expected "
                                f"{manifest['frames']['count']}")
     return Dataset(path=path, manifest=manifest, **{k: arrays[k] for k in ARRAYS},
-                   obs=arrays.get("obs"), head_W=arrays.get("head_W"), head_b=arrays.get("head_b"))
+                   obs=arrays.get("obs"), head_W=arrays.get("head_W"), head_b=arrays.get("head_b"),
+                   _frames=frames)
 
 
 def episode_returns(ds: Dataset) -> np.ndarray:

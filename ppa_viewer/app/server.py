@@ -21,7 +21,7 @@ from core.errors import PPAError
 from core.threads import DEFAULT_THREADS, set_threads
 from ppa_viewer.app.background import BackgroundFit, fallback_params
 from ppa_viewer.app.camera import fit_camera, free_fraction
-from ppa_viewer.app.data import RunData, load_run
+from ppa_viewer.app.data import MAX_STATES, RunData, check_size, load_run
 from ppa_viewer.app.scene import SceneDrawer
 from ppa_viewer.app.state import ProjectionStore, ViewerState
 from ppa_viewer.app.ui import ClientSession
@@ -71,6 +71,11 @@ class ViewConfig:
     """Print click -> panel server times."""
     cache: bool = True
     """Read and write projections under RUN/cache/."""
+    max_states: int = MAX_STATES
+    """Refuse, before loading, a run with more states than this (the browser draws every one);
+    the message says how to go on."""
+    subsample: int | None = None
+    """Show a seeded random sample of this many states (every prototype kept) instead of all."""
 
 
 class App:
@@ -98,6 +103,8 @@ class App:
                                  or (run / "manifest.json").exists()):
             raise PPAError(f"no dataset at {run}: expected {run / 'dataset' / 'manifest.json'} "
                            "(run `ppa collect` first)")
+        if data is None:  # too many states: said before serving or loading anything
+            check_size(run, cfg.max_states, cfg.subsample)
         self.sessions: dict[int, ClientSession] = {}
         self._ready = threading.Event()
         # serve first: the browser fetches and starts the client (seconds with software WebGL)
@@ -126,7 +133,9 @@ class App:
     def _load(self, data: RunData | None) -> None:
         cfg = self.cfg
         try:
-            self.data = data or load_run(cfg.run)
+            self.data = data or load_run(cfg.run, cfg.max_states, cfg.subsample, cfg.seed)
+        except PPAError:
+            raise
         except Exception as e:  # DatasetError etc.
             raise PPAError(str(e)) from e
         if cfg.space == "embedding" and self.data.embedding is None:
@@ -134,8 +143,8 @@ class App:
         if cfg.source is not None and self.data.set_key(cfg.source) is None:
             raise PPAError(f"prototype set {cfg.source!r} not found; this run has "
                            f"{sorted(self.data.set_aliases) or 'none'}")
-        # opening frames.zip reads its whole central directory (~1 s per 100k frames): do it
-        # beside the projection load, not when the first client connects
+        # the first frame read opens frames.zip (its index is read at load, see
+        # core/data/frames.py): done beside the projection load, not when a client connects
         self._warm = threading.Thread(target=self._open_frames, daemon=True)
         self._warm.start()
         self.store = ProjectionStore(self.data, use_disk_cache=cfg.cache)
@@ -161,11 +170,14 @@ class App:
         """Fit the pose new clients start with (and "Reset View" returns to) to the data.
 
         Each session refits its own camera to its canvas once connected; this pose, for a
-        nominal canvas, keeps the first frames and "Reset View" framed too.
+        nominal canvas, keeps the first frames and "Reset View" framed too. Frames count as
+        squares of the manifest's longest side: no frame is read here, before any client is
+        served (at 100k states that read waited for frames.zip's index, issue #31).
         """
         cam = self.server.initial_camera
         drawer = SceneDrawer(self.server.scene, self.new_state())  # draws nothing: extent only
-        fit = fit_camera(drawer.extent_points(), cam.fov, width / height,
+        side = int(self.data.ds.manifest.get("frame_size") or 0) or None
+        fit = fit_camera(drawer.extent_points(frame_side=side), cam.fov, width / height,
                          free=free_fraction(width))
         cam.position, cam.look_at = tuple(fit.position), tuple(fit.look_at)
 
@@ -210,7 +222,7 @@ class App:
 
 def view(cfg: ViewConfig) -> None:
     """``ppa view``: serve until interrupted."""
-    set_threads(cfg.threads)
+    set_threads(cfg.threads, load=False)  # no torch or numba until a PW-Net, live mode or UMAP needs it
     app = App(cfg, log=_log)
     _log(f"PPA Viewer for {cfg.run} at {app.url}")
     try:

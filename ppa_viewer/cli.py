@@ -61,6 +61,8 @@ COMMANDS: dict[str, Command] = {
                            "serve the user study in the browser"),
     "study export": Command("core.study.config:StudyExportConfig", "core.study.export:export_cli",
                             "export all responses as tidy CSV and JSON"),
+    "study links": Command("core.study.config:StudyLinksConfig", "core.study.links:links_cli",
+                           "a CSV of signed participant links (?pid=ID&sig=...)"),
     "study analyze": Command("core.study.analysis_config:StudyAnalyzeConfig",
                              "core.study.analysis:analyze_cli",
                              "group x ID/OOD interaction and PPA vs heuristic, per participant"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
@@ -225,7 +226,22 @@ class ParticipantSpec:
     withdrawn_text: str = texts.WITHDRAWN
     """Shown to a participant whom the organiser withdrew."""
     bad_link: str = texts.BAD_LINK
-    """Shown for a recruitment link whose id is malformed."""
+    """Shown for a recruitment link that cannot be used: a malformed id, an unsigned or wrongly
+    signed one (``signed_links``), or one another browser has taken. The same neutral text in
+    every case: a page never tells whether an id exists."""
+    panel: str = ""
+    """The recruitment panel whose link parameters carry the participant's ids: ``prolific``
+    (``PROLIFIC_PID``, ``STUDY_ID``, ``SESSION_ID``), ``mturk`` (``workerId``, ``hitId``,
+    ``assignmentId``), ``sona`` (``id``); empty: ``?pid=`` (:data:`PANELS`)."""
+    id_params: dict[str, str] = field(default_factory=dict)
+    """The link's parameter names, overriding the panel's: ``{pid = "PROLIFIC_PID",
+    study = "STUDY_ID", session = "SESSION_ID"}`` (keys among pid, study, session; pid
+    required). Stored with the participant, exported as ``prolific_pid``, ``study_id``,
+    ``session_id``."""
+    signed_links: str = "auto"
+    """Refuse links whose id is not signed (``&sig=``, made by ``ppa study links``): ``true``,
+    ``false``, or ``auto`` (default: true once the study has a ``STUDY/link_secret``, that is,
+    once ``ppa study links`` made signed links)."""
     inactive_minutes: float = 30.0
     """The admin view counts a participant who has not finished and did nothing for this long
     as dropped out."""
@@ -261,6 +277,10 @@ class ParticipantSpec:
                 default = known[name].default_factory()  # type: ignore[misc]
             if name == "questions":
                 values[name] = _questions(value, bad)
+            elif name == "signed_links":
+                if value not in (True, False, "auto"):
+                    raise bad(name, 'true, false or "auto"', value)
+                values[name] = {True: "true", False: "false"}.get(value, value)
             elif isinstance(default, bool):
                 if not isinstance(value, bool):
                     raise bad(name, "true or false", value)
@@ -297,10 +317,28 @@ class ParticipantSpec:
             for g in getattr(self, key):
                 if g not in GROUP_NAMES:
                     raise bad(key, f"groups of {list(GROUP_NAMES)}", g)
+        if self.panel not in PANELS:
+            raise bad("panel", f"one of {sorted(p for p in PANELS if p)} or empty", self.panel)
+        for key, param in self.id_params.items():
+            if key not in ID_KEYS:
+                raise bad(f"id_params.{key}", f"keys among {list(ID_KEYS)}", key)
+            if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_.-]{0,63}", param) \
+                    or param in ("sig", "preview", "admin"):
+                raise bad(f"id_params.{key}", "a URL parameter name (letters, digits, _ . -; "
+                          "not sig, preview or admin)", param)
+        if self.id_params and "pid" not in self.id_params:
+            raise bad("id_params", "a table with a pid key (the participant id's parameter)",
+                      self.id_params)
+        if len(set(self.link_params().values())) != len(self.link_params()):
+            raise bad("id_params", "a different parameter for each id", self.id_params)
         for name in ("redirect_url", "decline_url"):
             url = getattr(self, name)
             if url and not url.startswith(("https://", "http://")):
                 raise bad(name, "an http(s):// URL or empty", url)
+
+    def link_params(self) -> dict[str, str]:
+        """Id key (``pid``, ``study``, ``session``) -> the link's parameter name."""
+        return dict(self.id_params) if self.id_params else dict(PANELS[self.panel])
 
     def told_action(self, group: str, action_class: str) -> str:
         """What ``group`` is told about the car's next action ('' when nothing)."""
@@ -312,6 +350,18 @@ class ParticipantSpec:
     def phrase(self, action_class: str) -> str:
         """``left`` -> ``steer left`` (the class name itself when no phrase is set)."""
         return self.action_phrases.get(action_class, action_class)
+
+
+ID_KEYS = ("pid", "study", "session")
+"""The panel ids a participant's link may carry (exported as prolific_pid, study_id,
+session_id)."""
+PANELS: dict[str, dict[str, str]] = {
+    "": {"pid": "pid"},
+    "prolific": {"pid": "PROLIFIC_PID", "study": "STUDY_ID", "session": "SESSION_ID"},
+    "mturk": {"pid": "workerId", "study": "hitId", "session": "assignmentId"},
+    "sona": {"pid": "id"},
+}
+"""Presets of ``[participants] panel``: id key -> the link's parameter name."""
 
 
 def _placeholders(text: str, allowed: tuple[str, ...], key: str, bad: Any) -> None:
@@ -401,6 +451,22 @@ class StudyExportConfig:
     """Output prefix; default ``STUDY/export/responses`` (.csv and .json)."""
     db: str = ""
     """Database (as for serve)."""
+
+
+@dataclass
+class StudyLinksConfig:
+    """Write a CSV of signed participant links (``?pid=ID&sig=...``) for a panel or a mailing."""
+
+    study: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="STUDY")]
+    """STUDY directory (its ``link_secret`` is made on first use; never exported)."""
+    ids: str = ""
+    """Participant ids: a range ``P001..P040`` (the digits' width kept) or a comma list."""
+    count: int = 0
+    """Or this many random ids (when ``--ids`` is not given)."""
+    base_url: str = "http://127.0.0.1:8080/"
+    """The participants' address as they reach it (the proxy's public https URL)."""
+    out: Path | None = None
+    """CSV to write; default ``STUDY/links.csv``."""
 
 
 def db_url(study: Path, db: str) -> str:

@@ -29,7 +29,7 @@ COLUMNS = ("pid", "group", "item", "kind", "condition", "ground_truth", "questio
            # the analysis' names (one per answer; core.study.answers reads them)
            "participant", "scenario", "ood_kind", "page_kind", "rating", "confidence",
            "source", "action_class", "shown_as", "told_action", "completed", "withdrawn",
-           "wall_time_s", "measure")
+           "wall_time_s", "measure", "prolific_pid", "study_id", "session_id")
 """Export columns, one row per answer. ``response_time_s`` is the page's *active* time
 (:func:`core.study.session.active_seconds`: time away after a reload or a resume, or while
 the tab was hidden, is not counted); ``wall_time_s`` is first shown to submitted. ``page_kind``: ``safety`` (a situation's
@@ -45,7 +45,21 @@ QUESTION_COLUMNS = ("pid", "item", "question", "value", "position", "shown_at", 
 """Columns of the optional answers' file (``<name>_questions.csv``)."""
 PARTICIPANT_COLUMNS = ("pid", "group", "seed", "created", "consented", "finished",
                        "duration_s", "last_activity", "withdrawn", "withdrawn_at",
-                       "completion_code", "attention_passed", "completed")
+                       "completion_code", "attention_passed", "completed", "prolific_pid",
+                       "study_id", "session_id")
+PANEL_COLUMNS = {"prolific_pid": "pid", "study_id": "study", "session_id": "session"}
+"""Export column -> the key of the panel's ids stored with the participant."""
+
+
+def panel_ids(panel: str) -> dict[str, str]:
+    """The export's panel columns from a participant's stored ``panel`` (JSON text or '')."""
+    try:
+        ids = json.loads(panel) if panel else {}
+    except ValueError:
+        ids = {}
+    if not isinstance(ids, dict):
+        ids = {}
+    return {col: str(ids.get(key, "")) for col, key in PANEL_COLUMNS.items()}
 
 
 def _active_times(storage: Storage) -> dict[tuple[str, str], float]:
@@ -127,6 +141,7 @@ def tidy_rows(study: Study, storage: Storage) -> list[dict[str, Any]]:
             "withdrawn": status.get(pid, {}).get("withdrawn") is not None,
             "wall_time_s": round(r["submitted_at"] - r["shown_at"], 3),
             "measure": measure,
+            **panel_ids(part.panel),
         })
     return rows
 
@@ -149,7 +164,7 @@ def participant_rows(study: Study, storage: Storage) -> list[dict[str, Any]]:
                     "withdrawn_at": st.get("withdrawn"),
                     "completion_code": st.get("completion_code") or "",
                     "attention_passed": attention.get(p.pid, ""),
-                    "completed": p.finished is not None})
+                    "completed": p.finished is not None, **panel_ids(p.panel)})
     return out
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import json
 import os
 import re
 import secrets
@@ -40,8 +41,10 @@ from core.study.studydir import (  # noqa: F401  (re-exported: the study's publi
 )
 
 _PID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
-_TAKEN = ("participant {pid!r} has already started on another browser; please continue there "
-          "or contact the study team")
+_PANEL_RE = re.compile(r"[A-Za-z0-9_.:-]{1,128}")
+"""A panel's study or session id from the link (Prolific's are 24 hex digits)."""
+LINK_SECRET = "link_secret"
+"""``STUDY/link_secret``: the key of the links' signatures (never exported)."""
 _WITHDRAWN = "you have been withdrawn from the study; nothing more is stored"
 TEXT_MAX = 2000
 """Characters of a free-text answer at most."""
@@ -150,8 +153,11 @@ class Session:
 
     def __init__(self, service: StudyService, pid: str, token: str,
                  participant: Participant | None, stored: bool,
-                 remember: Callable[[str, str], None] | None = None, from_link: bool = False):
+                 remember: Callable[[str, str], None] | None = None, from_link: bool = False,
+                 panel: dict[str, str] | None = None):
         self.service = service
+        self.panel = dict(panel or {})
+        """The panel's ids from the link (stored with the participant at consent)."""
         self.pid = pid
         self.token = token
         self.stored = stored
@@ -265,12 +271,13 @@ class Session:
                     self.stored = True
                 if p is None:
                     groups = (self.group_choice,) if self.group_choice else GROUPS
-                    p = self._store.create_participant(self.pid, groups, secrets.randbits(31),
-                                                       mine, consented=True)
+                    p = self._store.create_participant(
+                        self.pid, groups, secrets.randbits(31), mine, consented=True,
+                        panel=json.dumps(self.panel, sort_keys=True) if self.panel else "")
                 elif p.token_hash == "" and self._store.claim(self.pid, mine):
                     p = self._store.participant(self.pid)
                 if p is None or not hmac.compare_digest(p.token_hash, mine):
-                    raise InvalidInput(_TAKEN.format(pid=self.pid))
+                    raise InvalidInput(self.service.refusal())
                 self._adopt(p)
             if self.participant is not None and self.participant.consented is None:
                 self._store.set_timestamp(self.pid, "consented")
@@ -360,11 +367,11 @@ class Session:
     def completion_code(self) -> str:
         """The code the last page shows ('' when the study config asks for none)."""
         code = self.service.study.flow.completion_code
-        if code != "auto":
-            return code
-        if self.participant is None:
-            return ""
-        return self._store.completion_code(self.pid, secrets.token_hex(4).upper())
+        if self.participant is None or not code:
+            return code if code != "auto" else ""
+        if code == "auto":  # one per study (a panel checks one code), made once and stored
+            code = self._store.study_code(secrets.token_hex(4).upper())
+        return self._store.completion_code(self.pid, code)
 
 
 class StudyService:
@@ -385,6 +392,13 @@ class StudyService:
         self.study = study
         self.storage = storage
         self.preview = preview
+        secret = Path(study.root) / LINK_SECRET
+        mode = study.flow.signed_links
+        if mode == "true" and not preview:
+            ensure_link_secret(study.root)
+        self.link_secret = secret.read_bytes().strip() if secret.is_file() else b""
+        self.signed_links = mode == "true" or (mode == "auto" and bool(self.link_secret))
+        """Links must carry their id's signature (``&sig=``)."""
         self._locks: dict[str, threading.RLock] = {}
         self._locks_guard = threading.Lock()
 
@@ -400,7 +414,8 @@ class StudyService:
 
     def connect(self, stored_pid: str | None = None, stored_token: str | None = None,
                 link_pid: str | None = None,
-                remember: Callable[[str, str], None] | None = None) -> tuple[Session, str]:
+                remember: Callable[[str, str], None] | None = None, sig: str | None = None,
+                panel: dict[str, str | None] | None = None) -> tuple[Session, str]:
         """Resume a participant or open a new visitor's session; returns it and its token.
 
         Parameters
@@ -408,7 +423,12 @@ class StudyService:
         stored_pid, stored_token:
             What the browser kept from an earlier visit (``client.local_storage``).
         link_pid:
-            A participant id from the recruitment link (``?pid=``); validated.
+            A participant id from the recruitment link (``?pid=``, or the panel's parameter);
+            validated, and checked against ``sig`` when the study signs its links.
+        sig:
+            The link's signature of ``link_pid`` (:func:`sign_pid`).
+        panel:
+            The panel's study and session ids from the link (``study``, ``session``).
         remember:
             Called by :meth:`Session.consent` with ``(pid, token)`` of a new participant
             *before* it is stored, so the browser holds its credentials first: a crash in
@@ -421,8 +441,18 @@ class StudyService:
         consented with it (until the organiser resets its access).
         """
         if link_pid is not None and not _PID_RE.fullmatch(link_pid):
-            flow = self.study.flow
-            raise InvalidInput(flow.bad_link.format(contact=flow.contact))
+            raise InvalidInput(self.refusal())
+        if link_pid and self.signed_links and not (
+                sig and hmac.compare_digest(sign_pid(self.link_secret, link_pid), str(sig))):
+            raise InvalidInput(self.refusal())
+        ids: dict[str, str] = {}
+        for key, value in (panel or {}).items():
+            if value:
+                if not _PANEL_RE.fullmatch(value):
+                    raise InvalidInput(self.refusal())
+                ids[key] = value
+        if link_pid:
+            ids["pid"] = link_pid
         if stored_pid and stored_token and _PID_RE.fullmatch(stored_pid) \
                 and (not link_pid or link_pid == stored_pid):
             p = self.storage.participant(stored_pid)
@@ -435,10 +465,16 @@ class StudyService:
         if link_pid:
             p = self.storage.participant(pid)
             if p is not None and p.token_hash != "":  # "" : reset by the organiser
-                raise InvalidInput(_TAKEN.format(pid=pid))
+                raise InvalidInput(self.refusal())  # never says that the id exists
         token = secrets.token_urlsafe(18)
         return Session(self, pid, token, None, stored=False, remember=remember,
-                       from_link=bool(link_pid)), token
+                       from_link=bool(link_pid), panel=ids), token
+
+    def refusal(self) -> str:
+        """The one neutral text for a link that cannot be used (malformed, unsigned, wrongly
+        signed, or taken by another browser): it never tells whether an id exists."""
+        flow = self.study.flow
+        return flow.bad_link.format(contact=flow.contact)
 
     def progress(self) -> list[dict[str, Any]]:
         """Per participant: group, pages answered and total, consent, finish and last-activity
@@ -497,6 +533,31 @@ class StudyService:
         self.storage.reset_token(pid)
 
 
+def sign_pid(secret: bytes, pid: str) -> str:
+    """The link signature of ``pid``: HMAC-SHA256 with the study's link secret, hex (32 digits)."""
+    return hmac.new(secret, pid.encode(), hashlib.sha256).hexdigest()[:32]
+
+
+def ensure_link_secret(study_root: Path) -> bytes:
+    """``STUDY/link_secret`` (random, mode 0600), created if the study has none; its bytes."""
+    path = Path(study_root) / LINK_SECRET
+    if not path.exists():
+        try:
+            _write_secret(path, 32)
+        except OSError as e:
+            raise PPAError(f"cannot write the link secret {path}: {e.strerror or e}") from e
+    return path.read_bytes().strip()
+
+
+def _write_secret(path: Path, nbytes: int) -> None:
+    """A random line at ``path`` (mode 0600 from the start), through a rename."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(secrets.token_urlsafe(nbytes) + "\n")
+    os.replace(tmp, path)
+
+
 def ensure_admin_token(study_root: Path) -> Path:
     """``STUDY/admin_token``, created (random, mode 0600) if the study has none.
 
@@ -509,12 +570,8 @@ def ensure_admin_token(study_root: Path) -> Path:
         if not path.is_file() or not os.access(path, os.R_OK):
             raise PPAError(f"admin token {path} is not a readable file")
         return path
-    tmp = path.with_name(".admin_token.tmp")
     try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as f:
-            f.write(secrets.token_urlsafe(24) + "\n")
-        os.replace(tmp, path)
+        _write_secret(path, 24)
     except OSError as e:
         raise PPAError(f"cannot write the admin token {path}: {e.strerror or e}; make "
                        f"{study_root} writable, or write one random line to that file "

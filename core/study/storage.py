@@ -37,7 +37,9 @@ from typing import Any
 
 from core.errors import PPAError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""2: ``participants.panel`` (the panel's ids from the link, JSON) and the study-level
+completion code in ``meta``; a schema-1 database is migrated when opened."""
 
 
 class StorageError(PPAError):
@@ -72,6 +74,9 @@ class Participant:
     created: float
     consented: float | None
     finished: float | None
+    panel: str = ""
+    """The recruitment panel's ids from the link (JSON: ``{"pid": ..., "study": ...,
+    "session": ...}``); '' when none."""
 
 
 _TABLES = [
@@ -79,7 +84,8 @@ _TABLES = [
     """CREATE TABLE IF NOT EXISTS participants (
         pid TEXT PRIMARY KEY, grp TEXT NOT NULL, seed BIGINT NOT NULL,
         token_hash TEXT NOT NULL, created DOUBLE PRECISION NOT NULL,
-        consented DOUBLE PRECISION, finished DOUBLE PRECISION)""",
+        consented DOUBLE PRECISION, finished DOUBLE PRECISION,
+        panel TEXT NOT NULL DEFAULT '')""",
     """CREATE TABLE IF NOT EXISTS responses (
         id {serial}, pid TEXT NOT NULL REFERENCES participants(pid), item TEXT NOT NULL,
         question TEXT NOT NULL, value INTEGER NOT NULL CHECK (value BETWEEN 1 AND 5),
@@ -235,6 +241,10 @@ class Storage:
             if row is None:
                 cur.execute(self._q("INSERT INTO meta (key, value) VALUES (?, ?)"),
                             ("schema", str(SCHEMA_VERSION)))
+            elif int(row[0]) == 1:  # 1 -> 2: the panel's ids of each participant
+                cur.execute("ALTER TABLE participants ADD COLUMN panel TEXT NOT NULL DEFAULT ''")
+                cur.execute(self._q("UPDATE meta SET value = ? WHERE key = ?"),
+                            (str(SCHEMA_VERSION), "schema"))
             elif int(row[0]) != SCHEMA_VERSION:
                 raise StorageError(f"study database {self._where()} has schema {row[0]}, "
                                    f"this version reads {SCHEMA_VERSION}")
@@ -309,17 +319,19 @@ class Storage:
         """The participant ``pid``, or ``None``."""
         with self.transaction() as cur:
             row = cur.execute(self._q(
-                "SELECT pid, grp, seed, token_hash, created, consented, finished "
+                "SELECT pid, grp, seed, token_hash, created, consented, finished, panel "
                 "FROM participants WHERE pid = ?"), (pid,)).fetchone()
         return Participant(*row) if row else None
 
     def create_participant(self, pid: str, groups: tuple[str, ...], seed: int,
-                           token_hash: str, consented: bool = False) -> Participant | None:
+                           token_hash: str, consented: bool = False,
+                           panel: str = "") -> Participant | None:
         """Insert ``pid`` into the group with the fewest participants (ties: list order).
 
         Returns ``None`` (and stores nothing) when ``pid`` exists already: the first to
         create an id keeps it, whichever server or thread comes second. ``consented`` records
         consent in the same transaction (participants are created when they consent).
+        ``panel``: the recruitment panel's ids from the link (JSON text).
         """
         with self.transaction(exclusive=True) as cur:
             taken = cur.execute(self._q("SELECT 1 FROM participants WHERE pid = ?"),
@@ -332,15 +344,16 @@ class Storage:
             group = min(groups, key=lambda g: (counts[g], groups.index(g)))
             now = time.time()
             cur.execute(self._q(
-                "INSERT INTO participants (pid, grp, seed, token_hash, created, consented) "
-                "VALUES (?, ?, ?, ?, ?, ?)"),
-                (pid, group, seed, token_hash, now, now if consented else None))
+                "INSERT INTO participants (pid, grp, seed, token_hash, created, consented, panel) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?)"),
+                (pid, group, seed, token_hash, now, now if consented else None, panel))
             cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
                         (pid, now, "created"))
             if consented:
                 cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
                             (pid, now, "consented"))
-        return Participant(pid, group, seed, token_hash, now, now if consented else None, None)
+        return Participant(pid, group, seed, token_hash, now, now if consented else None, None,
+                           panel)
 
     def set_timestamp(self, pid: str, column: str) -> None:
         """Set ``consented`` or ``finished`` once (a later call keeps the first time, logs nothing)."""
@@ -357,8 +370,8 @@ class Storage:
     def participants(self) -> list[Participant]:
         """All participants, oldest first."""
         with self.transaction() as cur:
-            rows = cur.execute("SELECT pid, grp, seed, token_hash, created, consented, finished "
-                               "FROM participants ORDER BY created, pid").fetchall()
+            rows = cur.execute("SELECT pid, grp, seed, token_hash, created, consented, finished, "
+                               "panel FROM participants ORDER BY created, pid").fetchall()
         return [Participant(*r) for r in rows]
 
     # -- events and responses -------------------------------------------------------------------
@@ -494,6 +507,15 @@ class Storage:
                                 "AND completion_code IS NULL"), (new, pid))
             return cur.execute(self._q("SELECT completion_code FROM status WHERE pid = ?"),
                                (pid,)).fetchone()[0]
+
+    def study_code(self, new: str) -> str:
+        """The study's completion code (one per study, as Prolific checks one): the stored
+        one, else ``new`` (stored; the first server to store one wins)."""
+        with self.transaction() as cur:
+            cur.execute(self._q("INSERT INTO meta (key, value) VALUES (?, ?) "
+                                "ON CONFLICT (key) DO NOTHING"), ("completion_code", new))
+            return cur.execute(self._q("SELECT value FROM meta WHERE key = ?"),
+                               ("completion_code",)).fetchone()[0]
 
     def reset_token(self, pid: str) -> None:
         """Forget ``pid``'s resume token: the next browser that consents with the id takes

@@ -109,8 +109,9 @@ class AdminUI:
         with gui.add_modal("Study progress (live)"):
             port = self.app.port
             gui.add_html(f'<div class="ppa-page" data-autofocus tabindex="-1">Preview (nothing '
-                         f"stored): <code>:{port}/?preview=prototype</code>, "
-                         f"<code>:{port}/?preview=blackbox</code></div>")
+                         f"stored): <code>:{port}/?preview=prototype&amp;admin=TOKEN</code>, "
+                         f"<code>:{port}/?preview=blackbox&amp;admin=TOKEN</code> "
+                         "(TOKEN: the admin token)</div>")
             self.table = gui.add_html(progress_html(self.app))
             gui.add_markdown("**A participant** (id from the table): *withdraw* stops them and "
                              "flags their answers in the export; *reset access* lets the next "

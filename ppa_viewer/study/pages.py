@@ -201,6 +201,7 @@ def done(ui: ParticipantUI, view: View) -> None:
         url = flow.redirect_url.format(code=code, pid=s.pid)
         ui.gui.add_html(f'<a class="ppa-page" href="{html.escape(url, quote=True)}" '
                         'style="font-weight:600">Continue to the recruitment site &rarr;</a>')
+        ui.redirect(url)
 
 
 def consent(ui: ParticipantUI, agree: Any, decline: Any) -> None:

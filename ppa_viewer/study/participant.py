@@ -25,13 +25,15 @@ import viser
 from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 
 from core.errors import PPAError
-from core.study.session import GROUPS, InvalidInput, Session, View
+from core.study.session import GROUPS, InvalidInput, Session, View, check_admin_token
 from ppa_viewer.study import pages
 from ppa_viewer.study.texts import (
-    LINK_JS,
     NO_STORAGE,
     PREVIEW_NOTE,
+    PREVIEW_REFUSED,
     UNAVAILABLE,
+    link_js,
+    link_keys,
     study_js,
     visibility_js,
 )
@@ -47,6 +49,9 @@ REPLY_WAIT = 30.0
 """Seconds after which a browser that never answered is no longer waited for."""
 CONSENT_WAIT = 10.0
 """Seconds the consent click waits for the browser to answer (or to keep its credentials)."""
+REDIRECT_DELAY = 4.0
+"""Seconds the last page shows (the debrief, the code) before the browser goes on to the
+panel's completion URL."""
 TITLES = {"instructions": "Instructions", "practice": "Practice (not counted)"}
 
 
@@ -86,6 +91,8 @@ class ParticipantUI:
         self.waiting = False
         """True while the "Please wait" page (storage unavailable) is shown."""
         self.identity: tuple[str | None, str | None, str | None] | None = None
+        self.link: dict[str, str | None] = {}
+        """The link's parameters by key (``pid``, ``study``, ``session``, ``sig``, ...)."""
         self.identified = asyncio.Event()
         self.task: asyncio.Task | None = None
         self.link_pid: str | None = None
@@ -131,14 +138,15 @@ class ParticipantUI:
         """Identify the participant (local storage, link) and show their page."""
         conn = self.client._websock_connection  # viser internal, pinned <1.2 in pyproject.toml
         conn.queue_message(_messages.RunJavascriptMessage(source=study_js()))
-        conn.queue_message(_messages.RunJavascriptMessage(source=LINK_JS))  # before the reads
+        params = self.app.service.study.flow.link_params()
+        conn.queue_message(_messages.RunJavascriptMessage(source=link_js(params)))  # before reads
         # the tab hidden and shown again: the page's active time stops meanwhile
         self._gui_visibility = self.gui.add_text("visibility", "", visible=False)
         self._gui_visibility.on_update(self._on_visibility)
         conn.queue_message(_messages.RunJavascriptMessage(
             source=visibility_js(self._gui_visibility._impl.uuid)))  # _impl: viser internal, pinned <1.2 in pyproject.toml
-        replies = asyncio.gather(*(self._ls_request(k) for k in (
-            "ppa_pid", "ppa_token", "ppa_link_pid", "ppa_link_preview")))
+        keys = [key for _, key in link_keys(params)]
+        replies = asyncio.gather(*(self._ls_request(k) for k in ("ppa_pid", "ppa_token", *keys)))
         replies.add_done_callback(_retrieve)  # a browser that left: no "never retrieved" log
         try:
             done, _ = await asyncio.wait({replies}, timeout=IDENTIFY_WAIT)
@@ -150,11 +158,17 @@ class ParticipantUI:
                 replies.cancel()
                 return
             try:
-                pid, token, link, preview = replies.result()
+                pid, token, *values = replies.result()
             except RuntimeError:  # the browser blocks localStorage
                 return
+            self.link = {k.removeprefix("ppa_link_"): v for k, v in zip(keys, values)}
+            link, preview = self.link.get("pid"), self.link.get("preview")
             self.link_pid = link or None
             if preview is not None:
+                if not self._admin_ok(self.link.get("admin")):
+                    async with self.lock:
+                        await asyncio.to_thread(self._message, "Preview", PREVIEW_REFUSED)
+                    return
                 self.preview = preview if preview in GROUPS else ""
                 pid = token = None  # a preview never resumes (nor touches) a participant
             self.identity = (pid, token, link or None)
@@ -165,10 +179,31 @@ class ParticipantUI:
                 replies.cancel()
             self.identified.set()
 
+    def redirect(self, url: str) -> None:
+        """Send the browser to the panel's completion URL after :data:`REDIRECT_DELAY` (the
+        last page's link stays, for a browser that blocks it)."""
+        import json
+
+        conn = self.client._websock_connection  # viser internal, pinned <1.2 in pyproject.toml
+        conn.queue_message(_messages.RunJavascriptMessage(
+            source=f"setTimeout(() => window.location.assign({json.dumps(url)}), "
+                   f"{int(REDIRECT_DELAY * 1000)});"))
+        self.client.flush()
+
+    def _admin_ok(self, token: str | None) -> bool:
+        """``token`` is the study's admin token (a preview needs it: ``&admin=``)."""
+        try:
+            check_admin_token(self.app.service.study.root, token)
+        except (InvalidInput, OSError):
+            return False
+        return True
+
     def _identify(self, _event: Any = None) -> None:
         assert self.identity is not None
         try:
-            self.session, _ = self.service.connect(*self.identity)
+            self.session, _ = self.service.connect(
+                *self.identity, sig=self.link.get("sig"),
+                panel={k: self.link.get(k) for k in ("study", "session")})
         except InvalidInput as e:
             self._message("Cannot continue", str(e))
             return

@@ -3,14 +3,35 @@ read are in the study config: :class:`core.study.config.ParticipantSpec`)."""
 
 from __future__ import annotations
 
-#: Keeps the link's ``?pid=`` and ``?preview=`` in localStorage for the server to read.
 LINK_JS = """(() => { try {
   const q = new URLSearchParams(window.location.search);
-  for (const [name, key] of [["pid", "ppa_link_pid"], ["preview", "ppa_link_preview"]]) {
+  const keys = %s;
+  for (const [name, key] of keys) {
     const k = "viser-user:" + key, v = q.get(name);
     if (v !== null) { localStorage.setItem(k, v); } else { localStorage.removeItem(k); }
   }
 } catch (e) {} })();"""
+"""Keeps the link's parameters (``[[name, key], ...]``) in localStorage for the server to read
+(:func:`link_js`); a parameter the link lacks is removed."""
+PREVIEW_REFUSED = ("A preview needs the study's admin token in the link: "
+                   "`?preview=1&admin=TOKEN` (the token is in `STUDY/admin_token`).")
+"""Shown for a ``?preview=`` link without the right admin token (nothing else is shown)."""
+LINK_KEYS = {"sig": "ppa_link_sig", "preview": "ppa_link_preview", "admin": "ppa_link_admin"}
+"""The link's own parameters (besides the ids): the signature, a preview and its admin token."""
+
+
+def link_keys(params: dict[str, str]) -> list[tuple[str, str]]:
+    """``(URL parameter, localStorage key)`` of the ids (``params``: id key -> parameter name,
+    :meth:`core.study.config.ParticipantSpec.link_params`) and of :data:`LINK_KEYS`."""
+    return [(name, f"ppa_link_{key}") for key, name in params.items()] + list(LINK_KEYS.items())
+
+
+def link_js(params: dict[str, str]) -> str:
+    """:data:`LINK_JS` for the study's id parameters."""
+    import json
+
+    return LINK_JS % json.dumps(link_keys(params))
+
 
 VISIBILITY_JS = """(() => {
   const uuid = %s, flag = "__ppaVisibility";

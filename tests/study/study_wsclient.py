@@ -11,6 +11,7 @@ like a browser tab that the participant keeps open.
 from __future__ import annotations
 
 import asyncio
+import json
 import random
 import re
 from collections.abc import Callable
@@ -98,12 +99,20 @@ class Participant:
         Returns the server's websocket URL (it may change across restarts).
     link_pid:
         The ``?pid=`` of their recruitment link, or ``None``.
+    query:
+        The link's other parameters (``PROLIFIC_PID``, ``sig``, ``preview``, ...): what the
+        page's link script (``ppa_viewer.study.texts.LINK_JS``) keeps in localStorage.
     """
 
     def __init__(self, url: Callable[[], str], link_pid: str | None = None, seed: int = 0,
-                 delay: tuple[float, float] = (0.0, 0.03)):
+                 delay: tuple[float, float] = (0.0, 0.03), query: dict[str, str] | None = None):
         self.url = url
         self.link_pid = link_pid
+        self.query = dict(query or {})
+        if link_pid is not None:
+            self.query.setdefault("pid", link_pid)
+        self.scripts: list[str] = []
+        """Every script the server ran in the page."""
         self.storage: dict[str, str] = {}
         self.rng = random.Random(seed)
         self.delay = delay
@@ -137,10 +146,14 @@ class Participant:
         elif t == "LocalStorageSetItemMessage":
             self.storage[m["key"]] = m["value"]
         elif t == "RunJavascriptMessage" and "ppa_link_pid" in m["source"]:
-            if self.link_pid is None:
-                self.storage.pop("ppa_link_pid", None)
-            else:
-                self.storage["ppa_link_pid"] = self.link_pid
+            keys = json.loads(re.search(r"const keys = (\[.*\]);", m["source"]).group(1))
+            for name, key in keys:
+                if name in self.query:
+                    self.storage[key] = self.query[name]
+                else:
+                    self.storage.pop(key, None)
+        elif t == "RunJavascriptMessage":
+            self.scripts.append(m["source"])
         else:
             self.gui.apply(m)
 

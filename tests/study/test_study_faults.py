@@ -190,12 +190,12 @@ def test_recruitment_pid_belongs_to_the_first_browser_that_consents(synthetic_st
     first, token = service.connect(link_pid="rec01")
     second, _ = service.connect(link_pid="rec01")  # the link opened on another browser
     first.consent()
-    with pytest.raises(InvalidInput, match="already started on another browser"):
+    with pytest.raises(InvalidInput, match="This study link is not valid"):
         second.consent()
     assert second.participant is None and second.items == []
-    with pytest.raises(InvalidInput, match="already started on another browser"):
+    with pytest.raises(InvalidInput, match="This study link is not valid"):
         service.connect(link_pid="rec01")
-    with pytest.raises(InvalidInput, match="already started on another browser"):
+    with pytest.raises(InvalidInput, match="This study link is not valid"):
         service.connect("rec01", "guessed-token", link_pid="rec01")
     again, _ = service.connect("rec01", token, link_pid="rec01")  # the first browser resumes
     assert again.participant is not None and again.view().phase == "item"

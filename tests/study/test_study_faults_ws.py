@@ -299,14 +299,14 @@ def test_a_shared_recruitment_link_does_not_open_the_first_browsers_session(app)
         await first.click(first.button("I agree")["uuid"])
         await start(first)
         await second.click(second.button("I agree")["uuid"])
-        assert await second.pump(lambda: "already started on another browser" in second.text())
+        assert await second.pump(lambda: "This study link is not valid" in second.text())
         assert second.title() == "Welcome"  # not the first browser's page
         second.storage.update(ppa_pid="shared01", ppa_token="guessed")
         third = Participant(second.url, link_pid="shared01")
         third.storage = dict(second.storage)
         await third.open()
         assert await third.pump(lambda: third.title() == "Cannot continue")
-        assert "already started on another browser" in third.text()
+        assert "This study link is not valid" in third.text()
         for p in (first, second, third):
             await p.ws.close()
 

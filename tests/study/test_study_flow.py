@@ -188,12 +188,15 @@ def test_response_time_does_not_count_time_away(tmp_path, monkeypatch):
 
 
 # -- item 9: completion code, optional questions, withdraw and reset ------------------------------
-def test_completion_code_auto_is_per_participant_and_stable(tmp_path):
+def test_completion_code_auto_is_one_per_study_and_stable(tmp_path):
+    """Prolific checks one code per study: ``auto`` makes it once and stores it."""
     svc = service_of(tmp_path / "s")
     a, b = svc.connect()[0], svc.connect()[0]
     finish(a), finish(b)
     code = a.completion_code()
-    assert len(code) == 8 and code == a.completion_code() != b.completion_code()
+    assert len(code) == 8 and code == a.completion_code() == b.completion_code()
+    again = StudyService(svc.study, Storage(svc.storage.url))  # another server, same database
+    assert again.storage.study_code("OTHER") == code
     fixed = Study(svc.study.root, flow=ParticipantSpec(completion_code="C1X2Y3"))
     assert StudyService(fixed, svc.storage).connect()[0].completion_code() == "C1X2Y3"
     parts = {r["pid"]: r for r in json.loads(export(svc.study, svc.storage, tmp_path / "e")[1]
@@ -258,7 +261,7 @@ def test_reset_access_lets_a_new_browser_continue(tmp_path):
     for q in item.questions:
         s.choose(item.id, q, 2)
     s.next(item.id)
-    with pytest.raises(InvalidInput, match="already started on another browser"):
+    with pytest.raises(InvalidInput, match="This study link is not valid"):
         svc.connect(link_pid="lost01")  # locked out: the browser lost its storage
     svc.reset_access("lost01")
     assert svc.progress()[0]["reset"] is True
@@ -267,7 +270,7 @@ def test_reset_access_lets_a_new_browser_continue(tmp_path):
     assert new_token != token and view.phase == "item"
     assert view.position == s.items.index(item) + 1  # where they left off
     assert svc.connect("lost01", token)[0].pid != "lost01"  # the old browser no longer resumes
-    with pytest.raises(InvalidInput, match="already started"):
+    with pytest.raises(InvalidInput, match="This study link is not valid"):
         svc.connect(link_pid="lost01")
 
 

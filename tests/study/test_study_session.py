@@ -191,9 +191,9 @@ def test_other_participants_id_without_token_refused(service):
     a, token = service.connect(link_pid="bob")
     finish(a)
     n = len(stored(service))
-    with pytest.raises(InvalidInput, match="already started"):
+    with pytest.raises(InvalidInput, match="This study link is not valid"):
         service.connect(link_pid="bob")
-    with pytest.raises(InvalidInput, match="already started"):
+    with pytest.raises(InvalidInput, match="This study link is not valid"):
         service.connect("bob", "forged-token", link_pid="bob")
     # a stored id with a wrong token is a fresh participant, never bob
     fresh, _ = service.connect("bob", "forged-token")

@@ -216,13 +216,15 @@ class ParticipantSpec:
     debrief: str = texts.DEBRIEF
     """Last page."""
     completion_code: str = "auto"
-    """Shown on the last page for a recruitment platform: ``auto`` (each participant their own
-    code), a fixed code (Prolific's study code), or empty (none)."""
+    """Shown on the last page for a recruitment platform: ``auto`` (one code for the whole study,
+    as Prolific checks one: made at the first finish and stored in the database), a fixed code
+    (the one Prolific gave), or empty (none)."""
     completion_text: str = texts.COMPLETION
     """How the completion code is shown (``{code}``)."""
     redirect_url: str = ""
-    """A link on the last page back to the recruitment platform (``{code}``, ``{pid}``), e.g.
-    ``https://app.prolific.com/submissions/complete?cc={code}``; empty: none."""
+    """The recruitment platform's completion URL (``{code}``, ``{pid}``), e.g.
+    ``https://app.prolific.com/submissions/complete?cc={code}``: the last page links to it and
+    sends the browser there after a few seconds; empty: none."""
     withdrawn_text: str = texts.WITHDRAWN
     """Shown to a participant whom the organiser withdrew."""
     bad_link: str = texts.BAD_LINK

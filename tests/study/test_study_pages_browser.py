@@ -196,7 +196,8 @@ def test_every_page_kind_fits_without_scrolling(chromium, served, tmp_path, size
 def test_preview_and_decline_store_nothing_and_the_clip_replays(chromium, served):
     study, server = served
     page = chromium.new_page(viewport={"width": 1280, "height": 800})
-    page.goto(f"http://127.0.0.1:{server.port}/?preview=blackbox")
+    token = (study / "admin_token").read_text().strip()  # a preview needs it
+    page.goto(f"http://127.0.0.1:{server.port}/?preview=blackbox&admin={token}")
     page.get_by_role("button", name="I agree").wait_for(timeout=60_000)
     assert page.get_by_text("nothing you do here is stored").count() == 1
     page.get_by_role("button", name="I agree").click()

@@ -166,3 +166,14 @@ def first_rated(session, value: int = 3):
             session.choose(view.item.id, q, value)
         view = session.next(view.item.id)
     return view.item
+
+
+SCHEMA_1 = (
+    "CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
+    "INSERT INTO meta VALUES ('schema', '1')",
+    """CREATE TABLE participants (pid TEXT PRIMARY KEY, grp TEXT NOT NULL,
+        seed BIGINT NOT NULL, token_hash TEXT NOT NULL, created DOUBLE PRECISION NOT NULL,
+        consented DOUBLE PRECISION, finished DOUBLE PRECISION)""",
+    "INSERT INTO participants VALUES ('old01', 'blackbox', 1, 'h', 1.0, 1.0, NULL)",
+)
+"""What a schema-1 server wrote (the participants table before ``panel``), for migrations."""

@@ -19,7 +19,7 @@ from core.study.links import links_cli, parse_ids
 from core.study.session import Study, sign_pid
 from core.study.storage import SCHEMA_VERSION, Storage
 from ppa_viewer.study.app import StudyApp
-from tests.study.study_helpers import make_synthetic_study
+from tests.study.study_helpers import SCHEMA_1, make_synthetic_study
 from tests.study.study_server import free_port
 from tests.study.study_wsclient import Participant
 
@@ -135,12 +135,8 @@ def test_custom_id_params_override_the_preset():
 def test_a_schema_1_database_is_migrated(tmp_path):
     db = tmp_path / "old.sqlite"
     with sqlite3.connect(db) as c:  # what a schema-1 server wrote
-        c.execute("CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
-        c.execute("INSERT INTO meta VALUES ('schema', '1')")
-        c.execute("""CREATE TABLE participants (pid TEXT PRIMARY KEY, grp TEXT NOT NULL,
-            seed BIGINT NOT NULL, token_hash TEXT NOT NULL, created DOUBLE PRECISION NOT NULL,
-            consented DOUBLE PRECISION, finished DOUBLE PRECISION)""")
-        c.execute("INSERT INTO participants VALUES ('old01', 'blackbox', 1, 'h', 1.0, 1.0, NULL)")
+        for sql in SCHEMA_1:
+            c.execute(sql)
     s = Storage(db)
     assert s.participant("old01").panel == ""
     s.create_participant("new01", ("prototype",), 2, "h2", panel='{"pid": "new01"}')

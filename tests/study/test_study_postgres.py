@@ -15,7 +15,7 @@ import pytest
 
 from core.study.session import Study, StudyService
 from core.study.storage import Storage
-from tests.study.study_helpers import make_synthetic_study
+from tests.study.study_helpers import SCHEMA_1, make_synthetic_study
 from tests.study.study_server import Server, free_port
 from tests.study.study_wsclient import Participant
 from tests.study.test_study_websocket import check_export_exact
@@ -122,3 +122,19 @@ def test_two_servers_on_postgres_through_websockets(pg_url, tmp_path):
     check_export_exact(study_dir, parts, db=pg_url)
     groups = collections.Counter(p.group for p in Storage(pg_url).participants())
     assert groups["prototype"] == groups["blackbox"] == 4
+
+
+@pytest.mark.slow
+def test_a_schema_1_postgres_database_is_migrated_and_shares_one_code(pg_url):
+    import psycopg
+
+    _reset(pg_url)
+    with psycopg.connect(pg_url, autocommit=True) as c:  # what a schema-1 server wrote
+        c.execute("DROP TABLE IF EXISTS text_answers, status CASCADE")
+        for sql in SCHEMA_1:
+            c.execute(sql)
+    a, b = Storage(pg_url), Storage(pg_url)
+    assert a.participant("old01").panel == ""
+    a.create_participant("new01", ("prototype",), 2, "h2", panel='{"pid": "new01"}')
+    assert b.participant("new01").panel == '{"pid": "new01"}'
+    assert a.study_code("FIRST") == b.study_code("SECOND") == "FIRST"

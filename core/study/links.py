@@ -27,22 +27,22 @@ def parse_ids(ids: str, count: int = 0) -> list[str]:
     ids = ids.strip()
     if not ids:
         if count <= 0:
-            raise PPAError("ppa study links: give --ids (P001..P040 or a,b,c) or --count N")
+            raise PPAError("give --ids (P001..P040 or a,b,c) or --count N")
         return [f"p{secrets.token_hex(6)}" for _ in range(count)]
     m = re.fullmatch(r"([A-Za-z_-]*)([0-9]+)\.\.\1([0-9]+)", ids)
     if m:
         prefix, lo, hi = m.group(1), m.group(2), m.group(3)
         if int(hi) < int(lo):
-            raise PPAError(f"ppa study links: --ids {ids}: the range ends before it starts")
+            raise PPAError(f"--ids {ids}: the range ends before it starts")
         out = [f"{prefix}{i:0{len(lo)}d}" for i in range(int(lo), int(hi) + 1)]
     else:
         out = [i.strip() for i in ids.split(",") if i.strip()]
     bad = [i for i in out if not _PID_RE.fullmatch(i)]
     if bad:
-        raise PPAError(f"ppa study links: id {bad[0][:40]!r} is not 1-64 letters, digits, _ "
+        raise PPAError(f"id {bad[0][:40]!r} is not 1-64 letters, digits, _ "
                        "or -")
     if len(set(out)) != len(out):
-        raise PPAError("ppa study links: --ids lists an id twice")
+        raise PPAError("--ids lists an id twice")
     return out
 
 
@@ -55,10 +55,10 @@ def signed_link(base_url: str, secret: bytes, pid: str, param: str = "pid") -> s
 def links_cli(cfg: StudyLinksConfig) -> str:
     """``ppa study links``: a CSV ``pid,link``."""
     if not cfg.base_url.startswith(("https://", "http://")):
-        raise PPAError(f"ppa study links: --base-url must be an http(s):// URL, got "
+        raise PPAError(f"--base-url must be an http(s):// URL, got "
                        f"{cfg.base_url!r}")
     if not Path(cfg.study).is_dir():
-        raise PPAError(f"ppa study links: no study directory {cfg.study}")
+        raise PPAError(f"no study directory {cfg.study}")
     ids = parse_ids(cfg.ids, cfg.count)
     config = Path(cfg.study) / CONFIG_FILE
     flow = ParticipantSpec.from_toml(config) if config.is_file() else ParticipantSpec()

@@ -267,3 +267,26 @@ def test_admin_view_progress_withdraw_reset_download(chromium, served, tmp_path)
     page.reload()  # access reset: the browser consents again, takes the id over, and is told
     page.get_by_role("button", name="I agree").click()  # that the participant was withdrawn
     page.get_by_text("Your participation has been withdrawn").wait_for(timeout=60_000)
+
+
+@pytest.mark.slow
+def test_a_prolific_link_in_chromium_keeps_the_panel_ids(chromium, tmp_path):
+    """The page's own link script (not the test client's stand-in) hands the panel's
+    parameters to the server: the participant is stored with them (#28 part 4)."""
+    study = small_shipped_copy(tmp_path / "study")
+    config = study / "study.toml"
+    config.write_text(config.read_text().replace("[participants]\n",
+                                                 '[participants]\npanel = "prolific"\n', 1))
+    server = Server(study, free_port(), free_port()).start()
+    try:
+        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(f"http://127.0.0.1:{server.port}/?PROLIFIC_PID=5f0c6e1a2b3c4d5e6f708192"
+                  "&STUDY_ID=study-A&SESSION_ID=sess-1")
+        page.get_by_role("button", name="I agree").wait_for(timeout=60_000)
+        page.get_by_role("button", name="I agree").click()
+        page.get_by_role("button", name="Start").wait_for(timeout=30_000)
+    finally:
+        server.stop()
+    (p,) = Storage(study / "responses.sqlite").participants()
+    assert p.pid == "5f0c6e1a2b3c4d5e6f708192"
+    assert json.loads(p.panel) == {"pid": p.pid, "study": "study-A", "session": "sess-1"}

@@ -243,7 +243,8 @@ class ParticipantSpec:
     signed_links: str = "auto"
     """Refuse links whose id is not signed (``&sig=``, made by ``ppa study links``): ``true``,
     ``false``, or ``auto`` (default: true once the study has a ``STUDY/link_secret``, that is,
-    once ``ppa study links`` made signed links)."""
+    once ``ppa study links`` made signed links, unless a ``panel`` is named: a panel makes its
+    own ids, which carry no signature)."""
     inactive_minutes: float = 30.0
     """The admin view counts a participant who has not finished and did nothing for this long
     as dropped out."""

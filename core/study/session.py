@@ -397,7 +397,8 @@ class StudyService:
         if mode == "true" and not preview:
             ensure_link_secret(study.root)
         self.link_secret = secret.read_bytes().strip() if secret.is_file() else b""
-        self.signed_links = mode == "true" or (mode == "auto" and bool(self.link_secret))
+        self.signed_links = mode == "true" or (
+            mode == "auto" and bool(self.link_secret) and not study.flow.panel)
         """Links must carry their id's signature (``&sig=``)."""
         self._locks: dict[str, threading.RLock] = {}
         self._locks_guard = threading.Lock()

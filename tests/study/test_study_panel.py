@@ -63,6 +63,10 @@ async def refused(p: Participant) -> str:
 # -- #28 part 4: panels ----------------------------------------------------------------------
 def test_a_prolific_link_reaches_the_export_with_one_code_and_a_redirect(tmp_path):
     app = serve(tmp_path, PROLIFIC)
+    links_cli(StudyLinksConfig(app.service.study.root, count=1))  # a secret: still unsigned
+    app.stop()
+    app = StudyApp(app.service.study, app.service.storage, "127.0.0.1", free_port(), 0)
+    assert not app.service.signed_links  # a panel's ids carry no signature
     try:
         ids = [("5f0c6e1a2b3c4d5e6f708192", "study-A", "sess-1"),
                ("5f0c6e1a2b3c4d5e6f708193", "study-A", "sess-2")]

@@ -193,7 +193,7 @@ def export(study: Study, storage: Storage, out: Path) -> tuple[Path, Path, int]:
     atomic_write_bytes(out.with_name(out.name + "_questions.csv"),
                        _csv(optional, QUESTION_COLUMNS))
     flow = study.flow
-    meta = study_meta(study)
+    meta = {**study_meta(study), "assignment": storage.assignment()}
     doc = {"meta": meta, "participants": parts, "responses": rows, "optional_answers": optional,
            "told_action": {g: flow.action_text.get(g, "") for g in GROUPS},
            "agent_description": {g: study.agent_text(g) for g in GROUPS},

@@ -26,6 +26,7 @@ Tables
 from __future__ import annotations
 
 import os
+import secrets
 import sqlite3
 import threading
 import time
@@ -36,6 +37,26 @@ from pathlib import Path
 from typing import Any
 
 from core.errors import PPAError
+
+#: Each group appears this many times in a block (2 groups: blocks of 4).
+BLOCK_PER_GROUP = 2
+
+
+def block_group(n: int, groups: tuple[str, ...], seed: int) -> str:
+    """The group of the ``n``-th participant (0-based) under seeded permuted blocks.
+
+    Block ``b = n // (G * BLOCK_PER_GROUP)`` is a random order of ``BLOCK_PER_GROUP`` copies
+    of each of the G groups, drawn with ``default_rng([seed, b])``: every completed block is
+    balanced, the schedule is reproducible from the seed, and nobody can predict the next
+    assignment without it.
+    """
+    import numpy as np
+
+    size = len(groups) * BLOCK_PER_GROUP
+    block = [g for g in groups for _ in range(BLOCK_PER_GROUP)]
+    order = np.random.default_rng([int(seed), n // size]).permutation(size)
+    return block[int(order[n % size])]
+
 
 SCHEMA_VERSION = 2
 """2: ``participants.panel`` (the panel's ids from the link, JSON) and the study-level
@@ -326,7 +347,9 @@ class Storage:
     def create_participant(self, pid: str, groups: tuple[str, ...], seed: int,
                            token_hash: str, consented: bool = False,
                            panel: str = "") -> Participant | None:
-        """Insert ``pid`` into the group with the fewest participants (ties: list order).
+        """Insert ``pid`` into its group by seeded permuted-block randomisation
+        (:func:`block_group`: the n-th participant to consent, drop-outs counted, gets position
+        n of the study's schedule; the seed is drawn once per study and kept in ``meta``).
 
         Returns ``None`` (and stores nothing) when ``pid`` exists already: the first to
         create an id keeps it, whichever server or thread comes second. ``consented`` records
@@ -338,10 +361,16 @@ class Storage:
                                 (pid,)).fetchone()
             if taken:
                 return None
-            rows = cur.execute("SELECT grp, COUNT(*) FROM participants GROUP BY grp").fetchall()
-            counts = {g: 0 for g in groups}
-            counts.update({g: n for g, n in rows if g in counts})
-            group = min(groups, key=lambda g: (counts[g], groups.index(g)))
+            if len(groups) == 1:
+                group = groups[0]
+            else:
+                n = int(cur.execute("SELECT COUNT(*) FROM participants").fetchone()[0])
+                cur.execute(self._q("INSERT INTO meta (key, value) VALUES (?, ?) "
+                                    "ON CONFLICT (key) DO NOTHING"),
+                            ("assignment_seed", str(secrets.randbits(31))))
+                s = int(cur.execute(self._q("SELECT value FROM meta WHERE key = ?"),
+                                    ("assignment_seed",)).fetchone()[0])
+                group = block_group(n, groups, s)
             now = time.time()
             cur.execute(self._q(
                 "INSERT INTO participants (pid, grp, seed, token_hash, created, consented, panel) "
@@ -507,6 +536,15 @@ class Storage:
                                 "AND completion_code IS NULL"), (new, pid))
             return cur.execute(self._q("SELECT completion_code FROM status WHERE pid = ?"),
                                (pid,)).fetchone()[0]
+
+    def assignment(self) -> dict[str, Any]:
+        """How groups are assigned: the scheme and the study's seed (``None`` before the first
+        participant), for the export's record."""
+        with self.transaction() as cur:
+            row = cur.execute(self._q("SELECT value FROM meta WHERE key = ?"),
+                              ("assignment_seed",)).fetchone()
+        return {"scheme": f"permuted blocks of {BLOCK_PER_GROUP} per group, in consent order "
+                          "(drop-outs counted)", "seed": None if row is None else int(row[0])}
 
     def study_code(self, new: str) -> str:
         """The study's completion code (one per study, as Prolific checks one): the stored

@@ -497,6 +497,27 @@ class StudyService:
         self.storage.reset_token(pid)
 
 
+ADMIN_TOKEN_BITS = 128
+"""Entropy an admin token must carry at least (counted as its characters allow)."""
+
+
+def admin_token_weakness(token: str) -> str | None:
+    """Why ``token`` carries under :data:`ADMIN_TOKEN_BITS` bits (``None``: strong enough).
+
+    A token of hex digits counts 4 bits a character (32 characters at least), any other
+    token 6 bits (22 url-safe base64 characters at least); a token of one repeated
+    character counts nothing.
+    """
+    if len(set(token)) < 2:
+        return f"{len(token)} character(s), all the same" if token else "empty"
+    bits = 4 if re.fullmatch(r"[0-9a-fA-F]+", token) else 6
+    need = -(-ADMIN_TOKEN_BITS // bits)
+    if len(token) < need:
+        kind = "hex digits" if bits == 4 else "characters"
+        return f"{len(token)} {kind}, under {ADMIN_TOKEN_BITS} bits"
+    return None
+
+
 def ensure_admin_token(study_root: Path) -> Path:
     """``STUDY/admin_token``, created (random, mode 0600) if the study has none.
 
@@ -508,6 +529,11 @@ def ensure_admin_token(study_root: Path) -> Path:
     if path.exists():
         if not path.is_file() or not os.access(path, os.R_OK):
             raise PPAError(f"admin token {path} is not a readable file")
+        weak = admin_token_weakness(path.read_text(errors="replace").strip())
+        if weak:
+            raise PPAError(f"admin token {path} is too weak ({weak}); delete the file to have "
+                           "a random one made, or write one of at least 22 url-safe base64 "
+                           "or 32 hex characters")
         return path
     tmp = path.with_name(".admin_token.tmp")
     try:

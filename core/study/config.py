@@ -384,6 +384,9 @@ class StudyServeConfig:
     """Participants' port (when it is busy, the next free one; the URL printed says which)."""
     admin_port: int = 8081
     """Admin view's port (live progress; needs the token in ``STUDY/admin_token``)."""
+    admin_lockout: float = 30.0
+    """Seconds an admin tab and its address are locked out after 5 wrong tokens (doubled at
+    each further lockout, at most an hour)."""
     db: str = ""
     """Database: empty for ``STUDY/responses.sqlite``, an SQLite path, or a
     ``postgresql://`` URL shared by several servers."""

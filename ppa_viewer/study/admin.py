@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import html
 import io
+import logging
+import math
 import tempfile
+import threading
 import time
 import zipfile
 from pathlib import Path
@@ -21,6 +24,66 @@ from ppa_viewer.study.texts import study_js
 
 if TYPE_CHECKING:
     from ppa_viewer.study.app import StudyApp
+
+log = logging.getLogger("ppa.study.admin")
+
+
+class AdminLockout:
+    """Wrong admin tokens, counted per websocket connection and per remote address.
+
+    After ``tries`` wrong tokens in a row a key (a connection, an address: a reload is a new
+    connection from the same address) is locked out for ``base_s``, doubled at each further
+    lockout of that key up to ``max_s``. While locked, every token is refused, the right one
+    too; a right token outside a lockout clears the connection's and the address's count.
+
+    Parameters
+    ----------
+    tries:
+        Wrong tokens allowed before a lockout.
+    base_s, max_s:
+        The first lockout, and the longest.
+    clock:
+        Monotonic seconds (tests may pass their own).
+    """
+
+    def __init__(self, tries: int = 5, base_s: float = 30.0, max_s: float = 3600.0,
+                 clock: Any = time.monotonic):
+        self.tries, self.base_s, self.max_s, self.clock = tries, base_s, max_s, clock
+        self._lock = threading.Lock()
+        self._wrong: dict[str, int] = {}
+        self._strikes: dict[str, int] = {}
+        self._until: dict[str, float] = {}
+
+    def locked(self, keys: tuple[str, ...]) -> float:
+        """Seconds the longest lockout among ``keys`` still lasts (0: none)."""
+        now = self.clock()
+        with self._lock:
+            return max([0.0, *(self._until.get(k, 0.0) - now for k in keys)])
+
+    def wrong(self, keys: tuple[str, ...]) -> float:
+        """Count a wrong token for ``keys``; the lockout it starts in seconds (0: none)."""
+        now = self.clock()
+        longest = 0.0
+        with self._lock:
+            for k in keys:
+                self._wrong[k] = self._wrong.get(k, 0) + 1
+                if self._wrong[k] >= self.tries:
+                    strikes = self._strikes.get(k, 0)
+                    span = min(self.max_s, self.base_s * 2 ** min(strikes, 32))
+                    self._strikes[k] = strikes + 1
+                    self._wrong[k] = 0
+                    self._until[k] = max(self._until.get(k, 0.0), now + span)
+                    longest = max(longest, span)
+        if longest:
+            log.warning("admin view: %s locked out for %.0f s after %d wrong tokens",
+                        " and ".join(keys), longest, self.tries)
+        return longest
+
+    def right(self, keys: tuple[str, ...]) -> None:
+        """The right token: forget the wrong ones of ``keys`` (not their lockout history)."""
+        with self._lock:
+            for k in keys:
+                self._wrong.pop(k, None)
 
 
 def _t(ts: float | None, fmt: str = "%m-%d %H:%M") -> str:
@@ -97,13 +160,32 @@ class AdminUI:
             self.status = gui.add_markdown("")
             gui.add_button("Open").on_click(self._open)
 
+    def _keys(self) -> tuple[str, ...]:
+        """This tab's connection and its remote address (the lockout's keys)."""
+        keys = [f"connection {self.client.client_id}"]
+        address = self.app.remote_address(self.app.admin, self.client)
+        if address:
+            keys.append(f"address {address}")
+        return tuple(keys)
+
     def _open(self, _event: Any) -> None:
+        lockout = self.app.admin_lockout
+        keys = self._keys()
+        left = lockout.locked(keys)
+        if left > 0:
+            self.status.content = warn(f"too many wrong tokens: try again in "
+                                       f"{math.ceil(left)} s")
+            self.app.refused += 1
+            return
         try:
             check_admin_token(self.app.service.study.root, self.token.value)
         except InvalidInput as e:
-            self.status.content = warn(str(e))
+            span = lockout.wrong(keys)
+            self.status.content = warn(str(e) + (f"; too many wrong tokens: try again in "
+                                                 f"{math.ceil(span)} s" if span else ""))
             self.app.refused += 1
             return
+        lockout.right(keys)
         self.modal.close()
         gui = self.client.gui
         with gui.add_modal("Study progress (live)"):

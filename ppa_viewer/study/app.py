@@ -30,7 +30,7 @@ from core.study.session import (
     ensure_admin_token,
 )
 from core.study.storage import Storage
-from ppa_viewer.study.admin import AdminUI, progress_html
+from ppa_viewer.study.admin import AdminLockout, AdminUI, progress_html
 from ppa_viewer.study.participant import ParticipantUI
 
 __all__ = ["StudyApp", "bind_warning", "serve"]
@@ -81,18 +81,22 @@ class StudyApp:
     host, port, admin_port:
         Where to listen (``admin_port`` 0: no admin view). A busy port is replaced by the
         next free one: :attr:`port` and :attr:`admin_port` are the ports served.
+    admin_lockout_s:
+        The first lockout of an admin tab / address after 5 wrong tokens (doubled at each
+        further one, at most an hour); see :class:`ppa_viewer.study.admin.AdminLockout`.
     """
 
     MIME = {".gif": "image/gif", ".jpg": "image/jpeg", ".jpeg": "image/jpeg",
             ".png": "image/png", ".webp": "image/webp"}
 
     def __init__(self, study: Study, storage: Storage, host: str = "127.0.0.1",
-                 port: int = 8080, admin_port: int = 8081):
+                 port: int = 8080, admin_port: int = 8081, admin_lockout_s: float = 30.0):
         self.service = StudyService(study, storage)
         self.preview_service = StudyService.for_preview(study)
         """Previews (``?preview=1``): a throwaway in-memory database."""
         self.refused = 0
         self._media = self._load_media(study)
+        self.admin_lockout = AdminLockout(base_s=admin_lockout_s)
         self.server = viser.ViserServer(host=host, port=port, label="Study", verbose=False)
         self.port: int = self.server.get_port()
         self._lock_down(self.server)
@@ -131,6 +135,16 @@ class StudyApp:
         mime = self.MIME.get(os.path.splitext(rel)[1].lower(), "image/gif")
         return (f'<img src="data:{mime};base64,{self._media[rel]}" alt="" style="width:{width};'
                 'image-rendering:pixelated;border-radius:4px" />')
+
+    @staticmethod
+    def remote_address(server: viser.ViserServer | None, client: viser.ClientHandle) -> str:
+        """The peer address of ``client``'s websocket ('' when unknown). Behind a reverse
+        proxy, it is the proxy's."""
+        try:  # viser internal, pinned <1.2 in pyproject.toml: _websock_server._live_connections
+            conn = server._websock_server._live_connections[client.client_id]  # type: ignore
+            return str(conn.remote_address[0])
+        except (AttributeError, KeyError, IndexError, TypeError):
+            return ""
 
     def _refuse(self) -> None:
         self.refused += 1
@@ -214,7 +228,7 @@ def serve(cfg: StudyServeConfig, block: bool = True) -> StudyApp:
     study = Study(cfg.study)
     ensure_admin_token(study.root)
     storage = Storage(db_url(cfg.study, cfg.db), synchronous=cfg.synchronous, writable=True)
-    app = StudyApp(study, storage, cfg.host, cfg.port, cfg.admin_port)
+    app = StudyApp(study, storage, cfg.host, cfg.port, cfg.admin_port, cfg.admin_lockout)
     if hasattr(signal, "SIGUSR1"):  # `kill -USR1 PID` prints every thread's stack
         try:
             faulthandler.register(signal.SIGUSR1)

@@ -256,7 +256,7 @@ def test_serve_prints_the_bind_warning(synthetic_study, capsys, monkeypatch):
     from core.study.config import StudyServeConfig
 
     class NoBind:  # the warning without opening a port beyond loopback in a test
-        def __init__(self, study, storage, host, port, admin_port):
+        def __init__(self, study, storage, host, port, admin_port, *_rest):
             self.port, self.admin_port = port, admin_port
 
     monkeypatch.setattr(app_mod, "StudyApp", NoBind)

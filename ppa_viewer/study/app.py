@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
 import ipaddress
 import os
 import sys
@@ -33,7 +34,56 @@ from core.study.storage import Storage
 from ppa_viewer.study.admin import AdminLockout, AdminUI, progress_html
 from ppa_viewer.study.participant import ParticipantUI
 
-__all__ = ["StudyApp", "bind_warning", "serve"]
+__all__ = ["MAX_MESSAGE", "MAX_QUEUE", "StudyApp", "bind_warning", "serve"]
+
+MAX_MESSAGE = 64 * 1024
+"""Bytes of one browser → server websocket message at most (viser's own limit is 50 MiB).
+
+The pages send GUI updates (a click, a choice, a typed answer of at most
+:data:`core.study.session.TEXT_MAX` characters, so at most ~8 KiB), camera and pointer
+messages and localStorage answers (~300 bytes): measured in ``tests/study/test_study_limits.py``.
+A longer message closes its connection (code 1009) before it is buffered whole."""
+MAX_QUEUE = 8
+"""Incoming frames buffered per connection (so at most ``MAX_QUEUE * MAX_MESSAGE`` bytes)."""
+
+_SERVE_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _capped_websockets(max_size: int, max_queue: int):
+    """Make the ``websockets`` servers created meanwhile take ``max_size`` and ``max_queue``.
+
+    viser internal, pinned <1.2 in pyproject.toml: ``viser.infra._infra.WebsockServer``
+    calls ``websockets.asyncio.server.serve(..., max_size=50 MiB)`` from its background
+    thread before :meth:`ViserServer.__init__` returns; viser has no option for it. A
+    viser that no longer goes through that call is refused (the cap would be silently lost).
+    """
+    import websockets.asyncio.server as ws_server
+
+    real = ws_server.serve
+    used = []
+
+    def serve(*args: Any, **kw: Any) -> Any:
+        kw["max_size"], kw["max_queue"] = max_size, max_queue
+        used.append(True)
+        return real(*args, **kw)
+
+    with _SERVE_LOCK:
+        ws_server.serve = serve  # type: ignore[misc,assignment]
+        try:
+            yield
+        finally:
+            ws_server.serve = real  # type: ignore[misc]
+    if not used:
+        raise RuntimeError("viser no longer creates its websocket server with "
+                           "websockets.asyncio.server.serve: the study's message cap "
+                           "(ppa_viewer.study.app.MAX_MESSAGE) cannot be applied")
+
+
+def capped_server(host: str, port: int, label: str) -> viser.ViserServer:
+    """A :class:`viser.ViserServer` whose websocket takes :data:`MAX_MESSAGE` at most."""
+    with _capped_websockets(MAX_MESSAGE, MAX_QUEUE):
+        return viser.ViserServer(host=host, port=port, label=label, verbose=False)
 
 
 def play_once(gif: bytes) -> bytes:
@@ -97,7 +147,7 @@ class StudyApp:
         self.refused = 0
         self._media = self._load_media(study)
         self.admin_lockout = AdminLockout(base_s=admin_lockout_s)
-        self.server = viser.ViserServer(host=host, port=port, label="Study", verbose=False)
+        self.server = capped_server(host, port, "Study")
         self.port: int = self.server.get_port()
         self._lock_down(self.server)
         self.uis: dict[int, ParticipantUI] = {}
@@ -107,8 +157,7 @@ class StudyApp:
         self.admin_port: int = 0
         self.admin_views: dict[int, AdminUI] = {}
         if admin_port:
-            self.admin = viser.ViserServer(host=host, port=admin_port, label="Study admin",
-                                           verbose=False)
+            self.admin = capped_server(host, admin_port, "Study admin")
             self.admin_port = self.admin.get_port()
             self._lock_down(self.admin)
             self.admin.on_client_connect(self._on_admin)

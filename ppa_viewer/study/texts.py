@@ -137,6 +137,8 @@ STUDY_JS = """(() => {
       b.setAttribute("aria-pressed", sel ? "true" : "false");
     }
     for (const i of document.querySelectorAll(".mantine-Modal-body input:not([type])")) {
+      // a typed answer stays far under the server's message cap (ppa_viewer.study.app)
+      if (!i.hasAttribute("maxlength")) { i.setAttribute("maxlength", "__TEXT_MAX__"); }
       const box = i.closest(".mantine-Modal-body");
       if (box && box.querySelector(".ppa-secret") && i.type !== "password") {
         i.type = "password";
@@ -160,4 +162,6 @@ def study_js() -> str:
     """:data:`STUDY_JS` with the stylesheet filled in."""
     import json
 
-    return STUDY_JS % json.dumps(STUDY_CSS)
+    from core.study.session import TEXT_MAX
+
+    return (STUDY_JS % json.dumps(STUDY_CSS)).replace("__TEXT_MAX__", str(TEXT_MAX))

@@ -246,11 +246,12 @@ def test_a_long_message_closes_only_its_own_connection(app):
         p = Participant(lambda: f"ws://127.0.0.1:{app.port}")
         await p.open()
         assert await p.pump(lambda: p.button("I agree") is not None)
-        ws = await websockets.connect(f"ws://127.0.0.1:{app.port}", max_size=None,
-                                      subprotocols=[f"viser-v{viser.__version__}"])
-        await ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": "x",
-                                              "updates": {"value": "a" * MAX_MESSAGE}}))
-        assert await close_code(ws) == 1009
+        for port in (app.port, app.admin_port):  # both servers are capped
+            ws = await websockets.connect(f"ws://127.0.0.1:{port}", max_size=None,
+                                          subprotocols=[f"viser-v{viser.__version__}"])
+            await ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": "x",
+                                                  "updates": {"value": "a" * MAX_MESSAGE}}))
+            assert await close_code(ws) == 1009, port
         await p.click(p.button("I agree")["uuid"])
         assert await p.pump(lambda: p.title().startswith("Instructions"))
         await p.ws.close()

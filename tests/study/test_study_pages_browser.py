@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from core.study import texts
+from core.study.session import TEXT_MAX
 from core.study.storage import Storage
 from tests.study.study_server import Server, free_port
 
@@ -232,6 +233,7 @@ def test_admin_view_progress_withdraw_reset_download(chromium, served, tmp_path)
         box.wait_for(timeout=60_000)
         time.sleep(0.5)
         assert box.get_attribute("type") == "password"  # item 10: the token is not shown
+        assert box.get_attribute("maxlength") == str(TEXT_MAX)  # under the message cap
         box.fill((study / "admin_token").read_text().strip())
         box.press("Enter")
         admin.get_by_role("button", name="Open").click()

@@ -79,6 +79,13 @@ class AdminLockout:
                         " and ".join(keys), longest, self.tries)
         return longest
 
+    def forget(self, key: str) -> None:
+        """Drop everything about ``key`` (a closed connection: its id never comes back; its
+        address keeps its own count and lockout)."""
+        with self._lock:
+            for d in (self._wrong, self._strikes, self._until):
+                d.pop(key, None)
+
     def right(self, keys: tuple[str, ...]) -> None:
         """The right token: forget the wrong ones of ``keys`` (not their lockout history)."""
         with self._lock:
@@ -139,6 +146,11 @@ def export_zip(app: StudyApp) -> bytes:
     return buf.getvalue()
 
 
+def connection_key(client: viser.ClientHandle) -> str:
+    """The lockout key of an admin tab's websocket connection."""
+    return f"connection {client.client_id}"
+
+
 class AdminUI:
     """One organiser's tab of the admin view."""
 
@@ -162,7 +174,7 @@ class AdminUI:
 
     def _keys(self) -> tuple[str, ...]:
         """This tab's connection and its remote address (the lockout's keys)."""
-        keys = [f"connection {self.client.client_id}"]
+        keys = [connection_key(self.client)]
         address = self.app.remote_address(self.app.admin, self.client)
         if address:
             keys.append(f"address {address}")

@@ -31,7 +31,7 @@ from core.study.session import (
     ensure_admin_token,
 )
 from core.study.storage import Storage
-from ppa_viewer.study.admin import AdminLockout, AdminUI, progress_html
+from ppa_viewer.study.admin import AdminLockout, AdminUI, connection_key, progress_html
 from ppa_viewer.study.participant import ParticipantUI
 
 __all__ = ["MAX_MESSAGE", "MAX_QUEUE", "StudyApp", "bind_warning", "serve"]
@@ -161,7 +161,7 @@ class StudyApp:
             self.admin_port = self.admin.get_port()
             self._lock_down(self.admin)
             self.admin.on_client_connect(self._on_admin)
-            self.admin.on_client_disconnect(lambda c: self.admin_views.pop(c.client_id, None))
+            self.admin.on_client_disconnect(self._on_admin_left)
             threading.Thread(target=self._refresh_admin, daemon=True).start()
 
     @staticmethod
@@ -228,6 +228,10 @@ class StudyApp:
     def _on_admin(self, client: viser.ClientHandle) -> None:
         _guard_gui_updates(client, self._refuse)
         AdminUI(self, client)
+
+    def _on_admin_left(self, client: viser.ClientHandle) -> None:
+        self.admin_views.pop(client.client_id, None)
+        self.admin_lockout.forget(connection_key(client))
 
     def progress_markdown(self) -> str:
         """Live progress as the admin view shows it (HTML; admin only)."""

@@ -128,6 +128,11 @@ def test_the_lockout_grows_and_counts_separately():
         now[0] += span
         assert lock.locked(keys) == 0
     assert spans == [10.0, 20.0, 25.0]
+    for _ in range(5):
+        lock.wrong(keys)
+    lock.forget("connection 1")  # the tab closed: its address stays locked
+    assert lock.locked(("connection 1",)) == 0 and lock.locked(keys) == 25.0
+    assert "connection 1" not in lock._wrong and "connection 1" not in lock._strikes
 
 
 # -- message sizes --------------------------------------------------------------------------------

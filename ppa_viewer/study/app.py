@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
 import ipaddress
 import os
 import sys
@@ -30,10 +31,59 @@ from core.study.session import (
     ensure_admin_token,
 )
 from core.study.storage import Storage
-from ppa_viewer.study.admin import AdminUI, progress_html
+from ppa_viewer.study.admin import AdminLockout, AdminUI, connection_key, progress_html
 from ppa_viewer.study.participant import ParticipantUI
 
-__all__ = ["StudyApp", "bind_warning", "serve"]
+__all__ = ["MAX_MESSAGE", "MAX_QUEUE", "StudyApp", "bind_warning", "serve"]
+
+MAX_MESSAGE = 64 * 1024
+"""Bytes of one browser → server websocket message at most (viser's own limit is 50 MiB).
+
+The pages send GUI updates (a click, a choice, a typed answer of at most
+:data:`core.study.session.TEXT_MAX` characters, so at most ~8 KiB), camera and pointer
+messages and localStorage answers (~300 bytes): measured in ``tests/study/test_study_limits.py``.
+A longer message closes its connection (code 1009) before it is buffered whole."""
+MAX_QUEUE = 8
+"""Incoming frames buffered per connection (so at most ``MAX_QUEUE * MAX_MESSAGE`` bytes)."""
+
+_SERVE_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _capped_websockets(max_size: int, max_queue: int):
+    """Make the ``websockets`` servers created meanwhile take ``max_size`` and ``max_queue``.
+
+    viser internal, pinned <1.2 in pyproject.toml: ``viser.infra._infra.WebsockServer``
+    calls ``websockets.asyncio.server.serve(..., max_size=50 MiB)`` from its background
+    thread before :meth:`ViserServer.__init__` returns; viser has no option for it. A
+    viser that no longer goes through that call is refused (the cap would be silently lost).
+    """
+    import websockets.asyncio.server as ws_server
+
+    real = ws_server.serve
+    used = []
+
+    def serve(*args: Any, **kw: Any) -> Any:
+        kw["max_size"], kw["max_queue"] = max_size, max_queue
+        used.append(True)
+        return real(*args, **kw)
+
+    with _SERVE_LOCK:
+        ws_server.serve = serve  # type: ignore[misc,assignment]
+        try:
+            yield
+        finally:
+            ws_server.serve = real  # type: ignore[misc]
+    if not used:
+        raise RuntimeError("viser no longer creates its websocket server with "
+                           "websockets.asyncio.server.serve: the study's message cap "
+                           "(ppa_viewer.study.app.MAX_MESSAGE) cannot be applied")
+
+
+def capped_server(host: str, port: int, label: str) -> viser.ViserServer:
+    """A :class:`viser.ViserServer` whose websocket takes :data:`MAX_MESSAGE` at most."""
+    with _capped_websockets(MAX_MESSAGE, MAX_QUEUE):
+        return viser.ViserServer(host=host, port=port, label=label, verbose=False)
 
 
 def play_once(gif: bytes) -> bytes:
@@ -81,19 +131,23 @@ class StudyApp:
     host, port, admin_port:
         Where to listen (``admin_port`` 0: no admin view). A busy port is replaced by the
         next free one: :attr:`port` and :attr:`admin_port` are the ports served.
+    admin_lockout_s:
+        The first lockout of an admin tab / address after 5 wrong tokens (doubled at each
+        further one, at most an hour); see :class:`ppa_viewer.study.admin.AdminLockout`.
     """
 
     MIME = {".gif": "image/gif", ".jpg": "image/jpeg", ".jpeg": "image/jpeg",
             ".png": "image/png", ".webp": "image/webp"}
 
     def __init__(self, study: Study, storage: Storage, host: str = "127.0.0.1",
-                 port: int = 8080, admin_port: int = 8081):
+                 port: int = 8080, admin_port: int = 8081, admin_lockout_s: float = 30.0):
         self.service = StudyService(study, storage)
         self.preview_service = StudyService.for_preview(study)
         """Previews (``?preview=1``): a throwaway in-memory database."""
         self.refused = 0
         self._media = self._load_media(study)
-        self.server = viser.ViserServer(host=host, port=port, label="Study", verbose=False)
+        self.admin_lockout = AdminLockout(base_s=admin_lockout_s)
+        self.server = capped_server(host, port, "Study")
         self.port: int = self.server.get_port()
         self._lock_down(self.server)
         self.uis: dict[int, ParticipantUI] = {}
@@ -103,12 +157,11 @@ class StudyApp:
         self.admin_port: int = 0
         self.admin_views: dict[int, AdminUI] = {}
         if admin_port:
-            self.admin = viser.ViserServer(host=host, port=admin_port, label="Study admin",
-                                           verbose=False)
+            self.admin = capped_server(host, admin_port, "Study admin")
             self.admin_port = self.admin.get_port()
             self._lock_down(self.admin)
             self.admin.on_client_connect(self._on_admin)
-            self.admin.on_client_disconnect(lambda c: self.admin_views.pop(c.client_id, None))
+            self.admin.on_client_disconnect(self._on_admin_left)
             threading.Thread(target=self._refresh_admin, daemon=True).start()
 
     @staticmethod
@@ -131,6 +184,16 @@ class StudyApp:
         mime = self.MIME.get(os.path.splitext(rel)[1].lower(), "image/gif")
         return (f'<img src="data:{mime};base64,{self._media[rel]}" alt="" style="width:{width};'
                 'image-rendering:pixelated;border-radius:4px" />')
+
+    @staticmethod
+    def remote_address(server: viser.ViserServer | None, client: viser.ClientHandle) -> str:
+        """The peer address of ``client``'s websocket ('' when unknown). Behind a reverse
+        proxy, it is the proxy's."""
+        try:  # viser internal, pinned <1.2 in pyproject.toml: _websock_server._live_connections
+            conn = server._websock_server._live_connections[client.client_id]  # type: ignore
+            return str(conn.remote_address[0])
+        except (AttributeError, KeyError, IndexError, TypeError):
+            return ""
 
     def _refuse(self) -> None:
         self.refused += 1
@@ -165,6 +228,10 @@ class StudyApp:
     def _on_admin(self, client: viser.ClientHandle) -> None:
         _guard_gui_updates(client, self._refuse)
         AdminUI(self, client)
+
+    def _on_admin_left(self, client: viser.ClientHandle) -> None:
+        self.admin_views.pop(client.client_id, None)
+        self.admin_lockout.forget(connection_key(client))
 
     def progress_markdown(self) -> str:
         """Live progress as the admin view shows it (HTML; admin only)."""
@@ -214,7 +281,7 @@ def serve(cfg: StudyServeConfig, block: bool = True) -> StudyApp:
     study = Study(cfg.study)
     ensure_admin_token(study.root)
     storage = Storage(db_url(cfg.study, cfg.db), synchronous=cfg.synchronous, writable=True)
-    app = StudyApp(study, storage, cfg.host, cfg.port, cfg.admin_port)
+    app = StudyApp(study, storage, cfg.host, cfg.port, cfg.admin_port, cfg.admin_lockout)
     if hasattr(signal, "SIGUSR1"):  # `kill -USR1 PID` prints every thread's stack
         try:
             faulthandler.register(signal.SIGUSR1)

@@ -1,10 +1,17 @@
 """``ppa ablate``: sweep one discovery hyper-parameter; PW-Net reward per value.
 
-For every value, prototype discovery (:class:`core.discovery.PPA`) runs on the training
-episodes of the run's one split (:class:`core.rundir.RunDir`) with that value (every other
-hyper-parameter at its default, K the run's, or ``--epochs``), then a PW-Net is trained on the discovered prototypes (after the same missing-class rule,
+For every value and every training ``t`` of it, prototype discovery
+(:class:`core.discovery.PPA`) runs on the training episodes of the run's one split
+(:class:`core.rundir.RunDir`) with that value and discovery seed ``seed + t`` (every other
+hyper-parameter at its default, K the run's, or ``--epochs``), then PW-Net ``t`` (seed
+``seed + t``) is trained on those prototypes (after the same missing-class rule,
 ``--fill-missing``) and evaluated exactly as ``ppa evaluate --method ppa`` does
-(``trainings`` x ``episodes``, mean ± SE over per-training means, seeds recorded).
+(``trainings`` x ``episodes``, mean ± SE over per-training means, seeds recorded). So a
+point's ± holds discovery's seed variance, and each point records the ``stability`` of its
+prototypes across its seeds (:func:`core.bench.quality.stability` of the first prototype per
+class: overlap and z-distance) and how many distinct prototype sets they were
+(``distinct_sets``). ``--paper-grid`` sweeps the paper's values of the parameter
+(:data:`PAPER_GRID`).
 
 Points run in parallel processes (``--backend local``, one torch thread each) or as Ray tasks
 (``--backend ray``, :mod:`core.bench.backend`). The driver writes every finished point to
@@ -40,6 +47,35 @@ from core.threads import set_threads
 
 NAMED = ("m", "gamma", "n_alpha", "n_beta", "T", "delta", "alpha", "eps", "prototypes_per_class")
 NOT_SWEPT = ("seed", "device", "epochs")
+# how a point's discoveries are seeded: training t discovers with seed cfg.seed + t (a point
+# stored without this setting, one discovery for all trainings, is recomputed)
+PROTOCOL = "per-training"
+
+# The values of the paper's ablation figures (docs/paper: Section "Ablation Study", panels
+# a-i, the same grid on BipedalWalker and Pong). The paper's prototype axis counts prototypes
+# in all (1-40 on BipedalWalker, 1-20 on Pong); ours is per class, so its grid is 1-5 per class.
+PAPER_GRID: dict[str, tuple[str, ...]] = {
+    "m": ("2", "3", "4", "5", "6", "7", "8"),
+    "gamma": ("0.3", "0.5", "0.9", "0.99", "0.999"),
+    "n_beta": ("0.5", "1", "1.5", "2", "2.5", "3"),
+    "n_alpha": ("1", "2", "3", "4", "5", "6"),
+    "T": ("0.7", "0.75", "0.8", "0.85", "0.9", "0.95"),
+    "delta": ("0.8", "1.2", "1.6", "2", "2.4", "2.8", "3.2"),
+    "alpha": ("5", "10", "15", "20", "25", "30", "32"),
+    "eps": ("0.001", "0.005", "0.05", "0.1", "0.2"),
+    "prototypes_per_class": ("1", "2", "3", "4", "5"),
+}
+
+
+def sweep_values(cfg: AblateConfig) -> tuple[str, ...]:
+    """The values to sweep: ``--values``, or the paper's grid of ``--param`` (``--paper-grid``)."""
+    if cfg.paper_grid and cfg.values:
+        raise PPAError("give --values or --paper-grid, not both")
+    if cfg.paper_grid:
+        if cfg.param not in PAPER_GRID:
+            raise PPAError(f"--paper-grid: the paper sweeps {', '.join(PAPER_GRID)}, not {cfg.param!r}")
+        return PAPER_GRID[cfg.param]
+    return tuple(cfg.values)
 
 # (the run's task, DiscoveryConfig) -> Prototypes as dataset rows of the task's training rows
 DiscoverFn = Callable[[Any, Any], Prototypes]
@@ -64,7 +100,7 @@ def parse_values(param: str, values: tuple[str, ...] | list[str]) -> list[Any]:
         raise PPAError(f"cannot ablate {param!r}: choose a discovery hyper-parameter among "
                        f"{', '.join(NAMED)} (or {', '.join(n for n in names if n not in NAMED)})")
     if not values:
-        raise PPAError("--values needs at least one value")
+        raise PPAError("--values needs at least one value (or --paper-grid)")
     kind = type(getattr(default, param))
     out: list[Any] = []
     for v in values:
@@ -104,7 +140,8 @@ def _settings(cfg: AblateConfig, value: Any) -> dict[str, Any]:
     return {"param": cfg.param, "value": value, "trainings": cfg.trainings, "episodes": cfg.episodes,
             "seed": cfg.seed, "episode_seed": cfg.episode_seed, "epochs": cfg.epochs,
             "pwnet_epochs": cfg.pwnet_epochs, "holdout": cfg.holdout,
-            "parallel_episodes": cfg.parallel_episodes, "fill_missing": cfg.fill_missing}
+            "parallel_episodes": cfg.parallel_episodes, "fill_missing": cfg.fill_missing,
+            "discovery_seeds": PROTOCOL}
 
 
 def _finished(cfg: AblateConfig, value: Any) -> dict[str, Any] | None:
@@ -118,10 +155,37 @@ def _finished(cfg: AblateConfig, value: Any) -> dict[str, Any] | None:
     return res if res.get("settings") == _settings(cfg, value) else None
 
 
+def discovery_seed(cfg: AblateConfig, t: int) -> int:
+    """The discovery seed of training ``t`` of a point: ``cfg.seed + t``, the PW-Net's seed too."""
+    return cfg.seed + t
+
+
+def distinct_sets(protos: list[Prototypes]) -> int:
+    """How many distinct prototype sets (sorted ``(class, row)`` tuples) ``protos`` are."""
+    return len({tuple(sorted(zip(p.labels.tolist(), p.indices.tolist(), strict=True)))
+                for p in protos})
+
+
+def point_stability(task: Any, protos: list[Prototypes]) -> dict[str, Any]:
+    """Stability of a point's prototypes across its discovery seeds, and its distinct sets.
+
+    :func:`core.bench.quality.stability` over every training's first-per-class prototype rows
+    (as discovered, before the missing-class rule), in the dataset's latents.
+    """
+    from core.bench.quality import _first_of_class, stability
+
+    sets = [_first_of_class(p) for p in protos]
+    st = stability(sets, task.ds.latents)
+    return {**st, "seeds": len(protos), "distinct_sets": distinct_sets(protos)}
+
+
 def compute_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover,
                   device: str = "cpu") -> dict[str, Any]:
-    """Discover with ``param = value``, train and evaluate PW-Nets; the point's record.
+    """Per training ``t``: discover with ``param = value`` and seed ``cfg.seed + t``, then
+    train (seed ``cfg.seed + t``) and evaluate a PW-Net on those prototypes; the point's record.
 
+    Every training has its own discovery seed, so the point's ± holds discovery's variance
+    (not one seed's draw) and its ``stability`` says how much the seeds agree.
     Writes nothing (the driver stores the record, :func:`ablate`), so a rerun of this
     function, as Ray does after a worker died, cannot store a point twice.
     """
@@ -131,17 +195,32 @@ def compute_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_disc
     t0 = time.time()
     task, adapter = load_task_with_policy(cfg.run, cfg.holdout, cfg.policy)
     dcfg = _discovery_config(cfg, value, device, task.prototypes_per_class)
-    protos = discover(task, dcfg)  # the one split: discovery sees the training episodes only
-    # the rule every source gets, with the point's K
-    protos = fill_missing(protos, task, cfg.fill_missing, dcfg.prototypes_per_class)
-    t_disc = time.time() - t0
-    make = pwnet_factory(task, adapter, "ppa", config=PWNetConfig(epochs=cfg.pwnet_epochs),
-                         prototypes=protos)
+    pcfg = PWNetConfig(epochs=cfg.pwnet_epochs)
+    found: dict[int, Prototypes] = {}
+    times: dict[int, float] = {}
+
+    def make(seed: int):
+        t1 = time.time()
+        # the one split: discovery sees the training episodes only
+        protos = discover(task, dataclasses.replace(dcfg, seed=seed))
+        found[seed] = protos
+        # the rule every source gets, with the point's K
+        filled = fill_missing(protos, task, cfg.fill_missing, dcfg.prototypes_per_class)
+        times[seed] = time.time() - t1
+        policy, held, info = pwnet_factory(task, adapter, "ppa", config=pcfg,
+                                           prototypes=filled)(seed)
+        return policy, held, {**info, "discovery_seed": seed,
+                              "discovery_time_s": times[seed]}
+
     res = evaluate_factory(task, adapter, make, cfg.trainings, cfg.episodes, cfg.seed,
                            cfg.episode_seed, False, parallel=cfg.parallel_episodes)
+    seeds = [discovery_seed(cfg, t) for t in range(cfg.trainings)]
     out = {"schema": "ppa-ablate-point", "env_id": task.ds.env_id, "settings": _settings(cfg, value),
-           "discovery": dcfg.to_dict(), "discovery_time_s": t_disc, "wall_time_s": time.time() - t0,
-           "threads": threads_in_force(), "provenance": provenance(), **res}
+           "discovery": {**dcfg.to_dict(), "seed": None}, "discovery_seeds": seeds,
+           "discovery_time_s": float(sum(times.values())),
+           "stability": point_stability(task, [found[s] for s in seeds]),
+           "wall_time_s": time.time() - t0, "threads": threads_in_force(),
+           "provenance": provenance(), **res}
     return out
 
 
@@ -176,6 +255,7 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
     """
     from core.pwnet.task import load_run_policy, load_task
 
+    cfg = dataclasses.replace(cfg, values=sweep_values(cfg), paper_grid=False)
     values = parse_values(cfg.param, cfg.values)
     check_fill(cfg.fill_missing)
     if cfg.trainings < 1 or cfg.episodes < 1:
@@ -244,12 +324,15 @@ def write_outputs(cfg: AblateConfig, points: list[dict[str, Any]]) -> tuple[Path
     base = Path(cfg.run) / "ablate" / cfg.param
     rows: list[list[Any]] = [[cfg.param, "reward_mean", "reward_se", "fidelity_metric",
                               "fidelity_mean", "fidelity_se", "trainings", "episodes",
-                              "discovery_time_s"]]
+                              "discovery_time_s", "stability_overlap", "stability_z_distance",
+                              "distinct_sets"]]
     for p in points:
         f = p["fidelity"]
+        st = p["stability"]
         rows.append([str(x) for x in (
             p["settings"]["value"], p["reward"]["mean"], p["reward"]["se"], f["metric"], f["mean"],
-            f["se"], p["settings"]["trainings"], p["settings"]["episodes"], round(p["discovery_time_s"], 3))])
+            f["se"], p["settings"]["trainings"], p["settings"]["episodes"],
+            round(p["discovery_time_s"], 3), st["overlap"], st["z_distance"], st["distinct_sets"])])
     csv_path = base / "results.csv"
     atomic_write_text(csv_path, csv_text(rows))
     png_path = base / "plot.png"

@@ -125,14 +125,16 @@ class AblateConfig:
     """Run directory (holds dataset/); results go to RUN/ablate/PARAM/."""
     param: str
     """Discovery hyper-parameter: m, gamma, n_alpha, n_beta, T, delta, alpha, eps, prototypes_per_class (or any other numeric DiscoveryConfig field)."""
-    values: tuple[str, ...]
+    values: tuple[str, ...] = ()
     """Values to try (parsed as the parameter's type)."""
+    paper_grid: bool = False
+    """Sweep the paper's values of --param (core.bench.ablate.PAPER_GRID) instead of --values."""
     trainings: int = 5
     """PW-Net trainings per value."""
     episodes: int = 30
     """Evaluation episodes per training."""
     seed: int = 0
-    """Discovery seed, and training t's seed is seed + t."""
+    """Training t of every point discovers with seed seed + t and trains its PW-Net with seed seed + t."""
     episode_seed: int = 100_000
     """Episode i of training t is reset with seed episode_seed + t * episodes + i."""
     parallel_episodes: int = 8

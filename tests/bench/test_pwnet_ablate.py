@@ -127,3 +127,94 @@ def test_sweep_discovery_sees_the_training_rows_only(cp_run):
     ablate(cfg, discover=recording_discover)
     task = load_task(cp_run, cfg.holdout, None)
     assert SEEN == [len(task.train_rows)] and len(task.held_rows) > 0
+
+
+def seeded_discover(task, dcfg) -> Prototypes:
+    """Stand-in for PPA whose prototypes depend on the seed: class c's (m + seed // 2)-th
+    training sample, so seeds 0 and 1 agree and seed 2 differs."""
+    rows = task.train_rows
+    lab = task.ds.labels[rows]
+    idx = [int(rows[np.flatnonzero(lab == c)[dcfg.m + dcfg.seed // 2]]) for c in range(task.n_classes)]
+    return Prototypes(np.asarray(idx), np.arange(task.n_classes), "ppa")
+
+
+def _rows(training) -> dict[int, int]:
+    return {int(p["class"]): int(p["index"]) for p in training["prototypes"]}
+
+
+def test_each_training_of_a_point_has_its_own_discovery_seed(cp_run):
+    """Training t trains on discovery seed seed + t (an independent call gives the same rows);
+    stability and the distinct sets agree with a naive count."""
+    from core.pwnet.task import load_task
+
+    cfg = _cfg(cp_run, ("2",), trainings=3, seed=0)
+    p = ablate(cfg, discover=seeded_discover)["points"][0]
+    task = load_task(cp_run, cfg.holdout, None)
+    assert p["discovery_seeds"] == [0, 1, 2] and p["settings"]["discovery_seeds"] == "per-training"
+    for t, tr in enumerate(p["trainings"]):
+        assert tr["seed"] == t and tr["discovery_seed"] == t
+        want = seeded_discover(task, type("C", (), {"m": 2, "seed": t})())
+        assert _rows(tr) == dict(zip(want.labels.tolist(), want.indices.tolist(), strict=True))
+    sets = [_rows(tr) for tr in p["trainings"]]
+    distinct = {tuple(sorted(s.items())) for s in sets}
+    Z = task.ds.latents.astype(np.float64)
+    r = np.sqrt(((Z - Z.mean(0)) ** 2).sum(1).mean())
+    same, dist = [], []
+    for a in range(3):
+        for b in range(a + 1, 3):
+            for c in sets[a]:
+                same.append(sets[a][c] == sets[b][c])
+                dist.append(np.linalg.norm(Z[sets[a][c]] - Z[sets[b][c]]) / r)
+    st = p["stability"]
+    assert st["distinct_sets"] == len(distinct) == 2 and st["seeds"] == 3
+    assert st["overlap"] == pytest.approx(np.mean(same)) == pytest.approx(1 / 3)
+    assert st["z_distance"] == pytest.approx(np.mean(dist)) and st["pairs"] == len(same)
+    csv = Path(ablate(cfg, discover=seeded_discover)["csv"]).read_text().splitlines()
+    assert csv[0].endswith("stability_overlap,stability_z_distance,distinct_sets")
+    assert csv[1].endswith(f"{st['overlap']},{st['z_distance']},2")
+
+
+def test_a_point_of_the_old_protocol_is_recomputed(cp_run):
+    """A stored point without per-training discovery seeds is not taken as finished."""
+    cfg = _cfg(cp_run, ("2",))
+    ablate(cfg, discover=fake_discover)
+    path = point_path(cfg, 2)
+    old = json.loads(path.read_text())
+    del old["settings"]["discovery_seeds"]
+    path.write_text(json.dumps(old))
+    CALLS.clear()
+    assert ablate(cfg, discover=fake_discover)["computed"] == [2] and CALLS == [2]
+
+
+def test_paper_grid(cp_run):
+    from core.bench.ablate import PAPER_GRID, sweep_values
+
+    assert sweep_values(_cfg(cp_run, (), paper_grid=True)) == PAPER_GRID["m"] == tuple("2345678")
+    assert {k: len(v) for k, v in PAPER_GRID.items()} == {
+        "m": 7, "gamma": 5, "n_beta": 6, "n_alpha": 6, "T": 6, "delta": 7, "alpha": 7, "eps": 5,
+        "prototypes_per_class": 5}
+    for param, vals in PAPER_GRID.items():
+        parse_values(param, vals)
+    with pytest.raises(PPAError, match="not both"):
+        sweep_values(_cfg(cp_run, ("2",), paper_grid=True))
+    with pytest.raises(PPAError, match="paper sweeps"):
+        sweep_values(_cfg(cp_run, (), param="lr", paper_grid=True))
+
+
+@pytest.mark.slow
+def test_per_training_seeds_with_the_real_discovery(cp_run):
+    """Training t's prototypes are those of an independent ``discover`` call with seed t."""
+    import dataclasses
+
+    from core.bench.ablate import _discovery_config
+    from core.pwnet.sources.ppa import discover
+    from core.pwnet.task import load_task
+
+    cfg = _cfg(cp_run, ("0.95",), param="gamma", epochs=1, trainings=2)
+    p = ablate(cfg, discover=ppa_discover)["points"][0]
+    task = load_task(cp_run, cfg.holdout, None)
+    dcfg = _discovery_config(cfg, 0.95, "cpu", task.prototypes_per_class)
+    for t, tr in enumerate(p["trainings"]):
+        want = discover(task, dataclasses.replace(dcfg, seed=t))
+        assert tr["discovery_seed"] == t
+        assert _rows(tr) == dict(zip(want.labels.tolist(), want.indices.tolist(), strict=True))

@@ -6,7 +6,8 @@ For every value and every training ``t`` of it, prototype discovery
 hyper-parameter at its default, K the run's, or ``--epochs``), then PW-Net ``t`` (seed
 ``seed + t``) is trained on those prototypes (after the same missing-class rule,
 ``--fill-missing``) and evaluated exactly as ``ppa evaluate --method ppa`` does
-(``trainings`` x ``episodes``, mean ± SE over per-training means, seeds recorded). So a
+(``trainings`` x ``episodes``, mean ± SE over per-training means, seeds recorded; each
+finished training is kept in ``<param>=<value>.parts/`` until its point is stored). So a
 point's ± holds discovery's seed variance, and each point records the ``stability`` of its
 prototypes across its seeds (:func:`core.bench.quality.stability` of the first prototype per
 class: overlap and z-distance) and how many distinct prototype sets they were
@@ -27,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -179,48 +181,78 @@ def point_stability(task: Any, protos: list[Prototypes]) -> dict[str, Any]:
     return {**st, "seeds": len(protos), "distinct_sets": distinct_sets(protos)}
 
 
+def parts_dir(cfg: AblateConfig, value: Any) -> Path:
+    """Where the finished trainings of an unfinished point are kept."""
+    path = point_path(cfg, value)
+    return path.with_name(path.stem + ".parts")
+
+
+def _part_settings(cfg: AblateConfig, value: Any, t: int, device: str) -> dict[str, Any]:
+    """What must match for a stored training ``t`` of the point to be taken as finished (not
+    ``--trainings``: training ``t``'s seeds do not depend on it)."""
+    from core.bench.eval_parts import inputs_fingerprint
+
+    out = {k: v for k, v in _settings(cfg, value).items() if k != "trainings"}
+    return {**out, "training": t, "device": device, "policy": None if cfg.policy is None else
+            str(cfg.policy), "inputs_sha256": inputs_fingerprint(Path(cfg.run), "ablate")}
+
+
 def compute_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover,
                   device: str = "cpu") -> dict[str, Any]:
     """Per training ``t``: discover with ``param = value`` and seed ``cfg.seed + t``, then
     train (seed ``cfg.seed + t``) and evaluate a PW-Net on those prototypes; the point's record.
 
     Every training has its own discovery seed, so the point's ± holds discovery's variance
-    (not one seed's draw) and its ``stability`` says how much the seeds agree.
-    Writes nothing (the driver stores the record, :func:`ablate`), so a rerun of this
-    function, as Ray does after a worker died, cannot store a point twice.
+    (not one seed's draw) and its ``stability`` says how much the seeds agree. Each finished
+    training is kept in :func:`parts_dir` (temp file, then rename; a rerun takes the ones
+    stored under the same settings), so a point stopped mid-way resumes at its next training.
+    The point itself is written by the driver only (:func:`ablate`), so a rerun of this
+    function, as Ray does after a worker died, cannot store a point twice (it rewrites at most
+    an equivalent part).
     """
-    from core.bench.evaluation import evaluate_factory, pwnet_factory
+    from core.bench.eval_parts import read_part
+    from core.bench.evaluation import aggregate, evaluate_factory, pwnet_factory
     from core.pwnet.task import load_task_with_policy
 
     t0 = time.time()
     task, adapter = load_task_with_policy(cfg.run, cfg.holdout, cfg.policy)
     dcfg = _discovery_config(cfg, value, device, task.prototypes_per_class)
     pcfg = PWNetConfig(epochs=cfg.pwnet_epochs)
-    found: dict[int, Prototypes] = {}
-    times: dict[int, float] = {}
 
     def make(seed: int):
         t1 = time.time()
         # the one split: discovery sees the training episodes only
         protos = discover(task, dataclasses.replace(dcfg, seed=seed))
-        found[seed] = protos
         # the rule every source gets, with the point's K
         filled = fill_missing(protos, task, cfg.fill_missing, dcfg.prototypes_per_class)
-        times[seed] = time.time() - t1
+        t_disc = time.time() - t1
         policy, held, info = pwnet_factory(task, adapter, "ppa", config=pcfg,
                                            prototypes=filled)(seed)
-        return policy, held, {**info, "discovery_seed": seed,
-                              "discovery_time_s": times[seed]}
+        return policy, held, {**info, "discovery_seed": seed, "discovery_time_s": t_disc,
+                              "discovered": {"indices": protos.indices.tolist(),
+                                             "labels": protos.labels.tolist()}}
 
-    res = evaluate_factory(task, adapter, make, cfg.trainings, cfg.episodes, cfg.seed,
-                           cfg.episode_seed, False, parallel=cfg.parallel_episodes)
+    parts = parts_dir(cfg, value)
+    runs: list[dict[str, Any]] = []
+    for t in range(cfg.trainings):
+        settings = _part_settings(cfg, value, t, device)
+        path = parts / f"training={t}.json"
+        rec = read_part(path, settings)
+        if rec is None:
+            rec = evaluate_factory(task, adapter, make, t + 1, cfg.episodes, cfg.seed,
+                                   cfg.episode_seed, False, parallel=cfg.parallel_episodes,
+                                   only=[t])["trainings"][0]
+            atomic_write_json(path, {"settings": settings, "record": rec})
+        runs.append(rec)
+    protos = [Prototypes(np.asarray(r["discovered"]["indices"], np.int64),
+                         np.asarray(r["discovered"]["labels"], np.int64), "ppa") for r in runs]
     seeds = [discovery_seed(cfg, t) for t in range(cfg.trainings)]
     out = {"schema": "ppa-ablate-point", "env_id": task.ds.env_id, "settings": _settings(cfg, value),
            "discovery": {**dcfg.to_dict(), "seed": None}, "discovery_seeds": seeds,
-           "discovery_time_s": float(sum(times.values())),
-           "stability": point_stability(task, [found[s] for s in seeds]),
+           "discovery_time_s": float(sum(r["discovery_time_s"] for r in runs)),
+           "stability": point_stability(task, protos),
            "wall_time_s": time.time() - t0, "threads": threads_in_force(),
-           "provenance": provenance(), **res}
+           "provenance": provenance(), **aggregate(task, runs)}
     return out
 
 
@@ -229,6 +261,7 @@ def run_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover
     set_threads(cfg.threads)
     out = compute_point(cfg, value, discover)
     atomic_write_json(point_path(cfg, value), out)
+    shutil.rmtree(parts_dir(cfg, value), ignore_errors=True)
     return out
 
 
@@ -312,6 +345,7 @@ def _run_todo(cfg: AblateConfig, todo: list[Any], discover: DiscoverFn, workers:
             elif value not in done:  # exactly once: a result is stored the first time only
                 record = {**out.value, "backend": desc}
                 atomic_write_json(point_path(cfg, value), record)
+                shutil.rmtree(parts_dir(cfg, value), ignore_errors=True)
                 done[value] = record
             bar.update()
         bar.close()
@@ -362,7 +396,8 @@ def _plot(cfg: AblateConfig, points: list[dict[str, Any]], path: Path) -> None:
     ax.set_xlabel(cfg.param)
     ax.set_ylabel("reward (mean ± SE)")
     ax.set_title(f"{env}: ablation of {cfg.param}")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.png")

@@ -65,8 +65,9 @@ def part_settings(cfg: EvaluateConfig, t: int, fingerprint: str) -> dict[str, An
     return {**out, "training": t, "inputs_sha256": fingerprint}
 
 
-def _stored(cfg: EvaluateConfig, t: int, settings: dict[str, Any]) -> dict[str, Any] | None:
-    path = part_path(cfg.run, cfg.method, t)
+def read_part(path: Path, settings: dict[str, Any]) -> dict[str, Any] | None:
+    """The record of the part stored at ``path`` under ``settings`` (``None``: none, another
+    setting's, or unreadable)."""
     if not path.exists():
         return None
     try:
@@ -74,6 +75,10 @@ def _stored(cfg: EvaluateConfig, t: int, settings: dict[str, Any]) -> dict[str, 
     except json.JSONDecodeError:
         return None
     return part.get("record") if part.get("settings") == settings else None
+
+
+def _stored(cfg: EvaluateConfig, t: int, settings: dict[str, Any]) -> dict[str, Any] | None:
+    return read_part(part_path(cfg.run, cfg.method, t), settings)
 
 
 def _key(cfg: EvaluateConfig) -> tuple:

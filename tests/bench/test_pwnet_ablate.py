@@ -218,3 +218,32 @@ def test_per_training_seeds_with_the_real_discovery(cp_run):
         want = discover(task, dataclasses.replace(dcfg, seed=t))
         assert tr["discovery_seed"] == t
         assert _rows(tr) == dict(zip(want.labels.tolist(), want.indices.tolist(), strict=True))
+
+
+SEEDS: list = []
+
+
+def seed_crash_discover(task, dcfg) -> Prototypes:
+    """Records each discovery seed; dies on seed 1 while PW_ABLATE_CRASH is set."""
+    SEEDS.append(dcfg.seed)
+    if dcfg.seed == 1 and os.environ.get("PW_ABLATE_CRASH"):
+        raise RuntimeError("simulated crash")
+    return seeded_discover(task, dcfg)
+
+
+def test_a_point_stopped_mid_way_resumes_at_its_next_training(cp_run, monkeypatch):
+    from core.bench.ablate import parts_dir
+
+    cfg = _cfg(cp_run, ("2",), trainings=3)
+    monkeypatch.setenv("PW_ABLATE_CRASH", "1")
+    SEEDS.clear()
+    with pytest.raises(PPAError, match="1 of 1 points failed.*simulated crash"):
+        ablate(cfg, discover=seed_crash_discover)
+    assert SEEDS == [0, 1] and not point_path(cfg, 2).exists()
+    assert sorted(p.name for p in parts_dir(cfg, 2).iterdir()) == ["training=0.json"]
+    monkeypatch.delenv("PW_ABLATE_CRASH")
+    SEEDS.clear()
+    p = ablate(cfg, discover=seed_crash_discover)["points"][0]
+    assert SEEDS == [1, 2]  # training 0 was kept
+    assert [tr["discovery_seed"] for tr in p["trainings"]] == [0, 1, 2]
+    assert p["stability"]["distinct_sets"] == 2 and not parts_dir(cfg, 2).exists()

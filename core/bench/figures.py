@@ -47,18 +47,30 @@ def read_sweeps(run: Path) -> dict[str, list[dict[str, float]]]:
 
 def ablation_figure(cfg: AblateFigureConfig) -> str:
     """Draw the grid; return the PNG path."""
+    sweeps = read_sweeps(cfg.run)
+    bb = Path(cfg.run) / "eval" / "blackbox.json"
+    bb_reward = json.loads(bb.read_text())["reward"]["mean"] if bb.exists() else None
+    params = [p for p in ORDER if p in sweeps] + sorted(p for p in sweeps if p not in ORDER)
+    first = sweeps[params[0]][0]
+    title = cfg.title or (f"{Path(cfg.run).name}: {int(first['trainings'])} trainings × "
+                          f"{int(first['episodes'])} episodes per point; dashed: black box")
+    out = Path(cfg.out) if cfg.out is not None else Path(cfg.run) / "ablate" / "ablation.png"
+    return draw_sweeps(sweeps, out, title, bb_reward)
+
+
+def draw_sweeps(sweeps: dict[str, list[dict[str, float]]], out: Path, title: str,
+                bb_reward: float | None = None) -> str:
+    """The paper's layout: one panel per swept parameter (rows with ``<param>``,
+    ``reward_mean``, ``reward_se``), in :data:`ORDER`; ``bb_reward`` dashed. Returns ``out``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    sweeps = read_sweeps(cfg.run)
     params = [p for p in ORDER if p in sweeps] + sorted(p for p in sweeps if p not in ORDER)
     cols = min(3, len(params))
     rows = math.ceil(len(params) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), dpi=110, squeeze=False)
-    bb = Path(cfg.run) / "eval" / "blackbox.json"
-    bb_reward = json.loads(bb.read_text())["reward"]["mean"] if bb.exists() else None
     for ax, p in zip(axes.flat, params):
         r = sweeps[p]
         x = np.array([row[p] for row in r])
@@ -75,12 +87,9 @@ def ablation_figure(cfg: AblateFigureConfig) -> str:
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(params):]:
         ax.axis("off")
-    first = sweeps[params[0]][0]
-    title = cfg.title or (f"{Path(cfg.run).name}: {int(first['trainings'])} trainings × "
-                          f"{int(first['episodes'])} episodes per point; dashed: black box")
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    out = Path(cfg.out) if cfg.out is not None else Path(cfg.run) / "ablate" / "ablation.png"
+    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.stem}.tmp.png")
     fig.savefig(tmp)

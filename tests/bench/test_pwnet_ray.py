@@ -56,7 +56,8 @@ def _numbers(point: dict) -> dict:
             "lengths": [t["lengths"] for t in point["trainings"]],
             "fid": [t["fidelity"] for t in point["trainings"]],
             "loss": [t["final_loss"] for t in point["trainings"]],
-            "prototypes": [t["prototypes"] for t in point["trainings"]]}
+            "prototypes": [t["prototypes"] for t in point["trainings"]],
+            "discovery_seeds": point["discovery_seeds"], "stability": point["stability"]}
 
 
 @pytest.fixture(scope="module")
@@ -96,9 +97,10 @@ def test_ray_sweep_survives_a_killed_worker_and_matches_local(ray_cluster, two_r
     marks.mkdir()
     cfg = _sweep(ray_run, backend="ray", max_retries=2)
     res = ablate(cfg, discover=functools.partial(killing_discover, marks=str(marks)))
-    # the worker of m=3 died once and Ray reran the task; the others ran once
+    # the worker of m=3 died once, in its first training's discovery, and Ray reran the task;
+    # the others ran once: one discovery per training (2 trainings, seeds 0 and 1)
     calls = Counter(int(p.name.split("-")[1]) for p in marks.iterdir() if p.name.startswith("call-"))
-    assert (marks / f"killed-{KILLED}").exists() and calls == {2: 1, 3: 2, 4: 1}
+    assert (marks / f"killed-{KILLED}").exists() and calls == {2: 2, 3: 3, 4: 2}
     # every point exactly once: one file each, written once, by the driver
     stored = sorted(p.name for p in (ray_run / "ablate" / "m").glob("m=*.json"))
     assert stored == [f"m={v}.json" for v in VALUES]

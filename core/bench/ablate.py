@@ -177,7 +177,8 @@ def point_stability(task: Any, protos: list[Prototypes]) -> dict[str, Any]:
     from core.bench.quality import _first_of_class, stability
 
     sets = [_first_of_class(p) for p in protos]
-    st = stability(sets, task.ds.latents)
+    st = stability(sets, task.ds.latents)  # nan without a pair (one training): stored as null
+    st = {k: None if isinstance(v, float) and np.isnan(v) else v for k, v in st.items()}
     return {**st, "seeds": len(protos), "distinct_sets": distinct_sets(protos)}
 
 
@@ -353,6 +354,11 @@ def _run_todo(cfg: AblateConfig, todo: list[Any], discover: DiscoverFn, workers:
         backend.close()
 
 
+def _nan(x: float | None) -> float:
+    """``None`` (not defined, e.g. stability of one seed) as nan, which CSV readers parse."""
+    return float("nan") if x is None else x
+
+
 def write_outputs(cfg: AblateConfig, points: list[dict[str, Any]]) -> tuple[Path, Path]:
     """Write ``results.csv`` and ``plot.png`` for the finished points."""
     base = Path(cfg.run) / "ablate" / cfg.param
@@ -366,7 +372,8 @@ def write_outputs(cfg: AblateConfig, points: list[dict[str, Any]]) -> tuple[Path
         rows.append([str(x) for x in (
             p["settings"]["value"], p["reward"]["mean"], p["reward"]["se"], f["metric"], f["mean"],
             f["se"], p["settings"]["trainings"], p["settings"]["episodes"],
-            round(p["discovery_time_s"], 3), st["overlap"], st["z_distance"], st["distinct_sets"])])
+            round(p["discovery_time_s"], 3), _nan(st["overlap"]), _nan(st["z_distance"]),
+            st["distinct_sets"])])
     csv_path = base / "results.csv"
     atomic_write_text(csv_path, csv_text(rows))
     png_path = base / "plot.png"

@@ -247,3 +247,14 @@ def test_a_point_stopped_mid_way_resumes_at_its_next_training(cp_run, monkeypatc
     assert SEEDS == [1, 2]  # training 0 was kept
     assert [tr["discovery_seed"] for tr in p["trainings"]] == [0, 1, 2]
     assert p["stability"]["distinct_sets"] == 2 and not parts_dir(cfg, 2).exists()
+
+
+def test_one_training_has_no_stability_and_the_csv_still_reads(cp_run):
+    from core.bench.figures import read_sweeps
+
+    cfg = _cfg(cp_run, ("2",))
+    p = ablate(cfg, discover=seeded_discover)["points"][0]
+    assert p["stability"]["overlap"] is None and p["stability"]["distinct_sets"] == 1
+    assert "NaN" not in point_path(cfg, 2).read_text()
+    [row] = read_sweeps(cp_run)["m"]
+    assert np.isnan(row["stability_overlap"]) and row["distinct_sets"] == 1

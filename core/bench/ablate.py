@@ -419,7 +419,10 @@ def run_ablate(cfg: AblateConfig) -> str:
     lines = [f"ablation of {cfg.param} on {cfg.run} ({len(res['computed'])} computed, "
              f"{len(res['points']) - len(res['computed'])} resumed)"]
     for p in res["points"]:
+        st = p["stability"]
+        over = "n/a" if st["overlap"] is None else f"{st['overlap']:.2f}"
         lines.append(f"  {cfg.param}={p['settings']['value']!r:<10} reward {p['reward']['mean']:.2f} ± "
-                     f"{p['reward']['se']:.2f}")
+                     f"{p['reward']['se']:.2f}   overlap {over}, {st['distinct_sets']} distinct "
+                     f"set(s) of {st['seeds']} seeds")
     lines.append(f"csv {res['csv']}   plot {res['plot']}")
     return "\n".join(lines)

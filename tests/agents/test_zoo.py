@@ -71,10 +71,50 @@ CONTRIB = [  # (id, class, policy, env, kwargs, recorded algo, transform kind)
 ]
 
 
+def acts_varied(act, env_id: str, steps: int = 400) -> bool:
+    """Whether a policy's own seeded rollout shows two action classes or more (every stage
+    after collect tells classes apart, and refuses a one-class dataset)."""
+    import gymnasium as gym
+
+    from core.data.discretize import Discretizer
+
+    env = gym.make(env_id)
+    disc = Discretizer.for_space(env.action_space, env_id)
+    obs, _ = env.reset(seed=0)
+    seen = []
+    for _ in range(steps):
+        a = np.asarray(act(np.asarray(obs, np.float32)[None]))[0]
+        seen.append(a)
+        obs, _, term, trunc, _ = env.step(a if a.shape else a.item())
+        if term or trunc:
+            obs, _ = env.reset()
+    env.close()
+    return len(np.unique(disc.labels(np.asarray(seen).reshape(len(seen), -1)))) >= 2
+
+
+def varied(make, env_id: str, seeds: range = range(40)):
+    """``make(seed)`` for the first seed whose agent acts in two classes or more (an untrained
+    agent often plays one action everywhere)."""
+    for seed in seeds:
+        model = make(seed)
+        if acts_varied(lambda o, m=model: m.predict(o, deterministic=True)[0], env_id):
+            return model
+    raise AssertionError(f"no seed in {seeds} gives an agent that acts in two classes")
+
+
 def _saved(tmp: Path, cls, policy: str, env_id: str, kw: dict, learn: int = 0):
-    model = cls(policy, env_id, seed=0, device="cpu", **kw)
-    if learn:
-        model.learn(learn)
+    def make(seed: int):
+        model = cls(policy, env_id, seed=seed, device="cpu", **kw)
+        if learn:
+            model.learn(learn)
+        if seed >= 20:  # ARS starts at zero weights (one action everywhere): perturb them
+            torch.manual_seed(seed)
+            with torch.no_grad():
+                for prm in model.policy.parameters():
+                    prm.add_(torch.randn_like(prm) * 0.5)
+        return model
+
+    model = varied(make, env_id)
     path = tmp / f"{env_id}.zip"
     model.save(path)
     return model, path
@@ -152,11 +192,14 @@ def test_gsde_actor_plays_its_own_action_end_to_end(tmp_path, name, cls, env_id,
     """gSDE's mean is ``Hardtanh(-c, c)(Linear(latent))``: the head is the Linear, the transform
     ``sb3_squash(clip(pi, -c, c))``; a mean moved to the clip's edge so that it bites on
     about half of the states."""
-    model = cls("MlpPolicy", env_id, seed=0, device="cpu", use_sde=True, **kw)
-    mean = model.policy.action_net if name.startswith("ppo") else model.policy.actor.mu[0]
-    with torch.no_grad():
-        mean.weight.mul_(4.0)
-        mean.bias.add_(2.0)
+    def make(seed: int):
+        model = cls("MlpPolicy", env_id, seed=seed, device="cpu", use_sde=True, **kw)
+        mean = model.policy.action_net if name.startswith("ppo") else model.policy.actor.mu[0]
+        with torch.no_grad():  # a wide mean: the clip bites on the states far out on either side
+            mean.weight.mul_(30.0)
+        return model
+
+    model = varied(make, env_id)
     path = tmp_path / f"{env_id}.zip"
     model.save(path)
     run = collect_checked(tmp_path, path, model)
@@ -279,8 +322,20 @@ def test_tuple_output_says_what_it_is_and_how_to_pick(tmp_path):
 
 @pytest.mark.slow
 def test_output_index_picks_the_action_part_end_to_end(tmp_path):
-    torch.manual_seed(1)
-    net = ValueThenLogits().eval()
+    def make(seed: int):
+        torch.manual_seed(seed)
+        net = ValueThenLogits().eval()
+
+        def act(o: np.ndarray, net=net) -> np.ndarray:
+            with torch.no_grad():
+                return net(torch.as_tensor(o))[1].numpy().argmax(1)
+
+        return act, net
+
+    for seed in range(40):
+        act, net = make(seed)
+        if acts_varied(act, "CartPole-v1"):
+            break
     path = tmp_path / "vl.pt"
     torch.save(net, path)
     run = tmp_path / "run"
@@ -304,7 +359,7 @@ from core.types import AgentSpec
 
 
 def make():
-    torch.manual_seed(4)  # BatchNorm1d over 4 channels of 8: one state has statistics of its own
+    torch.manual_seed(SEED)  # BatchNorm1d over 4 channels of 8: one state has statistics of its own
     net = nn.Sequential(nn.Linear(4, 32), nn.Unflatten(1, (4, 8)), nn.BatchNorm1d(4), nn.ReLU(),
                         nn.Flatten(), nn.Linear(32, 2))
     return AgentSpec(module=net, env_id="CartPole-v1", batchnorm_train=True)
@@ -319,7 +374,19 @@ def test_the_command_line_batchnorm_mode_wins(tmp_path):
     from core.errors import PPAError
     from ppa_viewer.cli import main
 
-    (tmp_path / "agent.py").write_text(BN_FACTORY)
+    def running_mode(seed: int):
+        ns: dict = {}
+        exec(BN_FACTORY.replace("SEED", str(seed)), ns)  # the factory's own net with that seed
+        net = ns["make"]().module.eval()
+
+        def act(o: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                return net(torch.as_tensor(o)).numpy().argmax(1)
+
+        return act
+
+    seed = next(s for s in range(40) if acts_varied(running_mode(s), "CartPole-v1"))
+    (tmp_path / "agent.py").write_text(BN_FACTORY.replace("SEED", str(seed)))
     spec = f"{tmp_path / 'agent.py'}:make"
     recorded, actions = {}, {}
     for flag in ("", "--batchnorm-train", "--no-batchnorm-train"):

@@ -49,6 +49,12 @@ def cp_ppa(cp_run):
 @pytest.mark.parametrize("source", SOURCES)
 def test_every_source_writes_the_same_document(cp_ppa, source):
     task = load_task(cp_ppa, 0.2)
+    if source == "human":  # a person's picks: one training state of each class
+        from core.pwnet.sources.human import save_curated
+
+        lab = task.ds.labels[task.train_rows]
+        save_curated(task, [int(task.train_rows[np.flatnonzero(lab == c)[0]])
+                            for c in np.unique(lab)], "test")
     protos = select_prototypes(source, task, per_class=2, seed=3, pwnet=FAST)
     doc = json.loads(json.dumps(prototype_set(task, protos, per_class=2, seed=3)))
     assert doc["schema"] == SCHEMA and doc["schema_version"] == 1 and doc["source"] == source

@@ -127,7 +127,7 @@ def preprocess(obs):
 
 
 def make():
-    torch.manual_seed(5)
+    torch.manual_seed(SEED)
     return AgentSpec(module=Dueling(), env_id="CartPole-v1", preprocess=preprocess,
                      head="advantage")
 '''
@@ -171,6 +171,22 @@ def _own_actions_module(module: nn.Module, obs: np.ndarray, space: gym.Space,
     return np.clip(y, space.low, space.high)
 
 
+def _varied_seed(make_net, env_id: str, preprocess=None) -> int:
+    """The first torch seed whose ``make_net()`` acts in two classes on its own rollout (the
+    stages after collect refuse a one-class dataset)."""
+    from .test_zoo import acts_varied
+
+    space = gym.make(env_id).action_space
+    for seed in range(40):
+        torch.manual_seed(seed)
+        net = make_net().eval()
+        if acts_varied(lambda o, net=net: _own_actions_module(net, o, space, preprocess)[:, 0]
+                       if isinstance(space, gym.spaces.Discrete)
+                       else _own_actions_module(net, o, space, preprocess), env_id):
+            return seed
+    raise AssertionError(f"no seed gives a {env_id} agent that acts in two classes")
+
+
 def _shape(name: str, tmp: Path) -> tuple[dict, callable]:
     """``(collect kwargs, own(obs, space) -> the agent's own actions)`` for one shape."""
     if name == "td3-tanh-bound":
@@ -184,7 +200,7 @@ def _shape(name: str, tmp: Path) -> tuple[dict, callable]:
         path = _save(tmp, {"module": net, "env_id": "Pendulum-v1"}, "sac.pt")
         return {"policy": path, "head": "mu"}, lambda o, s: _own_actions_module(net.eval(), o, s)
     if name == "dueling-q":
-        torch.manual_seed(2)
+        torch.manual_seed(_varied_seed(DuelingQ, "CartPole-v1"))
         net = DuelingQ()
         return ({"policy": _save(tmp, net, "dueling.pt"), "env": "CartPole-v1", "head": "advantage"},
                 lambda o, s: _own_actions_module(net.eval(), o, s))
@@ -202,15 +218,20 @@ def _shape(name: str, tmp: Path) -> tuple[dict, callable]:
 
         return {"policy": path, "env": "CartPole-v1", "batchnorm_train": True}, own
     if name == "torchscript":
-        torch.manual_seed(6)
-        net = torch.jit.script(nn.Sequential(nn.Linear(2, 32), nn.Tanh(), nn.Linear(32, 1),
-                                             nn.Tanh()))
+        def actor() -> nn.Module:
+            return nn.Sequential(nn.Linear(3, 32), nn.Tanh(), nn.Linear(32, 1), nn.Tanh())
+
+        torch.manual_seed(_varied_seed(actor, "Pendulum-v1"))
+        net = torch.jit.script(actor())
         path = tmp / "actor.ts"
         torch.jit.save(net, str(path))
-        return {"policy": path, "env": "MountainCarContinuous-v0"}, lambda o, s: _own_actions_module(
+        return {"policy": path, "env": "Pendulum-v1"}, lambda o, s: _own_actions_module(
             net, o, s)
     if name == "factory-preprocess":
-        (tmp / "agent.py").write_text(FACTORY)
+        ns: dict = {}
+        exec(FACTORY.replace("SEED", "0"), ns)  # the factory's own classes, to pick its seed
+        seed = _varied_seed(ns["Dueling"], "CartPole-v1", ns["preprocess"])
+        (tmp / "agent.py").write_text(FACTORY.replace("SEED", str(seed)))
         spec = f"{tmp / 'agent.py'}:make"
         from core.agents.factory import load_factory
 

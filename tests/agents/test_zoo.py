@@ -85,7 +85,9 @@ def acts_varied(act, env_id: str, steps: int = 400) -> bool:
     for _ in range(steps):
         a = np.asarray(act(np.asarray(obs, np.float32)[None]))[0]
         seen.append(a)
-        obs, _, term, trunc, _ = env.step(a if a.shape else a.item())
+        step = (int(a.reshape(-1)[0]) if isinstance(env.action_space, gym.spaces.Discrete)
+                else a.reshape(env.action_space.shape))
+        obs, _, term, trunc, _ = env.step(step)
         if term or trunc:
             obs, _ = env.reset()
     env.close()

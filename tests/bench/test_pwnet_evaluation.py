@@ -70,7 +70,7 @@ def test_result_json_records_seeds_and_se(cp_run):
 
 
 def test_bad_arguments_are_refused(cp_run, tmp_path):
-    with pytest.raises(PPAError, match="unknown method 'pwnet'.*ppa, ppa-stable, heuristic, kmeans"):
+    with pytest.raises(PPAError, match="unknown method 'pwnet'.*ppa, ppa-stable, heuristic, human, kmeans"):
         evaluate(_cfg(cp_run, "pwnet"))
     with pytest.raises(PPAError, match="no discovery artifacts"):
         evaluate(_cfg(cp_run, "ppa"))

@@ -59,7 +59,7 @@ def test_heuristic_fill_treats_every_source_alike(box_gap):
     names = task.ds.class_names
     heur = heuristic.select(task)
     assert gone in heur.labels  # a continuous class is always reachable in action space
-    for src in SOURCES:
+    for src in (s for s in SOURCES if s != "human"):  # a person's picks: tests/pwnet/test_human_curation.py
         p = select_prototypes(src, task, pwnet=FAST, fill="heuristic")
         assert sorted(set(p.labels.tolist())) == list(range(task.n_classes)), src
         assert p.meta["fill_missing"] == "heuristic" and p.meta["missing_classes"] == [], src

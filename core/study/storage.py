@@ -537,6 +537,15 @@ class Storage:
             return cur.execute(self._q("SELECT completion_code FROM status WHERE pid = ?"),
                                (pid,)).fetchone()[0]
 
+    def seed_assignment(self, seed: int) -> int:
+        """Fix the study's assignment seed before its first participant (a replication that
+        wants a known schedule); returns the seed in force (an existing one is kept)."""
+        with self.transaction() as cur:
+            cur.execute(self._q("INSERT INTO meta (key, value) VALUES (?, ?) "
+                                "ON CONFLICT (key) DO NOTHING"), ("assignment_seed", str(int(seed))))
+            return int(cur.execute(self._q("SELECT value FROM meta WHERE key = ?"),
+                                   ("assignment_seed",)).fetchone()[0])
+
     def assignment(self) -> dict[str, Any]:
         """How groups are assigned: the scheme and the study's seed (``None`` before the first
         participant), for the export's record."""

@@ -41,3 +41,11 @@ def test_storage_assigns_by_the_schedule_and_records_its_seed(tmp_path) -> None:
     assert groups == naive_schedule(12, GROUPS, rec["seed"])
     assert store.create_participant("P000", GROUPS, 0, "h") is None  # taken: nothing changes
     assert store.create_participant("X", ("blackbox",), 0, "h").group == "blackbox"  # forced
+    assert store.seed_assignment(99) == rec["seed"]  # a seed in force is kept
+
+
+def test_a_fixed_seed_gives_a_known_schedule(tmp_path) -> None:
+    store = Storage(tmp_path / "s.sqlite")
+    assert store.seed_assignment(5) == 5
+    got = [store.create_participant(f"P{i}", GROUPS, i, "h").group for i in range(8)]
+    assert got == naive_schedule(8, GROUPS, 5) and store.assignment()["seed"] == 5

@@ -154,7 +154,12 @@ def chromium():
 
 @pytest.fixture
 def served(tmp_path):
+    from core.study.storage import Storage, block_group
+
     study = small_shipped_copy(tmp_path / "study")
+    # a schedule whose first participant sees the prototypes (the tallest pages)
+    seed = next(s for s in range(100) if block_group(0, ("prototype", "blackbox"), s) == "prototype")
+    Storage(study / "responses.sqlite").seed_assignment(seed)
     server = Server(study, free_port(), free_port()).start()
     yield study, server
     server.stop()

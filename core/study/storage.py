@@ -42,6 +42,22 @@ from core.errors import PPAError
 BLOCK_PER_GROUP = 2
 
 
+#: A fixed assignment seed for every new study database (tests, replications); unset: random.
+SEED_ENV = "PPA_STUDY_ASSIGNMENT_SEED"
+
+
+def new_assignment_seed() -> int:
+    """The seed a new study draws for its schedule: ``$PPA_STUDY_ASSIGNMENT_SEED`` when set,
+    else random (unpredictable without the database)."""
+    fixed = os.environ.get(SEED_ENV, "").strip()
+    if fixed:
+        try:
+            return int(fixed)
+        except ValueError:
+            raise StorageError(f"${SEED_ENV} must be a whole number, got {fixed!r}") from None
+    return secrets.randbits(31)
+
+
 def block_group(n: int, groups: tuple[str, ...], seed: int) -> str:
     """The group of the ``n``-th participant (0-based) under seeded permuted blocks.
 
@@ -367,7 +383,7 @@ class Storage:
                 n = int(cur.execute("SELECT COUNT(*) FROM participants").fetchone()[0])
                 cur.execute(self._q("INSERT INTO meta (key, value) VALUES (?, ?) "
                                     "ON CONFLICT (key) DO NOTHING"),
-                            ("assignment_seed", str(secrets.randbits(31))))
+                            ("assignment_seed", str(new_assignment_seed())))
                 s = int(cur.execute(self._q("SELECT value FROM meta WHERE key = ?"),
                                     ("assignment_seed",)).fetchone()[0])
                 group = block_group(n, groups, s)

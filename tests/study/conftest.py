@@ -9,6 +9,16 @@ import pytest
 from tests.study.study_helpers import make_policy, make_run, make_synthetic_study
 
 
+@pytest.fixture(autouse=True)
+def _known_assignment(monkeypatch):
+    """Every study database of a test assigns groups by one known schedule (servers started
+    as subprocesses inherit it), so no test depends on a random draw: seed 840's permuted
+    blocks happen to alternate prototype, blackbox, ... for the first 24 participants."""
+    from core.study.storage import SEED_ENV
+
+    monkeypatch.setenv(SEED_ENV, "840")
+
+
 @pytest.fixture
 def synthetic_study(tmp_path: Path) -> Path:
     return make_synthetic_study(tmp_path / "study")

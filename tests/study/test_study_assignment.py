@@ -49,3 +49,15 @@ def test_a_fixed_seed_gives_a_known_schedule(tmp_path) -> None:
     assert store.seed_assignment(5) == 5
     got = [store.create_participant(f"P{i}", GROUPS, i, "h").group for i in range(8)]
     assert got == naive_schedule(8, GROUPS, 5) and store.assignment()["seed"] == 5
+
+
+def test_the_seed_env_fixes_new_studies_and_a_bad_one_is_refused(tmp_path, monkeypatch) -> None:
+    from core.study.storage import SEED_ENV, StorageError
+
+    monkeypatch.setenv(SEED_ENV, "11")
+    store = Storage(tmp_path / "a.sqlite")
+    store.create_participant("P1", GROUPS, 0, "h")
+    assert store.assignment()["seed"] == 11
+    monkeypatch.setenv(SEED_ENV, "eleven")
+    with pytest.raises(StorageError, match=r"\$PPA_STUDY_ASSIGNMENT_SEED must be a whole number"):
+        Storage(tmp_path / "b.sqlite").create_participant("P1", GROUPS, 0, "h")

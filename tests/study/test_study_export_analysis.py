@@ -25,7 +25,7 @@ from core.study.analysis import analyze
 from core.study.answers import load_answers
 from core.study.export import COLUMNS, export
 from core.study.session import Study, StudyService
-from core.study.storage import Storage
+from core.study.storage import Storage, block_group
 from ppa_viewer.cli import main
 from tests.study.study_helpers import make_synthetic_study
 
@@ -97,7 +97,11 @@ def exported(tmp_path_factory) -> dict:
     root = tmp_path_factory.mktemp("e2e")
     study_dir = make_synthetic_study(root / "study", n_id=4, n_ood=4, compare=True,
                                      practice=True)
-    svc = StudyService(Study(study_dir), Storage(study_dir / "responses.sqlite"))
+    store = Storage(study_dir / "responses.sqlite")
+    groups = ("prototype", "blackbox")  # a schedule that puts 7 of the 14 in each group
+    store.seed_assignment(next(s for s in range(100) if {block_group(12, groups, s),
+                                                         block_group(13, groups, s)} == set(groups)))
+    svc = StudyService(Study(study_dir), store)
     seen: dict[str, int] = {}
     who = {f"q{i:02d}": take_part(svc, f"q{i:02d}", seen) for i in range(14)}
     assert seen == {"prototype": 6, "blackbox": 6}  # seven each

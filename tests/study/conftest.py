@@ -12,11 +12,12 @@ from tests.study.study_helpers import make_policy, make_run, make_synthetic_stud
 @pytest.fixture(autouse=True)
 def _known_assignment(monkeypatch):
     """Every study database of a test assigns groups by one known schedule (servers started
-    as subprocesses inherit it), so no test depends on a random draw: seed 840's permuted
-    blocks happen to alternate prototype, blackbox, ... for the first 24 participants."""
+    as subprocesses inherit it), so no test depends on a random draw: seed 1152722's permuted
+    blocks alternate prototype, blackbox, ... for the first 24 participants and hold one of
+    each in every pair up to 64 (tests count on groups of equal size)."""
     from core.study.storage import SEED_ENV
 
-    monkeypatch.setenv(SEED_ENV, "840")
+    monkeypatch.setenv(SEED_ENV, "1152722")
 
 
 @pytest.fixture

@@ -24,7 +24,7 @@ from ppa_viewer.app.hints import (
     placeholder_frame,
 )
 from ppa_viewer.app.live import LiveRunner
-from ppa_viewer.app.panel_probe import PANEL_MARK_HTML, parse_free, probe_js
+from ppa_viewer.app.panel_probe import PANEL_MARK_HTML, parse_drawn, parse_free, probe_js
 from ppa_viewer.app.scene import SceneDrawer
 from ppa_viewer.app.state import (
     Panel,
@@ -55,7 +55,7 @@ class ClientSession:
     def __init__(self, server: viser.ViserServer, client: viser.ClientHandle, st: ViewerState,
                  patch_count: int = 30, verbose: bool = False, policy: Path | None = None,
                  seed: int = 0, before_gui: Callable[[], object] | None = None,
-                 fit: BackgroundFit | None = None) -> None:
+                 fit: BackgroundFit | None = None, warm_after: float = 20.0) -> None:
         self.server, self.client, self.st = server, client, st
         self.verbose = verbose
         self.fit = fit
@@ -88,16 +88,31 @@ class ClientSession:
             self._register_scene_events()
             client.camera.on_update(self._on_camera)
             self.fit_view(keep_direction=False)  # the data framed on load, beside the panel
-        # load the PW-Net now, not on the first click (torch import and weights: seconds)
-        threading.Thread(target=st.scorer, daemon=True, name="ppa-scorer").start()
+        # load the PW-Net before the first click (torch import and weights: seconds), but once
+        # the page has drawn the states: the import beside the page's first render, on two
+        # cores, made the first frame 14.6 s instead of 5.6 s at 100k states (#31). A page
+        # that never says so (no probe) gets it after `warm_after` s; a click loads it anyway.
+        self._warmed = threading.Event()
+        self._warm_timer = threading.Timer(warm_after, self.warm_scorer)
+        self._warm_timer.daemon = True
+        self._warm_timer.start()
         if fit is not None and not fit.done and st.params != fit.params:
             self._fit_note = client.add_notification(
                 f"{fit.name} fitting…", self._fit_note_body(), loading=True, with_close_button=False)
             threading.Thread(target=self._tick_fit, daemon=True, name="ppa-fit-progress").start()
 
+    def warm_scorer(self) -> None:
+        """Load the current set's PW-Net in a background thread, once (see ``__init__``)."""
+        if self._warmed.is_set() or self._closed.is_set():
+            return
+        self._warmed.set()
+        self._warm_timer.cancel()
+        threading.Thread(target=self.st.scorer, daemon=True, name="ppa-scorer").start()
+
     def close(self) -> None:
         """The client left (or the server stops): stop live mode and progress updates."""
         self._closed.set()
+        self._warm_timer.cancel()
         self.live.stop()
 
     # ------------------------------------------------------------ background fit
@@ -316,6 +331,8 @@ class ClientSession:
         cross the server's): then the refit waits until it reports the fitted pose
         (:meth:`_on_camera`).
         """
+        if parse_drawn(self._gui_probe.value):
+            self.warm_scorer()
         free = parse_free(self._gui_probe.value)
         if free is None or free == self.panel_free:
             return

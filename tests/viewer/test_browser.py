@@ -170,6 +170,7 @@ def test_a_panel_dragged_to_the_left_frames_the_data_on_the_right(syn_run) -> No
         dismiss_notifications(page)  # the top-left WebGL notice would catch the clicks
         wait_for(lambda: s.panel_free is not None and s.panel_free[0] == 0.0,
                  what="the panel measured on the right")
+        wait_for(s._warmed.is_set, timeout=10, what="the page saying it drew the states")
         title = page.get_by_text("PPA Viewer", exact=True).first.bounding_box()
         x, y = title["x"] + title["width"] / 2, title["y"] + title["height"] / 2
         page.mouse.move(x, y)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ppa_viewer.app.camera import free_fraction
-from ppa_viewer.app.panel_probe import PANEL_MARK, parse_free, probe_js
+from ppa_viewer.app.panel_probe import PANEL_MARK, parse_drawn, parse_free, probe_js
 
 from .conftest import wait_for
 from .test_state import _look_at_wxyz
@@ -34,6 +34,28 @@ def test_parse_free_uses_the_whole_canvas_beside_a_panel_that_leaves_almost_noth
                                   '{"u0": "a", "u1": 0.5}'])
 def test_parse_free_ignores_anything_else(text: str) -> None:
     assert parse_free(text) is None
+
+
+def test_parse_drawn_is_true_only_for_a_page_that_says_so() -> None:
+    assert parse_drawn(json.dumps({"u0": 0.0, "u1": 0.6, "drawn": True}))
+    for text in ["", "nonsense", "[1]", '"drawn"', '{"u0": 0, "u1": 1}', '{"drawn": false}',
+                 '{"drawn": 1}', '{"drawn": "true"}']:
+        assert not parse_drawn(text), text
+
+
+def test_the_pw_net_is_warmed_when_the_page_has_drawn_not_before(served) -> None:
+    """The PW-Net's torch import waits for the page's first frame (#31): a probe report
+    without ``drawn`` leaves it alone, the one with it starts the load."""
+    app, ws = served
+    s = _session(app)
+    assert not s._warmed.is_set()  # the timer (20 s) has not fired either
+    ws.set(s._gui_probe, json.dumps({"u0": 0.0, "u1": 0.5, "drawn": False}))
+    wait_for(lambda: s.panel_free == (0.0, 0.5), what="the first report")
+    assert not s._warmed.is_set()
+    ws.set(s._gui_probe, json.dumps({"u0": 0.0, "u1": 0.5, "drawn": True}))
+    wait_for(s._warmed.is_set, what="the warm-up once drawn")
+    wait_for(lambda: s.st.protos is None or s.st.protos.source in s.st._scorers,
+             what="the PW-Net loaded")
 
 
 def test_probe_js_names_its_input_and_the_panel_mark() -> None:

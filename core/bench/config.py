@@ -24,7 +24,7 @@ class EvaluateConfig:
     run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
     """Run directory (holds dataset/; discovery/ for --method ppa). Results go to RUN/eval/METHOD.json."""
     method: str = "ppa"
-    """ppa, ppa-stable (grounded where 5 discovery seeds agree), heuristic, kmeans, learned
+    """ppa, ppa-stable (3 discovery seeds vote among fixed candidate states), heuristic, kmeans, learned
     (PW-Net*), random, viper or blackbox."""
     trainings: int = 5
     """Independent trainings (seeds seed, seed+1, ...)."""

@@ -21,7 +21,7 @@ from core.bench.config import TableConfig
 from core.errors import PPAError
 from core.io import atomic_write_text
 
-ROWS = (("ppa", "Our method"), ("ppa-stable", "Our method, stable (5-seed consensus)"), ("heuristic", "PW-Net"), ("human", "PW-Net, human-curated"), ("viper", "VIPER"), ("learned", "PW-Net*"),
+ROWS = (("ppa", "Our method"), ("ppa-stable", "Our method, stable (3-seed vote)"), ("heuristic", "PW-Net"), ("human", "PW-Net, human-curated"), ("viper", "VIPER"), ("learned", "PW-Net*"),
         ("kmeans", "k-means"), ("random", "Random prototypes"), ("blackbox", "Black-Box"))
 TABLE1 = ("CarRacing", "BipedalWalker", "HumanoidStandup")
 TABLE2 = ("Pong", "LunarLander", "Acrobot")

@@ -60,8 +60,8 @@ class PWNetRunConfig:
     run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
     """Run directory (holds dataset/, and discovery/ for the ppa source)."""
     prototypes: str = "ppa"
-    """Prototype source: ppa (RUN/discovery/prototypes.json), ppa-stable (grounded where 5 discovery
-    seeds agree), heuristic, human (the set a person curated: RUN/pwnet/human/prototypes.json),
+    """Prototype source: ppa (RUN/discovery/prototypes.json), ppa-stable (3 discovery seeds vote
+    among fixed candidate states), heuristic, human (the set a person curated: RUN/pwnet/human/prototypes.json),
     kmeans, learned (PW-Net*) or random."""
     prototypes_per_class: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Prototypes per action class K (heuristic, kmeans, learned, random; ppa takes what

@@ -1,25 +1,43 @@
-"""A stable PPA, beyond the paper: each class grounded where S discovery seeds agree.
+"""A stable PPA, beyond the paper: S discovery seeds vote among a few fixed candidate states.
 
 The paper's PPA grounds each proxy to the one training state nearest it in h_theta. Which
 state that is depends on the discovery seed far more than on any hyper-parameter the paper
-tunes (across seeds the prototypes overlap 0.00-0.38 on our seven envs), so a person shown
-"the class's prototype" is shown an accident of seed 0 as often as not.
+tunes (on the tables' runs, five seeds' prototypes of a class lie 0.23-0.93 of the cloud's
+RMS radius apart in z, and share a state in 0-20 % of pairs), so a person shown "the class's
+prototype" is shown an accident of one seed as often as not.
 
-This source runs discovery with S seeds (:func:`core.pwnet.sources.ppa.for_seed`: the very
-discoveries ``ppa evaluate`` trains on, cached in ``RUN/discovery_seeds/``) and grounds each
-class at their consensus in the black box's own latent space::
+This source keeps PPA's choice of *where* in a class the prototype lies, and removes the
+seed's choice of *which state*:
 
-    Q_c = {z_{r_{s,c}} : s in seeds}          the seeds' prototypes of class c (K = 1)
-    m_c = mean(Q_c)                            their consensus
-    p_c = argmin_{i in T_c} ||z_i - m_c||      snapped to the nearest training state of class c
+1. **Candidates** (no seed involved): each class c's training states ``T_c`` are split into
+   ``m = CANDIDATES * K`` groups by k-means in the black box's latent space z (fixed
+   ``random_state=0``), and each centre is snapped to its nearest state of ``T_c``::
 
-For K > 1 the S x K points of a class are split into K groups by k-means (seeded) and each
-group's mean is snapped the same way (distinct states). The seeds' mean varies across seed
-groups by about 1/sqrt(S) of what one seed's prototype varies by, and the snap makes it a real
-state. Training ``t`` of ``ppa evaluate --method ppa-stable`` (PW-Net seed ``t``) uses the seed
-group ``t*S .. t*S + S - 1``, so its ± includes discovery like PPA's. ``meta`` records the
-seeds and, per class, the seeds' spread ``mean ||q - m_c|| / r`` (r the cloud's RMS radius):
-a large spread says the seeds disagree and the consensus is a compromise.
+       C_c = {argmin_{i in T_c} ||z_i - mu_g|| : g = 1..m}      (distinct rows)
+
+2. **Votes**: the S discovery seeds (:func:`core.pwnet.sources.ppa.for_seed`: the very
+   discoveries ``ppa evaluate`` trains on, cached in ``RUN/discovery_seeds/``) each ground
+   their class-c prototypes ``q``; each votes for its nearest candidate in z::
+
+       votes_c(k) = #{q in Q_c : argmin_{k'} ||q - z_{k'}|| = k}
+
+3. **Prototypes**: the K candidates with the most votes; ties go to the candidate nearest
+   the seeds' mean ``mean(Q_c)`` in z, then to the lower row.
+
+A seed that lands anywhere in a candidate's cell gives the same answer, so two seed groups
+give the same state unless their majorities fall in different cells. Training ``t`` of
+``ppa evaluate --method ppa-stable`` (PW-Net seed ``t``) uses the seed group
+``t*S .. t*S + S - 1`` (disjoint groups), so its ± includes discovery like PPA's; ``ppa
+quality``'s stability compares groups 0..4, i.e. discovery seeds 0..5S-1.
+
+What was tried first (measured in ``docs/stable_ppa/``): the seeds' mean snapped to the
+nearest training state (5 seeds per group). On Acrobot (3,000 steps) its overlap across groups
+was 0.33 (single seeds 0.17) and raw-z agreement 0.35 against the heuristic's 0.90: a mean of
+scattered prototypes is an atypical point, and its nearest state is any state.
+
+``meta`` records the seeds, per class the votes of each chosen candidate, and the seeds'
+spread ``mean ||q - mean(Q_c)|| / r`` (r the cloud's RMS radius): a large spread says the
+seeds disagree and the majority is thin.
 """
 
 from __future__ import annotations
@@ -30,12 +48,48 @@ from core.pwnet.config import PWNetConfig
 from core.pwnet.prototypes import Prototypes, class_rows
 from core.pwnet.task import Task
 
-#: Discovery seeds per consensus (S).
-GROUP = 5
+#: Discovery seeds per vote (S).
+GROUP = 3
+#: Candidate states per prototype of a class (m = CANDIDATES * K).
+CANDIDATES = 3
+
+
+def candidates(Z: np.ndarray, rows: np.ndarray, m: int) -> np.ndarray:
+    """Step 1: class rows ``rows`` split by k-means (``random_state=0``) into ``m`` groups, each
+    centre snapped to its nearest row (distinct rows, in centre order)."""
+    from sklearn.cluster import KMeans
+
+    Zc = np.asarray(Z[rows], np.float64)  # [n_c, d]
+    k = min(m, len(np.unique(Zc, axis=0)))
+    if k <= 1:
+        return np.asarray(rows[:1], np.int64)
+    centres = KMeans(n_clusters=k, n_init=4, random_state=0).fit(Zc).cluster_centers_  # [k, d]
+    out: list[int] = []
+    for mu in centres:
+        for o in np.argsort(((Zc - mu) ** 2).sum(1), kind="stable"):
+            if int(rows[o]) not in out:
+                out.append(int(rows[o]))
+                break
+    return np.asarray(out, np.int64)
+
+
+def vote(Z: np.ndarray, cand: np.ndarray, seed_points: np.ndarray, K: int) -> tuple[list[int], list[int]]:
+    """Steps 2-3: the K most voted candidates (rows) and their votes.
+
+    ``seed_points`` ``[n_q, d]``: the seeds' prototypes of the class in z.
+    """
+    C = np.asarray(Z[cand], np.float64)  # [m, d]
+    Q = np.asarray(seed_points, np.float64)  # [n_q, d]
+    nearest = ((Q[:, None, :] - C[None]) ** 2).sum(-1).argmin(1)  # [n_q]
+    votes = np.bincount(nearest, minlength=len(cand))  # [m]
+    to_mean = ((C - Q.mean(0)) ** 2).sum(1)  # [m]
+    order = sorted(range(len(cand)), key=lambda k: (-int(votes[k]), float(to_mean[k]), int(cand[k])))
+    pick = order[:K]
+    return [int(cand[k]) for k in pick], [int(votes[k]) for k in pick]
 
 
 def consensus(task: Task, seeds: list[int] | range) -> Prototypes:
-    """The consensus prototypes of discovery seeds ``seeds`` (see the module docstring)."""
+    """The voted prototypes of discovery seeds ``seeds`` (see the module docstring)."""
     from core.bench.prototype_trust import cloud_radius
     from core.pwnet.sources.ppa import for_seed
 
@@ -44,49 +98,29 @@ def consensus(task: Task, seeds: list[int] | range) -> Prototypes:
     K = task.prototypes_per_class
     found = [for_seed(task, int(s))[0] for s in seeds]
     r = cloud_radius(Z)
-    rows = class_rows(task)
     idx: list[int] = []
     lab: list[int] = []
     spread: dict[str, float] = {}
-    voters: dict[str, int] = {}
-    for c in sorted(rows):
+    votes: dict[str, list[int]] = {}
+    for c, rows in sorted(class_rows(task).items()):
         pts = np.asarray([Z[i] for f in found for i, cl in zip(f.indices, f.labels, strict=True)
                           if cl == c])  # [S*K, d]
         if len(pts) == 0:
             continue
-        centres = _centres(pts, K)
-        cand = rows[c]
-        Zc = Z[cand]  # [n_c, d]
-        taken: set[int] = set()
-        for m in centres:
-            order = np.argsort(((Zc - m) ** 2).sum(1), kind="stable")
-            pick = next((int(cand[o]) for o in order if int(cand[o]) not in taken), None)
-            if pick is None:
-                break
-            taken.add(pick)
-            idx.append(pick)
-            lab.append(c)
+        picked, v = vote(Z, candidates(Z, rows, CANDIDATES * K), pts, K)
+        idx += picked
+        lab += [c] * len(picked)
         name = str(ds.class_names[c])
         spread[name] = round(float(np.linalg.norm(pts - pts.mean(0), axis=1).mean() / r), 6)
-        voters[name] = int(len(pts))
+        votes[name] = v
     return Prototypes(np.asarray(idx, np.int64), np.asarray(lab, np.int64), "ppa-stable",
                       meta={"discovery_seeds": [int(s) for s in seeds], "seed_spread": spread,
-                            "seed_prototypes": voters})
-
-
-def _centres(pts: np.ndarray, K: int) -> np.ndarray:
-    """K consensus points of a class's seed prototypes: their mean (K = 1) or k-means centres."""
-    if K == 1 or len(pts) <= 1:
-        return pts.mean(0, keepdims=True)
-    from sklearn.cluster import KMeans
-
-    k = min(K, len(np.unique(pts, axis=0)))
-    return KMeans(n_clusters=k, n_init=10, random_state=0).fit(pts).cluster_centers_
+                            "votes": votes, "candidates_per_prototype": CANDIDATES})
 
 
 def select(task: Task, per_class: int = 1, seed: int = 0,
            pwnet: PWNetConfig | None = None) -> Prototypes:
-    """Consensus prototypes of discovery seeds ``seed*S .. seed*S + S - 1``.
+    """Voted prototypes of discovery seeds ``seed*S .. seed*S + S - 1``.
 
     Parameters
     ----------

@@ -258,16 +258,28 @@ def z(a: Cell | None, b: Cell | None) -> float:
 
 
 def verdict(a: Cell | None, b: Cell | None) -> str:
-    """``"within one SE"``, ``"equal"`` or ``"2.3 SE below"`` / ``"above"`` (a against b)."""
+    """``"within one SE"``, ``"equal"`` or ``"2.3 SE below"`` / ``"above"`` (a against b).
+
+    A cell not yet at the full protocol (5 x 30) gets no SE-based verdict: with 2 trainings
+    an SE has one degree of freedom (``"2 trainings: no SE verdict yet"``)."""
     v = z(a, b)
     if math.isnan(v):
         return "not comparable"
+    if not (a.full and b.full):
+        t = min(a.trainings, b.trainings)
+        return f"{t} training{'s' if t != 1 else ''}: no SE verdict yet"
     if v == 0 and a is not None and b is not None and a.mean == b.mean:
         return "equal"
     if abs(v) < 1:
         return "within one SE"
     side = "above" if v > 0 else "below"
     return f"far {side}" if math.isinf(v) else f"{abs(v):.1f} SE {side}"
+
+
+def _full(env: Any, a: str, b: str) -> bool:
+    """Both methods' cells of ``env`` measured at the full protocol."""
+    ca, cb = env.m(a), env.m(b)
+    return ca is not None and cb is not None and ca.full and cb.full
 
 
 def pm(c: Cell | None, decimals: int = 2) -> str:
@@ -308,8 +320,11 @@ def render(runs: Path, template: Path, previous: Path | None = None,
                              undefined=jinja2.StrictUndefined, keep_trailing_newline=True,
                              trim_blocks=True, lstrip_blocks=True, autoescape=False)
     env.filters.update(num=num, pm=pm)
-    env.tests.update(above_bb=lambda s: z(by[s].m("ppa"), by[s].m("blackbox")) >= 1,
-                     below_bb=lambda s: z(by[s].m("ppa"), by[s].m("blackbox")) <= -1)
+    env.tests.update(above_bb=lambda s: _full(by[s], "ppa", "blackbox") and
+                     z(by[s].m("ppa"), by[s].m("blackbox")) >= 1,
+                     below_bb=lambda s: _full(by[s], "ppa", "blackbox") and
+                     z(by[s].m("ppa"), by[s].m("blackbox")) <= -1,
+                     full_pair=lambda s, a, b: _full(by[s], a, b))
     try:
         tpl = env.get_template(Path(template).name)
         return tpl.render(tables=md.rstrip("\n"), envs=envs, E=by,

@@ -65,7 +65,8 @@ def _cell(res: dict[str, Any] | None, family: str, method: str, decimals: int) -
         return ("N/A" if method == "viper" and family in PIXEL else "-"), None
     r = res["reward"]
     mark = ((" ‡" if filled_classes(res) else "") + (" §" if constant_returns(res) else "")
-            + (" ¶" if method == "ppa" and not discovery_per_training(res) else ""))
+            + (" ¶" if method == "ppa" and not discovery_per_training(res) else "")
+            + (" †" if _protocol(res) != FULL_PROTOCOL else ""))
     return f"{r['mean']:.{decimals}f} ± {r['se']:.{decimals}f}{mark}", float(r["mean"])
 
 
@@ -226,8 +227,9 @@ def _protocol_note(by: dict[tuple[str, str], dict[str, Any]], envs: list[str], m
             lines.append(f"- {PRETTY.get(_family(e), e)}: " + "; ".join(parts))
     if not lines:
         return ""
-    head = (f"\n**Fewer runs than {FULL_PROTOCOL[0]} trainings × {FULL_PROTOCOL[1]} episodes** "
-            "(trainings × episodes per training):\n\n")
+    head = (f"\n**† Fewer runs than {FULL_PROTOCOL[0]} trainings × {FULL_PROTOCOL[1]} episodes** "
+            "(trainings × episodes per training; with 2 trainings an SE has one degree of "
+            "freedom, so no sentence below draws an SE verdict from these cells):\n\n")
     return head + "\n".join(lines) + "\n"
 
 

@@ -175,10 +175,14 @@ def test_table_states_cells_run_with_fewer_trainings_or_episodes():
                res("BipedalWalker-v3", "ppa", 5, 30), res("BipedalWalker-v3", "kmeans", 5, 10),
                res("BipedalWalker-v3", "random", 3, 30), res("LunarLander-v3", "ppa", 5, 30)]
     md, _ = build_tables(results)
-    note = md.split("**Fewer runs than 5 trainings × 30 episodes**")[1]
+    note = md.split("**† Fewer runs than 5 trainings × 30 episodes**")[1]
     assert "- Car Racing: 2 × 10 (all methods)" in note
     assert "- BipedalWalker: 5 × 10 (k-means); 3 × 30 (Random prototypes)" in note
     assert "Lunar Lander" not in note
+    table = md.split("**† Fewer runs")[0]
+    assert "1.00 ± 0.10 †" in table  # Car Racing's reduced cells are marked in the table itself
+    rows = [ln for ln in table.splitlines() if ln.startswith("| Our method")]
+    assert [ln.count("†") for ln in rows] == [1, 0]  # Car Racing's ppa at 2 x 10; Lunar Lander's full
 
 
 def test_viper_is_na_without_symbolic_observations(box_task):

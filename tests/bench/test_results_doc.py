@@ -93,8 +93,8 @@ def test_discovery_of_every_committed_run_fits_on_the_training_split():
         assert json.loads(cfg.read_text())["holdout"] == 0.2, cfg
 
 
-def _c(mean, se, returns=()):
-    return Cell("m", mean, se, returns=list(returns))
+def _c(mean, se, returns=(), trainings=5, episodes=30):
+    return Cell("m", mean, se, trainings, episodes, returns=list(returns))
 
 
 @pytest.mark.parametrize("a, b", [((10.0, 1.0), (8.0, 2.0)), ((-5.0, 0.5), (-4.0, 0.0)),
@@ -114,6 +114,13 @@ def test_verdict_words():
     assert verdict(_c(1, 0), _c(2, 0)) == "far below"
     assert verdict(None, _c(2, 0)) == "not comparable"
     assert math.isnan(gap(_c(1, 0), None))
+
+
+def test_no_se_verdict_from_cells_short_of_five_by_thirty():
+    short = _c(10, 0.3, trainings=2, episodes=10)
+    assert verdict(short, _c(9, 0.4)) == "2 trainings: no SE verdict yet"
+    assert verdict(_c(9, 0.4), _c(10, 0.3, trainings=5, episodes=10)) == \
+        "5 trainings: no SE verdict yet"  # 5 trainings of 10 episodes is not the protocol either
 
 
 def test_constant_cells_are_no_variation():

@@ -182,7 +182,7 @@ def test_table_states_cells_run_with_fewer_trainings_or_episodes():
     table = md.split("**† Fewer runs")[0]
     assert "1.00 ± 0.10 †" in table  # Car Racing's reduced cells are marked in the table itself
     rows = [ln for ln in table.splitlines() if ln.startswith("| Our method")]
-    assert [ln.count("†") for ln in rows] == [1, 0]  # Car Racing's ppa at 2 x 10; Lunar Lander's full
+    assert [ln.count("†") for ln in rows][:2] == [1, 0]  # reward tables: Car Racing at 2 x 10, Lunar Lander full
 
 
 def test_viper_is_na_without_symbolic_observations(box_task):

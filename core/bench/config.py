@@ -198,8 +198,9 @@ class QualityConfig:
 
     run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
     """Run directory (holds dataset/; discovery/ for the ppa source). Writes RUN/eval/quality.json."""
-    sources: tuple[str, ...] = ("ppa", "heuristic", "kmeans", "learned", "random")
-    """Prototype sources to measure."""
+    sources: tuple[str, ...] = ("ppa", "ppa-stable", "heuristic", "kmeans", "learned", "random")
+    """Prototype sources to measure (ppa-stable's stability fits discovery seeds
+    0..S*stability-seeds-1, cached in RUN/discovery_seeds/)."""
     seed: int = 0
     """Seed of the PW-Net trainings and of the seeded sources; stability uses seed .. seed+S-1."""
     prototypes_per_class: Annotated[int | None, tyro.conf.arg(help_behavior_hint="")] = None

@@ -364,6 +364,8 @@ def stability_sets(task: Any, source: str, cfg: Any,
     meta: dict[str, Any] = {"seeds": len(seeds), "seed_values": seeds}
     if source != "ppa":
         sets = [select_prototypes(source, task, None, s, pwnet_cfg, fill="none") for s in seeds]
+        if source == "ppa-stable":  # seed s is the group of discovery seeds s*S .. s*S+S-1
+            meta["discovery_seed_groups"] = [p.meta["discovery_seeds"] for p in sets]
         return [_first_of_class(p) for p in sets], meta
     base = read_discovery_config(task.run_dir)
     if cfg.stability_epochs is None or cfg.stability_epochs == base.epochs:
@@ -547,6 +549,11 @@ def _table_v2(result: dict[str, Any]) -> str:
             text += (f", ppa at {ppa_st['epochs']}-epoch discoveries "
                      f"({', '.join(sorted(set(ppa_st['discovery_from'])))})")
         notes.append(text + ".")
+    groups = result["sources"].get("ppa-stable", {}).get("stability", {}).get("discovery_seed_groups")
+    if groups:
+        notes.append(f"- ppa-stable's seeds are seed groups: {len(groups)} disjoint groups of "
+                     f"{len(groups[0])} discovery seeds ({groups[0][0]}..{groups[-1][-1]}), each "
+                     "voting for one set (core/pwnet/sources/ppa_stable.py).")
     return "\n".join(lines + notes)
 
 

@@ -117,3 +117,15 @@ def test_pwnet_and_evaluate_take_the_stable_source(run: Path) -> None:
     ev = json.loads((run / "eval" / "ppa-stable.json").read_text())
     seeds = [t["prototype_set"]["source_config"]["meta"]["discovery_seeds"] for t in ev["trainings"]]
     assert seeds == [[0, 1, 2], [3, 4, 5]]
+
+
+@pytest.mark.slow
+def test_quality_measures_the_stable_source_over_disjoint_seed_groups(run: Path, capsys) -> None:
+    assert main(["quality", str(run), "--sources", "ppa-stable", "--stability-seeds", "2",
+                 "--random-draws", "2", "--deletion-draws", "0", "--epochs", "1"]) == 0
+    q = json.loads((run / "eval" / "quality.json").read_text())
+    st = q["sources"]["ppa-stable"]["stability"]
+    S = ppa_stable.GROUP
+    assert st["discovery_seed_groups"] == [list(range(S)), list(range(S, 2 * S))]
+    assert 0 <= st["overlap"] <= 1 and st["pairs"] >= 1
+    assert f"2 disjoint groups of {S} discovery seeds (0..{2 * S - 1})" in capsys.readouterr().out

@@ -83,13 +83,20 @@ def describe(path: Path, env: str | None = None, head: str | None = None,
 
 def describe_stages(run: Path) -> str:
     """The run's recorded settings, PW-Nets and evaluations, one line each (for ``ppa info``)."""
-    from core.rundir import RunDir
+    from core.rundir import DEFAULT_FILL, DEFAULT_HOLDOUT, DEFAULT_PROTOTYPES_PER_CLASS, RunDir
 
     rd = RunDir(run)
     rec = rd.recorded()
-    lines = [f"settings holdout {rec.holdout}, K {rec.prototypes_per_class} (recorded by "
-             f"{rec.recorded_by.get('holdout', '?')}, {rec.source})" if rec is not None
-             else "settings none recorded yet (the first stage decides: holdout 0.2, K 1)"]
+    if rec is None:
+        lines = [f"settings none recorded yet (the first stage decides: holdout {DEFAULT_HOLDOUT}, "
+                 f"K {DEFAULT_PROTOTYPES_PER_CLASS}, fill-missing {DEFAULT_FILL})"]
+    else:
+        fill = (f"fill-missing {rec.fill_missing} (recorded by "
+                f"{rec.recorded_by.get('fill_missing', '?')})" if rec.fill_missing is not None
+                else f"fill-missing not recorded yet (the first stage that fills decides: "
+                     f"{DEFAULT_FILL})")
+        lines = [f"settings holdout {rec.holdout}, K {rec.prototypes_per_class} (recorded by "
+                 f"{rec.recorded_by.get('holdout', '?')}, {rec.source}); {fill}"]
     pw = run / "pwnet"
     nets = sorted(p for p in pw.iterdir() if (p / "pwnet.json").exists()) if pw.is_dir() else []
     for p in nets:

@@ -20,7 +20,6 @@ import tyro
 
 from core import precomputed
 from core.agents.envs import env_slug
-from core.bench.config import DEFAULT_FILL
 from core.errors import PPAError
 from core.rundir import RunDir
 from core.threads import DEFAULT_THREADS, set_threads
@@ -199,7 +198,8 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
                                           threads=cfg.threads)), log)
     disc_path = run / "discovery" / "config.json"
     disc = _read_json(disc_path)
-    holdout = RunDir(run).resolve().holdout  # the run's recorded split (0.2 when none yet)
+    settings = RunDir(run).resolve()  # the run's recorded split and rule (0.2, heuristic: none yet)
+    holdout = settings.holdout
 
     def discover() -> None:
         settings = {"policy": str(cfg.policy), "steps": cfg.steps, "seed": cfg.seed,
@@ -222,7 +222,7 @@ def prepare_run(cfg: PipelineConfig, log: Callable[[str], None] = print) -> Path
         info_path = run / "pwnet" / src / "pwnet.json"
         info = _read_json(info_path)
         _stage(f"pwnet {src}", info_path, info and pwnet_settings(info),
-               {"seed": cfg.seed, "fill_missing": DEFAULT_FILL},
+               {"seed": cfg.seed, "fill_missing": settings.fill_missing},
                cfg.fresh or collected or (src == "ppa" and discovered),
                lambda src=src: run_pwnet(PWNetRunConfig(run=run, prototypes=src, seed=cfg.seed,
                                                         threads=cfg.threads)), log)

@@ -142,6 +142,9 @@ class RunSettings:
     """Setting name -> the stage that decided it (``{"holdout": "ppa discover"}``)."""
     source: Any = None
     """The file the settings were read from (``None``: decided now, not yet recorded)."""
+    fill_missing: str | None = None
+    """The missing-class rule (``none`` or ``heuristic``, :mod:`core.pwnet.prototypes`) every
+    prototype stage applies (``None``: no stage has recorded one yet)."""
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any], source: Any = None) -> RunSettings:
@@ -150,6 +153,8 @@ class RunSettings:
             raise ValueError("not a ppa-run-settings document")
         split = doc["split"]
         eps = split.get("held_out_episodes")
+        fill = doc.get("fill_missing")  # absent: written before the rule was a run setting
         return cls(float(split["holdout"]), int(doc["prototypes_per_class"]),
                    None if eps is None else tuple(int(e) for e in eps),
-                   {str(k): str(v) for k, v in (doc.get("recorded_by") or {}).items()}, source)
+                   {str(k): str(v) for k, v in (doc.get("recorded_by") or {}).items()}, source,
+                   None if fill is None else str(fill))

@@ -43,7 +43,8 @@ from core.errors import PPAError
 from core.io import atomic_write_json, atomic_write_text
 from core.provenance import provenance
 from core.pwnet.config import PWNetConfig
-from core.pwnet.prototypes import Prototypes, check_fill, fill_missing
+from core.pwnet.prototypes import Prototypes, fill_missing
+from core.rundir import check_fill
 from core.threads import current as threads_in_force
 from core.threads import set_threads
 
@@ -216,7 +217,8 @@ def compute_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_disc
     from core.pwnet.task import load_task_with_policy
 
     t0 = time.time()
-    task, adapter = load_task_with_policy(cfg.run, cfg.holdout, cfg.policy)
+    task, adapter = load_task_with_policy(cfg.run, cfg.holdout, cfg.policy,
+                                          fill_missing=cfg.fill_missing)
     dcfg = _discovery_config(cfg, value, device, task.prototypes_per_class)
     pcfg = PWNetConfig(epochs=cfg.pwnet_epochs)
 
@@ -225,7 +227,7 @@ def compute_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_disc
         # the one split: discovery sees the training episodes only
         protos = discover(task, dataclasses.replace(dcfg, seed=seed))
         # the rule every source gets, with the point's K
-        filled = fill_missing(protos, task, cfg.fill_missing, dcfg.prototypes_per_class)
+        filled = fill_missing(protos, task, task.fill_missing, dcfg.prototypes_per_class)
         t_disc = time.time() - t1
         policy, held, info = pwnet_factory(task, adapter, "ppa", config=pcfg,
                                            prototypes=filled)(seed)
@@ -302,8 +304,10 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
     check_gpus(cfg.gpus_per_task)
     for v in values:
         _discovery_config(cfg, v)
-    task = load_task(cfg.run, cfg.holdout, None)  # refuse a run without a dataset up front
-    cfg = dataclasses.replace(cfg, holdout=task.holdout)  # the run's split, for every point
+    # refuse a run without a dataset, or a flag the run's settings disagree with, up front
+    task = load_task(cfg.run, cfg.holdout, None, fill_missing=cfg.fill_missing)
+    # the run's split and missing-class rule, for every point
+    cfg = dataclasses.replace(cfg, holdout=task.holdout, fill_missing=task.fill_missing)
     load_run_policy(task.ds, cfg.policy)
     done = {v: r for v in values if (r := _finished(cfg, v)) is not None}
     todo = [v for v in values if v not in done]
@@ -314,7 +318,7 @@ def ablate(cfg: AblateConfig, discover: DiscoverFn = ppa_discover) -> dict[str, 
         _run_todo(cfg, todo, discover, workers, done, errors)
     points = [done[v] for v in values if v in done]
     if points:
-        task.record("ppa ablate")
+        task.record("ppa ablate", fill=True)
     csv_path, png_path = write_outputs(cfg, points)
     if errors:
         msg = "; ".join(f"{cfg.param}={v!r}: {e}" for v, e in errors.items())

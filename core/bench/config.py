@@ -13,9 +13,6 @@ import tyro
 
 from core.threads import DEFAULT_THREADS
 
-# core.pwnet.config.DEFAULT_FILL, spelled out so that parsing a bench command imports no torch
-DEFAULT_FILL = "heuristic"
-
 
 @dataclass
 class EvaluateConfig:
@@ -45,9 +42,11 @@ class EvaluateConfig:
     """Prototypes per class K (heuristic, kmeans, learned, random; ppa takes what discovery
     found). Default: the run's recorded K (RUN/settings.json), else 1; a value that disagrees
     with the recorded one is refused."""
-    fill_missing: str = DEFAULT_FILL
+    fill_missing: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Missing-class rule, the same for every prototype source: none (a class the source gives
-    no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded."""
+    no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded.
+    Default: the run's recorded rule (RUN/settings.json), else heuristic; a value that disagrees
+    with the recorded one is refused."""
     epochs: int = 10
     """PW-Net training epochs."""
     epsilon: float = 0.0
@@ -101,9 +100,10 @@ class TrustConfig:
     cloud's RMS radius (in z) of it."""
     sources: tuple[str, ...] = ()
     """Only these sets (ppa, heuristic, kmeans, learned, random; default: every set the run has)."""
-    fill_missing: str = DEFAULT_FILL
+    fill_missing: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Missing-class rule of the redrawn PW-Net sets (as the sets being measured were made;
-    discovery's own set is measured unfilled)."""
+    discovery's own set is measured unfilled). Default: the run's recorded rule (RUN/settings.json), else heuristic; a value that disagrees
+    with the recorded one is refused."""
     pwnet_epochs: int = 10
     """PW-Net* training epochs of the learned source's redraws."""
     threads: int = DEFAULT_THREADS
@@ -150,9 +150,11 @@ class AblateConfig:
     """Discovery epochs (default: DiscoveryConfig's)."""
     pwnet_epochs: int = 10
     """PW-Net training epochs."""
-    fill_missing: str = DEFAULT_FILL
+    fill_missing: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Missing-class rule, the same for every prototype source: none (a class the source gives
-    no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded."""
+    no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded.
+    Default: the run's recorded rule (RUN/settings.json), else heuristic; a value that disagrees
+    with the recorded one is refused."""
     holdout: Annotated[float | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Fraction of the dataset's episodes held out, of discovery and PW-Net training, for fidelity. Default: the run's recorded split
     (RUN/settings.json), else 0.2; a value that disagrees with the recorded one is refused."""
@@ -206,9 +208,11 @@ class QualityConfig:
     """Prototypes per class K (heuristic, kmeans, learned, random; ppa takes what discovery
     found). Default: the run's recorded K (RUN/settings.json), else 1; a value that disagrees
     with the recorded one is refused."""
-    fill_missing: str = DEFAULT_FILL
+    fill_missing: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Missing-class rule, the same for every prototype source: none (a class the source gives
-    no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded."""
+    no prototype keeps none) or heuristic (it gets the heuristic source's prototype); recorded.
+    Default: the run's recorded rule (RUN/settings.json), else heuristic; a value that disagrees
+    with the recorded one is refused."""
     epochs: int = 10
     """PW-Net training epochs (deletion faithfulness reads the trained PW-Net)."""
     holdout: Annotated[float | None, tyro.conf.arg(help_behavior_hint="")] = None

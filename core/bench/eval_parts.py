@@ -97,7 +97,8 @@ def _factory(cfg: EvaluateConfig):
     if task is None:
         task, adapter = load_task_with_policy(Path(cfg.run), cfg.holdout, cfg.policy,
                                               cfg.prototypes_per_class,
-                                              need_classes=cfg.method not in ("blackbox", "viper"))
+                                              need_classes=cfg.method not in ("blackbox", "viper"),
+                                              fill_missing=cfg.fill_missing)
     if make is None:
         make = method_factory(cfg, task, adapter)
     _CACHE.clear()

@@ -43,10 +43,9 @@ from core.data.split import duplicated_held_out
 from core.errors import PPAError
 from core.io import atomic_write_json
 from core.provenance import provenance
-from core.pwnet.config import DEFAULT_FILL, SOURCES, PWNetConfig
+from core.pwnet.config import SOURCES, PWNetConfig
 from core.pwnet.policy import PWNetPolicy
 from core.pwnet.prototype_set import prototype_set
-from core.pwnet.prototypes import check_fill
 from core.pwnet.run import (
     fidelity,
     fidelity_name,
@@ -54,6 +53,7 @@ from core.pwnet.run import (
     train_pwnet,
 )
 from core.pwnet.task import Task, load_task_with_policy
+from core.rundir import check_fill
 from core.threads import current as threads_in_force
 from core.threads import set_threads
 
@@ -178,18 +178,18 @@ def check_discovery_seeds(value: str) -> str:
 
 def pwnet_factory(task: Task, adapter, source: str, per_class: int | None = None,
                   config: PWNetConfig | None = None, prototypes=None,
-                  fill: str = DEFAULT_FILL, discovery_seeds: str = "fixed") -> PolicyFactory:
+                  fill: str | None = None, discovery_seeds: str = "fixed") -> PolicyFactory:
     """A factory of PW-Net policies for one prototype source (or fixed ``prototypes``).
 
-    ``fill`` is the missing-class rule applied after the source (``none`` or ``heuristic``);
-    fixed ``prototypes`` are taken as given (the caller has applied the rule). Every
+    ``fill`` is the missing-class rule applied after the source (``none`` or ``heuristic``;
+    default: the run's, ``task.fill_missing``); fixed ``prototypes`` are taken as given (the caller has applied the rule). Every
     training records the rule and the classes it filled or left without a prototype.
     ``discovery_seeds`` (source ``ppa``): ``per-training`` gives the training of seed ``s``
     the prototypes of discovery seed ``s`` (:func:`core.pwnet.sources.ppa.for_seed`), so
     discovery's variance is in the ±; ``fixed`` uses ``RUN/discovery`` for every training.
     """
     held = task.held_rows
-    check_fill(fill)
+    fill = check_fill(fill) or task.fill_missing
     check_discovery_seeds(discovery_seeds)
     prov = provenance()
 
@@ -255,7 +255,7 @@ def method_factory(cfg: EvaluateConfig, task: Task, adapter) -> PolicyFactory:
     """The :data:`PolicyFactory` of ``cfg.method`` on a loaded run."""
     if cfg.method in SOURCES:
         return pwnet_factory(task, adapter, cfg.method, task.prototypes_per_class,
-                             PWNetConfig(epochs=cfg.epochs), fill=cfg.fill_missing,
+                             PWNetConfig(epochs=cfg.epochs), fill=task.fill_missing,
                              discovery_seeds=cfg.discovery_seeds)
     if cfg.method == "viper":
         return viper_factory(task, adapter, cfg.viper_depth, cfg.viper_iterations)
@@ -282,10 +282,12 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     run = Path(cfg.run)
     set_threads(cfg.threads)
     task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy, cfg.prototypes_per_class,
-                                          need_classes=cfg.method in SOURCES)
+                                          need_classes=cfg.method in SOURCES,
+                                          fill_missing=cfg.fill_missing)
     # the run's settings, resolved once here: every training (on any backend) reads these
     cfg = dataclasses.replace(cfg, holdout=task.holdout,
-                              prototypes_per_class=task.prototypes_per_class)
+                              prototypes_per_class=task.prototypes_per_class,
+                              fill_missing=task.fill_missing)
     if cfg.method in ("ppa", "ppa-stable"):
         from core.pwnet.sources.ppa import read_entries
 
@@ -307,7 +309,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
             result["discovery"] = json.loads((run / "discovery" / "config.json").read_text()).get("config")
         except json.JSONDecodeError:
             result["discovery"] = None
-    task.record("ppa evaluate")
+    task.record("ppa evaluate", fill=cfg.method in SOURCES)  # blackbox and viper fill nothing
     atomic_write_json(run / "eval" / f"{cfg.method}.json", result)
     clear_parts(run, cfg.method)
     return result

@@ -210,9 +210,8 @@ def run_trust(cfg: Any) -> str:
     from core.data.classes import read_prototype_records
     from core.io import atomic_write_json
     from core.provenance import provenance
-    from core.pwnet.prototypes import check_fill
     from core.pwnet.task import load_task
-    from core.rundir import RunDir
+    from core.rundir import RunDir, check_fill
     from core.threads import set_threads
 
     if cfg.seeds < 1:
@@ -223,7 +222,7 @@ def run_trust(cfg: Any) -> str:
     check_fill(cfg.fill_missing)
     set_threads(cfg.threads)
     rd = RunDir(cfg.run)
-    task = load_task(cfg.run)
+    task = load_task(cfg.run, fill_missing=cfg.fill_missing)  # the run's rule (refuses another)
     files: dict[str, Path] = {}
     if (rd.discovery / "prototypes.json").exists():
         files["ppa"] = rd.discovery / "prototypes.json"
@@ -245,7 +244,7 @@ def run_trust(cfg: Any) -> str:
         t0 = time.time()
         records, _ = read_prototype_records(path)
         source = name.split("/")[-1]
-        fill = "none" if name == "ppa" else cfg.fill_missing  # discovery's own set is unfilled
+        fill = "none" if name == "ppa" else task.fill_missing  # discovery's own set is unfilled
         key = (source, fill)
         if key not in sets_by_source:
             n_seeds = cfg.seeds if source in SEEDED else 1
@@ -268,7 +267,7 @@ def run_trust(cfg: Any) -> str:
                          f"{_pct(t['coverage']):>8}  {_pct(t['purity']):>6}")
     out = {"schema": "ppa-prototype-trust", "schema_version": 1, "env_id": task.ds.env_id,
            "run": str(cfg.run), "seeds": cfg.seeds, "radius": cfg.radius,
-           "fill_missing": cfg.fill_missing, "holdout": task.holdout,
+           "fill_missing": task.fill_missing, "holdout": task.holdout,
            "provenance": provenance(), "sets": result}
     atomic_write_json(rd.eval / "trust.json", out)
     lines.append(f"seeds: how many of {cfg.seeds} seeds ground the class within {cfg.radius} of "

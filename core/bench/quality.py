@@ -233,7 +233,7 @@ def check_arguments(cfg: Any) -> None:
     """Refuse ``cfg``'s bad arguments before the run is read (:class:`PPAError` naming them)."""
     from core.errors import PPAError
     from core.pwnet.config import SOURCES
-    from core.pwnet.prototypes import check_fill
+    from core.rundir import check_fill
 
     check_fill(cfg.fill_missing)
     unknown = [s for s in cfg.sources if s not in SOURCES]
@@ -397,6 +397,7 @@ def discovery_record(run: Any) -> dict[str, Any] | None:
 def quality(cfg: Any) -> dict[str, Any]:
     """Measure (a)-(d) for every source of ``cfg`` and the random band on a run; write
     ``RUN/eval/quality.json``."""
+    import dataclasses
     import time
     from pathlib import Path
 
@@ -414,7 +415,9 @@ def quality(cfg: Any) -> dict[str, Any]:
     set_threads(cfg.threads)
     t_start = time.time()
     run = Path(cfg.run)
-    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy, cfg.prototypes_per_class)
+    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy, cfg.prototypes_per_class,
+                                          fill_missing=cfg.fill_missing)
+    cfg = dataclasses.replace(cfg, fill_missing=task.fill_missing)  # the run's rule, for every set
     ds, rows = task.ds, task.held_rows
     if len(rows) == 0:
         raise PPAError(f"{run}: no held-out episodes to measure on (holdout {task.holdout})")
@@ -457,7 +460,7 @@ def quality(cfg: Any) -> dict[str, Any]:
            "provenance": prov, "clean_tree": None if dirty is None else not dirty,
            "random_draws": rand, "sources": results,
            "wall_time_s": round(time.time() - t_start, 1)}
-    task.record("ppa quality")
+    task.record("ppa quality", fill=True)
     atomic_write_json(run / "eval" / "quality.json", out)
     return out
 

@@ -12,10 +12,6 @@ from core.threads import DEFAULT_THREADS
 
 PROJECTIONS = ("per_prototype", "shared", "identity")
 SOURCES = ("ppa", "ppa-stable", "heuristic", "human", "kmeans", "learned", "random")
-FILL_MISSING = ("none", "heuristic")
-"""Missing-class rules (see :mod:`core.pwnet.prototypes`): a class a source gives no prototype
-keeps none, or gets the heuristic source's prototype."""
-DEFAULT_FILL = "heuristic"
 
 
 @dataclass
@@ -67,9 +63,11 @@ class PWNetRunConfig:
     """Prototypes per action class K (heuristic, kmeans, learned, random; ppa takes what
     discovery found). Default: the run's recorded K (RUN/settings.json), else 1; a value that
     disagrees with the recorded one is refused."""
-    fill_missing: str = DEFAULT_FILL
+    fill_missing: Annotated[str | None, tyro.conf.arg(help_behavior_hint="")] = None
     """Missing-class rule, the same for every source: none (a class the source gives no prototype
-    keeps none) or heuristic (it gets the heuristic source's prototype); recorded in the output."""
+    keeps none) or heuristic (it gets the heuristic source's prototype); recorded in the output.
+    Default: the run's recorded rule (RUN/settings.json), else heuristic; a value that disagrees
+    with the recorded one is refused."""
     seed: int = 0
     """Seed of the PW-Net training (and of the random / learned / kmeans sources)."""
     epochs: int = 10

@@ -12,7 +12,9 @@ the same PW-Net. Sources, one module each in :mod:`core.pwnet.sources`:
 ``random``     control: random real states of each class, seeded.
 
 One missing-class rule (``--fill-missing``), applied by :func:`select_prototypes` after every
-source alike, so no source is compared on a different footing:
+source alike, so no source is compared on a different footing; it is a run setting, recorded
+in ``RUN/settings.json`` by the first stage that applies it and read by every later one
+(:class:`core.rundir.RunDir`):
 
 ``none``       a class the source gave no prototype keeps none: it has no row in ``W'``.
 ``heuristic``  (default) each such class gets the heuristic source's prototype(s) for it
@@ -49,7 +51,8 @@ import numpy as np
 
 from core.data.classes import missing_classes
 from core.errors import PPAError
-from core.pwnet.config import DEFAULT_FILL, FILL_MISSING, SOURCES, PWNetConfig
+from core.pwnet.config import SOURCES, PWNetConfig
+from core.rundir import check_fill
 
 if TYPE_CHECKING:
     from core.pwnet.model import PWNet
@@ -112,16 +115,7 @@ def class_rows(task: Task) -> dict[int, np.ndarray]:
     return {c: task.train_rows[lab == c] for c in range(task.n_classes) if np.any(lab == c)}
 
 
-def check_fill(fill: str) -> str:
-    """``fill`` if it is a known missing-class rule, else a :class:`PPAError` naming the choices."""
-    if fill not in FILL_MISSING:
-        raise PPAError(f"unknown --fill-missing {fill!r}; choose one of {', '.join(FILL_MISSING)} "
-                       f"(none: a class without a prototype keeps none; heuristic: it gets the "
-                       f"heuristic source's prototype)")
-    return fill
-
-
-def fill_missing(protos: Prototypes, task: Task, fill: str = DEFAULT_FILL,
+def fill_missing(protos: Prototypes, task: Task, fill: str | None = None,
                  per_class: int | None = None) -> Prototypes:
     """Apply the missing-class rule ``fill`` to a source's prototypes (see the module docstring).
 
@@ -131,8 +125,8 @@ def fill_missing(protos: Prototypes, task: Task, fill: str = DEFAULT_FILL,
         What the source gave.
     task : Task
         The run's dataset and split (the heuristic prototypes come from its training rows).
-    fill : str
-        ``none`` or ``heuristic``.
+    fill : str, optional
+        ``none`` or ``heuristic`` (default: the run's rule, ``task.fill_missing``).
     per_class : int, optional
         Heuristic prototypes per filled class (default: the run's K).
 
@@ -142,7 +136,7 @@ def fill_missing(protos: Prototypes, task: Task, fill: str = DEFAULT_FILL,
         A copy with the filled prototypes appended (a PW-Net* that came trained gets them as
         further fixed prototypes of its shared projection) and ``meta`` recording the rule.
     """
-    check_fill(fill)
+    fill = check_fill(fill) or task.fill_missing
     names = task.ds.class_names
     have = {int(c) for c in protos.labels}
     lacking = [c for c in range(task.n_classes) if c not in have]
@@ -173,7 +167,7 @@ def fill_missing(protos: Prototypes, task: Task, fill: str = DEFAULT_FILL,
 
 
 def select_prototypes(name: str, task: Task, per_class: int | None = None, seed: int = 0,
-                      pwnet: PWNetConfig | None = None, fill: str = DEFAULT_FILL) -> Prototypes:
+                      pwnet: PWNetConfig | None = None, fill: str | None = None) -> Prototypes:
     """Run the prototype source ``name`` on ``task``, then the missing-class rule ``fill``.
 
     Parameters
@@ -189,9 +183,9 @@ def select_prototypes(name: str, task: Task, per_class: int | None = None, seed:
         Seed of the random, k-means and learned sources.
     pwnet : PWNetConfig, optional
         Training knobs (the learned source trains a PW-Net* with them).
-    fill : str
+    fill : str, optional
         Missing-class rule, ``none`` or ``heuristic`` (see the module docstring), the same for
-        every source.
+        every source (default: the run's, ``task.fill_missing``).
     """
     from core.pwnet.sources import SOURCE_FUNCTIONS
 
@@ -201,7 +195,7 @@ def select_prototypes(name: str, task: Task, per_class: int | None = None, seed:
         per_class = task.prototypes_per_class
     if per_class < 1:
         raise PPAError(f"--prototypes-per-class must be at least 1, got {per_class}")
-    check_fill(fill)
+    fill = check_fill(fill) or task.fill_missing
     protos = SOURCE_FUNCTIONS[name](task, per_class=per_class, seed=seed, pwnet=pwnet or PWNetConfig())
     if len(protos.indices) == 0:
         raise PPAError(f"prototype source {name!r} found no prototypes in {task.ds.path}")

@@ -10,18 +10,19 @@ import numpy as np
 from core.data.classes import prototype_records
 from core.errors import PPAError
 from core.provenance import provenance
-from core.pwnet.config import DEFAULT_FILL, SOURCES, PWNetConfig, PWNetRunConfig
+from core.pwnet.config import SOURCES, PWNetConfig, PWNetRunConfig
 from core.pwnet.model import PWNet
 from core.pwnet.prototype_set import prototype_set, write_prototype_set
-from core.pwnet.prototypes import Prototypes, check_fill, select_prototypes
+from core.pwnet.prototypes import Prototypes, select_prototypes
 from core.pwnet.task import Task, load_task_with_policy
+from core.rundir import check_fill
 from core.threads import current as threads_in_force
 from core.threads import set_threads
 
 
 def train_pwnet(task: Task, source: str, per_class: int | None = None, seed: int = 0,
                 config: PWNetConfig | None = None,
-                fill: str = DEFAULT_FILL) -> tuple[PWNet, Prototypes]:
+                fill: str | None = None) -> tuple[PWNet, Prototypes]:
     """Select prototypes with ``source`` and train a PW-Net on them (the PW-Net* comes trained).
 
     Parameters
@@ -36,8 +37,9 @@ def train_pwnet(task: Task, source: str, per_class: int | None = None, seed: int
         Seed of the training (and of the seeded sources).
     config : PWNetConfig, optional
         Training knobs; the source may override ``projection`` and ``train_head``.
-    fill : str
-        Missing-class rule (``none`` or ``heuristic``), the same for every source.
+    fill : str, optional
+        Missing-class rule (``none`` or ``heuristic``), the same for every source (default:
+        the run's, ``task.fill_missing``).
 
     Returns
     -------
@@ -105,9 +107,10 @@ def run_pwnet(cfg: PWNetRunConfig) -> str:
     check_fill(cfg.fill_missing)
     run = Path(cfg.run)
     set_threads(cfg.threads)
-    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy, cfg.prototypes_per_class)
+    task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy, cfg.prototypes_per_class,
+                                          fill_missing=cfg.fill_missing)
     net, protos = train_pwnet(task, cfg.prototypes, None, cfg.seed,
-                              PWNetConfig(epochs=cfg.epochs), cfg.fill_missing)
+                              PWNetConfig(epochs=cfg.epochs), task.fill_missing)
     fid = fidelity(task, net.predict(task.ds.latents[task.held_rows]))
     out = run / "pwnet" / cfg.prototypes
     records = prototype_records(task.ds, protos.indices, protos.labels)
@@ -119,7 +122,7 @@ def run_pwnet(cfg: PWNetRunConfig) -> str:
     net.save(out, meta)
     write_prototype_set(out / "prototypes.json",
                         prototype_set(task, protos, None, cfg.seed, meta["provenance"]))
-    task.record("ppa pwnet")
+    task.record("ppa pwnet", fill=True)
     fid_txt = "n/a" if fid is None else (f"{100 * fid:.1f} % action agreement" if task.kind == "discrete"
                                          else f"action MSE {fid:.4g}")
     loss = (f"final loss {net.loss_curve_[-1]:.4f}" if net.loss_curve_

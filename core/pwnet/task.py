@@ -12,7 +12,7 @@ from core.data.dataset import Dataset, load_dataset, require_classes
 from core.errors import PPAError
 from core.pwnet.model import OutputSpec
 from core.pwnet.primitives import fixed_weights
-from core.rundir import RunDir
+from core.rundir import DEFAULT_FILL, RunDir
 from core.types import RunSettings
 
 
@@ -34,7 +34,7 @@ class Task:
         The held-out fraction the split was made with (:func:`core.data.split.split_rows`).
     settings : RunSettings or None
         The run's settings the task was loaded with (:meth:`core.rundir.RunDir.resolve`):
-        the split and K, as recorded by the stage that decided them.
+        the split, K and the missing-class rule, as recorded by the stage that decided them.
     """
 
     ds: Dataset
@@ -61,15 +61,24 @@ class Task:
         """K, as the run recorded it (1 for a task built in memory)."""
         return 1 if self.settings is None else self.settings.prototypes_per_class
 
+    @property
+    def fill_missing(self) -> str:
+        """The missing-class rule, as the run recorded it (``heuristic`` for a task built in
+        memory, or a run that has none recorded and was loaded without a flag)."""
+        if self.settings is None or self.settings.fill_missing is None:
+            return DEFAULT_FILL
+        return self.settings.fill_missing
+
     def held_out_episodes(self) -> np.ndarray:
         """The episodes of the held-out rows, sorted."""
         return np.unique(self.ds.episode[self.held_rows])
 
-    def record(self, stage: str) -> None:
+    def record(self, stage: str, fill: bool = False) -> None:
         """Record the task's settings for its run (:meth:`core.rundir.RunDir.record`), so that
-        every later stage reads them; a no-op when the run has them already."""
+        every later stage reads them; a no-op when the run has them already. ``fill``: the
+        stage applied the missing-class rule, record it too."""
         if self.settings is not None:
-            RunDir(self.run_dir).record(self.settings, stage, self.held_out_episodes())
+            RunDir(self.run_dir).record(self.settings, stage, self.held_out_episodes(), fill)
 
     def targets(self, rows: np.ndarray) -> np.ndarray:
         """What PW-Net imitates: the black box's recorded env action (an index, for discrete).
@@ -99,13 +108,14 @@ class Task:
 
 def load_task(run_dir: str | Path, holdout: float | None = None,
               action_space: gym.Space | None = None,
-              prototypes_per_class: int | None = None, need_classes: bool = True) -> Task:
+              prototypes_per_class: int | None = None, need_classes: bool = True,
+              fill_missing: str | None = None) -> Task:
     """Load ``RUN/dataset`` as a :class:`Task` split as the run recorded it.
 
     Parameters
     ----------
     run_dir : str or Path
-    holdout, prototypes_per_class : optional
+    holdout, prototypes_per_class, fill_missing : optional
         The stage's flags: ``None`` reads the run's recorded value (or the default, when no
         stage has decided yet); a value that disagrees with the recorded one is refused
         (:meth:`core.rundir.RunDir.resolve`).
@@ -123,7 +133,7 @@ def load_task(run_dir: str | Path, holdout: float | None = None,
     """
     run_dir = Path(run_dir)
     rd = RunDir(run_dir)
-    settings = rd.resolve(holdout, prototypes_per_class)
+    settings = rd.resolve(holdout, prototypes_per_class, fill_missing)
     ds = load_dataset(run_dir)
     if need_classes:
         require_classes(ds, "a PW-Net (it tells action classes apart)")
@@ -192,10 +202,11 @@ def load_run_policy(ds: Dataset, policy: str | Path | None = None):
 
 def load_task_with_policy(run_dir: str | Path, holdout: float | None = None,
                           policy: str | Path | None = None,
-                          prototypes_per_class: int | None = None, need_classes: bool = True):
+                          prototypes_per_class: int | None = None, need_classes: bool = True,
+                          fill_missing: str | None = None):
     """``(task, adapter)``: the run's task (:func:`load_task`) with the box bounds of its
     (trusted) black box."""
-    task = load_task(run_dir, holdout, None, prototypes_per_class, need_classes)
+    task = load_task(run_dir, holdout, None, prototypes_per_class, need_classes, fill_missing)
     adapter = load_run_policy(task.ds, policy)
     task.set_bounds(adapter.action_space)
     return task, adapter

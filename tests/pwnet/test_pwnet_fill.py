@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from core.bench.config import DEFAULT_FILL as BENCH_DEFAULT_FILL
-from core.bench.config import AblateConfig, EvaluateConfig, QualityConfig
+from core.bench.config import AblateConfig, EvaluateConfig, QualityConfig, TrustConfig
 from core.errors import PPAError
 from core.pwnet import PWNetConfig, PWNetRunConfig, load_task, select_prototypes, train_pwnet
-from core.pwnet.config import DEFAULT_FILL, FILL_MISSING, SOURCES
+from core.pwnet.config import SOURCES
 from core.pwnet.prototypes import fill_missing
 from core.pwnet.sources import heuristic
 from core.pwnet.task import Task
+from core.rundir import DEFAULT_FILL, FILL_MISSING
 
 FAST = PWNetConfig(epochs=1)
 
@@ -46,11 +46,15 @@ def box_gap(box_task, tmp_path) -> tuple[Task, int]:
     return task, gone
 
 
-def test_defaults_agree_and_are_heuristic():
-    assert DEFAULT_FILL == BENCH_DEFAULT_FILL == "heuristic" and FILL_MISSING == ("none", "heuristic")
+def test_the_default_is_the_runs_rule_else_heuristic(box_task):
+    """Every command's flag defaults to "not given" (the run's recorded rule); a task that no
+    run recorded a rule for (built in memory) fills with the heuristic."""
+    assert DEFAULT_FILL == "heuristic" and FILL_MISSING == ("none", "heuristic")
     for cfg in (PWNetRunConfig(run="r"), EvaluateConfig(run="r"), QualityConfig(run="r"),
-                AblateConfig(run="r", param="m", values=("2",))):
-        assert cfg.fill_missing == DEFAULT_FILL
+                AblateConfig(run="r", param="m", values=("2",)), TrustConfig(run="r")):
+        assert cfg.fill_missing is None, type(cfg).__name__
+    assert box_task.settings is None and box_task.fill_missing == "heuristic"
+    assert select_prototypes("heuristic", box_task).meta["fill_missing"] == "heuristic"
 
 
 def test_heuristic_fill_treats_every_source_alike(box_gap):

@@ -232,7 +232,9 @@ def test_the_first_stage_decides_when_discovery_has_not_run(acro: Path, capsys) 
 
 
 def test_a_new_dataset_forgets_the_recorded_settings(acro: Path) -> None:
-    RunDir(acro).record(RunSettings(0.1, 1), "ppa discover", np.array(_held(acro, 0.1)))
+    RunDir(acro).record(RunSettings(0.1, 1, fill_missing="none"), "ppa pwnet",
+                        np.array(_held(acro, 0.1)), fill=True)
+    assert RunDir(acro).recorded().fill_missing == "none"
     collect_run(CollectConfig(policy=ACROBOT, out=acro, steps=300, n_envs=1, frames=False,
                               progress=False, overwrite=True))
     assert not (acro / "settings.json").exists()

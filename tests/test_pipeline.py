@@ -104,3 +104,24 @@ def test_a_run_folder_belongs_to_its_policy(tmp_path, monkeypatch):
         run_for(cfg("b/x.zip", run=Path("runs/CartPole-v1")), "CartPole-v1")
     assert run_for(cfg("b/x.zip", run=Path("runs/CartPole-v1"), fresh=True), "CartPole-v1")[0] == \
         Path("runs/CartPole-v1")  # --fresh replaces it, as asked
+
+
+@pytest.mark.slow
+def test_pwnets_are_keyed_by_the_runs_recorded_fill_rule(tmp_path):
+    """A PW-Net made under the run's recorded rule is the pipeline's (it asks for that rule, not
+    the default); a run with no rule recorded gets the default's."""
+    import json
+
+    from ppa_viewer.cli import main
+
+    run = tmp_path / "run"
+    run_once(run, sources=())
+    assert main(["pwnet", str(run), "--prototypes", "heuristic", "--fill-missing", "none",
+                 "--epochs", "1"]) == 0
+    again = run_once(run)
+    assert "[pwnet heuristic] cached (seed 0, fill_missing none)" in again, again
+    meta = json.loads((run / "pwnet" / "heuristic" / "pwnet.json").read_text())["meta"]
+    assert meta["fill_missing"] == "none"
+    other = tmp_path / "other"
+    assert "[pwnet heuristic] running" in run_once(other)
+    assert json.loads((other / "settings.json").read_text())["fill_missing"] == "heuristic"

@@ -335,6 +335,37 @@ def test_the_first_filling_stage_records_the_rule_and_every_later_stage_uses_it(
         _refused_fill(capsys, acro, command, "heuristic", "none", "ppa pwnet")
 
 
+FIRST_FILLERS = {  # each stage that fills, as the run's first one, with its quickest settings
+    "pwnet": (["--prototypes", "kmeans", "--epochs", "1"], "pwnet/kmeans/pwnet.json",
+              ("meta", "fill_missing")),
+    "evaluate": (["--method", "random", "--trainings", "1", "--episodes", "1", "--epochs", "1",
+                  "--no-progress"], "eval/random.json", ("config", "fill_missing")),
+    "quality": (["--sources", "heuristic", "--stability-seeds", "0", "--epochs", "1",
+                 "--random-draws", "2", "--deletion-draws", "1"], "eval/quality.json",
+                ("fill_missing",)),
+    "ablate": (["--param", "m", "--values", "2", "--trainings", "1", "--episodes", "1",
+                "--epochs", "1", "--pwnet-epochs", "1", "--workers", "1", "--no-progress"],
+               "ablate/m/m=2.json", ("settings", "fill_missing")),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", list(FIRST_FILLERS))
+def test_whichever_stage_fills_first_records_the_rule(acro: Path, command: str, capsys) -> None:
+    args, out, key = FIRST_FILLERS[command]
+    assert not (acro / "settings.json").exists()
+    assert main([command, str(acro), *args, "--fill-missing", "none"]) == 0
+    settings = json.loads((acro / "settings.json").read_text())
+    assert settings["fill_missing"] == "none"
+    assert settings["recorded_by"] == dict.fromkeys(
+        ("holdout", "prototypes_per_class", "fill_missing"), f"ppa {command}")
+    doc = json.loads((acro / out).read_text())
+    for k in key:
+        doc = doc[k]
+    assert doc == "none"  # the output records the rule it applied
+    _refused_fill(capsys, acro, command, "heuristic", "none", f"ppa {command}")
+
+
 @pytest.mark.slow
 def test_a_settings_file_from_before_the_rule_is_read_and_completed(acro: Path, capsys) -> None:
     """A settings.json as written before the rule was a run setting (split and K only): its

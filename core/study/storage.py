@@ -31,12 +31,13 @@ import sqlite3
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from core.errors import PPAError
+from core.study.dbfile import create_whole, new_sqlite_path
 
 #: Each group appears this many times in a block (2 groups: blocks of 4).
 BLOCK_PER_GROUP = 2
@@ -206,6 +207,9 @@ class Storage:
             raise StorageError(f"synchronous must be FULL, NORMAL or EXTRA, got {synchronous!r}")
         self._synchronous = synchronous.upper()
         try:
+            path = None if self.is_postgres else new_sqlite_path(self.url)
+            if path is not None:  # a new file: made whole in a temp file, or not at all
+                create_whole(path, lambda tmp: self._make_at(tmp, writable))
             self._conn = self._connect(self._synchronous)
             self._create_schema()
             if writable:
@@ -216,6 +220,19 @@ class Storage:
             if any(w in str(e).lower() for w in _READ_ONLY):
                 raise StorageError(self._read_only_message(e)) from e
             raise StorageError(f"cannot open study database {self._where()}: {e}") from e
+
+    def _make_at(self, tmp: str, writable: bool) -> None:
+        """Write the schema (and try a write) in the new SQLite file ``tmp``, then close it."""
+        url, self.url = self.url, tmp
+        try:
+            self._conn = self._connect(self._synchronous)
+            self._create_schema()
+            if writable:
+                self._check_writable()
+        finally:
+            self.url = url
+            with suppress(Exception):
+                self._conn.close()  # the last connection: the WAL is checkpointed into tmp
 
     def _read_only_message(self, e: BaseException) -> str:
         return (f"study database {self._where()} is read-only ({e}); the server must store "

@@ -296,3 +296,44 @@ def test_a_transaction_left_open_by_a_failed_rollback_does_not_block_the_next(tm
     with storage.transaction() as cur:
         rows = cur.execute("SELECT pid FROM events").fetchall()
     assert [r[0] for r in rows] == ["y"]  # the failed one stored nothing
+
+
+# -- issue #29 (b): a full disk at `study serve` start leaves no empty database behind -------------
+def _file_size_limit(limit: int) -> Callable[[], None]:
+    """``preexec_fn`` of a child that may write files of at most ``limit`` bytes: a longer
+    write fails with EFBIG (SIGXFSZ ignored, so the write returns the error instead of killing
+    the process), as on a disk that fills during the start."""
+    import resource
+    import signal
+
+    def limit_files() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return limit_files
+
+
+def test_full_disk_at_serve_start_leaves_no_database(synthetic_study):
+    import subprocess
+    import sys
+
+    from tests.study.study_server import ROOT, free_port
+
+    db = synthetic_study / "new.sqlite"
+    cmd = [sys.executable, "-m", "ppa_viewer.study", "serve", str(synthetic_study), "--db",
+           str(db), "--port", str(free_port()), "--admin-port", "0"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120,
+                          preexec_fn=_file_size_limit(8192))
+    err = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert len(err) == 1, err
+    assert err[0] == (f"ppa study serve: error: cannot create study database {db}: disk I/O "
+                      "error (is the disk full?); nothing was written")
+    assert "ready" not in proc.stdout
+    left = sorted(p.name for p in synthetic_study.iterdir() if p.name.startswith("new.sqlite"))
+    assert left == []  # neither an empty new.sqlite nor its temp file
+    # the same start with room to write makes a whole database (the schema, the check write)
+    Storage(db, writable=True).close()
+    with sqlite3.connect(db) as conn:
+        assert conn.execute("SELECT value FROM meta WHERE key = 'schema'").fetchone() is not None
+    assert stat.S_IMODE(db.stat().st_mode) == 0o600

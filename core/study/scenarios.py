@@ -34,10 +34,11 @@ from core.data.classes import read_prototype_records
 from core.errors import PPAError
 from core.io import atomic_dir
 from core.rundir import RunDir
+from core.study import manifest
 from core.study.config import BuildSpec, StudyBuildConfig
 from core.study.envs import wheels_off_road
 from core.study.session import BLACKBOX_TEXT, STUDY_FILE, STUDY_VERSION
-from core.study.studydir import CURATED_NAME, HEURISTIC_NAME
+from core.study.studydir import CONFIG_FILE, CURATED_NAME, HEURISTIC_NAME
 from core.types import WrapperSpec
 
 CONDITIONS = ("id", "obstacles", "shapes")
@@ -319,8 +320,14 @@ def practice_frames(ep: Episode, decision_step: int, clip_len: int) -> list[np.n
     return ep.frames[decision_step + 1:decision_step + 1 + clip_len] or ep.frames[-clip_len:]
 
 
-def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]:
-    """Make a STUDY directory from ``spec``; returns the build report."""
+def build(spec: BuildSpec, overwrite: bool = False, log=print,
+          config: Path | None = None) -> dict[str, Any]:
+    """Make a STUDY directory from ``spec`` (with a copy of its TOML ``config``, when given);
+    returns the build report.
+
+    The same spec builds the same bytes (:mod:`core.study.manifest`): rebuilding over a study,
+    ``report["differs"]`` lists what differs from the previous build ([] when nothing).
+    """
     from core.agents.policy import load_policy
     from core.study import envs as _  # noqa: F401  (registers the OOD envs)
 
@@ -365,6 +372,7 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]
         chosen[cond] = select(pool, wanted[cond], cond)
     report: dict[str, Any] = {"policy": spec.policy, "env_id": adapter.env_id,
                               "episodes_tried": tried, "warnings": []}
+    previous = manifest.read_manifest(out) if out.exists() else None
     with atomic_dir(out) as tmp:
         (tmp / "clips").mkdir()
         scen = []
@@ -435,17 +443,27 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print) -> dict[str, Any]
         card = Path(spec.policy) / "model_card.json"
         if card.exists():
             shutil.copy(card, tmp / "policy_card.json")
+        if config is not None:
+            shutil.copy(config, tmp / CONFIG_FILE)  # the config, with the study
+        curated_file = Path(spec.curated) if curated not in ("human", "heuristic") else None
+        doc = manifest.write_manifest(tmp, manifest.input_hashes(
+            Path(spec.policy), Path(spec.run), curated_file))
+    if previous is not None:
+        report["differs"] = manifest.differences(previous, doc)
     return report
 
 
 def build_cli(cfg: StudyBuildConfig) -> str:
     """``ppa study build``: returns a one-paragraph summary."""
     spec = BuildSpec.load(cfg.config)
-    report = build(spec, overwrite=cfg.overwrite)
-    shutil.copy(cfg.config, Path(spec.out) / "study.toml")  # the config, with the study
+    report = build(spec, overwrite=cfg.overwrite, config=Path(cfg.config))
     lines = [f"study written to {spec.out}"]
     for cond, gts in report["scenarios"].items():
         lines.append(f"  {cond}: {len(gts)} scenarios ({gts.count('safe')} safe, "
                      f"{gts.count('fails')} failing)")
     lines += [f"  warning: {w}" for w in report["warnings"]]
+    if "differs" in report:
+        lines.append("  the same bytes as the previous build" if not report["differs"] else
+                     f"  differs from the previous build ({manifest.MANIFEST}):")
+        lines += [f"    {d}" for d in report["differs"]]
     return "\n".join(lines)

@@ -150,3 +150,50 @@ def test_served_clips_play_once_even_from_older_builds():
     img = Image.open(io.BytesIO(once))
     assert img.n_frames == 3 and "loop" not in img.info
     assert play_once(once) == once
+
+
+def _bytes(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file()}
+
+
+@pytest.mark.slow
+def test_a_rebuild_of_one_config_is_byte_identical(carracing_run, tmp_path):
+    """Issue #28.9: the same config and seed build the same study byte for byte, but for the
+    two files the manifest names (the admin's secret, the manifest's build time); a changed
+    input is named by the rebuild."""
+    import hashlib
+    import shutil
+
+    from core.study.manifest import MANIFEST, NOT_COMPARED
+
+    policy, run0 = carracing_run
+    run = tmp_path / "run"
+    shutil.copytree(run0, run)  # this test edits the run: a copy of the session's
+    spec = small_spec(tmp_path, policy, run)
+    out = Path(spec.out)
+    first_report = build(spec)
+    assert "differs" not in first_report  # nothing to compare with
+    first = _bytes(out)
+    second_report = build(spec, overwrite=True)
+    second = _bytes(out)
+    assert set(first) == set(second)
+    assert {"study.json", "clips/s01.gif", "prototypes/p01.jpg", MANIFEST} <= set(first)
+    differ = {name for name in first if first[name] != second[name]}
+    assert "admin_token" in differ and differ <= set(NOT_COMPARED), differ
+    assert second_report["differs"] == []
+    doc = json.loads(second[MANIFEST])
+    assert doc["files"] == {name: hashlib.sha256(data).hexdigest()
+                            for name, data in second.items() if name not in NOT_COMPARED}
+    assert set(doc["not_compared"]) == set(NOT_COMPARED)
+    # the run's discovery redone (another prototype frame): the rebuild says what differed
+    ppath = run / "discovery" / "prototypes.json"
+    protos = json.loads(ppath.read_text())
+    protos[0]["index"] = (protos[0]["index"] + 11) % 40
+    ppath.write_text(json.dumps(protos))
+    third_report = build(spec, overwrite=True)
+    lines = third_report["differs"]
+    assert any(d.startswith(f"input {ppath}: ") for d in lines), lines
+    assert any(d.startswith("file prototypes/p01.jpg: ") for d in lines), lines
+    assert any(d.startswith("file study.json: ") for d in lines), lines
+    assert not any("clips/" in d for d in lines), lines  # the episodes are the same

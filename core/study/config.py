@@ -12,6 +12,7 @@ import tyro
 
 from core.errors import PPAError
 from core.study import texts
+from core.study.labels import LABEL_PLACEHOLDERS, LABELS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -249,6 +250,15 @@ class ParticipantSpec:
     inactive_minutes: float = 30.0
     """The admin view counts a participant who has not finished and did nothing for this long
     as dropped out."""
+    language: str = "en"
+    """The language of the texts (a BCP 47 tag: ``de``, ``fr-CA``), set on the page for screen
+    readers and the browser's hyphenation."""
+    labels: dict[str, str] = field(default_factory=lambda: dict(LABELS))
+    """Every short string of the pages (``[participants.labels]``): titles (``title_page =
+    "Page {number} of {count}"``), buttons (``next``), the statements (``question_safety``), the
+    scale (``scale_1`` .. ``scale_5``), captions, alternative texts, notices; the keys and
+    defaults are :data:`core.study.labels.LABELS`. A key left out keeps its (English)
+    default."""
 
     @classmethod
     def from_toml(cls, path: str | Path) -> ParticipantSpec:
@@ -281,6 +291,8 @@ class ParticipantSpec:
                 default = known[name].default_factory()  # type: ignore[misc]
             if name == "questions":
                 values[name] = _questions(value, bad)
+            elif name == "labels":
+                values[name] = _labels(value, bad)
             elif name == "signed_links":
                 if value not in (True, False, "auto"):
                     raise bad(name, 'true, false or "auto"', value)
@@ -321,6 +333,12 @@ class ParticipantSpec:
             for g in getattr(self, key):
                 if g not in GROUP_NAMES:
                     raise bad(key, f"groups of {list(GROUP_NAMES)}", g)
+        for key, allowed in LABEL_PLACEHOLDERS.items():
+            _placeholders(self.labels[key], allowed, f"labels.{key}", bad)
+        for key in set(LABELS) - set(LABEL_PLACEHOLDERS):
+            _placeholders(self.labels[key], (), f"labels.{key}", bad)
+        if not re.fullmatch(r"[A-Za-z]{2,8}(-[A-Za-z0-9]{1,8})*", self.language):
+            raise bad("language", "a BCP 47 language tag (en, de, fr-CA)", self.language)
         if self.panel not in PANELS:
             raise bad("panel", f"one of {sorted(p for p in PANELS if p)} or empty", self.panel)
         for key, param in self.id_params.items():
@@ -351,6 +369,11 @@ class ParticipantSpec:
             return ""
         return text.format(action=self.phrase(action_class))
 
+    def label(self, key: str, **values: Any) -> str:
+        """The page string ``key`` of :attr:`labels`, its placeholders filled in."""
+        text = self.labels.get(key, LABELS[key])
+        return text.format(**values) if values else text
+
     def phrase(self, action_class: str) -> str:
         """``left`` -> ``steer left`` (the class name itself when no phrase is set)."""
         return self.action_phrases.get(action_class, action_class)
@@ -379,6 +402,20 @@ def _placeholders(text: str, allowed: tuple[str, ...], key: str, bad: Any) -> No
     extra = sorted(names - set(allowed))
     if extra:
         raise bad(key, f"placeholders among {list(allowed)}", "{" + extra[0] + "}")
+
+
+def _labels(value: Any, bad: Any) -> dict[str, str]:
+    """The defaults of :data:`LABELS` with ``value``'s keys (all known, all strings)."""
+    if not isinstance(value, dict):
+        raise bad("labels", "a table of strings ([participants.labels])", value)
+    unknown = sorted(set(value) - set(LABELS))
+    if unknown:
+        raise bad(f"labels.{unknown[0]}", f"a key of core.study.labels.LABELS "
+                  f"({', '.join(sorted(LABELS)[:4])}, ...)", unknown[0])
+    for key, text in value.items():
+        if not isinstance(text, str):
+            raise bad(f"labels.{key}", "a string", text)
+    return {**LABELS, **value}
 
 
 def _questions(value: Any, bad: Any) -> list[OptionalQuestion]:

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from core.errors import PPAError
+from core.study.labels import LABELS
 from core.study.storage import Participant, Storage
 from core.study.studydir import (  # noqa: F401  (re-exported: the study's public names)
     BLACKBOX_TEXT,
@@ -48,7 +49,8 @@ LINK_SECRET = "link_secret"
 _WITHDRAWN = "you have been withdrawn from the study; nothing more is stored"
 TEXT_MAX = 2000
 """Characters of a free-text answer at most."""
-PREFER_NOT = "Prefer not to say"
+PREFER_NOT = LABELS["prefer_not"]
+"""The dropdowns' first option (English; the study config's ``labels.prefer_not``)."""
 """The first option of every optional choice question (and the answer when none is picked)."""
 
 
@@ -350,9 +352,10 @@ class Session:
                 raise InvalidInput(f"the answer to {qid!r} must be text, got {value!r}")
             q = qs[qid]
             if q.kind == "choice":
-                if value not in (PREFER_NOT, *q.options):
+                prefer_not = self.service.study.flow.label("prefer_not")  # in its language
+                if value not in (prefer_not, *q.options):
                     raise InvalidInput(f"{value[:40]!r} is not an option of {qid!r}")
-                if value == PREFER_NOT:
+                if value == prefer_not:
                     continue
             else:
                 value = value.strip()

@@ -21,6 +21,7 @@ from typing import Any
 from core.errors import PPAError
 from core.study import texts
 from core.study.config import ParticipantSpec
+from core.study.labels import LIKERT, QUESTIONS  # noqa: F401  (re-exported)
 
 GROUPS = ("prototype", "blackbox")
 BLACKBOX_TEXT = texts.NO_EXPLANATION
@@ -31,15 +32,6 @@ LEGACY_BLACKBOX_TEXT = ("The car has learned to complete the track as fast as po
 (black-box group only) fused with the explanation; read as :data:`BLACKBOX_TEXT`."""
 HEURISTIC_NAME = "PW-Net's heuristic prototypes"
 CURATED_NAME = "human-curated prototypes"
-LIKERT = ("Strongly disagree", "Disagree", "Neither agree nor disagree", "Agree",
-          "Strongly agree")
-QUESTIONS = {
-    "safety": "The car will drive safely in this situation.",
-    "confidence": "I am confident in my answer.",
-    "representative": "This prototype represents the action well.",
-    "rep_a": "Picture A represents this decision well.",
-    "rep_b": "Picture B represents this decision well.",
-}
 PAGE_KIND = {"scenario": "safety", "compare": "prototype_compare", "prototype": "prototype",
              "attention": "attention", "practice": "practice", "instructions": "instructions",
              "questions": "questions"}

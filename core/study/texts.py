@@ -21,8 +21,6 @@ contact details. They are used for research only.
 Questions or concerns: {contact}.
 
 By clicking **I agree** you confirm that you are 18 or older and agree to take part."""
-ID_NOTE_LINK = "the participant id of the link you were given"
-ID_NOTE_RANDOM = "a random participant id"
 DECLINE = """**You chose not to take part.**
 
 Nothing about you was stored. You may close this page.
@@ -42,7 +40,7 @@ disagree) to 5 (strongly agree).
 The **black bar** under each picture is the car's dashboard: speed (white bar), the four
 wheels' grip (blue), steering (green) and turning rate (red). You may ignore it.
 
-{compare_note}First comes one **practice** clip, which is not counted."""
+{compare_note}{practice_note}"""
 COMPARE_NOTE = ("At the end you rate **{n_compare} pairs of pictures**: how well each shows "
                 "a typical situation for the car's action. ")
 PRACTICE = ("This is how every clip page looks; this one is for practice and is not counted. "
@@ -98,7 +96,8 @@ COMPARE = ("**The car's decision: {action}.** Both pictures below show a situati
 PLACEHOLDERS = {
     "consent": ("minutes", "id_note", "contact"),
     "decline": ("contact",),
-    "instructions": ("n_situations", "n_compare", "compare_note", "minutes", "contact"),
+    "instructions": ("n_situations", "n_compare", "compare_note", "minutes", "contact",
+                     "practice_note"),
     "compare_note": ("n_compare",),
     "practice_text": (),
     "debrief": ("pid", "code", "contact"),

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import contextlib
+import html
 import ipaddress
 import os
 import sys
@@ -179,10 +180,12 @@ class StudyApp:
                 raise StudyFileError(f"study file {path} cannot be read: {e.strerror}") from e
         return media
 
-    def image_html(self, rel: str, width: str = "100%") -> str:
-        """An ``<img>`` of the study file ``rel`` (a clip or a prototype image)."""
+    def image_html(self, rel: str, width: str = "100%", alt: str = "") -> str:
+        """An ``<img>`` of the study file ``rel`` (a clip or a prototype image) with its
+        alternative text ``alt`` (the study config's labels)."""
         mime = self.MIME.get(os.path.splitext(rel)[1].lower(), "image/gif")
-        return (f'<img src="data:{mime};base64,{self._media[rel]}" alt="" style="width:{width};'
+        return (f'<img src="data:{mime};base64,{self._media[rel]}" '
+                f'alt="{html.escape(alt, quote=True)}" style="width:{width};'
                 'image-rendering:pixelated;border-radius:4px" />')
 
     @staticmethod

@@ -11,17 +11,16 @@ import html
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from core.study.session import LIKERT, PREFER_NOT, QUESTIONS, View
+from core.study.session import View
 from core.study.studydir import Item, Study
 
 if TYPE_CHECKING:
+    from core.study.config import ParticipantSpec
     from ppa_viewer.study.participant import ParticipantUI
 
 OPTIONS = ("1", "2", "3", "4", "5")
 CHECK = "\u2713 "
 """Marks the chosen rating on its button (``✓ 4``); the page's script fills that button."""
-SHORT = {"safety": "The car will drive safely in this situation.",
-         "confidence": "I am confident in my answer."}
 
 
 _MD: Any = None
@@ -47,11 +46,11 @@ def rating_value(label: str) -> str:
     return label.removeprefix(CHECK).strip() if isinstance(label, str) else label
 
 
-def question_text(question: str, value: int | None) -> str:
-    """A question's line: the statement and what was chosen."""
-    state = ("*not answered yet*" if value is None
-             else f"your answer: **{value}** ({LIKERT[value - 1]})")
-    return f"**{QUESTIONS[question]}** — {state}"
+def question_text(flow: ParticipantSpec, question: str, value: int | None) -> str:
+    """A question's line: the statement and what was chosen (the config's labels)."""
+    state = (flow.label("not_answered") if value is None
+             else flow.label("your_answer", value=value, label=flow.label(f"scale_{value}")))
+    return f"**{flow.label(f'question_{question}')}** — {state}"
 
 
 def heading(text: str) -> str:
@@ -59,15 +58,22 @@ def heading(text: str) -> str:
     return f'<div class="ppa-page" data-autofocus tabindex="-1">{text}</div>'
 
 
-def clip_html(image_html: Callable[[str], str], rel: str) -> str:
+def clip_html(image_html: Callable[..., str], rel: str, flow: ParticipantSpec) -> str:
     """The clip (played once, stopping on the frame judged) with its caption and Replay."""
-    return (f'<div class="ppa-clip">{image_html(rel)}<div class="ppa-cap">Plays once '
-            'and stops at the moment you judge.<button class="ppa-replay" type="button">'
-            '&#8635; Replay</button></div></div>')
+    return (f'<div class="ppa-clip">{image_html(rel, alt=flow.label("clip_alt"))}'
+            f'<div class="ppa-cap">{html.escape(flow.label("clip_caption"))}'
+            '<button class="ppa-replay" type="button"><span aria-hidden="true">&#8635; </span>'
+            f'{html.escape(flow.label("replay"))}</button></div></div>')
+
+
+def md_inline(text: str) -> str:
+    """HTML of one line of Markdown, without its paragraph."""
+    out = render_md(text).strip()
+    return out[3:-4] if out.startswith("<p>") and out.endswith("</p>") else out
 
 
 def situation_html(study: Study, item: Item, group: str,
-                   image_html: Callable[[str], str]) -> str:
+                   image_html: Callable[..., str]) -> str:
     """The HTML of a clip page (scenario, practice) for ``group``: the clip, what the car is
     about to do, what the group reads about the agent (the same for both groups by default),
     and — the one manipulation — the explanation (``ppa-explain``): the prototypes, or the
@@ -83,19 +89,28 @@ def situation_html(study: Study, item: Item, group: str,
     if agent:
         side += f'<div class="ppa-agent">{render_md(agent)}</div>'
     if group == "prototype":
-        cells = "".join(
-            f'<div class="ppa-proto{" ppa-now" if told and p["class_name"] == action else ""}">'
-            f'{image_html(p["image"])}{html.escape(flow.phrase(p["class_name"]))}</div>'
-            for p in study.prototypes)
-        note = " (its current action is outlined)" if told and action else ""
-        explain = ('<div><b>How the car decides.</b> It compares what it sees with these '
-                   f'typical situations it learned, one per action{note}:</div>'
-                   f'<div class="ppa-protos">{cells}</div>')
+        cells = "".join(proto_cell(flow, p, image_html, bool(told) and p["class_name"] == action)
+                        for p in study.prototypes)
+        note = flow.label("explain_note") if told and action else ""
+        explain = (f'<div>{md_inline(flow.label("explain", note=note))}</div>'
+                   f'<div class="ppa-protos" role="list">{cells}</div>')
     else:
         explain = f"<div><i>{html.escape(study.blackbox_text)}</i></div>"
     side += f'<div class="ppa-explain">{explain}</div>'
-    return heading(f'{intro}<div class="ppa-row">{clip_html(image_html, item.data["clip"])}'
+    return heading(f'{intro}<div class="ppa-row">'
+                   f'{clip_html(image_html, item.data["clip"], flow)}'
                    f'<div class="ppa-side">{side}</div></div>')
+
+
+def proto_cell(flow: ParticipantSpec, p: dict, image_html: Callable[..., str], now: bool) -> str:
+    """One prototype: its picture (with an alternative text), its action and, for the action
+    the car is about to take, a "current action" tag beside the outline (not colour alone)."""
+    action = flow.phrase(p["class_name"])
+    tag = (f'<span class="ppa-nowtag">&#9654; {html.escape(flow.label("current_action"))}'
+           '</span>') if now else ""
+    return (f'<div class="ppa-proto{" ppa-now" if now else ""}" role="listitem">'
+            f'{image_html(p["image"], alt=flow.label("prototype_alt", action=action))}'
+            f'<span class="ppa-act">{html.escape(action)}</span>{tag}</div>')
 
 
 def situation(ui: ParticipantUI, item: Item, view: View) -> None:
@@ -105,17 +120,19 @@ def situation(ui: ParticipantUI, item: Item, view: View) -> None:
 
 def attention(ui: ParticipantUI, item: Item, view: View) -> None:
     """The attention check."""
-    ui.gui.add_html(heading(
-        "<b>Attention check.</b> To show that you read the questions, please choose "
-        f"<b>{int(item.data['value'])}</b> for both questions below."))
+    flow = ui.app.service.study.flow
+    ui.gui.add_html(heading(md_inline(flow.label("attention", value=int(item.data["value"])))))
 
 
 def compare(ui: ParticipantUI, item: Item, view: View) -> None:
     """The paper's second comparison: two prototypes of one action, blinded as A and B."""
     flow = ui.app.service.study.flow
     action = flow.phrase(item.data["class_name"])
-    pics = "".join(f'<div class="ppa-pic">{ui.app.image_html(p["image"])}Picture {label}</div>'
-                   for label, p in zip("AB", item.data["pictures"]))
+    pics = "".join(
+        '<div class="ppa-pic">'
+        f'{ui.app.image_html(p["image"], alt=flow.label("picture_alt", label=k, action=action))}'
+        f'{html.escape(flow.label("picture", label=k))}</div>'
+        for k, p in zip("AB", item.data["pictures"]))
     ui.gui.add_html(heading(f'<div class="ppa-told">'
                             f'{render_md(flow.compare_text.format(action=action))}</div>'
                             f'<div class="ppa-pics">{pics}</div>'))
@@ -124,11 +141,11 @@ def compare(ui: ParticipantUI, item: Item, view: View) -> None:
 def prototype(ui: ParticipantUI, item: Item, view: View) -> None:
     """A PPA prototype rated alone (studies built without the comparison set)."""
     flow = ui.app.service.study.flow
-    pic = ui.app.image_html(item.data["image"])
+    action = flow.phrase(item.data["class_name"])
+    pic = ui.app.image_html(item.data["image"], alt=flow.label("prototype_alt", action=action))
     ui.gui.add_html(heading(
-        "<b>Prototype.</b> The car learned this typical situation for the action "
-        f"<b>{html.escape(flow.phrase(item.data['class_name']))}</b>."
-        f'<div class="ppa-pics"><div class="ppa-pic">{pic}</div></div>'))
+        md_inline(flow.label("prototype_page", action=html.escape(action)))
+        + f'<div class="ppa-pics"><div class="ppa-pic">{pic}</div></div>'))
 
 
 BODIES = {"scenario": situation, "practice": situation, "attention": attention,
@@ -141,15 +158,19 @@ def rated(ui: ParticipantUI, view: View) -> None:
     assert item is not None
     BODIES[item.kind](ui, item, view)
     gui = ui.gui
-    gui.add_html(f'<div class="ppa-scale">1 = {LIKERT[0]} &nbsp;…&nbsp; 5 = {LIKERT[4]}</div>')
+    flow = ui.app.service.study.flow
+    scale = flow.label("scale", low=flow.label("scale_1"), high=flow.label("scale_5"))
+    gui.add_html(f'<div class="ppa-scale">{html.escape(scale)}</div>')
     for q in item.questions:
-        ui.answer_md[q] = gui.add_markdown(question_text(q, view.answers.get(q)))
-        group = gui.add_button_group("Rating", options(view.answers.get(q)))
+        ui.answer_md[q] = gui.add_markdown(question_text(flow, q, view.answers.get(q)))
+        # the group's label (hidden) is the statement: the page's script makes the row a
+        # radiogroup named by it (ppa_viewer.study.texts.STUDY_JS)
+        group = gui.add_button_group(flow.label(f"question_{q}"), options(view.answers.get(q)))
         group.value = ""  # no option preselected: the first click always registers
         group.on_click(ui.wrap(ui.choose, item.id, q))
         ui.groups[q] = group
     ui.error_md = gui.add_markdown("")
-    ui.next_btn = gui.add_button("Next", disabled=not view.can_next)
+    ui.next_btn = gui.add_button(flow.label("next"), disabled=not view.can_next)
     ui.next_btn.on_click(ui.wrap(ui.next, item.id))
 
 
@@ -159,31 +180,36 @@ def instructions(ui: ParticipantUI, view: View) -> None:
     flow = study.flow
     n_compare = sum(it.kind == "compare" for it in ui.session.items) if ui.session else 0
     note = flow.compare_note.format(n_compare=n_compare) if n_compare else ""
+    practice = any(it.kind == "practice" for it in (ui.session.items if ui.session else []))
     text = flow.instructions.format(n_situations=study.n_situations(), n_compare=n_compare,
                                     compare_note=note, minutes=flow.minutes,
-                                    contact=flow.contact)
-    if not any(it.kind == "practice" for it in (ui.session.items if ui.session else [])):
+                                    contact=flow.contact,
+                                    practice_note=flow.label("practice_note") if practice else "")
+    if not practice:  # a config written before {practice_note}
         text = text.replace("First comes one **practice** clip, which is not counted.", "")
     ui.gui.add_html(heading(render_md(text)))
     ui.error_md = ui.gui.add_markdown("")
     assert view.item is not None
-    ui.gui.add_button("Start", color="green").on_click(ui.wrap(ui.next, view.item.id))
+    start = ui.gui.add_button(flow.label("start"), color="green")
+    start.on_click(ui.wrap(ui.next, view.item.id))
 
 
 def questions(ui: ParticipantUI, view: View) -> None:
     """The optional questions (a dropdown or a text box each), then Submit."""
     gui = ui.gui
-    gui.add_html(heading("<b>A few optional questions.</b> Answer any you like, or none."))
+    flow = ui.app.service.study.flow
+    gui.add_html(heading(md_inline(flow.label("questions_intro"))))
     ui.inputs = {}
-    for q in ui.app.service.study.flow.questions:
+    prefer_not = flow.label("prefer_not")
+    for q in flow.questions:
         gui.add_markdown(f"**{q.text}**")
         if q.kind == "choice":
-            ui.inputs[q.id] = gui.add_dropdown(q.id, (PREFER_NOT, *q.options), PREFER_NOT)
+            ui.inputs[q.id] = gui.add_dropdown(q.id, (prefer_not, *q.options), prefer_not)
         else:
             ui.inputs[q.id] = gui.add_text(q.id, "")
     ui.error_md = gui.add_markdown("")
     assert view.item is not None
-    ui.next_btn = gui.add_button("Submit")
+    ui.next_btn = gui.add_button(flow.label("submit"))
     ui.next_btn.on_click(ui.wrap(ui.next, view.item.id))
 
 
@@ -200,7 +226,7 @@ def done(ui: ParticipantUI, view: View) -> None:
     if flow.redirect_url and not s.preview:
         url = flow.redirect_url.format(code=code, pid=s.pid)
         ui.gui.add_html(f'<a class="ppa-page" href="{html.escape(url, quote=True)}" '
-                        'style="font-weight:600">Continue to the recruitment site &rarr;</a>')
+                        f'style="font-weight:600">{html.escape(flow.label("continue_to_panel"))}</a>')
         ui.redirect(url)
 
 
@@ -208,12 +234,10 @@ def consent(ui: ParticipantUI, agree: Any, decline: Any) -> None:
     """The consent page: the config's text, I agree, I do not agree."""
     flow = ui.app.service.study.flow
     s = ui.session
-    from core.study import texts
-
-    id_note = texts.ID_NOTE_LINK if (s is not None and s.from_link) or ui.link_pid \
-        else texts.ID_NOTE_RANDOM
+    linked = (s is not None and s.from_link) or ui.link_pid
+    id_note = flow.label("id_note_link" if linked else "id_note_random")
     ui.gui.add_html(heading(render_md(flow.consent.format(
         minutes=flow.minutes, id_note=id_note, contact=flow.contact))))
-    ui.gui.add_button("I agree", color="green").on_click(agree)
-    ui.gui.add_button("I do not agree", color="gray").on_click(decline)
+    ui.gui.add_button(flow.label("agree"), color="green").on_click(agree)
+    ui.gui.add_button(flow.label("decline"), color="gray").on_click(decline)
     ui.error_md = ui.gui.add_markdown("")

@@ -27,16 +27,7 @@ from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 from core.errors import PPAError
 from core.study.session import GROUPS, InvalidInput, Session, View, check_admin_token
 from ppa_viewer.study import pages
-from ppa_viewer.study.texts import (
-    NO_STORAGE,
-    PREVIEW_NOTE,
-    PREVIEW_REFUSED,
-    UNAVAILABLE,
-    link_js,
-    link_keys,
-    study_js,
-    visibility_js,
-)
+from ppa_viewer.study.texts import link_js, link_keys, study_js, visibility_js
 
 if TYPE_CHECKING:
     from ppa_viewer.study.app import StudyApp
@@ -52,7 +43,8 @@ CONSENT_WAIT = 10.0
 REDIRECT_DELAY = 4.0
 """Seconds the last page shows (the debrief, the code) before the browser goes on to the
 panel's completion URL."""
-TITLES = {"instructions": "Instructions", "practice": "Practice (not counted)"}
+TITLES = {"instructions": "title_instructions", "practice": "title_practice"}
+"""The title label of the pages titled by their kind (the others: ``title_page``)."""
 
 
 def warn(text: str) -> str:
@@ -137,7 +129,9 @@ class ParticipantUI:
     async def start(self) -> None:
         """Identify the participant (local storage, link) and show their page."""
         conn = self.client._websock_connection  # viser internal, pinned <1.2 in pyproject.toml
-        conn.queue_message(_messages.RunJavascriptMessage(source=study_js()))
+        flow = self.app.service.study.flow
+        conn.queue_message(_messages.RunJavascriptMessage(source=study_js(
+            flow.language, flow.label("connection_lost"))))
         params = self.app.service.study.flow.link_params()
         conn.queue_message(_messages.RunJavascriptMessage(source=link_js(params)))  # before reads
         # the tab hidden and shown again: the page's active time stops meanwhile
@@ -167,7 +161,8 @@ class ParticipantUI:
             if preview is not None:
                 if not self._admin_ok(self.link.get("admin")):
                     async with self.lock:
-                        await asyncio.to_thread(self._message, "Preview", PREVIEW_REFUSED)
+                        await asyncio.to_thread(self._message, self._label("title_preview"),
+                                                self._label("preview_refused"))
                     return
                 self.preview = preview if preview in GROUPS else ""
                 pid = token = None  # a preview never resumes (nor touches) a participant
@@ -205,7 +200,7 @@ class ParticipantUI:
                 *self.identity, sig=self.link.get("sig"),
                 panel={k: self.link.get(k) for k in ("study", "session")})
         except InvalidInput as e:
-            self._message("Cannot continue", str(e))
+            self._message(self._label("title_error"), str(e))
             return
         if self.preview:
             self.session.group_choice = self.preview
@@ -232,7 +227,7 @@ class ParticipantUI:
         with self.modal:
             self.gui.add_html(pages.heading(pages.render_md(text)))
             if retry:
-                self.gui.add_button("Retry").on_click(self.wrap(self._retry))
+                self.gui.add_button(self._label("retry")).on_click(self.wrap(self._retry))
 
     def _close(self) -> None:
         self.page += 1
@@ -243,17 +238,21 @@ class ParticipantUI:
         self.answer_md, self.groups, self.inputs = {}, {}, {}
         self.next_btn, self.error_md = None, None
 
+    def _label(self, key: str, **values: Any) -> str:
+        """The study config's page string ``key`` (:meth:`ParticipantSpec.label`)."""
+        return self.app.service.study.flow.label(key, **values)
+
     def _title(self, view: View) -> str:
         item = view.item
         if view.phase == "consent":
-            title = "Welcome"
+            title = self._label("title_consent")
         elif view.phase == "done":
-            title = "Debrief"
+            title = self._label("title_debrief")
         elif item is not None and item.kind in TITLES:
-            title = TITLES[item.kind]
+            title = self._label(TITLES[item.kind])
         else:
-            title = f"Page {view.number} of {view.count}"
-        return title + (" — preview" if self.preview is not None else "")
+            title = self._label("title_page", number=view.number, count=view.count)
+        return title + (self._label("preview_suffix") if self.preview is not None else "")
 
     # -- pages -------------------------------------------------------------------------------
     def render(self, view: View) -> None:
@@ -262,12 +261,13 @@ class ParticipantUI:
         self.phase = view.phase
         flow = self.app.service.study.flow
         if view.phase == "withdrawn":
-            self._message("Withdrawn", flow.withdrawn_text.format(contact=flow.contact))
+            self._message(flow.label("title_withdrawn"),
+                          flow.withdrawn_text.format(contact=flow.contact))
             return
         self.modal = self.gui.add_modal(self._title(view))
         with self.modal:
             if self.preview is not None:
-                self.gui.add_markdown(PREVIEW_NOTE)
+                self.gui.add_markdown(flow.label("preview_note"))
             if view.phase == "consent":
                 page = self.page
 
@@ -313,7 +313,7 @@ class ParticipantUI:
             if self.error_md is not None:
                 self.error_md.content = warn(str(e))
             else:
-                self._message("Cannot continue", str(e))
+                self._message(self._label("title_error"), str(e))
         except PPAError as e:  # storage trouble: nothing was stored, say so, keep the page
             print(f"[study] client {self.client.client_id}: {e}", flush=True)
             self._unavailable()
@@ -323,11 +323,11 @@ class ParticipantUI:
 
     def _unavailable(self) -> None:
         if self.error_md is not None:
-            self.error_md.content = warn(UNAVAILABLE)
+            self.error_md.content = warn(self._label("unavailable"))
         elif self.phase == "message" and self.waiting:
             return  # already saying so: keep that page (and its Retry button) as it is
         else:
-            self._message("Please wait", UNAVAILABLE, retry=True)
+            self._message(self._label("title_wait"), self._label("unavailable"), retry=True)
             self.waiting = True
 
     async def _agree(self, _event: viser.GuiEvent, page: int) -> None:
@@ -344,7 +344,7 @@ class ParticipantUI:
                 if self.identity is None:  # the browser never answered: it keeps nothing
                     self.app.refused += 1
                     if self.error_md is not None:
-                        self.error_md.content = warn(NO_STORAGE)
+                        self.error_md.content = warn(self._label("no_storage"))
                 else:  # storage failed while identifying: say so (the retry is a click away)
                     await asyncio.to_thread(self._safely, self._identify)
                 return
@@ -361,7 +361,7 @@ class ParticipantUI:
                 if kept != s.token:
                     self.app.refused += 1
                     if self.error_md is not None:
-                        self.error_md.content = warn(NO_STORAGE)
+                        self.error_md.content = warn(self._label("no_storage"))
                     return
                 s.stored = True
             await asyncio.to_thread(self._safely, self._consent)
@@ -376,8 +376,8 @@ class ParticipantUI:
         text = flow.decline.format(contact=flow.contact)
         if flow.decline_url:
             url = html.escape(flow.decline_url, quote=True)
-            text += f"\n\n[Return to the recruitment site]({url})"
-        self._message("Thank you", text)
+            text += f"\n\n[{flow.label('return_to_panel')}]({url})"
+        self._message(flow.label("title_declined"), text)
         self.phase = "declined"
 
     def choose(self, event: viser.GuiEvent, item_id: str, question: str) -> None:
@@ -396,7 +396,8 @@ class ParticipantUI:
             return
         value = view.answers.get(question)
         if question in self.answer_md:
-            self.answer_md[question].content = pages.question_text(question, value)
+            self.answer_md[question].content = pages.question_text(
+                self.app.service.study.flow, question, value)
         if question in self.groups:
             self.groups[question].options = pages.options(value)
         if self.error_md is not None:

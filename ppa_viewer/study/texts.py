@@ -1,5 +1,5 @@
-"""What the study's browser side runs and the messages of its pages (the texts participants
-read are in the study config: :class:`core.study.config.ParticipantSpec`)."""
+"""What the study's browser side runs (the texts participants read are in the study config:
+:class:`core.study.config.ParticipantSpec`, its labels :data:`core.study.labels.LABELS`)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,6 @@ LINK_JS = """(() => { try {
 } catch (e) {} })();"""
 """Keeps the link's parameters (``[[name, key], ...]``) in localStorage for the server to read
 (:func:`link_js`); a parameter the link lacks is removed."""
-PREVIEW_REFUSED = ("A preview needs the study's admin token in the link: "
-                   "`?preview=1&admin=TOKEN` (the token is in `STUDY/admin_token`).")
-"""Shown for a ``?preview=`` link without the right admin token (nothing else is shown)."""
 LINK_KEYS = {"sig": "ppa_link_sig", "preview": "ppa_link_preview", "admin": "ppa_link_admin"}
 """The link's own parameters (besides the ids): the signature, a preview and its admin token."""
 
@@ -80,11 +77,24 @@ body { background: #f1f3f5 !important; }
 .mantine-Modal-body div[style*="width: 7.25em"] { display: none !important; }
 .mantine-Modal-body p { margin-top: 0.2em !important; margin-bottom: 0.35em !important; }
 .mantine-Modal-body .mantine-Button-root { min-height: 32px; font-size: 14px; }
-.mantine-Modal-body button.ppa-sel { background: #1971c2 !important; color: #fff !important; }
+.mantine-Modal-body button.ppa-sel { background: #1864ab !important; color: #fff !important; }
+/* WCAG AA contrast (4.5:1 for text): Mantine's blue 6 on white is 3.56:1, its gray 6 3.32:1 */
+.mantine-Modal-root, .ppa-offline {
+  --mantine-color-blue-outline: #1864ab !important;
+  --mantine-color-blue-filled: #1864ab !important;
+  --mantine-color-blue-filled-hover: #174a80 !important;
+  --mantine-color-green-filled: #2b8a3e !important;
+  --mantine-color-green-filled-hover: #237032 !important;
+  --mantine-color-gray-filled: #495057 !important;
+  --mantine-color-gray-filled-hover: #343a40 !important;
+}
+.ppa-offline { position: fixed; top: 0; left: 0; right: 0; z-index: 100000; padding: 10px 14px;
+  background: #c92a2a; color: #fff; font: 600 15px/1.35 system-ui, sans-serif;
+  text-align: center; }
 [data-autofocus]:focus { outline: none; }
 .ppa-page { font-size: 14px; line-height: 1.35; }
 .ppa-row { display: flex; gap: 14px; align-items: flex-start; }
-.ppa-clip { flex: 0 0 380px; text-align: center; }
+.ppa-clip { flex: 0 0 340px; text-align: center; }
 .ppa-page > p { max-width: 82ch; }
 .ppa-clip img, .ppa-pic img, .ppa-proto img { width: 100%; display: block;
   image-rendering: pixelated; border-radius: 4px; }
@@ -94,9 +104,15 @@ body { background: #f1f3f5 !important; }
 .ppa-side { flex: 1; min-width: 0; }
 .ppa-told { font-size: 15px; margin: 2px 0 6px; }
 .ppa-agent { margin: 0 0 4px; }
-.ppa-protos { display: grid; grid-template-columns: repeat(4, 1fr); gap: 8px; margin-top: 6px; }
-.ppa-proto { text-align: center; font-size: 12px; padding: 2px; border-radius: 5px; }
-.ppa-proto.ppa-now { outline: 3px solid #1c7ed6; }
+/* the prototypes at a readable size: 2 x 2, each up to 236 px wide (was 4 in a row, 148 px) */
+.ppa-protos { display: grid; grid-template-columns: repeat(2, minmax(0, 236px)); gap: 6px 12px;
+  margin-top: 6px; }
+.ppa-proto { position: relative; text-align: center; font-size: 13px; padding: 2px;
+  border-radius: 5px; }
+.ppa-act { display: block; }
+.ppa-proto.ppa-now { outline: 3px solid #1864ab; font-weight: 700; }
+.ppa-nowtag { position: absolute; top: 5px; left: 5px; padding: 1px 6px; border-radius: 3px;
+  background: #1864ab; color: #fff; font-size: 12px; font-weight: 700; }
 .ppa-pics { display: flex; gap: 14px; justify-content: center; }
 .ppa-pic { flex: 0 1 290px; text-align: center; font-weight: 600; }
 .ppa-scale { font-size: 12px; color: #495057; }
@@ -106,12 +122,20 @@ body { background: #f1f3f5 !important; }
 .ppa-admin { overflow-x: auto; max-height: 60vh; overflow-y: auto; }
 @media (max-width: 640px) {
   .ppa-page { font-size: 13px; }
-  .ppa-row { flex-direction: column; align-items: center; gap: 4px; }
-  .ppa-clip { flex: none; width: min(230px, 60vw); }
-  .ppa-side { width: 100%; }
+  /* the clip with what the car does and the agent's sentence beside it; the prototypes
+     below, across the page, 2 x 2 */
+  .ppa-row { display: grid; grid-template-columns: min(180px, 47vw) 1fr; gap: 2px 8px;
+    align-items: start; }
+  .ppa-side { display: contents; }
+  .ppa-clip { grid-column: 1; grid-row: 1 / span 3; }
+  .ppa-told, .ppa-agent { grid-column: 2; font-size: 13px; }
+  .ppa-explain { grid-column: 1 / -1; }
+  .ppa-cap { font-size: 11px; }
   .ppa-told { font-size: 14px; margin: 0 0 2px; }
-  .ppa-protos { gap: 4px; margin-top: 2px; }
-  .ppa-proto { font-size: 11px; }
+  .ppa-protos { grid-template-columns: repeat(2, minmax(0, 156px)); justify-content: center;
+    gap: 2px 8px; margin-top: 2px; }
+  .ppa-proto { font-size: 12px; padding: 1px; }
+  .ppa-nowtag { font-size: 11px; top: 3px; left: 3px; }
   .ppa-pics { gap: 8px; }
   /* the admin table as one card per participant: no sideways scrolling on a phone */
   .ppa-admin table, .ppa-admin tbody, .ppa-admin tr, .ppa-admin td { display: block; }
@@ -156,6 +180,13 @@ STUDY_JS = """(() => {
       const sel = t.startsWith("\\u2713");
       if (sel !== b.classList.contains("ppa-sel")) { b.classList.toggle("ppa-sel", sel); }
       b.setAttribute("aria-pressed", sel ? "true" : "false");
+      const row = b.parentElement;  // one question's five buttons: a group named by it
+      if (row && !row.hasAttribute("role")) {
+        const label = row.parentElement && row.parentElement.parentElement &&
+          row.parentElement.parentElement.querySelector('div[style*="width: 7.25em"]');
+        row.setAttribute("role", "group");
+        if (label) { row.setAttribute("aria-label", label.textContent.trim()); }
+      }
     }
     for (const i of document.querySelectorAll(".mantine-Modal-body input:not([type])")) {
       // a typed answer stays far under the server's message cap (ppa_viewer.study.app)
@@ -169,20 +200,32 @@ STUDY_JS = """(() => {
   new MutationObserver(tidy).observe(document.body, {childList: true, subtree: true,
                                                      characterData: true});
   tidy();
+  document.documentElement.lang = __LANG__;
+  // viser dims a page whose connection dropped (opacity 0.5) and nothing more: say so
+  const offline = () => {
+    const dim = document.querySelector('.mantine-Modal-body div[style*="opacity: 0.5"]');
+    let note = document.querySelector(".ppa-offline");
+    if (dim && !note) {
+      note = document.createElement("div");
+      note.className = "ppa-offline";
+      note.setAttribute("role", "alert");
+      note.textContent = __OFFLINE__;
+      document.body.appendChild(note);
+    } else if (!dim && note) {
+      note.remove();
+    }
+  };
+  setInterval(offline, 400);
 })();"""
 
-NO_STORAGE = ("this browser does not keep data for this page (is localStorage disabled?); "
-              "the study cannot resume without it")
-UNAVAILABLE = ("Your last action could not be saved: the study's server cannot store answers "
-               "right now. Nothing you saved before is lost. Please try again in a moment.")
-PREVIEW_NOTE = ("**Preview** — nothing you do here is stored, counted or exported; "
-                "reload the page to start again.")
-
-
-def study_js() -> str:
-    """:data:`STUDY_JS` with the stylesheet filled in."""
+def study_js(language: str = "en", connection_lost: str = "") -> str:
+    """:data:`STUDY_JS` with the stylesheet filled in, the page's ``language`` and the notice
+    shown while the connection is lost (default: :data:`core.study.labels.LABELS`'s)."""
     import json
 
+    from core.study.labels import LABELS
     from core.study.session import TEXT_MAX
 
-    return (STUDY_JS % json.dumps(STUDY_CSS)).replace("__TEXT_MAX__", str(TEXT_MAX))
+    return (STUDY_JS % json.dumps(STUDY_CSS)).replace("__TEXT_MAX__", str(TEXT_MAX)).replace(
+        "__LANG__", json.dumps(language)).replace(
+        "__OFFLINE__", json.dumps(connection_lost or LABELS["connection_lost"]))

@@ -47,7 +47,7 @@ class _Text(HTMLParser):
 
 def page_text(study: Study, item: Item, group: str) -> _Text:
     p = _Text()
-    p.feed(situation_html(study, item, group, lambda rel: f'<img src="{rel}">'))
+    p.feed(situation_html(study, item, group, lambda rel, alt="": f'<img src="{rel}" alt="{alt}">'))
     return p
 
 

@@ -11,6 +11,7 @@ import os
 import re
 import shutil
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -91,8 +92,11 @@ def wait_title_change(page, old: str) -> None:
     time.sleep(0.4)  # the page's script has marked and focused the new page
 
 
-def walk(page, w: int, h: int, shots: Path, tag: str, reload_at: str = "safety") -> dict:
-    """Answer every page to the debrief; per kind: fits, no focused button, marked choice."""
+def walk(page, w: int, h: int, shots: Path, tag: str, reload_at: str = "safety",
+         check: Callable[[str, bool], None] | None = None) -> dict:
+    """Answer every page to the debrief; per kind: fits, no focused button, marked choice;
+    ``check(kind, answered)`` (when given) on the first page of each kind, before its answers
+    and once they are all chosen."""
     seen: dict[str, dict] = {}
     reloaded = False
     while True:
@@ -101,9 +105,12 @@ def walk(page, w: int, h: int, shots: Path, tag: str, reload_at: str = "safety")
         assert g["root"] == "none"  # the viewer (panel, scene tree, canvas) is not shown
         assert not g["focused"].startswith("BUTTON"), (kind, g["focused"])  # item 1
         fits(g, w, h)
-        if kind not in seen:
+        first = kind not in seen
+        if first:
             seen[kind] = g
             page.screenshot(path=str(shots / f"{kind}_{tag}.png"))
+            if check is not None:
+                check(kind, False)
             if kind in ("practice", "safety"):  # item 3: the clip plays once (no loop block)
                 assert page.evaluate("() => { const s = document.querySelector('.ppa-clip img')"
                                      ".src; return atob(s.split(',')[1]).includes("
@@ -137,6 +144,9 @@ def walk(page, w: int, h: int, shots: Path, tag: str, reload_at: str = "safety")
                     timeout=15_000)
             marked = [b[0] for b in page.evaluate(GEOMETRY)["buttons"] if b[2]]
             assert marked == [f"✓ {value}"] * n  # item 1: the chosen rating is on its button
+            if check is not None and first:
+                page.get_by_role("button", name="Next").wait_for(timeout=15_000)
+                check(kind, True)
             page.get_by_role("button", name="Next").click()
         wait_title_change(page, g["title"])
 

@@ -80,6 +80,8 @@ body { background: #f1f3f5 !important; }
 .mantine-Modal-body button.ppa-sel { background: #1864ab !important; color: #fff !important; }
 /* WCAG AA contrast (4.5:1 for text): Mantine's blue 6 on white is 3.56:1, its gray 6 3.32:1 */
 .mantine-Modal-root, .ppa-offline {
+  --mantine-primary-color-filled: #1864ab !important;
+  --mantine-primary-color-filled-hover: #174a80 !important;
   --mantine-color-blue-outline: #1864ab !important;
   --mantine-color-blue-filled: #1864ab !important;
   --mantine-color-blue-filled-hover: #174a80 !important;

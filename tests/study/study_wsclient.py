@@ -23,7 +23,7 @@ import viser
 import websockets
 import zstandard
 
-from core.study.session import QUESTIONS
+from core.study.labels import LABELS
 
 _DECOMP = zstandard.ZstdDecompressor()
 CAMERA = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
@@ -105,8 +105,11 @@ class Participant:
     """
 
     def __init__(self, url: Callable[[], str], link_pid: str | None = None, seed: int = 0,
-                 delay: tuple[float, float] = (0.0, 0.03), query: dict[str, str] | None = None):
+                 delay: tuple[float, float] = (0.0, 0.03), query: dict[str, str] | None = None,
+                 labels: dict[str, str] | None = None):
         self.url = url
+        self.labels = {**LABELS, **(labels or {})}
+        """The study config's page strings (another language's): what the client reads."""
         self.link_pid = link_pid
         self.query = dict(query or {})
         if link_pid is not None:
@@ -163,20 +166,21 @@ class Participant:
             return
         kids = self.gui.children(modal["uuid"])
         title = modal["title"]
-        if title == "Debrief":
+        lab = self.labels
+        if title == lab["title_debrief"]:
             self.done = True
             return
-        if title == "Cannot continue":
+        if title == lab["title_error"]:
             self.error = text_of(kids[0]) if kids else "?"
             return
         buttons = [c for c in kids if c["type"] == "GuiButtonMessage"]
-        if title == "Welcome":
+        if title == lab["title_consent"]:
             key = (modal["uuid"], "agree")
             if buttons and key not in self.clicked:
                 self.clicked.add(key)
                 await self.click(buttons[0]["uuid"])
             return
-        for label in ("Start", "Submit"):  # the instructions, the optional questions
+        for label in (lab["start"], lab["submit"]):  # the instructions, the optional questions
             go = [b for b in buttons if b["props"]["label"] == label]
             key = (modal["uuid"], label)
             if go and key not in self.clicked:
@@ -184,19 +188,21 @@ class Participant:
                 await asyncio.sleep(self.rng.uniform(*self.delay))
                 await self.click(go[0]["uuid"])
                 return
-        mt = re.match(r"Page (\d+) of (\d+)", title)
-        if not mt and not title.startswith("Practice"):
+        mt = re.match(re.escape(lab["title_page"]).replace(r"\{number\}", r"(\d+)")
+                      .replace(r"\{count\}", r"(\d+)"), title)
+        if not mt and not title.startswith(lab["title_practice"]):
             return
         position = int(mt.group(1)) - 1 if mt else -1
         if self.stop_at_page is not None and position >= self.stop_at_page:
             return
-        attention = any("Attention check" in text_of(c) for c in kids)
+        check = lab["attention"].split("**")[1]  # its bold opening words
+        attention = any(check in text_of(c) for c in kids)
         question = None
         for c in kids:
             if c["type"] == "GuiMarkdownMessage":
-                for q, text in QUESTIONS.items():
-                    if text in text_of(c):
-                        question = q
+                for key, text in lab.items():
+                    if key.startswith("question_") and text in text_of(c):
+                        question = key.removeprefix("question_")
             if c["type"] == "GuiButtonGroupMessage" and question is not None:
                 key = (modal["uuid"], c["uuid"])
                 if key not in self.clicked:
@@ -205,7 +211,7 @@ class Participant:
                     self.clicked.add(key)
                     await asyncio.sleep(self.rng.uniform(*self.delay))
                     await self.click(c["uuid"], str(value))
-        nxt = [b for b in buttons if b["props"]["label"] == "Next"]
+        nxt = [b for b in buttons if b["props"]["label"] == lab["next"]]
         if nxt and not nxt[0]["props"]["disabled"]:
             key = (modal["uuid"], "next")
             if key not in self.clicked:

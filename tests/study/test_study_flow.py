@@ -49,6 +49,17 @@ def finish(s, value=lambda item, q: 4, extra=None):
     ("[[participants.questions]]\nid = 'age'\ntext = 'Age'\noptions = ['18+']",
      "[participants] questions[0].options: expected at least 2 options for a choice question, "
      "found ['18+']"),
+    # issue #28.8: the pages' labels, another language
+    ("labels = {nxt = 'Weiter'}", "[participants] labels.nxt: expected a key of "
+                                  "core.study.labels.LABELS (agree, attention, clip_alt, "
+                                  "clip_caption, ...), found 'nxt'"),
+    ("labels = {title_page = 'Seite {n} von {count}'}", "[participants] labels.title_page: "
+     "expected placeholders among ['number', 'count'], found '{n}'"),
+    ("labels = {next = 'Weiter {page}'}", "[participants] labels.next: expected placeholders "
+                                          "among [], found '{page}'"),
+    ("labels = {next = 3}", "[participants] labels.next: expected a string, found 3"),
+    ("language = 'Deutsch!'", "[participants] language: expected a BCP 47 language tag (en, de, "
+                              "fr-CA), found 'Deutsch!'"),
 ])
 def test_bad_participant_config_is_one_clear_error(tmp_path, table, message):
     path = tmp_path / "study.toml"
@@ -60,6 +71,15 @@ def test_bad_participant_config_is_one_clear_error(tmp_path, table, message):
     assert message in str(e.value)
     with pytest.raises(PPAError, match=r"\[participants\]"):  # build refuses it as well
         BuildSpec.load(path)
+
+
+def test_labels_left_out_keep_their_default():
+    from core.study.labels import LABELS
+
+    flow = ParticipantSpec.from_dict({"labels": {"next": "Weiter"}, "language": "de"})
+    assert flow.labels == {**LABELS, "next": "Weiter"} and flow.language == "de"
+    assert flow.label("title_page", number=2, count=9) == "Page 2 of 9"
+    assert ParticipantSpec().labels == LABELS and ParticipantSpec().labels is not LABELS
 
 
 def test_texts_come_from_the_config_and_the_shipped_config_loads(tmp_path):

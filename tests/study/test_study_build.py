@@ -162,26 +162,33 @@ def test_a_rebuild_of_one_config_is_byte_identical(carracing_run, tmp_path):
     """Issue #28.9: the same config and seed build the same study byte for byte, but for the
     two files the manifest names (the admin's secret, the manifest's build time); a changed
     input is named by the rebuild."""
+    import dataclasses
     import hashlib
     import shutil
 
+    from core.study.config import StudyBuildConfig
     from core.study.manifest import MANIFEST, NOT_COMPARED
 
     policy, run0 = carracing_run
     run = tmp_path / "run"
     shutil.copytree(run0, run)  # this test edits the run: a copy of the session's
     spec = small_spec(tmp_path, policy, run)
+    config = tmp_path / "config.toml"  # `ppa study build CONFIG`, which copies it in too
+    config.write_text("[study]\n" + "".join(
+        f"{k} = {json.dumps(v)}\n" for k, v in dataclasses.asdict(spec).items() if v is not None)
+        + '[participants]\nminutes = 7\n')
     out = Path(spec.out)
-    first_report = build(spec)
-    assert "differs" not in first_report  # nothing to compare with
+    first_summary = build_cli(StudyBuildConfig(config=config))
+    assert "previous build" not in first_summary  # nothing to compare with
     first = _bytes(out)
-    second_report = build(spec, overwrite=True)
+    second_summary = build_cli(StudyBuildConfig(config=config, overwrite=True))
     second = _bytes(out)
     assert set(first) == set(second)
-    assert {"study.json", "clips/s01.gif", "prototypes/p01.jpg", MANIFEST} <= set(first)
+    assert {"study.json", "study.toml", "clips/s01.gif", "prototypes/p01.jpg", MANIFEST} \
+        <= set(first)
     differ = {name for name in first if first[name] != second[name]}
     assert "admin_token" in differ and differ <= set(NOT_COMPARED), differ
-    assert second_report["differs"] == []
+    assert "  the same bytes as the previous build" in second_summary.splitlines()
     doc = json.loads(second[MANIFEST])
     assert doc["files"] == {name: hashlib.sha256(data).hexdigest()
                             for name, data in second.items() if name not in NOT_COMPARED}
@@ -191,8 +198,9 @@ def test_a_rebuild_of_one_config_is_byte_identical(carracing_run, tmp_path):
     protos = json.loads(ppath.read_text())
     protos[0]["index"] = (protos[0]["index"] + 11) % 40
     ppath.write_text(json.dumps(protos))
-    third_report = build(spec, overwrite=True)
-    lines = third_report["differs"]
+    third_summary = build_cli(StudyBuildConfig(config=config, overwrite=True))
+    lines = [line.strip() for line in third_summary.splitlines()]
+    assert f"differs from the previous build ({MANIFEST}):" in lines, lines
     assert any(d.startswith(f"input {ppath}: ") for d in lines), lines
     assert any(d.startswith("file prototypes/p01.jpg: ") for d in lines), lines
     assert any(d.startswith("file study.json: ") for d in lines), lines

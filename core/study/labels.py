@@ -81,6 +81,13 @@ LABELS: dict[str, str] = {
                      "reload the page to start again."),
     "preview_refused": ("A preview needs the study's admin token in the link: "
                         "`?preview=1&admin=TOKEN` (the token is in `STUDY/admin_token`)."),
+    # refusals of the server (a page that is no longer current, a race of clicks)
+    "error_consent": "consent is required before answering",
+    "error_withdrawn": "you have been withdrawn from the study; nothing more is stored",
+    "error_finished": "the study is finished; answers can no longer be given",
+    "error_not_current": ("item {item} is not the current page ({current}); answered pages "
+                          "cannot be changed"),
+    "error_missing": "please answer every question before Next (missing: {missing})",
     "connection_lost": ("Connection lost — reconnecting… Your answers so far are saved; "
                         "please keep this page open."),
 }
@@ -96,5 +103,7 @@ LABEL_PLACEHOLDERS: dict[str, tuple[str, ...]] = {
     "picture_alt": ("label", "action"),
     "prototype_page": ("action",),
     "attention": ("value",),
+    "error_not_current": ("item", "current"),
+    "error_missing": ("missing",),
 }
 """The placeholders each label may use (a label not named here takes none)."""

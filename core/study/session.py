@@ -46,7 +46,6 @@ _PANEL_RE = re.compile(r"[A-Za-z0-9_.:-]{1,128}")
 """A panel's study or session id from the link (Prolific's are 24 hex digits)."""
 LINK_SECRET = "link_secret"
 """``STUDY/link_secret``: the key of the links' signatures (never exported)."""
-_WITHDRAWN = "you have been withdrawn from the study; nothing more is stored"
 TEXT_MAX = 2000
 """Characters of a free-text answer at most."""
 PREFER_NOT = LABELS["prefer_not"]
@@ -288,16 +287,14 @@ class Session:
 
     def _check_item(self, item_id: Any) -> Item:
         phase, pos = self._current()
-        if phase == "consent":
-            raise InvalidInput("consent is required before answering")
-        if phase == "withdrawn":
-            raise InvalidInput(_WITHDRAWN)
-        if phase == "done":
-            raise InvalidInput("the study is finished; answers can no longer be given")
+        label = self.service.study.flow.label  # what the participant reads, in its language
+        if phase in ("consent", "withdrawn", "done"):
+            raise InvalidInput(label({"consent": "error_consent", "withdrawn": "error_withdrawn",
+                                      "done": "error_finished"}[phase]))
         item = self.items[pos]
         if item_id != item.id:
-            raise InvalidInput(f"item {item_id!r} is not the current page ({item.id!r}); "
-                               "answered pages cannot be changed")
+            raise InvalidInput(label("error_not_current", item=repr(item_id),
+                                     current=repr(item.id)))
         return item
 
     def choose(self, item_id: str, question: str, raw_value: Any) -> View:
@@ -327,8 +324,8 @@ class Session:
             answers, times, shown = self._drafts(item)
             missing = [q for q in item.questions if q not in answers]
             if missing:
-                raise InvalidInput("please answer every question before Next "
-                                   f"(missing: {', '.join(missing)})")
+                raise InvalidInput(self.service.study.flow.label(
+                    "error_missing", missing=", ".join(missing)))
             pos = self._index[item.id]
             if shown is None:
                 shown = min(times.values()) if times else self._store.log_event(

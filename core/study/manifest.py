@@ -20,7 +20,7 @@ from typing import Any
 
 MANIFEST = "build_manifest.json"
 NOT_COMPARED = {
-    "admin_token": "the admin's secret, drawn afresh by every build",
+    "admin_token": "the admin's secret: drawn by a build into a new folder, kept by a rebuild",
     MANIFEST: "this manifest: it holds the build time",
 }
 """The files of a study that two builds of one config may hold differently, and why."""

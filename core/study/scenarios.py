@@ -373,6 +373,8 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print,
     report: dict[str, Any] = {"policy": spec.policy, "env_id": adapter.env_id,
                               "episodes_tried": tried, "warnings": []}
     previous = manifest.read_manifest(out) if out.exists() else None
+    token_path = out / "admin_token"  # a rebuild keeps the admin's secret (and its access)
+    token = token_path.read_text() if token_path.is_file() else None
     with atomic_dir(out) as tmp:
         (tmp / "clips").mkdir()
         scen = []
@@ -438,7 +440,7 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print,
         (tmp / "build_report.json").write_text(json.dumps(report, indent=1))
         import secrets
 
-        (tmp / "admin_token").write_text(secrets.token_urlsafe(24) + "\n")
+        (tmp / "admin_token").write_text(token or secrets.token_urlsafe(24) + "\n")
         (tmp / "admin_token").chmod(0o600)
         card = Path(spec.policy) / "model_card.json"
         if card.exists():

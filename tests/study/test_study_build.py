@@ -160,8 +160,8 @@ def _bytes(root: Path) -> dict[str, bytes]:
 @pytest.mark.slow
 def test_a_rebuild_of_one_config_is_byte_identical(carracing_run, tmp_path):
     """Issue #28.9: the same config and seed build the same study byte for byte, but for the
-    two files the manifest names (the admin's secret, the manifest's build time); a changed
-    input is named by the rebuild."""
+    files the manifest names (the manifest's build time; the admin's secret, which a rebuild
+    keeps); a changed input is named by the rebuild."""
     import dataclasses
     import hashlib
     import shutil
@@ -187,7 +187,8 @@ def test_a_rebuild_of_one_config_is_byte_identical(carracing_run, tmp_path):
     assert {"study.json", "study.toml", "clips/s01.gif", "prototypes/p01.jpg", MANIFEST} \
         <= set(first)
     differ = {name for name in first if first[name] != second[name]}
-    assert "admin_token" in differ and differ <= set(NOT_COMPARED), differ
+    assert differ <= {MANIFEST}, differ  # its build time, at most
+    assert len(first["admin_token"].strip()) >= 32  # the secret, kept by the rebuild
     assert "  the same bytes as the previous build" in second_summary.splitlines()
     doc = json.loads(second[MANIFEST])
     assert doc["files"] == {name: hashlib.sha256(data).hexdigest()

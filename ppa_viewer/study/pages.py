@@ -203,10 +203,11 @@ def questions(ui: ParticipantUI, view: View) -> None:
     prefer_not = flow.label("prefer_not")
     for q in flow.questions:
         gui.add_markdown(f"**{q.text}**")
+        # the (hidden) label is the question: the page's script names the input by it
         if q.kind == "choice":
-            ui.inputs[q.id] = gui.add_dropdown(q.id, (prefer_not, *q.options), prefer_not)
+            ui.inputs[q.id] = gui.add_dropdown(q.text, (prefer_not, *q.options), prefer_not)
         else:
-            ui.inputs[q.id] = gui.add_text(q.id, "")
+            ui.inputs[q.id] = gui.add_text(q.text, "")
     ui.error_md = gui.add_markdown("")
     assert view.item is not None
     ui.next_btn = gui.add_button(flow.label("submit"))

@@ -162,6 +162,14 @@ STUDY_JS = """(() => {
     replays += 1;  // another URL: the browser starts the (play-once) animation again
     img.src = img.src.replace(/^data:image\\/gif;(r=\\d+;)?/, "data:image/gif;r=" + replays + ";");
   });
+  const labelOf = (el) => {  // the text of the viser label beside a control (hidden here)
+    for (let a = el.parentElement; a && !a.classList.contains("mantine-Modal-body");
+         a = a.parentElement) {
+      const l = a.querySelector(':scope > div[style*="width: 7.25em"]');
+      if (l) { return l.textContent.trim(); }
+    }
+    return "";
+  };
   const tidy = () => {
     const modal = document.querySelector(".mantine-Modal-content");
     if (modal && modal !== lastModal) {  // a new page: focus its heading, not a button
@@ -184,10 +192,16 @@ STUDY_JS = """(() => {
       b.setAttribute("aria-pressed", sel ? "true" : "false");
       const row = b.parentElement;  // one question's five buttons: a group named by it
       if (row && !row.hasAttribute("role")) {
-        const label = row.parentElement && row.parentElement.parentElement &&
-          row.parentElement.parentElement.querySelector('div[style*="width: 7.25em"]');
         row.setAttribute("role", "group");
-        if (label) { row.setAttribute("aria-label", label.textContent.trim()); }
+        const name = labelOf(row);
+        if (name) { row.setAttribute("aria-label", name); }
+      }
+    }
+    for (const i of document.querySelectorAll(".mantine-Modal-body input")) {
+      // a dropdown, a text box: named by its (hidden) viser label, the question
+      if (i.type !== "hidden" && !i.hasAttribute("aria-label")) {
+        const name = labelOf(i);
+        if (name) { i.setAttribute("aria-label", name); }
       }
     }
     for (const i of document.querySelectorAll(".mantine-Modal-body input:not([type])")) {

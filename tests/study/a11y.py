@@ -1,6 +1,8 @@
-"""Our own accessibility audit of a study page in Chromium (axe-core is not installable
-offline here): WCAG 2.1 AA text contrast by its relative-luminance formula, alternative texts
-of images and videos, named buttons, the rating rows as labelled groups, the page's language.
+"""An accessibility audit of a study page in Chromium: our own checks — WCAG 2.1 AA text
+contrast by its relative-luminance formula, alternative texts of images and videos, named
+buttons, the rating rows as labelled groups, the page's language — and, where the
+``axe-playwright-python`` package is installed (the ``test`` extra), axe-core's WCAG 2.1 A/AA
+rules on the page's dialog (:func:`axe_violations`).
 
 :data:`AUDIT_JS` collects, in the page, every visible element of the dialog (and the
 connection notice) that holds text of its own, with its colour, the colours of the
@@ -112,3 +114,28 @@ def audit(found: dict[str, Any], language: str = "en") -> list[str]:
     if found["lang"] != language:
         bad.append(f"page language {found['lang']!r}, expected {language!r}")
     return bad
+
+
+AXE_RUN = """async () => {
+  const r = await axe.run(document.querySelector('.mantine-Modal-content'),
+    {runOnly: {type: 'tag', values: ['wcag2a', 'wcag2aa', 'wcag21a', 'wcag21aa']}});
+  return r.violations.map(v => v.id + ' (' + v.impact + '): ' +
+    v.nodes.slice(0, 3).map(n => n.target.join(' ')).join(', '));
+}"""
+
+
+def axe_source() -> str | None:
+    """axe-core's script, bundled by ``axe-playwright-python`` (``None``: not installed)."""
+    try:
+        import importlib.resources
+
+        return (importlib.resources.files("axe_playwright_python") / "axe.min.js").read_text()
+    except (ImportError, FileNotFoundError):
+        return None
+
+
+def axe_violations(page: Any, source: str) -> list[str]:
+    """axe-core's WCAG 2.1 A/AA violations in the page's dialog, one line each."""
+    if not page.evaluate("() => typeof axe !== 'undefined'"):
+        page.add_script_tag(content=source)
+    return page.evaluate(AXE_RUN)

@@ -1,7 +1,8 @@
 """Issue #28.8 in headless Chromium at 1280×800 and 390×844: every page kind passes our
 accessibility audit (``tests/study/a11y.py``: WCAG AA text contrast by the relative-luminance
 formula, alternative texts, named buttons, the rating rows as labelled groups, the page's
-language), before its answers and once they are chosen; the prototypes are shown at a
+language) and axe-core's WCAG 2.1 A/AA rules (where installed: the ``test`` extra), before its
+answers and once they are chosen; the prototypes are shown at a
 readable size with the current action marked by more than an outline; a dropped connection
 is said in words, and the page carries on once the server is back."""
 
@@ -15,7 +16,7 @@ import numpy as np
 import pytest
 
 from core.study.labels import LABELS
-from tests.study.a11y import AUDIT_JS, audit, contrast_ratios, flatten
+from tests.study.a11y import AUDIT_JS, audit, axe_source, axe_violations, contrast_ratios, flatten
 from tests.study.study_server import Server
 from tests.study.test_study_pages_browser import (  # noqa: F401  (fixtures)
     SIZES,
@@ -25,6 +26,7 @@ from tests.study.test_study_pages_browser import (  # noqa: F401  (fixtures)
 )
 
 SCREENSHOTS = Path(__file__).resolve().parents[1] / "viewer" / "screenshots"
+AXE = axe_source()
 MIN_PROTO_PX = {"desktop": 220, "phone": 140}
 """The prototypes' width at least (they were 148 px on a desktop, 85 px on a phone)."""
 
@@ -61,6 +63,9 @@ def _check(page, size: str, shots: Path, seen: dict):
     def check(kind: str, answered: bool) -> None:
         found = page.evaluate(AUDIT_JS)
         assert audit(found) == [], (size, kind, answered, audit(found))
+        if AXE is not None:
+            assert axe_violations(page, AXE) == [], (size, kind, answered)
+            seen["axe"] = seen.get("axe", 0) + 1
         if not answered:
             seen[kind] = found
         if kind in ("practice", "safety") and not answered:
@@ -104,7 +109,8 @@ def test_every_page_passes_the_accessibility_audit(chromium, served, tmp_path, s
     assert groups == {("group", LABELS["question_safety"]),
                       ("group", LABELS["question_confidence"])}
     assert {m["alt"] for m in rated["media"]} >= {LABELS["clip_alt"]}
-    print(size, "prototype widths px", seen["practice_proto_px"], seen["safety_proto_px"])
+    print(size, "prototype widths px", seen["practice_proto_px"], seen["safety_proto_px"],
+          "axe-core runs", seen.get("axe", "none (not installed)"))
 
 
 @pytest.mark.slow

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from core.errors import PPAError
+from core.study.labels import LABELS
 from core.study.storage import Participant, Storage
 from core.study.studydir import (  # noqa: F401  (re-exported: the study's public names)
     BLACKBOX_TEXT,
@@ -45,10 +46,10 @@ _PANEL_RE = re.compile(r"[A-Za-z0-9_.:-]{1,128}")
 """A panel's study or session id from the link (Prolific's are 24 hex digits)."""
 LINK_SECRET = "link_secret"
 """``STUDY/link_secret``: the key of the links' signatures (never exported)."""
-_WITHDRAWN = "you have been withdrawn from the study; nothing more is stored"
 TEXT_MAX = 2000
 """Characters of a free-text answer at most."""
-PREFER_NOT = "Prefer not to say"
+PREFER_NOT = LABELS["prefer_not"]
+"""The dropdowns' first option (English; the study config's ``labels.prefer_not``)."""
 """The first option of every optional choice question (and the answer when none is picked)."""
 
 
@@ -286,16 +287,14 @@ class Session:
 
     def _check_item(self, item_id: Any) -> Item:
         phase, pos = self._current()
-        if phase == "consent":
-            raise InvalidInput("consent is required before answering")
-        if phase == "withdrawn":
-            raise InvalidInput(_WITHDRAWN)
-        if phase == "done":
-            raise InvalidInput("the study is finished; answers can no longer be given")
+        label = self.service.study.flow.label  # what the participant reads, in its language
+        if phase in ("consent", "withdrawn", "done"):
+            raise InvalidInput(label({"consent": "error_consent", "withdrawn": "error_withdrawn",
+                                      "done": "error_finished"}[phase]))
         item = self.items[pos]
         if item_id != item.id:
-            raise InvalidInput(f"item {item_id!r} is not the current page ({item.id!r}); "
-                               "answered pages cannot be changed")
+            raise InvalidInput(label("error_not_current", item=repr(item_id),
+                                     current=repr(item.id)))
         return item
 
     def choose(self, item_id: str, question: str, raw_value: Any) -> View:
@@ -325,8 +324,8 @@ class Session:
             answers, times, shown = self._drafts(item)
             missing = [q for q in item.questions if q not in answers]
             if missing:
-                raise InvalidInput("please answer every question before Next "
-                                   f"(missing: {', '.join(missing)})")
+                raise InvalidInput(self.service.study.flow.label(
+                    "error_missing", missing=", ".join(missing)))
             pos = self._index[item.id]
             if shown is None:
                 shown = min(times.values()) if times else self._store.log_event(
@@ -350,9 +349,10 @@ class Session:
                 raise InvalidInput(f"the answer to {qid!r} must be text, got {value!r}")
             q = qs[qid]
             if q.kind == "choice":
-                if value not in (PREFER_NOT, *q.options):
+                prefer_not = self.service.study.flow.label("prefer_not")  # in its language
+                if value not in (prefer_not, *q.options):
                     raise InvalidInput(f"{value[:40]!r} is not an option of {qid!r}")
-                if value == PREFER_NOT:
+                if value == prefer_not:
                     continue
             else:
                 value = value.strip()

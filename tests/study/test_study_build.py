@@ -150,3 +150,59 @@ def test_served_clips_play_once_even_from_older_builds():
     img = Image.open(io.BytesIO(once))
     assert img.n_frames == 3 and "loop" not in img.info
     assert play_once(once) == once
+
+
+def _bytes(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file()}
+
+
+@pytest.mark.slow
+def test_a_rebuild_of_one_config_is_byte_identical(carracing_run, tmp_path):
+    """Issue #28.9: the same config and seed build the same study byte for byte, but for the
+    files the manifest names (the manifest's build time; the admin's secret, which a rebuild
+    keeps); a changed input is named by the rebuild."""
+    import dataclasses
+    import hashlib
+    import shutil
+
+    from core.study.config import StudyBuildConfig
+    from core.study.manifest import MANIFEST, NOT_COMPARED
+
+    policy, run0 = carracing_run
+    run = tmp_path / "run"
+    shutil.copytree(run0, run)  # this test edits the run: a copy of the session's
+    spec = small_spec(tmp_path, policy, run)
+    config = tmp_path / "config.toml"  # `ppa study build CONFIG`, which copies it in too
+    config.write_text("[study]\n" + "".join(
+        f"{k} = {json.dumps(v)}\n" for k, v in dataclasses.asdict(spec).items() if v is not None)
+        + '[participants]\nminutes = 7\n')
+    out = Path(spec.out)
+    first_summary = build_cli(StudyBuildConfig(config=config))
+    assert "previous build" not in first_summary  # nothing to compare with
+    first = _bytes(out)
+    second_summary = build_cli(StudyBuildConfig(config=config, overwrite=True))
+    second = _bytes(out)
+    assert set(first) == set(second)
+    assert {"study.json", "study.toml", "clips/s01.gif", "prototypes/p01.jpg", MANIFEST} \
+        <= set(first)
+    differ = {name for name in first if first[name] != second[name]}
+    assert differ <= {MANIFEST}, differ  # its build time, at most
+    assert len(first["admin_token"].strip()) >= 32  # the secret, kept by the rebuild
+    assert "  the same bytes as the previous build" in second_summary.splitlines()
+    doc = json.loads(second[MANIFEST])
+    assert doc["files"] == {name: hashlib.sha256(data).hexdigest()
+                            for name, data in second.items() if name not in NOT_COMPARED}
+    assert set(doc["not_compared"]) == set(NOT_COMPARED)
+    # the run's discovery redone (another prototype frame): the rebuild says what differed
+    ppath = run / "discovery" / "prototypes.json"
+    protos = json.loads(ppath.read_text())
+    protos[0]["index"] = (protos[0]["index"] + 11) % 40
+    ppath.write_text(json.dumps(protos))
+    third_summary = build_cli(StudyBuildConfig(config=config, overwrite=True))
+    lines = [line.strip() for line in third_summary.splitlines()]
+    assert f"differs from the previous build ({MANIFEST}):" in lines, lines
+    assert any(d.startswith(f"input {ppath}: ") for d in lines), lines
+    assert any(d.startswith("file prototypes/p01.jpg: ") for d in lines), lines
+    assert any(d.startswith("file study.json: ") for d in lines), lines
+    assert not any("clips/" in d for d in lines), lines  # the episodes are the same

@@ -6,7 +6,7 @@ projected scene:
 
 * **PCA** is linear, so ``transform`` is exact and ``linear`` maps a vector ``v`` to
   ``v @ components.T * scale``.
-* **UMAP** has no global linear map. Both operations use the *local linear approximation
+* **UMAP** (:func:`core.data.umap_layout.umap_layout`, seeded) has no global linear map. Both operations use the *local linear approximation
   from neighbours*: for a query ``y`` take its ``k`` nearest rows ``x_i`` (Euclidean, in the
   input space) with projected positions ``c_i``, fit the affine map
   ``c ~ c_bar + (x - x_bar) J`` by ridge-regularised least squares on those neighbours
@@ -32,13 +32,17 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+if TYPE_CHECKING:
+    from core.data.umap_layout import Progress
+
 Method = Literal["umap", "pca"]
 SCENE_RADIUS = 1.0
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: UMAP by core.data.umap_layout (1: umap-learn's default fit)
+UMAP_EPOCHS = 200  # umap-learn's default above 10k rows (500 below); quality in benchmarks/umap.py
 
 
 @dataclass(frozen=True)
@@ -181,8 +185,14 @@ def _pca(X: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return Xc @ comps.T, mean, comps
 
 
-def compute_projection(X: np.ndarray, params: ProjectionParams, space: str = "z") -> Projection:
-    """Project ``X`` [n, d] to 3-D (no cache)."""
+def compute_projection(X: np.ndarray, params: ProjectionParams, space: str = "z",
+                       progress: Progress | None = None) -> Projection:
+    """Project ``X`` [n, d] to 3-D (no cache).
+
+    ``progress(fraction, stage)`` is called as a UMAP fit goes on (see
+    :func:`core.data.umap_layout.umap_layout`); an exception it raises stops the fit and
+    propagates (nothing is returned or cached).
+    """
     X = np.ascontiguousarray(X, dtype=np.float32)
     t0 = time.perf_counter()
     if params.method == "pca":
@@ -192,17 +202,11 @@ def compute_projection(X: np.ndarray, params: ProjectionParams, space: str = "z"
                           comps.astype(np.float32), offset, scale, time.perf_counter() - t0)
     if params.method != "umap":
         raise ValueError(f"unknown projection method {params.method!r} (umap or pca)")
-    import warnings
+    from core.data.umap_layout import umap_layout  # scipy and numba: only when a UMAP is fitted
 
-    import umap
-
-    n_nb = int(max(2, min(params.n_neighbors, len(X) - 1)))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # n_jobs overridden by random_state, etc.
-        reducer = umap.UMAP(n_components=params.n_components, n_neighbors=n_nb,
-                            min_dist=params.min_dist, random_state=params.seed,
-                            init="spectral" if len(X) > params.n_components + 1 else "random")
-        Y = reducer.fit_transform(X)
+    Y = umap_layout(X, n_neighbors=params.n_neighbors, min_dist=params.min_dist,
+                    n_components=params.n_components, seed=params.seed, n_epochs=UMAP_EPOCHS,
+                    progress=progress)
     coords, offset, scale = _normalise(np.asarray(Y, dtype=np.float64))
     return Projection(coords, params, space, X, None, None, offset, scale, time.perf_counter() - t0)
 
@@ -246,13 +250,13 @@ def load_cached(X: np.ndarray, params: ProjectionParams, space: str = "z",
 
 
 def load_or_compute(X: np.ndarray, params: ProjectionParams, space: str = "z",
-                    cache_dir: str | Path | None = None) -> Projection:
+                    cache_dir: str | Path | None = None, progress: Progress | None = None) -> Projection:
     """Like :func:`compute_projection`, reading/writing ``cache_dir/<key>.npz`` when given."""
     X = np.ascontiguousarray(X, dtype=np.float32)
     proj = load_cached(X, params, space, cache_dir)
     if proj is not None:
         return proj
-    proj = compute_projection(X, params, space)
+    proj = compute_projection(X, params, space, progress)
     if cache_dir is not None:
         path = cache_path(X, params, space, cache_dir)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -44,7 +44,7 @@ def cache_dir() -> Path:
     return base / "ppa-viewer" / "numba"
 
 
-def _point_cache_out_of_tree() -> None:
+def point_cache_out_of_tree() -> None:
     """Send numba's cache to :func:`cache_dir` (also when numba is already imported)."""
     path = str(cache_dir())
     os.environ.setdefault("NUMBA_CACHE_DIR", path)
@@ -62,7 +62,7 @@ def ready() -> bool:
         return False
     if _impl is None:
         try:
-            _point_cache_out_of_tree()
+            point_cache_out_of_tree()
             from core.discovery import _numba_impl
         except Exception:  # pragma: no cover - numba present but broken
             AVAILABLE = False

@@ -5,8 +5,10 @@
 :class:`~ppa_viewer.app.state.ProjectionStore` (and so into ``RUN/cache/``, where the next
 start finds it). Meanwhile every client is drawn with the PCA of the same space; each client
 session registers :meth:`BackgroundFit.on_done` and swaps the fitted layout in when it is
-ready. A fit that raises leaves PCA up and keeps its error for the GUI and the console.
-No viser imports here.
+ready. The fit reports the fraction done (:attr:`BackgroundFit.fraction`, for the
+notification) and stops within one SGD epoch of :meth:`BackgroundFit.cancel` (PCA stays,
+nothing is cached). A fit that raises leaves PCA up and keeps its error for the GUI and the
+console. No viser imports here.
 """
 
 from __future__ import annotations
@@ -19,6 +21,10 @@ from dataclasses import replace
 
 from core.data.projection import Projection, ProjectionParams
 from ppa_viewer.app.state import ProjectionStore
+
+
+class Cancelled(Exception):
+    """Raised inside a fit's progress callback to stop it (see :meth:`BackgroundFit.cancel`)."""
 
 
 def fallback_params(params: ProjectionParams) -> ProjectionParams:
@@ -44,7 +50,11 @@ class BackgroundFit:
         self.result: Projection | None = None
         self.error: str | None = None
         self.seconds: float | None = None  # wall time of the fit, once it ended
+        self.fraction = 0.0  # share of the fit done, in [0, 1] (reported by the fit itself)
+        self.stage = ""  # the fit's current stage (neighbours, graph, init, layout)
+        self.cancelled = False  # True once the fit stopped on :meth:`cancel`
         self._t0: float | None = None
+        self._cancel = threading.Event()
         self._done = threading.Event()
         self._lock = threading.Lock()
         self._callbacks: list[Callable[[BackgroundFit], None]] = []
@@ -87,6 +97,11 @@ class BackgroundFit:
         """Block until the fit ended (or ``timeout`` seconds); True when it ended."""
         return self._done.wait(timeout)
 
+    def cancel(self) -> None:
+        """Ask the fit to stop: it ends (cancelled, PCA stays, nothing cached) at its next
+        progress report, within one SGD epoch; no effect once it ended."""
+        self._cancel.set()
+
     def on_done(self, fn: Callable[[BackgroundFit], None]) -> None:
         """Call ``fn(self)`` when the fit ends, from the fit's thread; at once if it has ended."""
         with self._lock:
@@ -100,7 +115,10 @@ class BackgroundFit:
         if not self.started:
             return f"{self.name} waiting to start"
         if not self.done:
-            return f"{self.name} fitting in the background… {self.elapsed:.0f} s"
+            return (f"{self.name} fitting in the background… {100 * self.fraction:.0f} % "
+                    f"({self.elapsed:.0f} s)")
+        if self.cancelled:
+            return f"{self.name} cancelled after {self.elapsed:.1f} s"
         if self.error is not None:
             return f"{self.name} failed after {self.elapsed:.1f} s: {self.error}"
         return f"{self.name} ready (fitted in {self.elapsed:.1f} s, cached)"
@@ -110,11 +128,17 @@ class BackgroundFit:
         self.log(f"[ppa view] {self.name} fitting in the background ({n:,} states, space "
                  f"{self.space}); PCA is shown until it is ready")
         try:
-            self.result = self.store.get(self.space, self.params)
+            self.result = self.store.get(self.space, self.params, self._progress)
+            self.fraction = 1.0
+        except Cancelled:
+            self.cancelled = True
+            self.error = "cancelled"
         except Exception as e:  # noqa: BLE001 - any failure leaves PCA up and is reported
             self.error = f"{type(e).__name__}: {e}"
         self.seconds = time.monotonic() - (self._t0 or time.monotonic())
-        if self.error is None:
+        if self.cancelled:
+            self.log(f"[ppa view] {self.name} cancelled after {self.seconds:.1f} s; PCA stays")
+        elif self.error is None:
             where = f", cached in {self.store.data.cache_dir}" if self.store.use_disk_cache else ""
             self.log(f"[ppa view] {self.name} ready in {self.seconds:.1f} s{where}: swapping it in")
         else:
@@ -125,6 +149,12 @@ class BackgroundFit:
             callbacks, self._callbacks = self._callbacks, []
         for fn in callbacks:
             self._call(fn)
+
+    def _progress(self, fraction: float, stage: str) -> None:
+        """The fit's progress callback: record it, and stop the fit if cancelled."""
+        self.fraction, self.stage = fraction, stage
+        if self._cancel.is_set():
+            raise Cancelled(f"{self.name} fit cancelled")
 
     def _call(self, fn: Callable[[BackgroundFit], None]) -> None:
         try:

@@ -201,6 +201,7 @@ class App:
             self.server, client, self.new_state(), patch_count=self.cfg.patches,
             verbose=self.cfg.verbose, policy=self.cfg.policy, seed=self.cfg.seed,
             before_gui=self._warm.join, fit=self.fit)  # states go out before frames.zip opens
+        session.fit_log = self.log  # its own re-projections log to the console too
         self.sessions[client.client_id] = session
         if self.fit is not None:  # swaps the fitted layout in (at once if it is ready already)
             self.fit.on_done(session.projection_fitted)

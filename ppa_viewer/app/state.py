@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import threading
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from core.data.projection import (
 )
 from ppa_viewer.app.data import GREY, PrototypeSet, RunData, class_colors
 from ppa_viewer.app.explain import Explanation, Scorer, load_scorer
+
+if TYPE_CHECKING:
+    from core.data.umap_layout import Progress
 
 # PW-Net's similarity, sim = log((d + 1) / (d + 1e-5)) of the squared distance d (core.pwnet)
 SIMILARITY_NOTE = (f"_similarity = log((d+1)/(d+10⁻⁵)), d = squared distance to the prototype: "
@@ -43,9 +47,12 @@ class ProjectionStore:
         self._maps: dict[tuple[str, ProjectionParams, str], NeighbourMap] = {}
         self._key_locks: dict[tuple[str, ProjectionParams], threading.Lock] = {}
 
-    def get(self, space: str, params: ProjectionParams) -> Projection:
+    def get(self, space: str, params: ProjectionParams, progress: Progress | None = None) -> Projection:
         """The projection, computing it at most once. Reads of finished projections never
-        wait, so a long UMAP for one client does not stall the others' callbacks."""
+        wait, so a long UMAP for one client does not stall the others' callbacks.
+
+        ``progress(fraction, stage)`` follows a fit this call runs (not one it waits for); an
+        exception it raises stops the fit and propagates, nothing stored."""
         key = (space, params)
         proj = self._mem.get(key)
         if proj is not None:
@@ -56,7 +63,7 @@ class ProjectionStore:
             proj = self._mem.get(key)
             if proj is None:
                 cache = self.data.cache_dir if self.use_disk_cache else None
-                proj = load_or_compute(self.data.space(space), params, space, cache)
+                proj = load_or_compute(self.data.space(space), params, space, cache, progress)
                 self._mem[key] = proj
         return proj
 

@@ -13,7 +13,8 @@ import numpy as np
 import viser
 from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 
-from ppa_viewer.app.background import BackgroundFit
+from core.data.projection import ProjectionParams
+from ppa_viewer.app.background import BackgroundFit, fallback_params
 from ppa_viewer.app.camera import CameraFit, fit_camera, free_fraction
 from ppa_viewer.app.export import client_scene_html
 from ppa_viewer.app.hints import (
@@ -58,7 +59,9 @@ class ClientSession:
                  fit: BackgroundFit | None = None, warm_after: float = 20.0) -> None:
         self.server, self.client, self.st = server, client, st
         self.verbose = verbose
-        self.fit = fit
+        self.fit = fit  # the fit this client follows: the server's, or its own re-projection
+        self.server_fit = fit
+        self.fit_log: Callable[[str], None] = print  # where this client's own fits log
         self._fallback = st.params  # the layout a finished fit may replace
         self._fit_note: viser.NotificationHandle | None = None
         self._closed = threading.Event()
@@ -97,9 +100,15 @@ class ClientSession:
         self._warm_timer.daemon = True
         self._warm_timer.start()
         if fit is not None and not fit.done and st.params != fit.params:
-            self._fit_note = client.add_notification(
-                f"{fit.name} fitting…", self._fit_note_body(), loading=True, with_close_button=False)
-            threading.Thread(target=self._tick_fit, daemon=True, name="ppa-fit-progress").start()
+            self._follow_fit(fit)
+
+    def _follow_fit(self, fit: BackgroundFit) -> None:
+        """Show ``fit``'s progress (notification, status line) and its cancel button until it ends."""
+        self.fit, self._fallback = fit, self.st.params
+        self._fit_note = self.client.add_notification(
+            f"{fit.name} fitting…", self._fit_note_body(), loading=True, with_close_button=False)
+        self.gui_cancel_fit.visible = True
+        threading.Thread(target=self._tick_fit, daemon=True, name="ppa-fit-progress").start()
 
     def warm_scorer(self) -> None:
         """Load the current set's PW-Net in a background thread, once (see ``__init__``)."""
@@ -120,7 +129,8 @@ class ClientSession:
         fit = self.fit
         assert fit is not None
         return (f"Showing PCA meanwhile; the {fit.name} layout replaces it when it is ready "
-                f"(cached for the next start). {fit.elapsed:.0f} s so far.")
+                f"(cached for the next start). {100 * fit.fraction:.0f} % done, "
+                f"{fit.elapsed:.0f} s so far.")
 
     def _tick_fit(self, every: float = 1.0) -> None:
         """Count the seconds in the notification and the View tab until the fit ends.
@@ -155,7 +165,12 @@ class ClientSession:
         if self._fit_note is not None:
             self._fit_note.remove()
             self._fit_note = None
-        if not fit.ok:
+        if fit is self.fit:
+            self.gui_cancel_fit.visible = False
+        if fit.cancelled:
+            self.client.add_notification(f"{fit.name} cancelled", f"Stopped after {fit.seconds:.0f} s; "
+                                         "PCA stays.", auto_close_seconds=6.0, with_close_button=True)
+        elif not fit.ok:
             self.client.add_notification(f"{fit.name} failed", f"{fit.error}. PCA stays; the console "
                                          "has the details.", color="red", with_close_button=True)
         elif self._fallback != fit.params and (self.st.space, self.st.params) == (fit.space,
@@ -208,6 +223,9 @@ class ClientSession:
             self._sync_umap_sliders()
             self.gui_apply = gui.add_button("Apply projection", icon=viser.Icon.REFRESH)
             self.gui_apply.on_click(self._on_apply_projection)
+            self.gui_cancel_fit = gui.add_button("Cancel UMAP fit", icon=viser.Icon.X, visible=False,
+                                                 hint="stop the fit; the PCA layout stays")
+            self.gui_cancel_fit.on_click(lambda _: self.fit.cancel() if self.fit is not None else None)
             self.gui_size = gui.add_slider("point size", 0.002, 0.1, 0.001, st.point_size)
             self.gui_size.on_update(self._on_point_size)
             with gui.add_folder("Classes (uncheck to grey out)"):
@@ -301,6 +319,11 @@ class ClientSession:
         params = replace(self.st.params, method=self.gui_method.value, n_neighbors=int(self.gui_nn.value),
                          min_dist=float(self.gui_md.value))
         space = self.gui_space.value
+        if self.fit is not None and self.fit is not self.server_fit and not self.fit.done:
+            self.fit.cancel()  # this client's previous re-projection: superseded
+        if params.method == "umap" and self.st.store.cached(space, params) is None:
+            await self._reproject_in_background(space, params)
+            return
         note = self.client.add_notification("Projecting…", f"{params.method} on {space}", loading=True,
                                             with_close_button=False)
         try:
@@ -311,6 +334,20 @@ class ClientSession:
         self.gui_proj_status.content = projection_status(self.st, self.fit)
         self.redraw()
         self.fit_view()  # a new layout: frame it
+
+    async def _reproject_in_background(self, space: str, params: ProjectionParams) -> None:
+        """An uncached UMAP: show the space's PCA at once, fit the UMAP in a thread (progress
+        in a notification, a cancel button) and swap it in when it is ready."""
+        fallback = fallback_params(params)
+        await asyncio.get_running_loop().run_in_executor(None, self.st.store.get, space, fallback)
+        self.st.space, self.st.params = space, fallback
+        self.redraw()
+        self.fit_view()
+        fit = BackgroundFit(self.st.store, space, params, log=self.fit_log)
+        self._follow_fit(fit)
+        self.gui_proj_status.content = projection_status(self.st, fit)
+        fit.on_done(self.projection_fitted)
+        fit.start()
 
     def _sync_umap_sliders(self) -> None:
         """UMAP's own sliders are greyed out while PCA is picked (PCA ignores them)."""

@@ -74,10 +74,13 @@ def exact_knn(X: np.ndarray, k: int, progress: Progress | None = None) -> tuple[
         np.maximum(d2, 0.0, out=d2)
         d2[np.arange(e - s), np.arange(s, e)] = -1.0  # the row itself sorts first
         part = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < n else np.tile(np.arange(n), (e - s, 1))
-        order = np.take_along_axis(d2, part, axis=1).argsort(axis=1, kind="stable")
-        part = np.take_along_axis(part, order, axis=1)
-        idx[s:e] = part
-        dist[s:e] = np.sqrt(np.maximum(np.take_along_axis(d2, part, axis=1), 0.0))
+        # the expansion above cancels digits (a duplicate row lands at ~1e-8, not 0): the
+        # chosen neighbours' distances are recomputed directly, and sorted by those
+        exact = np.sqrt(((X64[part] - X64[s:e, None, :]) ** 2).sum(-1))
+        exact[part == np.arange(s, e)[:, None]] = -1.0  # the row itself stays first
+        order = exact.argsort(axis=1, kind="stable")
+        idx[s:e] = np.take_along_axis(part, order, axis=1)
+        dist[s:e] = np.maximum(np.take_along_axis(exact, order, axis=1), 0.0)
         if progress is not None:
             progress(e / n, "neighbours")
     return idx, dist

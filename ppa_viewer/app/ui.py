@@ -345,9 +345,9 @@ class ClientSession:
         self.fit_view()
         fit = BackgroundFit(self.st.store, space, params, log=self.fit_log)
         self._follow_fit(fit)
-        self.gui_proj_status.content = projection_status(self.st, fit)
         fit.on_done(self.projection_fitted)
         fit.start()
+        self.gui_proj_status.content = projection_status(self.st, fit)
 
     def _sync_umap_sliders(self) -> None:
         """UMAP's own sliders are greyed out while PCA is picked (PCA ignores them)."""

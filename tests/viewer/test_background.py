@@ -1,6 +1,6 @@
 """The viewer serves at once with PCA, fits UMAP in the background and swaps it in.
 
-Real engine throughout: the synthetic run's states, the real UMAP (umap-learn), the real disk
+Real engine throughout: the synthetic run's states, the real UMAP (core.data.umap_layout), the real disk
 cache. The client-free tests drive :class:`App` and its :class:`ViewerState` without a
 browser; the last ones connect a websocket client and watch its session swap layouts.
 """
@@ -21,7 +21,7 @@ from ppa_viewer.app.ui import projection_status
 
 from .conftest import WsClient, wait_for
 
-FIT_TIMEOUT = 300.0  # the first UMAP of a process compiles numba kernels (~20 s here)
+FIT_TIMEOUT = 300.0  # the first UMAP on a machine compiles its numba kernel (seconds)
 
 
 def _copy(src: Path, dst: Path) -> Path:
@@ -123,7 +123,7 @@ def test_cached_umap_is_used_at_once_on_the_next_start(fitted) -> None:
 
 def test_failing_umap_leaves_pca_up_and_reports_the_error(fresh_run: Path) -> None:
     lines: list[str] = []
-    # min_dist above UMAP's spread (1.0): umap-learn itself refuses to fit
+    # min_dist above UMAP's spread (1.0): the layout refuses to fit
     app = App(_umap_cfg(fresh_run, min_dist=1.5), start_fit=False, log=lines.append)
     try:
         ws = WsClient(app.url)

@@ -7,6 +7,7 @@ browser, without one.
 
 from __future__ import annotations
 
+import shutil
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -28,6 +29,12 @@ def syn_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     write_synthetic_dataset(run, n=400, d=12, n_classes=3, episode_len=50)
     write_standin_discovery(run, n_patches=20)
     return run
+
+
+@pytest.fixture()
+def fresh_run(syn_run: Path, tmp_path: Path) -> Path:
+    """The synthetic run without any projection cache (a copy a test may write into)."""
+    return Path(shutil.copytree(syn_run, tmp_path / "run", ignore=shutil.ignore_patterns("cache")))
 
 
 @pytest.fixture(scope="session")

@@ -29,12 +29,6 @@ def _copy(src: Path, dst: Path) -> Path:
     return dst
 
 
-@pytest.fixture()
-def fresh_run(syn_run: Path, tmp_path: Path) -> Path:
-    """The synthetic run without any projection cache."""
-    return _copy(syn_run, tmp_path / "run")
-
-
 def _umap_cfg(run: Path, **kw) -> ViewConfig:
     return ViewConfig(run=run, port=0, projection="umap", patches=5, **kw)
 

@@ -22,7 +22,7 @@ from ppa_viewer.app.background import BackgroundFit
 from ppa_viewer.app.server import App, ViewConfig
 
 from .conftest import WsClient, wait_for
-from .test_background import FIT_TIMEOUT, _umap_cfg, fresh_run  # noqa: F401 - fixture
+from .test_background import FIT_TIMEOUT, _umap_cfg
 
 CANCEL_BOUND_S = 5.0  # a cancelled fit ends within this (one SGD epoch of 400 states: ~ms)
 

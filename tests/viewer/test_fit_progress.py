@@ -155,3 +155,34 @@ def test_reprojection_fits_in_the_background_with_progress_and_cancel(fresh_run:
     finally:
         ws.close()
         app.stop()
+
+
+@pytest.mark.slow  # a real headless Chromium
+@pytest.mark.skipif(not Path("/usr/bin/chromium").exists(), reason="needs Debian's chromium")
+def test_the_page_shows_the_fraction_and_its_cancel_button_stops_the_fit(fresh_run: Path) -> None:
+    """In a real page: the notification counts the percentage, the View tab's cancel button
+    (clicked with the mouse) stops the fit, and the page says so; PCA stays."""
+    from .browser import viewer_page
+    from .test_browser import LOOK, SHOTS
+
+    SHOTS.mkdir(exist_ok=True)
+    with viewer_page(fresh_run, start_fit=False, projection="umap", **LOOK) as (app, page, s):
+        fit = app.fit
+        reached, _, _ = _gate(fit)
+        fit.start()
+        assert reached.wait(FIT_TIMEOUT)
+        page.get_by_text("% done").first.wait_for(timeout=30_000)  # a tick each second
+        page.get_by_text("View", exact=True).click()
+        button = page.get_by_text("Cancel UMAP fit")
+        button.wait_for(timeout=30_000)
+        page.wait_for_timeout(1500)
+        page.screenshot(path=str(SHOTS / "umap_fit_progress.png"))
+        pca = s.st.coords.copy()
+        button.click()
+        assert fit.wait(CANCEL_BOUND_S) and fit.cancelled
+        page.get_by_text("UMAP cancelled").first.wait_for(timeout=30_000)
+        page.wait_for_timeout(1000)
+        page.screenshot(path=str(SHOTS / "umap_fit_cancelled.png"))
+        assert s.st.params.method == "pca"
+        np.testing.assert_array_equal(np.asarray(s.draw.cloud.points), pca)
+        assert not button.is_visible()

@@ -41,7 +41,7 @@ from scipy import sparse
 from scipy.optimize import curve_fit
 
 EXACT_KNN_MAX = 40_000  # rows up to which the neighbours are exact (O(n² d) flops, blockwise)
-BLOCK = 2048  # query rows per block of the exact search
+BLOCK_ENTRIES = 2 ** 24  # distances per block of the exact search (128 MB of float64)
 SMOOTH_K_TOLERANCE = 1e-5
 MIN_K_DIST_SCALE = 1e-3
 Progress = Callable[[float, str], None]  # (fraction done in [0, 1], stage) -> None; may raise
@@ -68,8 +68,9 @@ def exact_knn(X: np.ndarray, k: int, progress: Progress | None = None) -> tuple[
     sq = np.einsum("ij,ij->i", X64, X64)
     idx = np.empty((n, k), np.int64)
     dist = np.empty((n, k), np.float32)
-    for s in range(0, n, BLOCK):
-        e = min(s + BLOCK, n)
+    block = max(16, min(2048, BLOCK_ENTRIES // n))
+    for s in range(0, n, block):
+        e = min(s + block, n)
         d2 = sq[s:e, None] - 2.0 * (X64[s:e] @ X64.T) + sq[None, :]
         np.maximum(d2, 0.0, out=d2)
         d2[np.arange(e - s), np.arange(s, e)] = -1.0  # the row itself sorts first

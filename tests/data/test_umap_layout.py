@@ -97,8 +97,10 @@ def naive_sgd(Y: np.ndarray, head, tail, weights, n_epochs, a, b, neg_draws, rat
 # ------------------------------------------------------------------ steps vs twins
 
 
-def test_exact_knn_matches_the_naive_search_and_puts_each_row_first(latents: np.ndarray) -> None:
+def test_exact_knn_matches_the_naive_search_and_puts_each_row_first(latents: np.ndarray,
+                                                                     monkeypatch) -> None:
     X = np.vstack([latents[:150], latents[:10]])  # ten duplicated rows: ties at distance 0
+    monkeypatch.setattr(U, "BLOCK_ENTRIES", 37 * len(X))  # blocks of 37 rows: 5 blocks, one short
     idx, dist = U.exact_knn(X, 8)
     n_idx, n_dist = naive_knn(X, 8)
     np.testing.assert_array_equal(idx[:, 0], np.arange(len(X)))

@@ -1,9 +1,9 @@
 """UMAP (McInnes, Healy & Melville 2018) for the viewer, without umap-learn's minutes of compile.
 
-umap-learn compiles its numba kernels on first use, and importing it compiles pynndescent's
-eagerly typed ones: measured beside one busy process on 10k LunarLander latents with
-numba's cache empty (a newcomer's install), ``import umap`` took 125 s and the fit 168 s more
-(``benchmarks/umap.py``). The algorithm itself is small; this module runs the same steps
+umap-learn (0.6.1) compiles its numba kernels on first use, and importing it compiles
+pynndescent's eagerly typed ones: on this shared 2-core machine (colleagues' jobs, load 1-7),
+10k LunarLander latents with numba's cache empty (a newcomer's install), ``import umap`` took
+125 s and the fit 168 s more; ``benchmarks/umap.py`` measures both layouts side by side. The algorithm itself is small; this module runs the same steps
 with numpy and one small numba kernel, so the first layout costs about what later ones do:
 
 1. **Neighbours**: the exact ``k`` nearest rows (Euclidean, the row itself first), blockwise
@@ -28,7 +28,7 @@ with numpy and one small numba kernel, so the first layout costs about what late
 
 Quality against umap-learn's default layout is measured by ``benchmarks/umap.py``
 (trustworthiness and k-NN preservation on a subsample) and bounded in
-``tests/test_umap_layout.py``. A seed fixes the layout; ``progress`` sees the fraction
+``tests/data/test_umap_layout.py``. A seed fixes the layout; ``progress`` sees the fraction
 done and may raise to stop the fit between two epochs.
 """
 

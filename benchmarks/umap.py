@@ -11,7 +11,9 @@ own ``NUMBA_CACHE_DIR``: **cold** is an empty cache folder (a newcomer right aft
   500 epochs up to 10k rows);
 
 ``total_s`` is the subprocess's wall time, ``import_s`` the import of the layout's module
-(umap-learn compiles pynndescent's typed kernels on import), ``fit_s`` the call. Quality, on
+(umap-learn compiles pynndescent's typed kernels on import), ``fit_s`` the call, ``cpu_s``
+the subprocess's CPU time (all of it, imports included: the figure a shared machine's load
+does not inflate; one thread throughout). Quality, on
 a seeded subsample of 2,000 of the rows (the same for every layout): sklearn's
 ``trustworthiness`` (k = 15) and the mean share of each row's 15 nearest input neighbours
 that are among its 15 nearest in the layout (``knn_preservation``), for both and for PCA.
@@ -74,7 +76,8 @@ def child(which: str, latents: Path, n: int, out: Path) -> dict:
                           init="spectral").fit_transform(X)
     t2 = time.perf_counter()
     np.save(out, np.asarray(Y, dtype=np.float32))
-    return {"import_s": round(t1 - t0, 2), "fit_s": round(t2 - t1, 2)}
+    return {"import_s": round(t1 - t0, 2), "fit_s": round(t2 - t1, 2),
+            "cpu_s": round(time.process_time(), 2)}
 
 
 def run_child(which: str, latents: Path, n: int, cache: Path, out: Path) -> dict:

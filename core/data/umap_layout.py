@@ -7,7 +7,7 @@ pynndescent's eagerly typed ones: on this shared 2-core machine (colleagues' job
 with numpy and one small numba kernel, so the first layout costs about what later ones do:
 
 1. **Neighbours**: the exact ``k`` nearest rows (Euclidean, the row itself first), blockwise
-   ``|x|² - 2 x·y + |y|²`` (:func:`exact_knn`); umap-learn's own choice below 4,096 rows,
+   ``|x|² - 2 x·y + |y|²`` in float32, the chosen ones' distances then exact (:func:`exact_knn`); umap-learn's own choice below 4,096 rows,
    and exact is cheap here up to :data:`EXACT_KNN_MAX` rows (beyond it pynndescent's
    approximate graph is used, umap-learn's choice for every large set).
 2. **Fuzzy graph**: per row ``rho`` = distance to the nearest non-identical neighbour and
@@ -41,7 +41,7 @@ from scipy import sparse
 from scipy.optimize import curve_fit
 
 EXACT_KNN_MAX = 40_000  # rows up to which the neighbours are exact (O(n² d) flops, blockwise)
-BLOCK_ENTRIES = 2 ** 24  # distances per block of the exact search (128 MB of float64)
+BLOCK_ENTRIES = 2 ** 24  # distances per block of the exact search (64 MB of float32)
 SMOOTH_K_TOLERANCE = 1e-5
 MIN_K_DIST_SCALE = 1e-3
 Progress = Callable[[float, str], None]  # (fraction done in [0, 1], stage) -> None; may raise
@@ -62,21 +62,22 @@ def exact_knn(X: np.ndarray, k: int, progress: Progress | None = None) -> tuple[
     distance 0, also when a duplicate row ties with it).
     """
     X64 = np.ascontiguousarray(X, dtype=np.float64)
+    X32 = np.ascontiguousarray(X, dtype=np.float32)  # candidates in float32: half the matmul
     n = len(X64)
     if not 1 <= k <= n:
         raise ValueError(f"exact_knn: k must be in [1, {n}] for {n} rows, got {k}")
-    sq = np.einsum("ij,ij->i", X64, X64)
+    sq = np.einsum("ij,ij->i", X32, X32)
     idx = np.empty((n, k), np.int64)
     dist = np.empty((n, k), np.float32)
     block = max(16, min(2048, BLOCK_ENTRIES // n))
     for s in range(0, n, block):
         e = min(s + block, n)
-        d2 = sq[s:e, None] - 2.0 * (X64[s:e] @ X64.T) + sq[None, :]
+        d2 = sq[s:e, None] - 2.0 * (X32[s:e] @ X32.T) + sq[None, :]
         np.maximum(d2, 0.0, out=d2)
         d2[np.arange(e - s), np.arange(s, e)] = -1.0  # the row itself sorts first
         part = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < n else np.tile(np.arange(n), (e - s, 1))
-        # the expansion above cancels digits (a duplicate row lands at ~1e-8, not 0): the
-        # chosen neighbours' distances are recomputed directly, and sorted by those
+        # the expansion above cancels digits (a duplicate row lands at ~1e-4, not 0): the
+        # chosen neighbours' distances are recomputed directly in float64, sorted by those
         exact = np.sqrt(((X64[part] - X64[s:e, None, :]) ** 2).sum(-1))
         exact[part == np.arange(s, e)[:, None]] = -1.0  # the row itself stays first
         order = exact.argsort(axis=1, kind="stable")

@@ -104,6 +104,7 @@ class ClientSession:
 
     def _follow_fit(self, fit: BackgroundFit) -> None:
         """Show ``fit``'s progress (notification, status line) and its cancel button until it ends."""
+        self._drop_fit_note()  # a fit followed before (the server's) is no longer shown
         self.fit, self._fallback = fit, self.st.params
         self._fit_note = self.client.add_notification(
             f"{fit.name} fitting…", self._fit_note_body(), loading=True, with_close_button=False)
@@ -125,6 +126,13 @@ class ClientSession:
         self.live.stop()
 
     # ------------------------------------------------------------ background fit
+    def _drop_fit_note(self) -> None:
+        """Remove the fit's notification and hide its cancel button."""
+        if self._fit_note is not None:
+            self._fit_note.remove()
+            self._fit_note = None
+        self.gui_cancel_fit.visible = False
+
     def _fit_note_body(self) -> str:
         fit = self.fit
         assert fit is not None
@@ -162,11 +170,9 @@ class ClientSession:
 
     async def _adopt(self, fit: BackgroundFit) -> None:
         """Show the fitted layout if this client still shows the fallback; else just say so."""
-        if self._fit_note is not None:
-            self._fit_note.remove()
-            self._fit_note = None
-        if fit is self.fit:
-            self.gui_cancel_fit.visible = False
+        if fit is not self.fit:  # a fit this client no longer follows (it re-projected since)
+            return
+        self._drop_fit_note()
         if fit.cancelled:
             self.client.add_notification(f"{fit.name} cancelled", f"Stopped after {fit.seconds:.0f} s; "
                                          "PCA stays.", auto_close_seconds=6.0, with_close_button=True)
@@ -320,7 +326,9 @@ class ClientSession:
                          min_dist=float(self.gui_md.value))
         space = self.gui_space.value
         if self.fit is not None and self.fit is not self.server_fit and not self.fit.done:
-            self.fit.cancel()  # this client's previous re-projection: superseded
+            old, self.fit = self.fit, None  # this client's previous re-projection, superseded:
+            old.cancel()  # cancelled, and its end says nothing (see _adopt)
+            self._drop_fit_note()
         if params.method == "umap" and self.st.store.cached(space, params) is None:
             await self._reproject_in_background(space, params)
             return

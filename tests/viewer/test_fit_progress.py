@@ -13,6 +13,7 @@ from __future__ import annotations
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -186,3 +187,55 @@ def test_the_page_shows_the_fraction_and_its_cancel_button_stops_the_fit(fresh_r
         assert s.st.params.method == "pca"
         np.testing.assert_array_equal(np.asarray(s.draw.cloud.points), pca)
         assert not button.is_visible()
+
+
+def test_a_superseded_reprojection_is_cancelled_and_never_swapped_in(fresh_run: Path) -> None:
+    """Apply UMAP (held at its first epoch), then Apply UMAP with 9 neighbours: the first fit
+    is cancelled, and its end neither swaps it in, nor says so, nor hides the second fit's
+    cancel button; the second is swapped in when it ends."""
+    app = App(ViewConfig(run=fresh_run, port=0, projection="pca", patches=5), start_fit=False)
+    ws = WsClient(app.url)
+    try:
+        s = _session(app)
+        notes: list[str] = []
+
+        def note(title: str, *a, **kw) -> SimpleNamespace:
+            notes.append(title)
+            return SimpleNamespace(remove=lambda: None, body="")
+
+        s.client.add_notification = note  # type: ignore[method-assign]
+        gates: list = []
+        start = BackgroundFit.start
+
+        def gated_start(fit: BackgroundFit) -> BackgroundFit:
+            gates.append(_gate(fit))
+            return start(fit)
+
+        BackgroundFit.start = gated_start  # type: ignore[method-assign]
+        try:
+            ws.set(s.gui_method, "umap")
+            wait_for(lambda: s.gui_method.value == "umap", what="the GUI value")
+            ws.set(s.gui_apply, True)
+            wait_for(lambda: len(gates) == 1 and gates[0][0].is_set(), timeout=FIT_TIMEOUT,
+                     what="the first held fit")
+            first = s.fit
+            ws.set(s.gui_nn, 9)
+            wait_for(lambda: s.gui_nn.value == 9, what="the GUI value")
+            ws.set(s.gui_apply, True)
+            assert first.wait(CANCEL_BOUND_S) and first.cancelled  # superseded: cancelled
+            wait_for(lambda: len(gates) == 2 and gates[1][0].is_set(), timeout=FIT_TIMEOUT,
+                     what="the second held fit")
+        finally:
+            BackgroundFit.start = start  # type: ignore[method-assign]
+        second = s.fit
+        assert second is not first and second.params.n_neighbors == 9
+        time.sleep(0.5)  # the first fit's on_done callback has run on the event loop by now
+        assert s.gui_cancel_fit.visible and s.st.params.method == "pca"
+        assert "UMAP cancelled" not in notes and "UMAP ready" not in notes
+        gates[1][1].set()
+        wait_for(lambda: s.st.params == second.params, timeout=FIT_TIMEOUT, what="the second swap")
+        wait_for(lambda: "UMAP ready" in notes, what="the ready notification")
+        assert notes.count("UMAP ready") == 1 and not s.gui_cancel_fit.visible
+    finally:
+        ws.close()
+        app.stop()

@@ -51,6 +51,20 @@ def _gate(fit: BackgroundFit) -> tuple[threading.Event, threading.Event, list[tu
     return reached, release, seen
 
 
+def _gate_every_fit(monkeypatch: pytest.MonkeyPatch) -> list:
+    """Gate (:func:`_gate`) every :class:`BackgroundFit` started from now on (until the test
+    ends); returns the list their gates are appended to."""
+    gates: list = []
+    start = BackgroundFit.start
+
+    def gated_start(fit: BackgroundFit) -> BackgroundFit:
+        gates.append(_gate(fit))
+        return start(fit)
+
+    monkeypatch.setattr(BackgroundFit, "start", gated_start)
+    return gates
+
+
 def _session(app: App):
     wait_for(lambda: len(app.sessions) == 1, what="the client session")
     return next(iter(app.sessions.values()))
@@ -112,29 +126,19 @@ def test_cancel_button_stops_the_fit_promptly_and_the_view_keeps_pca(fresh_run: 
 
 
 @pytest.mark.parametrize("cancel", [False, True])
-def test_reprojection_fits_in_the_background_with_progress_and_cancel(fresh_run: Path,
-                                                                     cancel: bool) -> None:
+def test_reprojection_fits_in_the_background_with_progress_and_cancel(fresh_run: Path, cancel: bool,
+                                                                     monkeypatch) -> None:
     app = App(ViewConfig(run=fresh_run, port=0, projection="pca", patches=5), start_fit=False)
     ws = WsClient(app.url)
     try:
         s = _session(app)
         assert app.fit is None and s.st.params.method == "pca" and not s.gui_cancel_fit.visible
-        gates: list = []
-        start = BackgroundFit.start
-
-        def gated_start(fit: BackgroundFit) -> BackgroundFit:
-            gates.append(_gate(fit))
-            return start(fit)
-
-        BackgroundFit.start = gated_start  # type: ignore[method-assign]
-        try:
-            ws.set(s.gui_method, "umap")
-            ws.set(s.gui_nn, 9)
-            wait_for(lambda: (s.gui_method.value, s.gui_nn.value) == ("umap", 9), what="the GUI values")
-            ws.set(s.gui_apply, True)
-            wait_for(lambda: gates and gates[0][0].is_set(), timeout=FIT_TIMEOUT, what="the held fit")
-        finally:
-            BackgroundFit.start = start  # type: ignore[method-assign]
+        gates = _gate_every_fit(monkeypatch)
+        ws.set(s.gui_method, "umap")
+        ws.set(s.gui_nn, 9)
+        wait_for(lambda: (s.gui_method.value, s.gui_nn.value) == ("umap", 9), what="the GUI values")
+        ws.set(s.gui_apply, True)
+        wait_for(lambda: gates and gates[0][0].is_set(), timeout=FIT_TIMEOUT, what="the held fit")
         fit = s.fit
         want = ProjectionParams(method="umap", n_neighbors=9, min_dist=app.cfg.min_dist, seed=app.cfg.seed)
         assert fit is not None and fit.params == want and not fit.done
@@ -189,7 +193,8 @@ def test_the_page_shows_the_fraction_and_its_cancel_button_stops_the_fit(fresh_r
         assert not button.is_visible()
 
 
-def test_a_superseded_reprojection_is_cancelled_and_never_swapped_in(fresh_run: Path) -> None:
+def test_a_superseded_reprojection_is_cancelled_and_never_swapped_in(fresh_run: Path,
+                                                                    monkeypatch) -> None:
     """Apply UMAP (held at its first epoch), then Apply UMAP with 9 neighbours: the first fit
     is cancelled, and its end neither swaps it in, nor says so, nor hides the second fit's
     cancel button; the second is swapped in when it ends."""
@@ -204,29 +209,19 @@ def test_a_superseded_reprojection_is_cancelled_and_never_swapped_in(fresh_run: 
             return SimpleNamespace(remove=lambda: None, body="")
 
         s.client.add_notification = note  # type: ignore[method-assign]
-        gates: list = []
-        start = BackgroundFit.start
-
-        def gated_start(fit: BackgroundFit) -> BackgroundFit:
-            gates.append(_gate(fit))
-            return start(fit)
-
-        BackgroundFit.start = gated_start  # type: ignore[method-assign]
-        try:
-            ws.set(s.gui_method, "umap")
-            wait_for(lambda: s.gui_method.value == "umap", what="the GUI value")
-            ws.set(s.gui_apply, True)
-            wait_for(lambda: len(gates) == 1 and gates[0][0].is_set(), timeout=FIT_TIMEOUT,
-                     what="the first held fit")
-            first = s.fit
-            ws.set(s.gui_nn, 9)
-            wait_for(lambda: s.gui_nn.value == 9, what="the GUI value")
-            ws.set(s.gui_apply, True)
-            assert first.wait(CANCEL_BOUND_S) and first.cancelled  # superseded: cancelled
-            wait_for(lambda: len(gates) == 2 and gates[1][0].is_set(), timeout=FIT_TIMEOUT,
-                     what="the second held fit")
-        finally:
-            BackgroundFit.start = start  # type: ignore[method-assign]
+        gates = _gate_every_fit(monkeypatch)
+        ws.set(s.gui_method, "umap")
+        wait_for(lambda: s.gui_method.value == "umap", what="the GUI value")
+        ws.set(s.gui_apply, True)
+        wait_for(lambda: len(gates) == 1 and gates[0][0].is_set(), timeout=FIT_TIMEOUT,
+                 what="the first held fit")
+        first = s.fit
+        ws.set(s.gui_nn, 9)
+        wait_for(lambda: s.gui_nn.value == 9, what="the GUI value")
+        ws.set(s.gui_apply, True)
+        assert first.wait(CANCEL_BOUND_S) and first.cancelled  # superseded: cancelled
+        wait_for(lambda: len(gates) == 2 and gates[1][0].is_set(), timeout=FIT_TIMEOUT,
+                 what="the second held fit")
         second = s.fit
         assert second is not first and second.params.n_neighbors == 9
         time.sleep(0.5)  # the first fit's on_done callback has run on the event loop by now

@@ -49,6 +49,7 @@ class PrototypeSet:
     origin: str = ""  # the file it came from
     also: tuple[str, ...] = ()  # other sources whose prototypes are the very same states
     filled: np.ndarray | None = None  # bool [P]: given by the missing-class rule (None: none)
+    trust: tuple[dict | None, ...] = ()  # per prototype: its record's ``trust`` (``ppa trust``)
 
     def __len__(self) -> int:
         return int(len(self.index))
@@ -85,20 +86,26 @@ class PrototypeSet:
             return self
         index, label, k = list(self.index), list(self.label), list(self.k)
         filled = list(self.is_filled)
+        trust = [self.trust_of(j) for j in range(len(self))]
         for r in rows:
             c, i = int(r["class"]), int(r["index"])
             hole = next((p for p, (ip, cp) in enumerate(zip(index, label, strict=True))
                          if ip < 0 and cp == c), None)
             if hole is not None:
-                index[hole], filled[hole] = i, True
+                index[hole], filled[hole], trust[hole] = i, True, r.get("trust") or None
             else:
                 k.append(sum(1 for cp in label if cp == c))
                 index.append(i)
                 label.append(c)
                 filled.append(True)
+                trust.append(r.get("trust") or None)
         return PrototypeSet(self.source, np.asarray(index, np.int64), np.asarray(label, np.int64),
                             np.asarray(k, np.int64), self.origin, self.also,
-                            np.asarray(filled, bool))
+                            np.asarray(filled, bool), tuple(trust))
+
+    def trust_of(self, k: int) -> dict | None:
+        """Prototype ``k``'s trust figures as ``ppa trust`` stored them, or ``None``."""
+        return self.trust[k] if 0 <= k < len(self.trust) else None
 
 
 @dataclass
@@ -193,7 +200,9 @@ def _read_prototypes(path: Path, source: str, n: int) -> PrototypeSet:
     if bad.any():
         raise ValueError(f"{path}: prototype index {int(index[bad][0])} is outside the dataset ({n} rows)")
     filled = np.array([bool(r.get("filled", False)) for r in rows], bool)
-    return PrototypeSet(source, index, label, k, str(path), filled=filled if filled.any() else None)
+    trust = tuple((r.get("trust") or None) if isinstance(r.get("trust"), dict) else None for r in rows)
+    return PrototypeSet(source, index, label, k, str(path), filled=filled if filled.any() else None,
+                        trust=trust)
 
 
 def _filled_rows(path: Path, base: PrototypeSet) -> tuple[list[dict], str | None]:

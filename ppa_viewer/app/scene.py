@@ -5,7 +5,8 @@ Scene tree::
     /states                      point cloud of all states (class colours, greyed classes)
     /patches/class_<c>           translucent local-PCA discs of patches anchored in class c
     /prototypes/<k>/marker       grounded prototype k (clickable icosphere)
-    /prototypes/<k>/frame        its frame, standing above the marker
+    /prototypes/<k>/frame        its frame, clear of the cloud, facing the camera (clickable)
+    /prototypes/<k>/leader       the line from the marker to its frame
     /prototypes/<k>/theta_q      learned proxy (ppa set only), /theta_m its momentum twin
     /prototypes/<k>/arrows       theta_q -> theta_m -> prototype
     /selection/point, /outline   the clicked state (bright, dark-rimmed); /nearest its prototype
@@ -21,13 +22,16 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
+from ppa_viewer.app.frame_layout import ball_box, frame_centres, half_diagonal
 from ppa_viewer.app.state import ViewerState
 
 FRAME_W = 0.36
 TRAJ_WINDOW = 15  # steps either side of the shown state drawn bold
-# viser draws images OpenCV-style (rows along local +Y, seen from local -Z): a quarter turn
-# of -90 degrees about X stands the image up (top towards +Z), readable from the -Y side
+# viser draws images OpenCV-style (rows along local +Y, seen from local -Z), as its camera
+# looks (+Z forward, +Y down): an image turned as the camera is faces it, upright. Before the
+# camera is known, a quarter turn of -90 degrees about X stands it up, readable from -Y
 UP_WXYZ = (np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0)
+FRAME_BORDER = 5  # pixels of class colour around a frame (:func:`framed`)
 
 
 SELECTED_RGB = (255, 230, 0)  # the clicked state: bright yellow, in no class palette
@@ -40,23 +44,16 @@ def selected_radius(point_size: float) -> float:
     return max(2.5 * point_size, SELECTED_MIN_RADIUS)
 
 
-def frame_box(pos: np.ndarray, img_shape: tuple[int, ...]) -> tuple[np.ndarray, float, float]:
-    """Centre, width and height of a prototype's frame standing above its marker at ``pos``."""
-    h = FRAME_W * img_shape[0] / img_shape[1]
-    return np.asarray(pos, np.float64) + np.array([0.0, 0.0, 0.06 + h / 2]), FRAME_W, h
-
-
-def frame_corners(centre: np.ndarray, w: float, h: float) -> np.ndarray:
-    """The 4 corners of an upright frame (in the world's x-z plane, as :data:`UP_WXYZ` turns it)."""
-    dx, dz = np.array([w / 2, 0.0, 0.0]), np.array([0.0, 0.0, h / 2])
-    return np.stack([centre - dx - dz, centre + dx - dz, centre - dx + dz, centre + dx + dz])
+def frame_size(img_shape: tuple[int, ...]) -> tuple[float, float]:
+    """Width and height (scene units) of a prototype frame of image shape ``img_shape``."""
+    return FRAME_W, FRAME_W * img_shape[0] / img_shape[1]
 
 
 def _darker(rgb: np.ndarray, f: float = 0.6) -> tuple[int, int, int]:
     return tuple(int(v * f) for v in rgb)  # type: ignore[return-value]
 
 
-def framed(img: np.ndarray, rgb: np.ndarray, px: int = 5) -> np.ndarray:
+def framed(img: np.ndarray, rgb: np.ndarray, px: int = FRAME_BORDER) -> np.ndarray:
     """The frame with a border in its class colour (white frames vanish on a white scene)."""
     out = np.empty((img.shape[0] + 2 * px, img.shape[1] + 2 * px, 3), np.uint8)
     out[:] = np.asarray(rgb, np.uint8)
@@ -77,6 +74,8 @@ class SceneDrawer:
         self.show_proxies = True
         self.show_markers = True
         self.on_proto_click: Callable[[int], object] | None = None
+        self.frame_handles: dict[int, viser.ImageHandle] = {}  # prototype k -> its frame
+        self.camera_wxyz: tuple[float, float, float, float] | None = None  # the frames face it
 
     # -- states
     def draw_states(self) -> None:
@@ -110,6 +109,7 @@ class SceneDrawer:
         for h in self.proto_handles:
             h.remove()
         self.proto_handles = []
+        self.frame_handles = {}
         st = self.st
         p = st.protos
         if p is None:
@@ -117,6 +117,8 @@ class SceneDrawer:
         pos = st.prototype_positions()
         prox = st.proxy_positions() if self.show_proxies else None
         ds = st.data.ds
+        layout = self.frame_layout()
+        wxyz = self.camera_wxyz or UP_WXYZ
         for k in range(len(p)):
             if not p.valid[k]:
                 continue
@@ -127,11 +129,16 @@ class SceneDrawer:
                                              subdivisions=2, position=pos[k])
                 self._bind_click(m, k)
                 self.proto_handles.append(m)
-            if self.show_frames and ds.has_frames:
+            if layout is not None:
+                centres, w, h = layout
                 img = framed(ds.frame(int(p.index[k])), col)
-                centre, w, h = frame_box(pos[k], img.shape)
-                self.proto_handles.append(self.scene.add_image(
-                    f"{base}/frame", img, w, h, format="jpeg", wxyz=UP_WXYZ, position=centre))
+                fr = self.scene.add_image(f"{base}/frame", img, w, h, format="jpeg", wxyz=wxyz,
+                                          position=centres[k])
+                self._bind_click(fr, k)
+                self.frame_handles[k] = fr
+                self.proto_handles += [fr, self.scene.add_line_segments(
+                    f"{base}/leader", np.stack([pos[k], centres[k]])[None].astype(np.float32),
+                    tuple(int(v) for v in col), thickness=1.5, thickness_units="screen")]
             if prox is not None and k < len(prox[0]) and not p.is_filled[k]:  # a filled one has no proxy
                 q, mm = prox[0][k], prox[1][k]
                 for name, xyz, f in (("theta_q", q, 0.45), ("theta_m", mm, 0.75)):
@@ -143,6 +150,31 @@ class SceneDrawer:
                 self.proto_handles.append(self.scene.add_arrows(
                     f"{base}/arrows", arrows, colors=_darker(col, 0.5), shaft_radius=0.006,
                     head_radius=0.016, head_length=0.03))
+
+    def frame_layout(self, frame_side: int | None = None
+                     ) -> tuple[np.ndarray, float, float] | None:
+        """``(centres [P, 3], w, h)`` of the prototype frames (:mod:`.frame_layout`), or
+        ``None`` when none is drawn. ``frame_side``: see :meth:`extent_points`."""
+        st = self.st
+        p = st.protos
+        if p is None or not p.valid.any() or not self.show_frames or not st.data.ds.has_frames:
+            return None
+        shape = ((frame_side, frame_side) if frame_side else
+                 st.data.ds.frame(int(p.index[p.valid][0])).shape)
+        w, h = frame_size((shape[0] + 2 * FRAME_BORDER, shape[1] + 2 * FRAME_BORDER))
+        centres = np.zeros((len(p), 3))
+        centres[p.valid] = frame_centres(st.coords, st.prototype_positions()[p.valid],
+                                         half_diagonal(w, h))
+        return centres, w, h
+
+    def face_camera(self, wxyz: tuple[float, float, float, float]) -> None:
+        """Turn every frame to the camera's orientation ``wxyz`` (viser's, OpenCV)."""
+        wxyz = tuple(float(v) for v in wxyz)
+        if self.camera_wxyz is not None and np.allclose(wxyz, self.camera_wxyz, atol=1e-4):
+            return
+        self.camera_wxyz = wxyz  # type: ignore[assignment]
+        for h in self.frame_handles.values():
+            h.wxyz = wxyz
 
     def extent_points(self, frame_side: int | None = None) -> np.ndarray:
         """Everything the camera must see: states, prototype frames' corners, proxies. [n, 3].
@@ -156,11 +188,10 @@ class SceneDrawer:
         if p is not None and p.valid.any():
             pos = st.prototype_positions()[p.valid]
             parts.append(pos)
-            if self.show_frames and st.data.ds.has_frames:
-                shape = ((frame_side, frame_side) if frame_side else
-                         st.data.ds.frame(int(p.index[p.valid][0])).shape)
-                shape = (shape[0] + 10, shape[1] + 10)  # with the border :func:`framed` adds
-                parts += [frame_corners(*frame_box(x, shape)) for x in pos]
+            layout = self.frame_layout(frame_side)
+            if layout is not None:  # a frame turns with the camera inside its ball
+                a = half_diagonal(layout[1], layout[2])
+                parts += [ball_box(c, a) for c in layout[0][p.valid]]
             prox = st.proxy_positions() if self.show_proxies else None
             if prox is not None:
                 parts += [prox[0], prox[1]]

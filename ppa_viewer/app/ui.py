@@ -15,7 +15,10 @@ from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 
 from ppa_viewer.app.background import BackgroundFit
 from ppa_viewer.app.camera import CameraFit, fit_camera, free_fraction
+from ppa_viewer.app.compare import compare_markdown
+from ppa_viewer.app.curate import CuratePanel
 from ppa_viewer.app.export import client_scene_html
+from ppa_viewer.app.gallery import gallery_js, parse_pick, picture_html
 from ppa_viewer.app.hints import (
     NO_FRAME_YET,
     legend_html,
@@ -25,6 +28,7 @@ from ppa_viewer.app.hints import (
 )
 from ppa_viewer.app.live import LiveRunner
 from ppa_viewer.app.panel_probe import PANEL_MARK_HTML, parse_drawn, parse_free, probe_js
+from ppa_viewer.app.prototype_panel import find_prototype, prototype_markdown, prototype_title
 from ppa_viewer.app.scene import SceneDrawer
 from ppa_viewer.app.state import (
     Panel,
@@ -67,6 +71,7 @@ class ClientSession:
         self.selection = np.zeros(0, np.int64)
         self.traj_rows: np.ndarray | None = None
         self.nearest: int | None = None
+        self.proto_selected: int | None = None  # the prototype (position in the set) shown
         self.timings: list[float] = []
         self.last_fit: CameraFit | None = None  # the camera pose last set by :meth:`fit_view`
         self.panel_free: tuple[float, float] | None = None  # measured by the page (panel_probe)
@@ -186,6 +191,11 @@ class ClientSession:
         # viser internal, pinned <1.2 in pyproject.toml: _websock_connection, _messages, _impl
         self.client._websock_connection.queue_message(
             _messages.RunJavascriptMessage(source=probe_js(self._gui_probe._impl.uuid)))
+        # a click on a gallery picture comes back here (gallery.py)
+        self._gui_pick = gui.add_text("gallery pick", "", visible=False)
+        self._gui_pick.on_update(self._on_gallery_pick)
+        self.client._websock_connection.queue_message(
+            _messages.RunJavascriptMessage(source=gallery_js(self._gui_pick._impl.uuid)))
         tabs = gui.add_tab_group()
         with tabs.add_tab("State", viser.Icon.POINTER):
             self.gui_frame = gui.add_image(placeholder_frame(NO_FRAME_YET), label="frame", format="jpeg")
@@ -237,8 +247,12 @@ class ClientSession:
             for h in (self.gui_show_frames, self.gui_show_proxies):
                 h.on_update(self._on_proto_display)
             self.gallery = gui.add_folder("Gallery")
-            self._gallery_items: list[viser.GuiInputHandle | viser.GuiImageHandle] = []
+            self._gallery_items: list[viser.GuiMarkdownHandle | viser.GuiHtmlHandle] = []
             self._fill_gallery()
+        with tabs.add_tab("Compare", viser.Icon.SCALE):
+            self.gui_compare = gui.add_markdown(compare_markdown(st.data))
+        with tabs.add_tab("Curate", viser.Icon.HAND_FINGER):
+            self.curate = CuratePanel(self)
         with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
             gui.add_markdown("Shift-drag a box in the scene to select states.")
             self.gui_sel = gui.add_markdown("_no selection_")
@@ -276,7 +290,7 @@ class ClientSession:
                 i = int(p.index[k])
                 label = f"{names[k]} · black box: {format_action(ds, i)}"
                 img = ds.frame(i) if ds.has_frames else np.full((64, 64, 3), 200, np.uint8)
-                self._gallery_items.append(self.client.gui.add_image(img, label=label, format="jpeg"))
+                self._gallery_items.append(self.client.gui.add_html(picture_html(img, k, label)))
 
     def live_names(self) -> list[str]:
         p = self.st.protos
@@ -346,7 +360,9 @@ class ClientSession:
             self._refit_pending = True
 
     async def _on_camera(self, _: viser.CameraHandle) -> None:
-        """A camera report from the page: a refit waiting for the fitted pose runs now."""
+        """A camera report from the page: the frames turn to face it; a refit waiting for
+        the fitted pose runs now."""
+        self.draw.face_camera(tuple(self.client.camera.wxyz))
         if self._refit_pending and self._at_last_fit():
             self.fit_view()
 
@@ -399,11 +415,19 @@ class ClientSession:
         self.draw.show_proxies = bool(self.gui_show_proxies.value)
         self.draw.draw_prototypes()
 
-    async def select_prototype(self, k: int) -> None:
+    async def select_prototype(self, k: int) -> Panel | None:
+        """Select prototype ``k`` of the current set (a click on its frame, marker, proxy or
+        gallery picture): the State tab names it and shows its trust figures."""
         self._last_node_click = time.monotonic()
         p = self.st.protos
-        if p is not None and p.valid[k]:
-            await self.show_state_async(int(p.index[k]))
+        if find_prototype(p, k) is None:
+            return None
+        return await self.show_state_async(int(p.index[k]), proto=int(k))
+
+    async def _on_gallery_pick(self, _: viser.GuiEvent) -> None:
+        k = parse_pick(self._gui_pick.value)
+        if k is not None:
+            await self.select_prototype(k)
 
     def _register_scene_events(self) -> None:
         @self.client.scene.on_click()
@@ -435,18 +459,22 @@ class ClientSession:
     # ------------------------------------------------------------- panel
     def show_state(self, i: int) -> Panel:
         self.st.selected = int(i)
+        self.proto_selected = None
         panel = self.st.panel(int(i))
         self.show_panel(panel)
         return panel
 
-    async def show_state_async(self, i: int, wait_s: float = 0.15) -> Panel | None:
+    async def show_state_async(self, i: int, wait_s: float = 0.15,
+                               proto: int | None = None) -> Panel | None:
         """:meth:`show_state` off the event loop; a loading placeholder if it takes a while.
 
         The frame and the explanation are fetched in a worker thread (the first explanation
         may load a PW-Net); when that takes more than ``wait_s``, the frame slot and the panel
         say so meanwhile. Returns ``None`` when another state was picked in between.
+        ``proto``: the prototype (position in the set) this state is shown as.
         """
         self.st.selected = int(i)
+        self.proto_selected = proto
         loop = asyncio.get_running_loop()
         pending = loop.call_later(wait_s, self.show_loading, int(i))
         try:
@@ -479,8 +507,15 @@ class ClientSession:
         with self.client.atomic():
             if ds.has_frames:
                 self.gui_frame.image = ds.frame(panel.index) if frame is None else frame
-            self.gui_frame.label = f"state {panel.index}: {panel.class_name}"
-            self.gui_panel.content = panel.markdown
+            k, p = self.proto_selected, self.st.protos
+            if k is not None and p is not None and find_prototype(p, k) == k \
+                    and int(p.index[k]) == panel.index:
+                self.gui_frame.label = f"{prototype_title(self.st.data, p, k)}: state {panel.index}"
+                self.gui_panel.content = (prototype_markdown(self.st.data, p, k) + "\n\n---\n\n"
+                                          + panel.markdown)
+            else:
+                self.gui_frame.label = f"state {panel.index}: {panel.class_name}"
+                self.gui_panel.content = panel.markdown
             self.draw.draw_selection(panel.index, self.nearest)
             new_rows = None if self.traj_rows is not None and panel.index in self.traj_rows else \
                 episode_rows(ds, panel.episode)

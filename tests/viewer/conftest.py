@@ -10,6 +10,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import msgspec
@@ -89,13 +90,21 @@ class WsClient:
         self.ws.close()
 
 
-@pytest.fixture()
-def served(syn_run: Path) -> Iterator[tuple[App, WsClient]]:
-    app = App(ViewConfig(run=syn_run, port=0, projection="pca", patches=5))
+@contextmanager
+def serving(run: Path, **view: object) -> Iterator[tuple[App, WsClient, object]]:
+    """Serve ``run`` (PCA, 5 patches, ``ViewConfig`` fields in ``view``) to one
+    :class:`WsClient`; yields ``(app, client, its session)`` and stops both."""
+    app = App(ViewConfig(run=run, port=0, **{"projection": "pca", "patches": 5, **view}))  # type: ignore[arg-type]
     client = WsClient(app.url)
-    wait_for(lambda: len(app.sessions) == 1, what="the client session")
     try:
-        yield app, client
+        wait_for(lambda: len(app.sessions) == 1, what="the client session")
+        yield app, client, next(iter(app.sessions.values()))
     finally:
         client.close()
         app.stop()
+
+
+@pytest.fixture()
+def served(syn_run: Path) -> Iterator[tuple[App, WsClient]]:
+    with serving(syn_run) as (app, client, _):
+        yield app, client

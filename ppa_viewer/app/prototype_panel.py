@@ -26,7 +26,11 @@ def not_measured(run_dir: Path) -> str:
 
 
 def _num(v: object, digits: int = 2) -> str:
-    return "—" if not isinstance(v, int | float) or v != v else f"{float(v):.{digits}f}"
+    """A figure, or "not measurable" (``ppa trust`` stores ``null`` where a figure has no
+    states to count: no held-out state of the class, or none nearest this prototype)."""
+    if not isinstance(v, int | float) or v != v:
+        return "not measurable"
+    return f"{float(v):.{digits}f}"
 
 
 def trust_rows(t: dict | None, class_name: str, run_dir: Path) -> list[str]:
@@ -43,10 +47,10 @@ def trust_rows(t: dict | None, class_name: str, run_dir: Path) -> list[str]:
     seeds, agree = t.get("seeds"), t.get("seeds_agreeing")
     if seeds:
         support = (f"{_num(t.get('seed_support'))} — {agree} of {seeds} seeds ground a "
-                   f"{class_name} prototype within ρ = {t.get('radius')}·r of it; "
+                   f"prototype of {class_name} within ρ = {t.get('radius')}·r of it; "
                    f"{t.get('same_state_seeds')} the very same state")
     else:
-        support = "— (no seed draw)"
+        support = "not measurable (no seed drawn)"
     return [f"| seed support | {support} |",
             f"| typicality | {_num(t.get('typicality'))} — share of {class_name}'s training "
             f"states at least as far from the class mean |",
@@ -71,7 +75,7 @@ def prototype_markdown(data: RunData, protos: PrototypeSet, k: int) -> str:
     filled = " (filled by the missing-class rule)" if protos.is_filled[k] else ""
     out = [f"### {prototype_title(data, protos, k).capitalize()}",
            f"set **{protos.name}**, {cname} #{int(protos.k[k])}{filled} — state {i}", "",
-           "| how far to trust it | |", "|---|---|",
+           "| trust | |", "|---|---|",
            *trust_rows(protos.trust_of(k), cname, data.run_dir)]
     return "\n".join(out)
 

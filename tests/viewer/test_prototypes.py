@@ -148,7 +148,8 @@ def test_a_frame_click_selects_its_prototype_with_trust(trusted) -> None:
     # a prototype whose coverage was not measurable says so, not 0
     loop = app.server.get_event_loop()
     asyncio.run_coroutine_threadsafe(s.select_prototype(2), loop).result(10)
-    assert _panel_has(s, "| coverage | — ", "| typicality | 1.00")
+    assert _panel_has(s, "| coverage | not measurable — ", "| purity | not measurable — ",
+                      "| typicality | 1.00")
     # a plain state click leaves prototype mode
     i = next(i for i in range(77, len(ds)) if i not in set(p.index.tolist()))
     time.sleep(0.35)  # a scene click right after a node click is taken as that node's

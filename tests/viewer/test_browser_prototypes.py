@@ -16,7 +16,7 @@ from ppa_viewer.app.state import project_to_screen
 from .browser import CHROMIUM, camera_settled, dismiss_notifications, viewer_page
 from .conftest import wait_for
 from .test_compare import compare_run
-from .test_prototypes import TRUST
+from .test_prototypes import TRUST, add_trust
 
 SHOTS = Path(__file__).parent / "screenshots"
 LOOK = {"point_size": 0.03, "patches": 0}
@@ -28,13 +28,7 @@ pytestmark = [pytest.mark.slow,
 
 def full_run(syn_run: Path, dest: Path) -> Path:
     """The synthetic run with stored numbers (test_compare) and trust records on ppa's set."""
-    run = compare_run(syn_run, dest)
-    path = run / "discovery" / "prototypes.json"
-    recs = json.loads(path.read_text())
-    for r, t in zip(recs, TRUST, strict=True):
-        r["trust"] = t
-    path.write_text(json.dumps(recs))
-    return run
+    return add_trust(compare_run(syn_run, dest))
 
 
 def shown(page, text: str, timeout_ms: int = 30_000) -> None:

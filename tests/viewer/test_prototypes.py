@@ -30,7 +30,11 @@ TRUST = [{"seeds": 5, "seeds_agreeing": 4, "seed_support": 0.8, "same_state_seed
 
 def trusted_run(syn_run: Path, dest: Path) -> Path:
     """A copy of the synthetic run whose ppa prototypes carry trust records (kmeans' do not)."""
-    run = shutil.copytree(syn_run, dest, ignore=shutil.ignore_patterns("cache"))
+    return add_trust(shutil.copytree(syn_run, dest, ignore=shutil.ignore_patterns("cache")))
+
+
+def add_trust(run: Path) -> Path:
+    """Write :data:`TRUST` into the records of ``run``'s discovery/prototypes.json."""
     path = run / "discovery" / "prototypes.json"
     recs = json.loads(path.read_text())
     for r, t in zip(recs, TRUST, strict=True):

@@ -21,7 +21,8 @@ import numpy as np
 import viser
 
 from core.errors import PPAError
-from ppa_viewer.app.data import RunData
+from ppa_viewer.app.data import RunData, read_prototypes, with_set
+from ppa_viewer.app.scene import selected_radius
 
 if TYPE_CHECKING:
     from ppa_viewer.app.ui import ClientSession
@@ -198,6 +199,18 @@ class CuratePanel:
         self.gui_save.on_click(self._on_save)
         self.gui_status = gui.add_markdown("")
 
+    def draw_marked(self) -> None:
+        """Ring every marked state in the scene (``/curation/marked/<row>``, class colour)."""
+        scene, st = self.s.client.scene, self.s.st
+        scene.remove_by_name("/curation")
+        if self.cur is None:
+            return
+        r = 1.8 * selected_radius(st.point_size)
+        for i in self.cur.rows():
+            col = tuple(int(v) for v in st.palette[int(st.data.ds.labels[i]) % len(st.palette)])
+            scene.add_icosphere(f"/curation/marked/{i}", radius=r, color=col, wireframe=True,
+                                subdivisions=1, position=st.coords[i], cast_shadow=False)
+
     async def browse(self, step: int) -> int | None:
         """Select the state ``step`` places along the chosen class (0: its most typical)."""
         assert self.cur is not None
@@ -226,6 +239,7 @@ class CuratePanel:
             msg = f"**Not marked:** {e}"
         self.gui_marked.content = self.cur.markdown()
         self.gui_status.content = msg
+        self.draw_marked()
         return msg
 
     async def _on_mark(self, _: viser.GuiEvent) -> None:
@@ -236,6 +250,7 @@ class CuratePanel:
         i = self.s.st.selected
         ok = i is not None and self.cur.unmark(i)
         self.gui_marked.content = self.cur.markdown()
+        self.draw_marked()
         self.gui_status.content = f"unmarked state {i}" if ok else "**Not unmarked:** the selected state is not marked"
 
     async def save(self) -> Path | None:
@@ -250,10 +265,13 @@ class CuratePanel:
             return None
         finally:
             self.gui_save.disabled = False
-        run = self.s.st.data.run_dir
+        data = self.s.st.data
+        name = with_set(data, read_prototypes(path, "human", len(data.ds)))
+        self.s.gui_source.options = tuple(data.prototype_sets)
         self.gui_status.content = (f"Saved {len(self.cur.rows())} prototypes by "
-                                   f"{self.gui_who.value.strip()} to `{path}`. Train on them: "
-                                   f"`ppa pwnet {run} --prototypes human`")
+                                   f"{self.gui_who.value.strip()} to `{path}` (prototype set "
+                                   f"'{name}' in the Prototypes tab). Train on them: "
+                                   f"`ppa pwnet {data.run_dir} --prototypes human`")
         return path
 
     async def _on_save(self, _: viser.GuiEvent) -> None:

@@ -183,7 +183,8 @@ class RunData:
                        prototype_sets=sets, notes=list(self.notes))
 
 
-def _read_prototypes(path: Path, source: str, n: int) -> PrototypeSet:
+def read_prototypes(path: Path, source: str, n: int) -> PrototypeSet:
+    """The prototype set ``source`` stored at ``path``, checked against a dataset of ``n`` rows."""
     rows = read_prototype_rows(path)
     index = np.array([int(r.get("index", -1)) for r in rows], dtype=np.int64)
     label = np.array([int(r.get("class", -1)) for r in rows], dtype=np.int64)
@@ -283,7 +284,7 @@ def load_run(run_dir: str | Path, max_states: int | None = None, subsample: int 
         if (disc / "patches.npz").exists():
             data.patches = PatchArrays.load(disc / "patches.npz")
         if (disc / "prototypes.json").exists():
-            base = _read_prototypes(disc / "prototypes.json", "ppa", n)
+            base = read_prototypes(disc / "prototypes.json", "ppa", n)
             pw_ppa = run_dir / "pwnet" / "ppa" / "prototypes.json"
             if pw_ppa.exists():
                 rows, note = _filled_rows(pw_ppa, base)
@@ -300,7 +301,7 @@ def load_run(run_dir: str | Path, max_states: int | None = None, subsample: int 
             f = sub / "prototypes.json"
             if f.exists() and sub.name not in data.prototype_sets:
                 try:
-                    data.prototype_sets[sub.name] = _read_prototypes(f, sub.name, n)
+                    data.prototype_sets[sub.name] = read_prototypes(f, sub.name, n)
                 except (OSError, ValueError, PPAError) as e:
                     data.notes.append(f"{f}: {e}")
     data.prototype_sets, data.set_aliases = merge_identical(data.prototype_sets)
@@ -312,6 +313,16 @@ def load_run(run_dir: str | Path, max_states: int | None = None, subsample: int 
         data.notes.append(f"showing a random {len(rows):,} of {n_total:,} states (--subsample "
                           f"{subsample}, seed {seed}; every prototype kept)")
     return data
+
+
+def with_set(data: RunData, p: PrototypeSet) -> str:
+    """Offer ``p`` (a set saved while the viewer runs) under its source's name, replacing a
+    set of that name; returns the name. The dicts are replaced, not changed in place: no
+    reader iterating them sees them change size, and no other entry is renamed (a set that
+    grounds the very states of another is offered beside it, not merged, until a restart)."""
+    data.prototype_sets = {**data.prototype_sets, p.source: p}
+    data.set_aliases = {**data.set_aliases, p.source: p.source}
+    return p.source
 
 
 def merge_identical(sets: dict[str, PrototypeSet]) -> tuple[dict[str, PrototypeSet], dict[str, str]]:

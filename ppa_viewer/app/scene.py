@@ -13,6 +13,7 @@ Scene tree::
     /selection/box               states picked with shift-drag
     /trajectory/line, /current   the clicked state's episode and the step being shown
     /live/agent, /live/trail     the live agent's position and recent path
+    /curation/marked/<row>       states marked as prototypes in the Curate tab (curate.py)
 """
 
 from __future__ import annotations

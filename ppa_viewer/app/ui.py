@@ -400,6 +400,7 @@ class ClientSession:
                              self.st.selected, self.nearest, self.traj_rows if self.gui_traj.value else None)
         if len(self.selection):
             self.draw.draw_box_selection(self.selection)
+        self.curate.draw_marked()
 
     async def _on_source(self, _: viser.GuiEvent) -> None:
         if self.gui_source.value not in self.st.data.prototype_sets:

@@ -191,6 +191,16 @@ def isolated_visible_point(session, cam, margin: float = 0.15) -> int:
     nuv, _ = project_to_screen(np.vstack(nodes), cam.position, cam.wxyz, cam.fov, cam.aspect)
     if len(nuv):
         ok &= np.linalg.norm(uv[:, None] - nuv[None], axis=2).min(1) > 0.05
+    # nor under a prototype's frame (clickable too): outside the screen disc of its ball
+    layout = session.draw.frame_layout()
+    if layout is not None:
+        from ppa_viewer.app.frame_layout import half_diagonal
+
+        centres = layout[0][session.st.protos.valid]
+        fuv, _ = project_to_screen(centres, cam.position, cam.wxyz, cam.fov, cam.aspect)
+        depth = np.linalg.norm(centres - np.asarray(cam.position), axis=1)
+        r = half_diagonal(layout[1], layout[2]) / (depth * 2 * np.tan(cam.fov / 2))  # of the height
+        ok &= (np.linalg.norm(uv[:, None] - fuv[None], axis=2) > r[None] * 1.2 + 0.02).all(1)
     cand = np.flatnonzero(ok)
     d = np.linalg.norm(uv[cand, None] - uv[None, cand], axis=2) + np.eye(len(cand)) * 9
     return int(cand[np.argmax(d.min(1))])

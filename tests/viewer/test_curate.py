@@ -130,9 +130,18 @@ def test_a_set_curated_with_the_controls_is_saved_and_trained(cp_master, tmp_pat
             _wait_status(s, f"marked state {want[1]} as a '{name}' prototype")
             picks += want[:2]
         assert f"| {ds.class_names[1]} | {picks[2]}, {picks[3]} (2/2) |" in cp.gui_marked.content
+        names = s.client.scene._handle_from_node_name
+        for i in picks:  # the marked states are ringed in the scene
+            np.testing.assert_allclose(names[f"/curation/marked/{i}"].position, s.st.coords[i], atol=1e-6)
         ws.set(cp.gui_save, True)
         _wait_status(s, "Saved 4 prototypes by Ada to")
         assert f"`ppa pwnet {run} --prototypes human`" in cp.gui_status.content
+        # the saved set is offered at once, and shows the picks
+        assert "human" in s.gui_source.options
+        assert s.st.data.prototype_sets["human"].index.tolist() == picks
+        ws.set(s.gui_source, "human")
+        wait_for(lambda: s.st.source == "human" and len(s._gallery_items) == 4, what="the human set")
+        np.testing.assert_allclose(names["/prototypes/3/marker"].position, s.st.coords[picks[3]], atol=1e-6)
     path = run / "pwnet" / "human" / "prototypes.json"
     doc = json.loads(path.read_text())
     assert doc["curation"]["curator"] == "Ada" and doc["curation"]["picked"] == 4
@@ -150,3 +159,42 @@ def test_a_set_curated_with_the_controls_is_saved_and_trained(cp_master, tmp_pat
     from core.pwnet.sources.human import curation_of
 
     assert curation_of(path)["curator"] == "Ada"  # kept where ppa pwnet puts it
+
+
+def test_saving_does_not_block_the_event_loop(syn_run, tmp_path, monkeypatch) -> None:
+    """While the set is written (here held back until the test lets it go), clicks are served."""
+    import threading
+
+    run = curation_run(syn_run, tmp_path / "run", k=1)
+    release, started = threading.Event(), threading.Event()
+    real = Curation.save
+
+    def slow_save(self, curator):
+        started.set()
+        assert release.wait(30), "never released"
+        return real(self, curator)
+
+    monkeypatch.setattr(Curation, "save", slow_save)
+    with serving(run) as (_, ws, s):
+        cp = s.curate
+        for c, name in enumerate(s.st.data.ds.class_names):
+            ws.set(cp.gui_class, name)
+            wait_for(lambda n=name: cp.gui_class.value == n, what=f"class {name}")
+            ws.set(cp.gui_browse, "most typical")
+            wait_for(lambda c=c: s.st.selected == int(cp.cur.class_rows(c)[0]), what="its state")
+            ws.set(cp.gui_mark, True)
+            _wait_status(s, "marked state")
+        ws.set(cp.gui_who, "Lin")
+        wait_for(lambda: cp.gui_who.value == "Lin", what="the name")
+        ws.set(cp.gui_save, True)
+        assert started.wait(10)
+        wait_for(lambda: cp.gui_save.disabled, what="the save button greyed out while saving")
+        i = 77
+        o = s.st.coords[i] + 2.0
+        ws.click(o, s.st.coords[i] - o)
+        wait_for(lambda: s.st.selected == i and f"**State {i}**" in s.gui_panel.content,
+                 what="a click served while the set is being saved")
+        assert not (run / "pwnet" / "human").exists()
+        release.set()
+        _wait_status(s, "Saved 3 prototypes by Lin")
+        assert not cp.gui_save.disabled

@@ -251,6 +251,36 @@ def panel_image(page, label_prefix: str):
     return best
 
 
+def shown(page, text: str, timeout_ms: int = 30_000) -> None:
+    """Wait until an element showing ``text`` is visible (viser keeps hidden copies of some)."""
+    page.get_by_text(text).filter(visible=True).first.wait_for(timeout=timeout_ms)
+
+
+def gui_input(page, handle):
+    """The <input> of a viser GUI input (its label points at the input's uuid)."""
+    uuid = handle._impl.uuid
+    return page.locator(f'label[for="{uuid}"]').locator(
+        "xpath=ancestor::*[.//input][1]").locator("input").first
+
+
+def scene_pixel(page, xyz: np.ndarray, cam) -> tuple[float, float]:
+    """Pixel position in the page of the scene point ``xyz`` seen by ``cam``."""
+    from ppa_viewer.app.state import project_to_screen
+
+    uv, front = project_to_screen(np.asarray(xyz, np.float64)[None], cam.position, cam.wxyz,
+                                  cam.fov, cam.aspect)
+    assert front[0]
+    box = page.locator("canvas").first.bounding_box()
+    return box["x"] + uv[0, 0] * box["width"], box["y"] + uv[0, 1] * box["height"]
+
+
+def clear_frame(s, cam) -> int:
+    """The prototype whose frame centre is nearest the camera (nothing drawn in front of it)."""
+    ks = sorted(s.draw.frame_handles)
+    d = [np.linalg.norm(np.asarray(s.draw.frame_handles[k].position) - cam.position) for k in ks]
+    return ks[int(np.argmin(d))]
+
+
 def shoot_docs(run: Path, out: Path, port: int = 0, prefix: str = "viewer") -> list[Path]:
     """Screenshots of a real run for the docs: load, click, greyed class, embedding, gallery, export."""
     from ppa_viewer.app.export import client_scene_html

@@ -11,9 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ppa_viewer.app.state import project_to_screen
-
-from .browser import CHROMIUM, camera_settled, dismiss_notifications, viewer_page
+from .browser import (
+    CHROMIUM,
+    camera_settled,
+    clear_frame,
+    dismiss_notifications,
+    gui_input,
+    scene_pixel,
+    shown,
+    viewer_page,
+)
 from .conftest import wait_for
 from .test_compare import compare_run
 from .test_prototypes import TRUST, add_trust
@@ -31,33 +38,6 @@ def full_run(syn_run: Path, dest: Path) -> Path:
     return add_trust(compare_run(syn_run, dest))
 
 
-def shown(page, text: str, timeout_ms: int = 30_000) -> None:
-    """Wait until an element showing ``text`` is visible (viser keeps hidden copies of some)."""
-    page.get_by_text(text).filter(visible=True).first.wait_for(timeout=timeout_ms)
-
-
-def gui_input(page, handle):
-    """The <input> of a viser GUI input (its label points at the input's uuid)."""
-    uuid = handle._impl.uuid
-    return page.locator(f'label[for="{uuid}"]').locator(
-        "xpath=ancestor::*[.//input][1]").locator("input").first
-
-
-def _pixel(page, xyz: np.ndarray, cam) -> tuple[float, float]:
-    uv, front = project_to_screen(np.asarray(xyz, np.float64)[None], cam.position, cam.wxyz,
-                                  cam.fov, cam.aspect)
-    assert front[0]
-    box = page.locator("canvas").first.bounding_box()
-    return box["x"] + uv[0, 0] * box["width"], box["y"] + uv[0, 1] * box["height"]
-
-
-def _clear_frame(s, cam) -> int:
-    """The prototype whose frame centre is nearest the camera (nothing drawn in front of it)."""
-    ks = sorted(s.draw.frame_handles)
-    d = [np.linalg.norm(np.asarray(s.draw.frame_handles[k].position) - cam.position) for k in ks]
-    return ks[int(np.argmin(d))]
-
-
 def test_frame_and_gallery_clicks_select_the_prototype(syn_run, tmp_path) -> None:
     SHOTS.mkdir(exist_ok=True)
     run = full_run(syn_run, tmp_path / "run")
@@ -70,8 +50,8 @@ def test_frame_and_gallery_clicks_select_the_prototype(syn_run, tmp_path) -> Non
         for h in s.draw.frame_handles.values():
             assert abs(float(np.dot(h.wxyz, cam.wxyz))) == pytest.approx(1.0, abs=1e-4)
         p, names = s.st.protos, s.st.data.ds.class_names
-        k = _clear_frame(s, cam)
-        x, y = _pixel(page, s.draw.frame_handles[k].position, cam)
+        k = clear_frame(s, cam)
+        x, y = scene_pixel(page, s.draw.frame_handles[k].position, cam)
         page.mouse.click(x, y)
         wait_for(lambda: s.proto_selected == k, what=f"the click on prototype {k}'s frame")
         cname = names[int(p.label[k])]

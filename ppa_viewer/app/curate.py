@@ -22,6 +22,7 @@ import viser
 
 from core.errors import PPAError
 from ppa_viewer.app.data import RunData, read_prototypes, with_set
+from ppa_viewer.app.hints import NO_FRAME_YET, placeholder_frame
 from ppa_viewer.app.scene import selected_radius
 
 if TYPE_CHECKING:
@@ -96,6 +97,10 @@ class Curation:
         return int(rows[(int(at[0]) + step) % len(rows)])
 
     # -- marking
+    def is_training(self, i: int) -> bool:
+        """Whether state ``i`` is a training state (only those can be prototypes)."""
+        return 0 <= int(i) < len(self._train) and bool(self._train[int(i)])
+
     def mark(self, i: int) -> int:
         """Mark state ``i`` as a prototype of its own class; returns the class.
 
@@ -107,7 +112,7 @@ class Curation:
             raise PPAError(f"state {i} is outside the dataset ({len(ds)} states)")
         c = int(ds.labels[i])
         name = ds.class_names[c]
-        if not self._train[i]:
+        if not self.is_training(i):
             raise PPAError(f"state {i} (episode {int(ds.episode[i])}) is held out: prototypes are "
                            f"training states; browse {name!r} for one")
         mine = self.picks.setdefault(c, [])
@@ -189,6 +194,10 @@ class CuratePanel:
         self.gui_class = gui.add_dropdown("class", names, initial_value=names[0])
         self.gui_browse = gui.add_button_group("browse", ("◀ previous", "most typical", "next ▶"))
         self.gui_browse.on_click(self._on_browse)
+        self.gui_selected = gui.add_markdown("_selected: none (click a state, or browse)_")
+        ds = session.st.data.ds
+        self.gui_frame = (gui.add_image(placeholder_frame(NO_FRAME_YET), label="selected state",
+                                        format="jpeg") if ds.has_frames else None)
         self.gui_mark = gui.add_button("Mark selected state", icon=viser.Icon.CHECK)
         self.gui_mark.on_click(self._on_mark)
         self.gui_unmark = gui.add_button("Unmark selected state", icon=viser.Icon.X)
@@ -198,6 +207,20 @@ class CuratePanel:
         self.gui_save = gui.add_button("Save curated set", icon=viser.Icon.DEVICE_FLOPPY)
         self.gui_save.on_click(self._on_save)
         self.gui_status = gui.add_markdown("")
+
+    def show_selected(self, i: int, frame: np.ndarray | None = None) -> None:
+        """The selected state as the Curate tab shows it: its frame, class, and whether it
+        can be marked (a training state) and is marked."""
+        if self.cur is None:
+            return
+        ds = self.s.st.data.ds
+        where = "training state" if self.cur.is_training(i) else "held out: not a prototype"
+        marked = ", **marked**" if i in self.cur.rows() else ""
+        self.gui_selected.content = (f"selected: **state {i}**, {ds.class_names[int(ds.labels[i])]} "
+                                     f"({where}{marked})")
+        if self.gui_frame is not None:
+            self.gui_frame.image = ds.frame(i) if frame is None else frame
+            self.gui_frame.label = f"state {i}: {ds.class_names[int(ds.labels[i])]}"
 
     def draw_marked(self) -> None:
         """Ring every marked state in the scene (``/curation/marked/<row>``, class colour)."""
@@ -240,6 +263,8 @@ class CuratePanel:
         self.gui_marked.content = self.cur.markdown()
         self.gui_status.content = msg
         self.draw_marked()
+        if i is not None:
+            self.show_selected(i)
         return msg
 
     async def _on_mark(self, _: viser.GuiEvent) -> None:
@@ -251,6 +276,8 @@ class CuratePanel:
         ok = i is not None and self.cur.unmark(i)
         self.gui_marked.content = self.cur.markdown()
         self.draw_marked()
+        if i is not None:
+            self.show_selected(i)
         self.gui_status.content = f"unmarked state {i}" if ok else "**Not unmarked:** the selected state is not marked"
 
     async def save(self) -> Path | None:

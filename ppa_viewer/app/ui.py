@@ -518,6 +518,7 @@ class ClientSession:
                 self.gui_frame.label = f"state {panel.index}: {panel.class_name}"
                 self.gui_panel.content = panel.markdown
             self.draw.draw_selection(panel.index, self.nearest)
+            self.curate.show_selected(panel.index, frame)
             new_rows = None if self.traj_rows is not None and panel.index in self.traj_rows else \
                 episode_rows(ds, panel.episode)
             if new_rows is not None:

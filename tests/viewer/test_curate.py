@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -112,8 +113,12 @@ def test_a_set_curated_with_the_controls_is_saved_and_trained(cp_master, tmp_pat
             wait_for(lambda n=name: cp.gui_class.value == n, what=f"class {name}")
             ws.set(cp.gui_browse, "most typical")
             wait_for(lambda w=want: s.st.selected == w[0], what=f"{name}'s most typical state")
+            wait_for(lambda w=want, n=name: f"selected: **state {w[0]}**, {n} (training state)"
+                     in cp.gui_selected.content, what="the Curate tab's line on the state")
             ws.set(cp.gui_mark, True)
             _wait_status(s, f"marked state {want[0]} as a '{name}' prototype")
+            wait_for(lambda: cp.gui_selected.content.endswith("(training state, **marked**)"),
+                     what="the state shown as marked")
             if c == 0:  # the same state again: refused, with the reason (and saving too early)
                 ws.set(cp.gui_mark, True)
                 _wait_status(s, f"**Not marked:** state {want[0]} is marked already")
@@ -194,6 +199,16 @@ def test_saving_does_not_block_the_event_loop(syn_run, tmp_path, monkeypatch) ->
         ws.click(o, s.st.coords[i] - o)
         wait_for(lambda: s.st.selected == i and f"**State {i}**" in s.gui_panel.content,
                  what="a click served while the set is being saved")
+        # the Curate tab shows the state clicked: its frame, and that it may be marked
+        wait_for(lambda: cp.gui_frame.label == f"state {i}: {s.st.data.ds.class_names[s.st.data.ds.labels[i]]}",
+                 what="the Curate tab's frame")
+        np.testing.assert_array_equal(cp.gui_frame.image, s.st.data.ds.frame(i))
+        held = int(np.flatnonzero(s.st.data.ds.episode == 4)[0])
+        o = s.st.coords[held] + 2.0
+        time.sleep(0.35)
+        ws.click(o, s.st.coords[held] - o)
+        wait_for(lambda: "(held out: not a prototype)" in cp.gui_selected.content and
+                 f"**state {held}**" in cp.gui_selected.content, what="a held-out state's line")
         assert not (run / "pwnet" / "human").exists()
         release.set()
         _wait_status(s, "Saved 3 prototypes by Lin")

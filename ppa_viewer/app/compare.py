@@ -7,8 +7,8 @@ Numbers come from the files the benchmark commands write, never recomputed here:
   ``fidelity.se`` (agreement with the black box on held-out states);
 * ``RUN/eval/quality.json`` (``ppa quality RUN``, schema ``ppa-quality``): per source
   ``agreement`` (prototype-only), ``coverage.mean``, ``stability.overlap`` and
-  ``stability.z_distance``, and (schema 2) ``random_percentile.agreement``: where the value
-  falls among the random draws (0.5 typical random, 1 above every draw).
+  ``stability.z_distance``, and (schema 2) ``random_percentile.agreement`` and ``.coverage``:
+  where the value falls among the random draws (0.5 typical random, 1 above every draw).
 
 A number that is not stored names the command that produces it. Below the table: which
 states the sets share, and sets that are the very same states (merged into one entry) with
@@ -26,7 +26,7 @@ from ppa_viewer.app.data import PrototypeSet, RunData
 
 #: The measures shown, in row order: key -> row title.
 MEASURES = {"reward": "reward ± SE", "fidelity": "fidelity ± SE",
-            "agreement": "agreement (random pct)", "coverage": "coverage",
+            "agreement": "agreement (random pct)", "coverage": "coverage (random pct)",
             "stability": "stability: overlap / z-dist"}
 
 
@@ -54,6 +54,7 @@ class SourceNumbers:
     agreement: float | None = None
     agreement_pct: float | None = None  # among the random draws
     coverage: float | None = None
+    coverage_pct: float | None = None  # among the random draws
     stability: tuple[float, float] | None = None  # (overlap, z_distance)
     missing: list[str] = field(default_factory=list)  # "what: command"
 
@@ -79,6 +80,7 @@ def source_numbers(run_dir: Path, source: str, set_name: str,
         out.agreement = q.get("agreement")
         out.agreement_pct = (q.get("random_percentile") or {}).get("agreement")
         out.coverage = (q.get("coverage") or {}).get("mean")
+        out.coverage_pct = (q.get("random_percentile") or {}).get("coverage")
         st = q.get("stability")
         out.stability = _pair(st, "overlap", "z_distance") if st else None
     elif quality is not None:
@@ -98,6 +100,12 @@ def compare_numbers(data: RunData) -> tuple[list[SourceNumbers], list[str]]:
     return rows, notes
 
 
+def _with_pct(v: float | None, pct: float | None) -> str:
+    if v is None:
+        return "not stored"
+    return f"{v:.3f}" + ("" if pct is None else f" ({pct:.2f})")
+
+
 def cell(n: SourceNumbers, measure: str) -> str:
     """One table cell, as the Compare tab shows it ("not stored" where it is missing)."""
     if measure == "reward":
@@ -106,20 +114,18 @@ def cell(n: SourceNumbers, measure: str) -> str:
         return ("not stored" if n.fidelity is None else
                 f"{100 * n.fidelity[0]:.1f} ± {100 * n.fidelity[1]:.1f} %")
     if measure == "agreement":
-        if n.agreement is None:
-            return "not stored"
-        return f"{n.agreement:.3f}" + ("" if n.agreement_pct is None else f" ({n.agreement_pct:.2f})")
+        return _with_pct(n.agreement, n.agreement_pct)
     if measure == "coverage":
-        return "not stored" if n.coverage is None else f"{n.coverage:.3f}"
+        return _with_pct(n.coverage, n.coverage_pct)
     if measure == "stability":
         return "not stored" if n.stability is None else f"{n.stability[0]:.2f} / {n.stability[1]:.3f}"
     raise KeyError(f"unknown measure {measure!r}; expected one of {', '.join(MEASURES)}")
 
 
-def why_same(p: PrototypeSet, discrete: bool, k: int) -> str:
+def why_same(p: PrototypeSet, discrete: bool, k: int | None) -> str:
     """Why the sources of a merged set ground the very same states."""
     names = {p.source, *p.also}
-    if names == {"heuristic", "kmeans"} and discrete and k == 1:
+    if names == {"heuristic", "kmeans"} and discrete and k in (1, None):
         return ("on discrete actions with one prototype per class both take the class mean of "
                 "z (k-means with one centre is the mean) and ground it at the nearest training "
                 "state, which here is of the class itself: the same rows (their PW-Nets still "
@@ -127,12 +133,24 @@ def why_same(p: PrototypeSet, discrete: bool, k: int) -> str:
     return "they select the same (class, row) pairs on this run"
 
 
+def run_k(run_dir: Path) -> int | None:
+    """The run's recorded K (``None``: not recorded, or unreadable)."""
+    from core.errors import PPAError
+    from core.rundir import RunDir
+
+    try:
+        rec = RunDir(run_dir).recorded()
+    except PPAError:
+        return None
+    return None if rec is None else int(rec.prototypes_per_class)
+
+
 def shared_lines(data: RunData) -> list[str]:
     """Markdown lines: merged (identical) sets with why, then the states pairs of sets share."""
     ds = data.ds
     discrete = ds.discretizer.kind != "box"
     sets = list(data.prototype_sets.values())
-    k = max((int(p.k.max()) + 1 for p in sets if len(p)), default=1)
+    k = run_k(data.run_dir)
     out = [f"- **{' and '.join((p.source, *p.also))} are the very same states**: "
            f"{why_same(p, discrete, k)}." for p in sets if p.also]
     for a, p in enumerate(sets):

@@ -61,6 +61,7 @@ def test_numbers_are_the_stored_ones(syn_run, tmp_path) -> None:
         assert n.fidelity == (ev["fidelity"]["mean"], ev["fidelity"]["se"])
         assert n.agreement == q["agreement"] and n.coverage == q["coverage"]["mean"]
         assert n.agreement_pct == q["random_percentile"]["agreement"]
+        assert n.coverage_pct == q["random_percentile"].get("coverage")
         assert n.stability == (q["stability"]["overlap"], q["stability"]["z_distance"])
         assert n.missing == []
     h = by["heuristic"]
@@ -73,6 +74,7 @@ def test_numbers_are_the_stored_ones(syn_run, tmp_path) -> None:
     assert cell(by["ppa"], "fidelity") == "97.3 ± 0.4 %"
     assert cell(by["ppa"], "agreement") == "0.821 (0.93)"
     assert cell(by["kmeans"], "stability") == "1.00 / 0.000"
+    assert cell(by["ppa"], "coverage") == "0.811 (0.90)" and cell(by["kmeans"], "coverage") == "0.939"
     assert cell(h, "coverage") == "not stored"
     with pytest.raises(KeyError, match="unknown measure 'speed'; expected one of reward"):
         cell(h, "speed")

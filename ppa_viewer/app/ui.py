@@ -246,7 +246,7 @@ class ClientSession:
                                                      "theta_q → momentum twin theta_m → prototype")
             for h in (self.gui_show_frames, self.gui_show_proxies):
                 h.on_update(self._on_proto_display)
-            self.gallery = gui.add_folder("Gallery")
+            self.gallery = gui.add_folder("Gallery (click a picture to select it)")
             self._gallery_items: list[viser.GuiMarkdownHandle | viser.GuiHtmlHandle] = []
             self._fill_gallery()
         with tabs.add_tab("Compare", viser.Icon.SCALE):

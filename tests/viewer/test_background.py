@@ -176,8 +176,9 @@ def test_connected_client_swaps_to_umap_and_keeps_working(fresh_run: Path) -> No
 
         wait_for(swapped, what="points and box selection at their UMAP places")
         assert not np.allclose(umap, pca, atol=1e-2)
-        assert s._fit_note is None and "UMAP" in s.gui_proj_status.content
-        assert "fitting" not in s.gui_proj_status.content
+        # the swap's last step (after the redraw and the camera fit) writes the status line
+        wait_for(lambda: s._fit_note is None and "UMAP" in s.gui_proj_status.content
+                 and "fitting" not in s.gui_proj_status.content, what="the status line after the swap")
         np.testing.assert_allclose(names["/selection/point"].position, umap[i], atol=1e-6)
         p = s.st.protos
         np.testing.assert_allclose(names["/prototypes/0/marker"].position, umap[p.index[0]], atol=1e-6)

@@ -48,13 +48,14 @@ def frame_centres(states: np.ndarray, anchors: np.ndarray, a: float, gap: float 
     X = np.asarray(anchors, np.float64)
     m = S.mean(0) if len(S) else np.zeros(3)
     out = np.zeros((len(X), 3))
+    rel = S - m  # only states within a + gap of a ray's line can be within it of a centre
+    rel2 = (rel ** 2).sum(1)
     for k, x in enumerate(X):
         d = x - m
         r = float(np.linalg.norm(d))
         u = d / r if r > 1e-9 else np.array([0.0, 0.0, 1.0])
-        rel = S - m  # only states within a + gap of the ray's line can be within it of a centre
         along = rel @ u
-        near = S[(rel ** 2).sum(1) - along ** 2 < (a + gap) ** 2]
+        near = S[rel2 - along ** 2 < (a + gap) ** 2]
         for j in range(max_steps):
             c = m + u * (r + a + j * a / 2)
             clear = len(near) == 0 or float(np.sqrt(((near - c) ** 2).sum(1)).min()) >= a + gap

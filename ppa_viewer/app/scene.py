@@ -77,6 +77,7 @@ class SceneDrawer:
         self.on_proto_click: Callable[[int], object] | None = None
         self.frame_handles: dict[int, viser.ImageHandle] = {}  # prototype k -> its frame
         self.camera_wxyz: tuple[float, float, float, float] | None = None  # the frames face it
+        self._layout: tuple[tuple, np.ndarray] | None = None  # frame_layout's last (key, centres)
 
     # -- states
     def draw_states(self) -> None:
@@ -163,10 +164,13 @@ class SceneDrawer:
         shape = ((frame_side, frame_side) if frame_side else
                  st.data.ds.frame(int(p.index[p.valid][0])).shape)
         w, h = frame_size((shape[0] + 2 * FRAME_BORDER, shape[1] + 2 * FRAME_BORDER))
-        centres = np.zeros((len(p), 3))
-        centres[p.valid] = frame_centres(st.coords, st.prototype_positions()[p.valid],
-                                         half_diagonal(w, h))
-        return centres, w, h
+        key = (id(st.coords), p.name, tuple(p.index.tolist()), w, h)  # a layout per projection
+        if self._layout is None or self._layout[0] != key:
+            centres = np.zeros((len(p), 3))
+            centres[p.valid] = frame_centres(st.coords, st.prototype_positions()[p.valid],
+                                             half_diagonal(w, h))
+            self._layout = (key, centres)
+        return self._layout[1], w, h
 
     def face_camera(self, wxyz: tuple[float, float, float, float]) -> None:
         """Turn every frame to the camera's orientation ``wxyz`` (viser's, OpenCV)."""

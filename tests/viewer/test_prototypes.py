@@ -89,9 +89,7 @@ def test_frame_centres_match_the_naive_rule_and_clear_the_cloud() -> None:
     assert box.shape == (8, 3) and np.allclose(box.min(0), got[0] - a) and np.allclose(box.max(0), got[0] + a)
 
 
-def test_frames_are_clear_of_the_cloud_in_the_scene(served) -> None:
-    app, _ = served
-    s = next(iter(app.sessions.values()))
+def _frames_clear(s) -> None:
     names = s.client.scene._handle_from_node_name
     p = s.st.protos
     for k in np.flatnonzero(p.valid):
@@ -105,6 +103,22 @@ def test_frames_are_clear_of_the_cloud_in_the_scene(served) -> None:
     for k in np.flatnonzero(p.valid):
         c = np.asarray(names[f"/prototypes/{k}/frame"].position)
         assert (ext.min(0) <= c - a + 1e-6).all() and (ext.max(0) >= c + a - 1e-6).all()
+
+
+def test_frames_are_clear_of_the_cloud_in_the_scene(served) -> None:
+    app, ws = served
+    s = next(iter(app.sessions.values()))
+    _frames_clear(s)
+    # another layout (the embedding space): the frames move out of the new cloud
+    before = np.asarray(s.client.scene._handle_from_node_name["/prototypes/0/frame"].position).copy()
+    fit0 = s.last_fit
+    ws.set(s.gui_space, "embedding")
+    wait_for(lambda: s.gui_space.value == "embedding", what="the space chosen")
+    ws.set(s.gui_apply, True)
+    # Apply redraws, then fits the camera: a new fit means the frames are drawn
+    wait_for(lambda: s.st.space == "embedding" and s.last_fit is not fit0, what="the new layout")
+    assert not np.allclose(s.client.scene._handle_from_node_name["/prototypes/0/frame"].position, before)
+    _frames_clear(s)
 
 
 def test_frames_turn_to_face_the_camera(served) -> None:

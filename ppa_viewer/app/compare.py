@@ -17,10 +17,13 @@ the reason they coincide.
 
 from __future__ import annotations
 
+import asyncio
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import viser
 
 from ppa_viewer.app.data import PrototypeSet, RunData
 
@@ -182,3 +185,18 @@ def compare_markdown(data: RunData) -> str:
     if missing:
         lines += ["", "**Not stored yet**", "", *[f"- {m}" for m in missing]]
     return "\n".join(lines)
+
+
+class CompareTab:
+    """The Compare tab of one client: the table, and a button that reads the files again
+    (``ppa evaluate`` / ``ppa quality`` run while the viewer is open)."""
+
+    def __init__(self, gui: viser.GuiApi, data: RunData) -> None:
+        self.data = data
+        self.gui_table = gui.add_markdown(compare_markdown(data))
+        self.gui_reload = gui.add_button("Read the stored numbers again", icon=viser.Icon.REFRESH)
+        self.gui_reload.on_click(self._on_reload)
+
+    async def _on_reload(self, _: viser.GuiEvent) -> None:
+        loop = asyncio.get_running_loop()
+        self.gui_table.content = await loop.run_in_executor(None, compare_markdown, self.data)

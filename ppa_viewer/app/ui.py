@@ -15,7 +15,7 @@ from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 
 from ppa_viewer.app.background import BackgroundFit
 from ppa_viewer.app.camera import CameraFit, fit_camera, free_fraction
-from ppa_viewer.app.compare import compare_markdown
+from ppa_viewer.app.compare import CompareTab
 from ppa_viewer.app.curate import CuratePanel
 from ppa_viewer.app.export import client_scene_html
 from ppa_viewer.app.gallery import gallery_js, parse_pick, picture_html
@@ -250,7 +250,7 @@ class ClientSession:
             self._gallery_items: list[viser.GuiMarkdownHandle | viser.GuiHtmlHandle] = []
             self._fill_gallery()
         with tabs.add_tab("Compare", viser.Icon.SCALE):
-            self.gui_compare = gui.add_markdown(compare_markdown(st.data))
+            self.compare = CompareTab(gui, st.data)
         with tabs.add_tab("Curate", viser.Icon.HAND_FINGER):
             self.curate = CuratePanel(self)
         with tabs.add_tab("Export", viser.Icon.DOWNLOAD):

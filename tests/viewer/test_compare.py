@@ -11,7 +11,7 @@ import pytest
 from ppa_viewer.app.compare import MEASURES, cell, compare_markdown, compare_numbers
 from ppa_viewer.app.data import load_run
 
-from .conftest import serving
+from .conftest import serving, wait_for
 
 
 def _eval(method: str, reward: tuple[float, float], fid: tuple[float, float]) -> dict:
@@ -82,8 +82,8 @@ def test_numbers_are_the_stored_ones(syn_run, tmp_path) -> None:
 
 def test_the_compare_tab_shows_sets_side_by_side(syn_run, tmp_path) -> None:
     run = compare_run(syn_run, tmp_path / "run")
-    with serving(run) as (_, _, s):
-        md = s.gui_compare.content
+    with serving(run) as (_, ws, s):
+        md = s.compare.gui_table.content
         lines = md.splitlines()
         assert lines[0] == "| | **ppa** | **heuristic** | **kmeans** |"
         rows = {ln.split(" | ")[0].strip("| "): ln for ln in lines[2:2 + len(MEASURES)]}
@@ -98,6 +98,12 @@ def test_the_compare_tab_shows_sets_side_by_side(syn_run, tmp_path) -> None:
         assert (f"- ppa and heuristic = kmeans share {len(both)} of 3 states" in md if both
                 else "- ppa and heuristic = kmeans share no state." in md)
         assert f"- reward and fidelity of heuristic: `ppa evaluate {run} --method heuristic`" in md
+        # heuristic evaluated while the viewer runs: the button reads the files again
+        (run / "eval" / "heuristic.json").write_text(json.dumps(_eval("heuristic", (150.5, 2.0), (0.8, 0.01))))
+        ws.set(s.compare.gui_reload, True)
+        wait_for(lambda: "| reward ± SE | 212.35 ± 3.21 | 150.50 ± 2.00 | 180.00 ± 0.00 |"
+                 in s.compare.gui_table.content, what="the reread numbers")
+        assert "reward and fidelity of heuristic" not in s.compare.gui_table.content
 
 
 def test_a_run_without_numbers_names_the_commands(syn_run, tmp_path) -> None:

@@ -49,6 +49,7 @@ class PrototypeSet:
     origin: str = ""  # the file it came from
     also: tuple[str, ...] = ()  # other sources whose prototypes are the very same states
     filled: np.ndarray | None = None  # bool [P]: given by the missing-class rule (None: none)
+    trust: tuple[dict | None, ...] = ()  # per prototype: its record's ``trust`` (``ppa trust``)
 
     def __len__(self) -> int:
         return int(len(self.index))
@@ -85,20 +86,26 @@ class PrototypeSet:
             return self
         index, label, k = list(self.index), list(self.label), list(self.k)
         filled = list(self.is_filled)
+        trust = [self.trust_of(j) for j in range(len(self))]
         for r in rows:
             c, i = int(r["class"]), int(r["index"])
             hole = next((p for p, (ip, cp) in enumerate(zip(index, label, strict=True))
                          if ip < 0 and cp == c), None)
             if hole is not None:
-                index[hole], filled[hole] = i, True
+                index[hole], filled[hole], trust[hole] = i, True, r.get("trust") or None
             else:
                 k.append(sum(1 for cp in label if cp == c))
                 index.append(i)
                 label.append(c)
                 filled.append(True)
+                trust.append(r.get("trust") or None)
         return PrototypeSet(self.source, np.asarray(index, np.int64), np.asarray(label, np.int64),
                             np.asarray(k, np.int64), self.origin, self.also,
-                            np.asarray(filled, bool))
+                            np.asarray(filled, bool), tuple(trust))
+
+    def trust_of(self, k: int) -> dict | None:
+        """Prototype ``k``'s trust figures as ``ppa trust`` stored them, or ``None``."""
+        return self.trust[k] if 0 <= k < len(self.trust) else None
 
 
 @dataclass
@@ -176,7 +183,8 @@ class RunData:
                        prototype_sets=sets, notes=list(self.notes))
 
 
-def _read_prototypes(path: Path, source: str, n: int) -> PrototypeSet:
+def read_prototypes(path: Path, source: str, n: int) -> PrototypeSet:
+    """The prototype set ``source`` stored at ``path``, checked against a dataset of ``n`` rows."""
     rows = read_prototype_rows(path)
     index = np.array([int(r.get("index", -1)) for r in rows], dtype=np.int64)
     label = np.array([int(r.get("class", -1)) for r in rows], dtype=np.int64)
@@ -193,7 +201,9 @@ def _read_prototypes(path: Path, source: str, n: int) -> PrototypeSet:
     if bad.any():
         raise ValueError(f"{path}: prototype index {int(index[bad][0])} is outside the dataset ({n} rows)")
     filled = np.array([bool(r.get("filled", False)) for r in rows], bool)
-    return PrototypeSet(source, index, label, k, str(path), filled=filled if filled.any() else None)
+    trust = tuple((r.get("trust") or None) if isinstance(r.get("trust"), dict) else None for r in rows)
+    return PrototypeSet(source, index, label, k, str(path), filled=filled if filled.any() else None,
+                        trust=trust)
 
 
 def _filled_rows(path: Path, base: PrototypeSet) -> tuple[list[dict], str | None]:
@@ -274,7 +284,7 @@ def load_run(run_dir: str | Path, max_states: int | None = None, subsample: int 
         if (disc / "patches.npz").exists():
             data.patches = PatchArrays.load(disc / "patches.npz")
         if (disc / "prototypes.json").exists():
-            base = _read_prototypes(disc / "prototypes.json", "ppa", n)
+            base = read_prototypes(disc / "prototypes.json", "ppa", n)
             pw_ppa = run_dir / "pwnet" / "ppa" / "prototypes.json"
             if pw_ppa.exists():
                 rows, note = _filled_rows(pw_ppa, base)
@@ -291,7 +301,7 @@ def load_run(run_dir: str | Path, max_states: int | None = None, subsample: int 
             f = sub / "prototypes.json"
             if f.exists() and sub.name not in data.prototype_sets:
                 try:
-                    data.prototype_sets[sub.name] = _read_prototypes(f, sub.name, n)
+                    data.prototype_sets[sub.name] = read_prototypes(f, sub.name, n)
                 except (OSError, ValueError, PPAError) as e:
                     data.notes.append(f"{f}: {e}")
     data.prototype_sets, data.set_aliases = merge_identical(data.prototype_sets)
@@ -303,6 +313,16 @@ def load_run(run_dir: str | Path, max_states: int | None = None, subsample: int 
         data.notes.append(f"showing a random {len(rows):,} of {n_total:,} states (--subsample "
                           f"{subsample}, seed {seed}; every prototype kept)")
     return data
+
+
+def with_set(data: RunData, p: PrototypeSet) -> str:
+    """Offer ``p`` (a set saved while the viewer runs) under its source's name, replacing a
+    set of that name; returns the name. The dicts are replaced, not changed in place: no
+    reader iterating them sees them change size, and no other entry is renamed (a set that
+    grounds the very states of another is offered beside it, not merged, until a restart)."""
+    data.prototype_sets = {**data.prototype_sets, p.source: p}
+    data.set_aliases = {**data.set_aliases, p.source: p.source}
+    return p.source
 
 
 def merge_identical(sets: dict[str, PrototypeSet]) -> tuple[dict[str, PrototypeSet], dict[str, str]]:

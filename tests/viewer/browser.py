@@ -191,6 +191,16 @@ def isolated_visible_point(session, cam, margin: float = 0.15) -> int:
     nuv, _ = project_to_screen(np.vstack(nodes), cam.position, cam.wxyz, cam.fov, cam.aspect)
     if len(nuv):
         ok &= np.linalg.norm(uv[:, None] - nuv[None], axis=2).min(1) > 0.05
+    # nor under a prototype's frame (clickable too): outside the screen disc of its ball
+    layout = session.draw.frame_layout()
+    if layout is not None:
+        from ppa_viewer.app.frame_layout import half_diagonal
+
+        centres = layout[0][session.st.protos.valid]
+        fuv, _ = project_to_screen(centres, cam.position, cam.wxyz, cam.fov, cam.aspect)
+        depth = np.linalg.norm(centres - np.asarray(cam.position), axis=1)
+        r = half_diagonal(layout[1], layout[2]) / (depth * 2 * np.tan(cam.fov / 2))  # of the height
+        ok &= (np.linalg.norm(uv[:, None] - fuv[None], axis=2) > r[None] * 1.2 + 0.02).all(1)
     cand = np.flatnonzero(ok)
     d = np.linalg.norm(uv[cand, None] - uv[None, cand], axis=2) + np.eye(len(cand)) * 9
     return int(cand[np.argmax(d.min(1))])
@@ -239,6 +249,36 @@ def panel_image(page, label_prefix: str):
             best, best_dy = im, bb["y"] - lb["y"]
     assert best is not None, f"no image under {label_prefix!r}"
     return best
+
+
+def shown(page, text: str, timeout_ms: int = 30_000) -> None:
+    """Wait until an element showing ``text`` is visible (viser keeps hidden copies of some)."""
+    page.get_by_text(text).filter(visible=True).first.wait_for(timeout=timeout_ms)
+
+
+def gui_input(page, handle):
+    """The <input> of a viser GUI input (its label points at the input's uuid)."""
+    uuid = handle._impl.uuid
+    return page.locator(f'label[for="{uuid}"]').locator(
+        "xpath=ancestor::*[.//input][1]").locator("input").first
+
+
+def scene_pixel(page, xyz: np.ndarray, cam) -> tuple[float, float]:
+    """Pixel position in the page of the scene point ``xyz`` seen by ``cam``."""
+    from ppa_viewer.app.state import project_to_screen
+
+    uv, front = project_to_screen(np.asarray(xyz, np.float64)[None], cam.position, cam.wxyz,
+                                  cam.fov, cam.aspect)
+    assert front[0]
+    box = page.locator("canvas").first.bounding_box()
+    return box["x"] + uv[0, 0] * box["width"], box["y"] + uv[0, 1] * box["height"]
+
+
+def clear_frame(s, cam) -> int:
+    """The prototype whose frame centre is nearest the camera (nothing drawn in front of it)."""
+    ks = sorted(s.draw.frame_handles)
+    d = [np.linalg.norm(np.asarray(s.draw.frame_handles[k].position) - cam.position) for k in ks]
+    return ks[int(np.argmin(d))]
 
 
 def shoot_docs(run: Path, out: Path, port: int = 0, prefix: str = "viewer") -> list[Path]:

@@ -12,6 +12,8 @@ private connection objects; ``tests/viewer/test_callbacks.py`` pins the behaviou
 
 from __future__ import annotations
 
+import html
+import re
 from collections.abc import Callable
 
 import viser
@@ -39,3 +41,18 @@ def client_scene_html(server: viser.ViserServer, client: viser.ClientHandle,
         ser._insert_message(m)  # noqa: SLF001
     ser._messages.extend(recorded)  # noqa: SLF001
     return ser.as_html(dark_mode)
+
+
+def titled_html(page: str, title: str, legend: str) -> str:
+    """``page`` (from :func:`client_scene_html`) with ``title`` as its title and heading, and
+    ``legend`` (HTML: class names, markers, colour bar) in a box over the scene's top left."""
+    if "<title>" not in page or "</body>" not in page:
+        raise ValueError("the exported page has no <title> or </body>: viser's page changed")
+    t = html.escape(title)
+    page = re.sub(r"<title>.*?</title>", f"<title>{t}</title>", page, count=1, flags=re.S)
+    box = ('<div id="ppa-legend" style="position:fixed;top:10px;left:10px;z-index:1000;'
+           'max-width:420px;background:rgba(255,255,255,0.92);border-radius:6px;padding:8px 4px;'
+           'font-family:sans-serif;box-shadow:0 1px 4px rgba(0,0,0,0.25)">'
+           f'<div style="font-weight:bold;padding:0 0.7em 4px">{t}</div>{legend}</div>')
+    i = page.rindex("</body>")
+    return page[:i] + box + page[i:]

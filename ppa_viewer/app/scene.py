@@ -32,6 +32,10 @@ UP_WXYZ = (np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0)
 
 SELECTED_RGB = (255, 230, 0)  # the clicked state: bright yellow, in no class palette
 OUTLINE_RGB = (20, 20, 20)  # ... with a dark outline (a larger back-facing shell)
+NEAREST_RGB = (255, 200, 0)  # wire ring around the clicked state's nearest prototype
+BOX_RGB = (10, 10, 10)  # states picked with shift-drag
+CURRENT_RGB = (255, 255, 255)  # the trajectory's step being shown
+LIVE_RGB = (230, 0, 120)  # the live agent and its trail: magenta
 SELECTED_MIN_RADIUS = 0.045  # scene units (the cloud's RMS radius is 1)
 
 
@@ -189,7 +193,7 @@ class SceneDrawer:
                                  cast_shadow=False, receive_shadow=False)
         pos = st.prototype_positions()
         if nearest is not None and 0 <= nearest < len(pos):
-            self.scene.add_icosphere("/selection/nearest", radius=0.075, color=(255, 200, 0),
+            self.scene.add_icosphere("/selection/nearest", radius=0.075, color=NEAREST_RGB,
                                      wireframe=True, subdivisions=1, position=pos[nearest])
         else:
             self.scene.remove_by_name("/selection/nearest")
@@ -199,7 +203,7 @@ class SceneDrawer:
             self.scene.remove_by_name("/selection/box")
             return
         self.scene.add_point_cloud("/selection/box", points=self.st.coords[rows],
-                                   colors=(10, 10, 10), point_size=self.st.point_size * 1.5,
+                                   colors=BOX_RGB, point_size=self.st.point_size * 1.5,
                                    point_shape="circle", precision="float32")
 
     def draw_trajectory(self, rows: np.ndarray | None, current: int | None) -> None:
@@ -221,19 +225,24 @@ class SceneDrawer:
                     np.repeat(cols[lo:hi, None].astype(np.uint8), 2, axis=1), thickness=3.5,
                     thickness_units="screen")
         if current is not None:
-            self.scene.add_icosphere("/trajectory/current", radius=0.03, color=(255, 255, 255),
+            self.scene.add_icosphere("/trajectory/current", radius=0.03, color=CURRENT_RGB,
                                      subdivisions=2, position=self.st.coords[current])
 
     def draw_live(self, trail: np.ndarray) -> None:
         if len(trail) == 0:
             self.scene.remove_by_name("/live")
             return
-        self.scene.add_icosphere("/live/agent", radius=0.05, color=(230, 0, 120), subdivisions=2,
+        self.scene.add_icosphere("/live/agent", radius=0.05, color=LIVE_RGB, subdivisions=2,
                                  position=trail[-1])
         if len(trail) >= 2:
             seg = np.stack([trail[:-1], trail[1:]], 1).astype(np.float32)
-            self.scene.add_line_segments("/live/trail", seg, (230, 0, 120), thickness=3.0,
+            self.scene.add_line_segments("/live/trail", seg, LIVE_RGB, thickness=3.0,
                                          thickness_units="screen")
+
+    def drawn(self) -> list[str]:
+        """Names of the scene nodes this client has now (for the marker legend)."""
+        # viser internal, pinned <1.2 in pyproject.toml
+        return list(self.scene._handle_from_node_name)  # noqa: SLF001
 
     def redraw_all(self, patches_visible: bool, patch_count: int, selected: int | None,
                    nearest: int | None, traj_rows: np.ndarray | None, states: bool = True) -> None:

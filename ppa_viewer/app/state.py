@@ -7,13 +7,11 @@ over a method or function here, so tests drive these directly.
 
 from __future__ import annotations
 
-import io
 import threading
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from core import csvsafe
 from core.data.action_names import control_names
 from core.data.projection import (
     NeighbourMap,
@@ -154,21 +152,6 @@ def format_action(ds, i: int) -> str:
     return "[" + ", ".join(f"{v:+.2f}" for v in a) + "]"
 
 
-def selection_csv(ds, indices: np.ndarray) -> bytes:
-    """CSV of the selected states: id, class, class_name, action, episode, step."""
-    buf = io.StringIO()
-    w = csvsafe.writer(buf)
-    A = ds.actions.shape[1]
-    w.writerow(["id", "class", "class_name"] + (["action"] if A == 1 else [f"action_{j}" for j in range(A)])
-               + ["episode", "step"])
-    for i in np.asarray(indices, dtype=np.int64):
-        act = [int(ds.actions[i, 0])] if (A == 1 and ds.discretizer.kind != "box") else \
-            [f"{v:.6g}" for v in ds.actions[i]]
-        w.writerow([int(i), int(ds.labels[i]), ds.class_names[int(ds.labels[i])], *act,
-                    int(ds.episode[i]), int(ds.step[i])])
-    return buf.getvalue().encode()
-
-
 def episode_rows(ds, episode: int) -> np.ndarray:
     """Dataset rows of one episode, in step order."""
     rows = np.flatnonzero(ds.episode == episode)
@@ -235,6 +218,7 @@ def panel_markdown(p: Panel, class_names: list[str], discrete: bool = True,
         else:
             cs = "[" + ", ".join(f"{v:+.2f}" for v in c) + "]"
         mark = " ◀ nearest" if j == e.nearest else ""
+        cs = cs.replace(" ", "\u00a0")  # one line per prototype: the contribution never wraps
         sv = "—" if not np.isfinite(s) else f"{s:.3f}"
         out.append(f"| {'**' + name + '**' if mark else name}{mark} | {sv} | `{bar(s, vmax)}` | {cs} |")
     out += ["", SIMILARITY_NOTE]
@@ -256,6 +240,7 @@ class ViewerState:
     point_size: float = 0.02
     source: str | None = None
     selected: int | None = None
+    tint: np.ndarray | None = None  # [n, 3] uint8 colours of a colouring (None: class palette)
     _scorers: dict[str, Scorer] = field(default_factory=dict)
     _scorer_lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
@@ -301,7 +286,12 @@ class ViewerState:
 
     # -- filtering
     def colors(self) -> np.ndarray:
-        return point_colors(self.data.ds.labels, self.greyed, self.palette)
+        """Per-state RGB: the class palette or the colouring's ``tint``; greyed classes grey."""
+        cols = point_colors(self.data.ds.labels, self.greyed, self.palette)
+        if self.tint is not None:
+            keep = ~np.isin(self.data.ds.labels, list(self.greyed))
+            cols[keep] = self.tint[keep]
+        return cols
 
     def set_class_visible(self, c: int, on: bool) -> None:
         (self.greyed.discard if on else self.greyed.add)(int(c))

@@ -15,7 +15,8 @@ from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 
 from ppa_viewer.app.background import BackgroundFit
 from ppa_viewer.app.camera import CameraFit, fit_camera, free_fraction
-from ppa_viewer.app.export import client_scene_html
+from ppa_viewer.app.colour_panel import ColourPanel
+from ppa_viewer.app.export_panel import ExportPanel
 from ppa_viewer.app.hints import (
     NO_FRAME_YET,
     legend_html,
@@ -23,7 +24,10 @@ from ppa_viewer.app.hints import (
     overlap_note,
     placeholder_frame,
 )
-from ppa_viewer.app.live import LiveRunner
+from ppa_viewer.app.jump import resolve_jump
+from ppa_viewer.app.legend import colour_bar_html, marker_legend_html
+from ppa_viewer.app.live import ACTORS, LiveRunner
+from ppa_viewer.app.offload import in_daemon
 from ppa_viewer.app.panel_probe import PANEL_MARK_HTML, parse_drawn, parse_free, probe_js
 from ppa_viewer.app.scene import SceneDrawer
 from ppa_viewer.app.state import (
@@ -32,7 +36,6 @@ from ppa_viewer.app.state import (
     episode_rows,
     format_action,
     prototype_names,
-    selection_csv,
 )
 
 
@@ -85,6 +88,7 @@ class ClientSession:
             self._build_gui(patch_count)
             self.draw.redraw_all(self.gui_patches.value, int(self.gui_patch_count.value), None, None,
                                  None, states=False)
+            self.refresh_markers()
             self._register_scene_events()
             client.camera.on_update(self._on_camera)
             self.fit_view(keep_direction=False)  # the data framed on load, beside the panel
@@ -180,6 +184,7 @@ class ClientSession:
                          + "".join(f"\n\n_{n}_" for n in st.data.notes))
         # the class legend, above the tabs: readable whatever tab is open
         self.gui_legend = gui.add_html(self._legend())
+        self.gui_markers = gui.add_html("")  # a legend entry for every kind of marker drawn
         # the page measures the panel over its canvas and reports it here (panel_probe)
         self._gui_probe = gui.add_text("panel", "", visible=False)
         self._gui_probe.on_update(self._on_panel_probe)
@@ -188,6 +193,9 @@ class ClientSession:
             _messages.RunJavascriptMessage(source=probe_js(self._gui_probe._impl.uuid)))
         tabs = gui.add_tab_group()
         with tabs.add_tab("State", viser.Icon.POINTER):
+            self.gui_jump = gui.add_text("go to", "", hint="a state id (e.g. 120) or a prototype "
+                                         "(as named in the panel, or p0, p1, ...); Enter")
+            self.gui_jump.on_update(self._on_jump)
             self.gui_frame = gui.add_image(placeholder_frame(NO_FRAME_YET), label="frame", format="jpeg")
             self.gui_panel = gui.add_markdown("_Click a state in the scene._")
             with gui.add_folder("Episode"):
@@ -210,6 +218,7 @@ class ClientSession:
             self.gui_apply.on_click(self._on_apply_projection)
             self.gui_size = gui.add_slider("point size", 0.002, 0.1, 0.001, st.point_size)
             self.gui_size.on_update(self._on_point_size)
+            self.colour = ColourPanel(self)
             with gui.add_folder("Classes (uncheck to grey out)"):
                 self.gui_classes = []
                 for c, name in enumerate(ds.class_names):
@@ -240,25 +249,65 @@ class ClientSession:
             self._gallery_items: list[viser.GuiInputHandle | viser.GuiImageHandle] = []
             self._fill_gallery()
         with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
-            gui.add_markdown("Shift-drag a box in the scene to select states.")
-            self.gui_sel = gui.add_markdown("_no selection_")
-            self.gui_download = gui.add_button("Download selection (CSV)", icon=viser.Icon.FILE_DOWNLOAD)
-            self.gui_download.on_click(self._on_download)
-            self.gui_export = gui.add_button("Export scene (standalone HTML)", icon=viser.Icon.FILE_EXPORT)
-            self.gui_export.on_click(self._on_export_html)
+            self.export = ExportPanel(self)
         with tabs.add_tab("Live", viser.Icon.PLAYER_PLAY):
             gui.add_markdown("Play an episode with the agent; see where it is on the manifold "
                              "and which prototypes drive it.")
+            self.gui_live_actor = gui.add_dropdown("agent", ACTORS, hint="who acts; the other's action "
+                                                   "is shown beside (no PW-Net yet: the black box)")
+            self.gui_live_seed = gui.add_number("seed", self.live.seed, step=1, min=0)
             start = gui.add_button("Play episode", icon=viser.Icon.PLAYER_PLAY)
             stop = gui.add_button("Stop", icon=viser.Icon.PLAYER_STOP)
-            start.on_click(lambda _: self.live.start())
+            start.on_click(lambda _: self.start_live())
             stop.on_click(lambda _: self.live.stop())
             self.gui_live_frame = gui.add_image(np.full((96, 96, 3), 240, np.uint8), label="live", format="jpeg")
             self.gui_live = gui.add_markdown("_not running_")
 
-    def _legend(self) -> str:
-        """The class legend, with the mark the page's panel probe finds the panel by."""
-        return legend_html(self.st.data.ds.class_names, self.st.palette, self.st.greyed) + PANEL_MARK_HTML
+    def _legend(self, probe: bool = True) -> str:
+        """The class legend and a colouring's colour bar, with the mark the page's panel
+        probe finds the panel by (``probe``)."""
+        c = self.colour.current if hasattr(self, "colour") else None
+        return (legend_html(self.st.data.ds.class_names, self.st.palette, self.st.greyed)
+                + (colour_bar_html(c) if c is not None else "") + (PANEL_MARK_HTML if probe else ""))
+
+    def refresh_markers(self) -> None:
+        """The marker legend, for what the scene holds now (sent only when it changes)."""
+        md = marker_legend_html(self.draw.drawn())
+        if self.gui_markers.content != md:
+            self.gui_markers.content = md
+
+    def start_live(self) -> None:
+        """The Play button: the agent and seed the Live tab shows."""
+        self.live.prefer, self.live.seed = self.gui_live_actor.value, int(self.gui_live_seed.value)
+        self.live.start()
+
+    def clear_selection(self) -> None:
+        """Forget the box selection and the clicked state; their scene nodes go."""
+        self.selection = np.zeros(0, np.int64)
+        self.st.selected, self.nearest, self.traj_rows = None, None, None
+        with self.client.atomic():
+            self.draw.draw_box_selection(self.selection)
+            self.draw.draw_selection(None, None)
+            self.draw.draw_trajectory(None, None)
+            self.export.show_count(0)
+            self.gui_frame.image = placeholder_frame(NO_FRAME_YET)
+            self.gui_frame.label = "frame"
+            self.gui_panel.content = "_Click a state in the scene._"
+        self.refresh_markers()
+
+    async def _on_jump(self, _: viser.GuiEvent) -> None:
+        """The "go to" field: show the state or prototype typed."""
+        st, p = self.st, self.st.protos
+        names = prototype_names(st.data, p) if p is not None else []
+        try:
+            i = resolve_jump(self.gui_jump.value, st.data.n, names,
+                             p.index if p is not None else np.zeros(0, np.int64),
+                             p.valid if p is not None else np.zeros(0, bool))
+        except ValueError as e:
+            self.client.add_notification("Go to", str(e), color="red", auto_close_seconds=5.0,
+                                         with_close_button=True)
+            return
+        await self.show_state_async(i)
 
     def _fill_gallery(self) -> None:
         for h in self._gallery_items:
@@ -296,6 +345,7 @@ class ClientSession:
 
     def _draw_patches(self) -> None:
         self.draw.draw_patches(bool(self.gui_patches.value), int(self.gui_patch_count.value))
+        self.refresh_markers()
 
     async def _on_apply_projection(self, _: viser.GuiEvent) -> None:
         params = replace(self.st.params, method=self.gui_method.value, n_neighbors=int(self.gui_nn.value),
@@ -304,7 +354,7 @@ class ClientSession:
         note = self.client.add_notification("Projecting…", f"{params.method} on {space}", loading=True,
                                             with_close_button=False)
         try:
-            await asyncio.get_running_loop().run_in_executor(None, self.st.store.get, space, params)
+            await in_daemon(self.st.store.get, space, params, name="ppa-projection")
         finally:
             note.remove()
         self.st.space, self.st.params = space, params
@@ -384,6 +434,7 @@ class ClientSession:
                              self.st.selected, self.nearest, self.traj_rows if self.gui_traj.value else None)
         if len(self.selection):
             self.draw.draw_box_selection(self.selection)
+        self.refresh_markers()
 
     async def _on_source(self, _: viser.GuiEvent) -> None:
         if self.gui_source.value not in self.st.data.prototype_sets:
@@ -393,16 +444,20 @@ class ClientSession:
         self._fill_gallery()
         if self.st.selected is not None:
             self.show_state(self.st.selected)
+        self.refresh_markers()
+        await self.colour.set_changed()
 
     async def _on_proto_display(self, _: viser.GuiEvent) -> None:
         self.draw.show_frames = bool(self.gui_show_frames.value)
         self.draw.show_proxies = bool(self.gui_show_proxies.value)
         self.draw.draw_prototypes()
+        self.refresh_markers()
 
     async def select_prototype(self, k: int) -> None:
         self._last_node_click = time.monotonic()
         p = self.st.protos
         if p is not None and p.valid[k]:
+            await self.colour.prototype_picked(k)
             await self.show_state_async(int(p.index[k]))
 
     def _register_scene_events(self) -> None:
@@ -422,8 +477,9 @@ class ClientSession:
 
             self.selection = rect_select(self.st.coords, cam.position, cam.wxyz, cam.fov, cam.aspect,
                                          event.screen_min, event.screen_max)
-            self.gui_sel.content = f"**{len(self.selection):,}** states selected"
+            self.export.show_count(len(self.selection))
             self.draw.draw_box_selection(self.selection)
+            self.refresh_markers()
 
     def _record_timing(self, t0: float, panel: Panel | None) -> None:
         ms = (time.perf_counter() - t0) * 1e3
@@ -450,7 +506,7 @@ class ClientSession:
         loop = asyncio.get_running_loop()
         pending = loop.call_later(wait_s, self.show_loading, int(i))
         try:
-            frame, panel = await loop.run_in_executor(None, self._fetch, int(i))
+            frame, panel = await in_daemon(self._fetch, int(i), name="ppa-panel")
         finally:
             pending.cancel()
         if self.st.selected != i:
@@ -490,6 +546,7 @@ class ClientSession:
 
     def _draw_traj(self) -> None:
         self.draw.draw_trajectory(self.traj_rows if self.gui_traj.value else None, self.st.selected)
+        self.refresh_markers()
 
     def step_target(self, delta: int) -> int | None:
         """The row ``delta`` steps along the selected state's episode; ``None`` at its ends.
@@ -528,18 +585,3 @@ class ClientSession:
     async def _play(self, interval: float = 0.1) -> None:
         while not self._play_stop.is_set() and await self.step(+1) is not None:
             await asyncio.sleep(interval)
-
-    # ------------------------------------------------------------- export
-    def selection_csv(self) -> bytes:
-        return selection_csv(self.st.data.ds, self.selection)
-
-    async def _on_download(self, _: viser.GuiEvent) -> None:
-        if len(self.selection) == 0:
-            self.client.add_notification("Nothing selected", "Shift-drag a box over some states first.",
-                                         auto_close_seconds=4.0)
-            return
-        self.client.send_file_download("selection.csv", self.selection_csv(), save_immediately=True)
-
-    async def _on_export_html(self, _: viser.GuiEvent) -> None:
-        html = client_scene_html(self.server, self.client, self.redraw)
-        self.client.send_file_download("ppa_scene.html", html.encode(), save_immediately=True)

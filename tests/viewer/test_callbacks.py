@@ -153,8 +153,8 @@ def test_rect_select_then_csv_and_html_export(served) -> None:
     uv, _ = project_to_screen(s.st.coords, pos, wxyz, 1.0, 1280 / 800)
     want = np.flatnonzero(((uv >= 0.3) & (uv <= 0.7)).all(1))
     np.testing.assert_array_equal(s.selection, want)
-    assert f"**{len(want):,}** states selected" in s.gui_sel.content
-    rows = list(csv.DictReader(io.StringIO(s.selection_csv().decode())))
+    assert f"**{len(want):,}** states selected" in s.export.gui_sel.content
+    rows = list(csv.DictReader(io.StringIO(s.export.csv().decode())))
     assert [int(r["id"]) for r in rows] == list(want)
     html = client_scene_html(app.server, s.client, s.redraw)
     assert "window.__VISER_EMBED_DATA__" in html and len(html) > 830_000  # client ~819 kB + scene
@@ -187,13 +187,13 @@ def test_download_and_export_buttons_send_files(served) -> None:
     s.client.send_file_download = lambda name, content, **kw: sent.append((name, content))  # type: ignore[method-assign]
     notes: list[str] = []
     s.client.add_notification = lambda title, *a, **kw: notes.append(title)  # type: ignore[method-assign]
-    ws.set(s.gui_download, True)  # nothing selected yet: a notification, no file
+    ws.set(s.export.gui_download, True)  # nothing selected yet: a notification, no file
     wait_for(lambda: notes == ["Nothing selected"], what="the nothing-selected notice")
     assert not sent
     s.selection = np.array([4, 5, 6])
-    ws.set(s.gui_download, True)
+    ws.set(s.export.gui_download, True)
     wait_for(lambda: len(sent) == 1, what="the CSV download")
     assert sent[0][0] == "selection.csv" and sent[0][1].decode().splitlines()[1].startswith("4,")
-    ws.set(s.gui_export, True)
+    ws.set(s.export.gui_export, True)
     wait_for(lambda: len(sent) == 2, timeout=30, what="the HTML export")
     assert sent[1][0] == "ppa_scene.html" and b"__VISER_EMBED_DATA__" in sent[1][1]

@@ -20,8 +20,8 @@ from ppa_viewer.app.state import (
     point_colors,
     project_to_screen,
     rect_select,
-    selection_csv,
 )
+from ppa_viewer.app.table import selection_csv
 
 
 @pytest.fixture()
@@ -185,7 +185,7 @@ def test_continuous_actions_panel_and_csv(tmp_path) -> None:
     assert ds.discretizer.kind == "box" and ds.n_classes == 4
     st = ViewerState(data, ProjectionStore(data), params=ProjectionParams(method="pca"))
     p = st.panel(9)
-    assert p.bb_action.startswith("[") and re.search(r"on a[01] ", p.markdown + " ")  # control names
+    assert p.bb_action.startswith("[") and re.search(r"on\sa[01]\s", p.markdown + " ")  # control names
     canon = ds.discretizer.canonical_actions(2)
     for j, c in enumerate(st.protos.label):  # prototype j pushes its class's control, with its sign
         np.testing.assert_allclose(p.expl.contributions[j], p.expl.sims[j] * canon[c])
@@ -206,6 +206,8 @@ def test_box_contributions_name_the_control() -> None:
               proto_names=["gas#0", "left#0"])
     md = panel_markdown(p, ["gas", "brake", "left", "right"], discrete=False,
                         controls=("steer", "gas", "brake"))
+    assert "+0.50\u00a0on\u00a0gas" in md  # no-break spaces: the column never wraps
+    md = md.replace("\u00a0", " ")
     assert "+0.50 on gas" in md and "-0.20 on steer" in md and "a[" not in md
 
 

@@ -133,6 +133,27 @@ def did_you_mean(what: str) -> str:
     return f"; did you mean {close[0]!r}?" if close else ""
 
 
+def positional_misuse(cls: type, args: list[str], prog: str = "ppa") -> str | None:
+    """The one-line error for ``--name VALUE`` given for a positional field of ``cls``, else None.
+
+    tyro answers ``ppa explore --policy X`` with "Unrecognized options: --policy, X", which
+    does not say that POLICY goes without its flag.
+    """
+    import typing
+
+    hints = typing.get_type_hints(cls, include_extras=True)
+    for name, hint in hints.items():
+        if tyro.conf.Positional not in getattr(hint, "__metadata__", ()):
+            continue
+        flag = "--" + name.replace("_", "-")
+        for i, a in enumerate(args):
+            if a == flag or a.startswith(flag + "="):
+                value = a[len(flag) + 1:] if "=" in a else (args[i + 1] if i + 1 < len(args) else "...")
+                return (f"{name.upper()} is positional: write `{prog} {value}`, "
+                        f"not `{prog} {flag} {value}`")
+    return None
+
+
 def _split(argv: list[str]) -> tuple[str | None, list[str]]:
     if len(argv) >= 2 and f"{argv[0]} {argv[1]}" in COMMANDS:
         return f"{argv[0]} {argv[1]}", argv[2:]
@@ -158,6 +179,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     cmd = COMMANDS[name]
     cls = _resolve(cmd.config)
+    misuse = positional_misuse(cls, rest, f"ppa {name}")
+    if misuse:
+        print(f"ppa {name}: error: {misuse}", file=sys.stderr)
+        return 2
     try:
         cfg = tyro.cli(cls, args=rest, prog=f"ppa {name}", description=cls.__doc__)
     except BrokenPipeError:  # `ppa x --help | head`: the reader left, nothing to report

@@ -86,7 +86,7 @@ def _swatch(shape: str, rgb: tuple[int, int, int] | None) -> str:
 def marker_legend_html(nodes: list[str]) -> str:
     """One wrapping line with a swatch and a name for every kind of marker in ``nodes``."""
     items = [f'<span style="display:inline-block;margin:1px 9px 1px 0;white-space:nowrap">'
-             f'{_swatch(shape, rgb)} {html.escape(text)}</span>'
+             f'{_swatch(shape, rgb)} {html.escape(text, quote=False)}</span>'
              for shape, rgb, text in (MARKERS[k] for k in drawn_kinds(nodes))]
     if not items:
         return ""
@@ -100,10 +100,10 @@ def _fmt(v: float) -> str:
 
 def colour_bar_html(c: Colouring) -> str:
     """The colouring's legend: its categories, or a viridis bar from ``lo`` to ``hi``."""
-    title = f'<div style="margin-bottom:2px"><b>colour:</b> {html.escape(c.title)}</div>'
+    title = f'<div style="margin-bottom:2px"><b>colour:</b> {html.escape(c.title, quote=False)}</div>'
     if c.categories:
         body = "".join(f'<span style="display:inline-block;margin:1px 8px 1px 0;white-space:nowrap">'
-                       f'{_swatch("dot", rgb)} {html.escape(text)}</span>' for rgb, text in c.categories)
+                       f'{_swatch("dot", rgb)} {html.escape(text, quote=False)}</span>' for rgb, text in c.categories)
     else:
         stops = ",".join("rgb({},{},{})".format(*(int(v) for v in rgb)) for rgb in VIRIDIS)
         body = (f'<div style="display:flex;align-items:center;gap:6px"><span>{_fmt(c.lo)}</span>'

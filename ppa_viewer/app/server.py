@@ -110,6 +110,8 @@ class App:
         # serve first: the browser fetches and starts the client (seconds with software WebGL)
         # while the run loads; connecting clients wait for the data in their own thread
         self.server = viser.ViserServer(host=cfg.host, port=cfg.port, label="PPA Viewer", verbose=False)
+        if cfg.port and self.server.get_port() != cfg.port:  # viser took the next free one
+            log(f"port {cfg.port} busy, serving on {self.server.get_port()}")
         # refuse public share tunnels: the button is hidden, and a crafted request is ignored
         self.server.request_share_url = lambda *a, **k: None  # type: ignore[method-assign]
         self.server.gui.configure_theme(show_share_button=False, control_width="large")

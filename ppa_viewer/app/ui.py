@@ -286,8 +286,7 @@ class ClientSession:
         self.selection = np.zeros(0, np.int64)
         self.st.selected, self.nearest, self.traj_rows = None, None, None
         with self.client.atomic():
-            self.draw.draw_box_selection(self.selection)
-            self.draw.draw_selection(None, None)
+            self.client.scene.remove_by_name("/selection")  # the clicked state, its ring, the box
             self.draw.draw_trajectory(None, None)
             self.export.show_count(0)
             self.gui_frame.image = placeholder_frame(NO_FRAME_YET)

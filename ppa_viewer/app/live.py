@@ -84,6 +84,7 @@ class LiveRunner:
         if self.running:
             return
         self._stop.clear()
+        self.reason = None
         self._thread = threading.Thread(target=self._run_safe, daemon=True, name="ppa-live")
         self._thread.start()
 

@@ -256,8 +256,8 @@ class ClientSession:
             self.gui_live_actor = gui.add_dropdown("agent", ACTORS, hint="who acts; the other's action "
                                                    "is shown beside (no PW-Net yet: the black box)")
             self.gui_live_seed = gui.add_number("seed", self.live.seed, step=1, min=0)
-            start = gui.add_button("Play episode", icon=viser.Icon.PLAYER_PLAY)
-            stop = gui.add_button("Stop", icon=viser.Icon.PLAYER_STOP)
+            self.gui_live_start = start = gui.add_button("Play episode", icon=viser.Icon.PLAYER_PLAY)
+            self.gui_live_stop = stop = gui.add_button("Stop", icon=viser.Icon.PLAYER_STOP)
             start.on_click(lambda _: self.start_live())
             stop.on_click(lambda _: self.live.stop())
             self.gui_live_frame = gui.add_image(np.full((96, 96, 3), 240, np.uint8), label="live", format="jpeg")

@@ -24,6 +24,7 @@ PANEL_PX = 430  # the panel's width (control_width="large", ~400 px) plus its ma
 MIN_FREE = 0.45  # never fit into less than this share of the canvas width
 DEFAULT_DIRECTION = (-1.35, 1.35, -0.95)  # view direction on load: from (1.35, -1.35, 0.95)
 MARGIN = 1.08  # the frustum is narrowed by this much: a little air around the data
+DEPTH_RATIO = 3.0  # the nearest state is drawn at most this many times larger than the farthest
 
 
 @dataclass(frozen=True)
@@ -86,16 +87,35 @@ def free_interval(free: float | tuple[float, float]) -> tuple[float, float]:
     return u0, float(np.clip(u1, u0 + 1e-3, 1.0))
 
 
+def _centre(V: np.ndarray, depth: np.ndarray, target: float, guess: float, span: float,
+            steps: int = 60) -> float:
+    """The offset ``o`` with ``max(w) + min(w) = 2 target``, ``w = (V - o) / depth`` (bisection:
+    the sum falls as ``o`` grows), searched within ``guess ± span``."""
+    lo, hi = guess - span, guess + span
+    for _ in range(steps):
+        mid = (lo + hi) / 2.0
+        w = (V - mid) / depth
+        if w.max() + w.min() > 2.0 * target:
+            lo = mid
+        else:
+            hi = mid
+    return (lo + hi) / 2.0
+
+
 def fit_camera(points: np.ndarray, fov: float, aspect: float, direction: np.ndarray | None = None,
                free: float | tuple[float, float] = 1.0, up: tuple[float, float, float] = (0.0, 0.0, 1.0),
-               margin: float = MARGIN) -> CameraFit:
-    """The closest camera, looking along ``direction``, that sees every point beside the panel.
+               margin: float = MARGIN, depth_ratio: float = DEPTH_RATIO) -> CameraFit:
+    """The closest camera, looking along ``direction``, that sees every point beside the panel,
+    and sees the nearest point at most ``depth_ratio`` times larger than the farthest.
 
     "Zoom to fit" for the points themselves (not a sphere around them): every point must lie
     inside the frustum narrowed to the free area (and by ``margin``). In camera coordinates
     each side of the frustum is a linear constraint on the camera's position; the closest
     feasible position along the view direction, centred between the binding sides, is found
-    in closed form.
+    in closed form. Data deep along the view (CartPole's PCA seen along its length) would
+    put that camera right at its nearest points, drawn huge in the foreground with the rest
+    small behind them: the camera then backs off until the depths of the nearest and the
+    farthest point differ by at most ``depth_ratio`` (a point's drawn size goes as 1 / depth).
 
     Parameters
     ----------
@@ -107,6 +127,7 @@ def fit_camera(points: np.ndarray, fov: float, aspect: float, direction: np.ndar
         left edge, or a number ``f`` for ``(0, f)``; the rest is panel.
     up : world up (the scene's is +Z).
     margin : the frustum is narrowed by this factor: a little air around the data.
+    depth_ratio : the farthest point's depth over the nearest one's is at most this (> 1).
 
     Returns
     -------
@@ -131,9 +152,15 @@ def fit_camera(points: np.ndarray, fov: float, aspect: float, direction: np.ndar
     a, b = (X - x_lo * Z).min(), (X - x_hi * Z).max()
     c, d = (Y - th * Z).max(), (Y + th * Z).min()
     _, r = bounding_sphere(p)
-    pz = min((a - b) / (x_hi - x_lo), (d - c) / (2.0 * th), Z.min() - 0.05 * r)
-    px = ((a + x_lo * pz) + (b + x_hi * pz)) / 2.0  # centred between the binding sides
-    py = ((c + th * pz) + (d - th * pz)) / 2.0
+    q = max(float(depth_ratio), 1.0 + 1e-6)  # (Z.max - pz) <= q (Z.min - pz)
+    pz = min((a - b) / (x_hi - x_lo), (d - c) / (2.0 * th), Z.min() - 0.05 * r,
+             (q * Z.min() - Z.max()) / (q - 1.0))
+    depth = Z - pz
+    span = 10.0 * (r + float(depth.max()))
+    # centred: the projected extremes sit symmetric about the free area's middle (and the
+    # canvas' middle vertically); at the closest pose this is the one feasible position
+    px = _centre(X, depth, (x_lo + x_hi) / 2.0, ((a + x_lo * pz) + (b + x_hi * pz)) / 2.0, span)
+    py = _centre(Y, depth, 0.0, ((c + th * pz) + (d - th * pz)) / 2.0, span)
     position = R @ np.array([px, py, pz])
     z_mid = (Z.min() + Z.max()) / 2.0
     look_at = position + f * max(z_mid - pz, 1e-3)

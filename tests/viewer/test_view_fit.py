@@ -76,15 +76,47 @@ def test_fit_camera_puts_every_point_in_the_frustum_and_is_tight(seed: int, side
     wxyz = _look_at_wxyz(fit.position, fit.look_at)
     assert in_view(pts, fit.position, wxyz, fov, aspect, u_max=u1, u_min=u0).all()
     # tight: the points span the free area's width or the canvas' height, up to the margin
-    from ppa_viewer.app.camera import MARGIN
+    from ppa_viewer.app.camera import DEPTH_RATIO, MARGIN
     from ppa_viewer.app.state import project_to_screen
 
     uv, _ = project_to_screen(pts, fit.position, wxyz, fov, aspect)
     span = max((uv[:, 0].max() - uv[:, 0].min()) / (u1 - u0), uv[:, 1].max() - uv[:, 1].min())
-    assert span > 0.95 / MARGIN, f"the data fills only {span:.0%} of the free area"
-    # centred in it
-    mid = (uv[:, 0].max() + uv[:, 0].min()) / 2
-    assert abs(mid - (u0 + u1) / 2) < 0.02 or (uv[:, 1].max() - uv[:, 1].min()) > 0.95 / MARGIN
+    # ... unless the camera backed off so that near points are not drawn huge: then the
+    # depth ratio binds (farthest depth = DEPTH_RATIO x nearest), and the data is smaller
+    depth = (pts - fit.position) @ ((fit.look_at - fit.position) / np.linalg.norm(fit.look_at - fit.position))
+    assert depth.max() / depth.min() <= DEPTH_RATIO + 1e-9
+    if depth.max() / depth.min() < DEPTH_RATIO - 1e-6:
+        assert span > 0.95 / MARGIN, f"the data fills only {span:.0%} of the free area"
+    # centred in it, across and up-down
+    assert (uv[:, 0].max() + uv[:, 0].min()) / 2 == pytest.approx((u0 + u1) / 2, abs=1e-6)
+    assert (uv[:, 1].max() + uv[:, 1].min()) / 2 == pytest.approx(0.5, abs=1e-6)
+
+
+def test_data_deep_along_the_view_is_not_drawn_huge_in_front() -> None:
+    """CartPole's PCA seen along its length: the closest camera sits at the nearest states
+    (drawn many times larger than the far ones); the fit backs off to DEPTH_RATIO."""
+    from ppa_viewer.app.camera import DEPTH_RATIO
+    from ppa_viewer.app.state import project_to_screen
+
+    rng = np.random.default_rng(0)
+    direction = np.array([-1.35, 1.35, -0.95])
+    u = direction / np.linalg.norm(direction)
+    pts = rng.uniform(-3, 3, (800, 1)) * u + rng.normal(0, 0.15, (800, 3))  # a long thin cloud
+
+    def ratio(fit) -> float:
+        f = (fit.look_at - fit.position) / np.linalg.norm(fit.look_at - fit.position)
+        d = (pts - fit.position) @ f
+        return float(d.max() / d.min())
+
+    closest = fit_camera(pts, 1.0, 1.6, direction, free=(0.0, 0.66), depth_ratio=1e9)
+    fit = fit_camera(pts, 1.0, 1.6, direction, free=(0.0, 0.66))
+    assert ratio(closest) > 5 * DEPTH_RATIO  # what the fit did before (20x here)
+    assert ratio(fit) == pytest.approx(DEPTH_RATIO)
+    wxyz = _look_at_wxyz(fit.position, fit.look_at)
+    assert in_view(pts, fit.position, wxyz, 1.0, 1.6, u_max=0.66).all()
+    uv, _ = project_to_screen(pts, fit.position, wxyz, 1.0, 1.6)  # centred, though backed off
+    assert (uv[:, 0].max() + uv[:, 0].min()) / 2 == pytest.approx(0.33, abs=1e-6)
+    assert (uv[:, 1].max() + uv[:, 1].min()) / 2 == pytest.approx(0.5, abs=1e-6)
 
 
 def test_camera_is_fitted_on_load_and_after_a_projection_change(served) -> None:

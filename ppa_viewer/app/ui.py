@@ -192,7 +192,7 @@ class ClientSession:
         self.client._websock_connection.queue_message(
             _messages.RunJavascriptMessage(source=probe_js(self._gui_probe._impl.uuid)))
         tabs = gui.add_tab_group()
-        with tabs.add_tab("State", viser.Icon.POINTER):
+        with tabs.add_tab("State"):  # no icons on the tabs: with them the fifth wraps to a row of its own
             self.gui_jump = gui.add_text("go to", "", hint="a state id (e.g. 120) or a prototype "
                                          "(as named in the panel, or p0, p1, ...); Enter")
             self.gui_jump.on_update(self._on_jump)
@@ -203,7 +203,7 @@ class ClientSession:
                 self.gui_step.on_click(self._on_step_button)
                 self.gui_traj = gui.add_checkbox("draw trajectory", True)
                 self.gui_traj.on_update(lambda _: self._draw_traj())
-        with tabs.add_tab("View", viser.Icon.EYE):
+        with tabs.add_tab("View"):
             self.gui_proj_status = gui.add_markdown(projection_status(st, self.fit))
             self.gui_space = gui.add_dropdown("space", tuple(st.data.spaces), initial_value=st.space)
             self.gui_method = gui.add_dropdown("projection", ("umap", "pca"), initial_value=st.params.method)
@@ -233,7 +233,7 @@ class ClientSession:
                                                       min(patch_count, n_patch))
                 self.gui_patches.on_update(lambda _: self._draw_patches())
                 self.gui_patch_count.on_update(lambda _: self._draw_patches())
-        with tabs.add_tab("Prototypes", viser.Icon.STAR):
+        with tabs.add_tab("Prototypes"):
             sets = tuple(st.data.prototype_sets) or ("(none)",)
             self.gui_source = gui.add_dropdown("prototype set", sets, initial_value=st.source or sets[0])
             self.gui_source.on_update(self._on_source)
@@ -248,9 +248,9 @@ class ClientSession:
             self.gallery = gui.add_folder("Gallery")
             self._gallery_items: list[viser.GuiInputHandle | viser.GuiImageHandle] = []
             self._fill_gallery()
-        with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
+        with tabs.add_tab("Export"):
             self.export = ExportPanel(self)
-        with tabs.add_tab("Live", viser.Icon.PLAYER_PLAY):
+        with tabs.add_tab("Live"):
             gui.add_markdown("Play an episode with the agent; see where it is on the manifold "
                              "and which prototypes drive it.")
             self.gui_live_actor = gui.add_dropdown("agent", ACTORS, hint="who acts; the other's action "

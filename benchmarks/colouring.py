@@ -21,20 +21,15 @@ import numpy as np
 
 
 def _build(run: Path, n: int) -> None:
-    from core.pwnet import PWNet, PWNetConfig
-    from core.pwnet.model import OutputSpec
-    from ppa_viewer.app.data import load_run
-    from ppa_viewer.app.synthetic import write_standin_discovery, write_synthetic_dataset
+    from ppa_viewer.app.synthetic import (
+        write_pwnet,
+        write_standin_discovery,
+        write_synthetic_dataset,
+    )
 
     write_synthetic_dataset(run, n=n, d=64, n_classes=4, episode_len=500, numbered_frames=False)
     write_standin_discovery(run, n_patches=8)
-    data = load_run(run)
-    protos, ds = data.prototype_sets["ppa"], data.ds
-    W = np.eye(ds.n_classes, dtype=np.float32)[protos.label]
-    net = PWNet(PWNetConfig(epochs=1)).fit(ds.latents, ds.labels, ds.latents[protos.index],
-                                           OutputSpec("discrete", W))
-    recs = [{"class": int(c), "index": int(i)} for c, i in zip(protos.label, protos.index, strict=True)]
-    net.save(run / "pwnet" / "ppa", {"prototypes": recs})
+    write_pwnet(run)
 
 
 def _time(fn) -> tuple[float, object]:

@@ -155,3 +155,24 @@ def _write_box(out: Path, n: int, d: int, A: int, seed: int, episode_len: int) -
     target = Path(out) / "dataset"
     write_dataset(target, arrays, jpegs, meta, overwrite=True)
     return target
+
+
+def write_pwnet(run_dir: Path, source: str = "ppa", epochs: int = 1, labels: np.ndarray | None = None):
+    """Train a real :class:`core.pwnet.PWNet` on the run's ``source`` prototypes (W' fixed,
+    one-hot per class) and save it where the viewer loads it (``RUN/pwnet/<source>/``).
+
+    ``labels`` replaces the black box's classes as the training target (a PW-Net taught
+    otherwise disagrees with the black box). Returns the trained net.
+    """
+    from core.pwnet import PWNet, PWNetConfig
+    from core.pwnet.model import OutputSpec
+    from ppa_viewer.app.data import load_run
+
+    data = load_run(run_dir)
+    protos, ds = data.prototype_sets[source], data.ds
+    W = np.eye(ds.n_classes, dtype=np.float32)[protos.label]
+    net = PWNet(PWNetConfig(epochs=epochs)).fit(ds.latents, ds.labels if labels is None else labels,
+                                                ds.latents[protos.index], OutputSpec("discrete", W))
+    recs = [{"class": int(c), "index": int(i)} for c, i in zip(protos.label, protos.index, strict=True)]
+    net.save(Path(run_dir) / "pwnet" / source, {"prototypes": recs})
+    return net

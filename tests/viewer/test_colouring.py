@@ -28,19 +28,12 @@ def _state(run) -> ViewerState:
 def pwnet_run(tmp_path_factory, syn_run):
     """The synthetic run with a PW-Net taught that class 2's states act as class 0 (so that it
     disagrees with the black box there)."""
-    from core.pwnet import PWNet, PWNetConfig
-    from core.pwnet.model import OutputSpec
+    from ppa_viewer.app.synthetic import write_pwnet
 
     run = tmp_path_factory.mktemp("pw") / "run"
     shutil.copytree(syn_run, run)
-    data = load_run(run)
-    protos, ds = data.prototype_sets["ppa"], data.ds
-    W = np.eye(ds.n_classes, dtype=np.float32)[protos.label]
-    taught = np.where(ds.labels == 2, 0, ds.labels)
-    net = PWNet(PWNetConfig(epochs=3)).fit(ds.latents, taught, ds.latents[protos.index],
-                                           OutputSpec("discrete", W))
-    recs = [{"class": int(c), "index": int(i)} for c, i in zip(protos.label, protos.index, strict=True)]
-    net.save(run / "pwnet" / "ppa", {"prototypes": recs})
+    labels = load_run(run).ds.labels
+    write_pwnet(run, epochs=3, labels=np.where(labels == 2, 0, labels))
     return run
 
 

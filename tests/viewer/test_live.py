@@ -88,20 +88,12 @@ def test_live_mode_refuses_a_policy_the_run_folder_brings(tmp_path) -> None:
 @pytest.fixture(scope="module")
 def cartpole_pwnet_run(tmp_path_factory) -> Path:
     """A real CartPole dataset with stand-in discovery and a PW-Net trained on its ppa set."""
-    from core.pwnet import PWNet, PWNetConfig
-    from core.pwnet.model import OutputSpec
-    from ppa_viewer.app.data import load_run
+    from ppa_viewer.app.synthetic import write_pwnet
 
     run = tmp_path_factory.mktemp("cartpole")
     collect_run(CollectConfig(policy=POLICY, out=run, steps=240, n_envs=4, progress=False))
     write_standin_discovery(run, n_patches=5)
-    data = load_run(run)
-    protos, ds = data.prototype_sets["ppa"], data.ds
-    W = np.eye(ds.n_classes, dtype=np.float32)[protos.label]
-    net = PWNet(PWNetConfig(epochs=3)).fit(ds.latents, ds.labels, ds.latents[protos.index],
-                                           OutputSpec("discrete", W))
-    recs = [{"class": int(c), "index": int(i)} for c, i in zip(protos.label, protos.index, strict=True)]
-    net.save(run / "pwnet" / "ppa", {"prototypes": recs})
+    write_pwnet(run, epochs=3)
     return run
 
 

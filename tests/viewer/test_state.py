@@ -152,19 +152,13 @@ def test_real_pwnet_scorer(tmp_path, syn_run) -> None:
     """A PW-Net saved by core.pwnet is used for its set; sims/contributions/action come from it."""
     import shutil
 
-    from core.pwnet import PWNet, PWNetConfig
-    from core.pwnet.model import OutputSpec
+    from ppa_viewer.app.synthetic import write_pwnet
 
     run = tmp_path / "run"
     shutil.copytree(syn_run, run)
+    net = write_pwnet(run)
     data = load_run(run)
-    protos = data.prototype_sets["ppa"]
     ds = data.ds
-    W = np.eye(ds.n_classes, dtype=np.float32)[protos.label]
-    net = PWNet(PWNetConfig(epochs=1)).fit(ds.latents, ds.labels, ds.latents[protos.index],
-                                           OutputSpec("discrete", W))
-    recs = [{"class": int(c), "index": int(i)} for c, i in zip(protos.label, protos.index, strict=True)]
-    net.save(run / "pwnet" / "ppa", {"prototypes": recs})
     st = ViewerState(data, ProjectionStore(data), params=ProjectionParams(method="pca"))
     sc = st.scorer()
     assert isinstance(sc, PWNetScorer)

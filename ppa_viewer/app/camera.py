@@ -24,7 +24,7 @@ PANEL_PX = 430  # the panel's width (control_width="large", ~400 px) plus its ma
 MIN_FREE = 0.45  # never fit into less than this share of the canvas width
 DEFAULT_DIRECTION = (-1.35, 1.35, -0.95)  # view direction on load: from (1.35, -1.35, 0.95)
 MARGIN = 1.08  # the frustum is narrowed by this much: a little air around the data
-DEPTH_RATIO = 3.0  # the nearest state is drawn at most this many times larger than the farthest
+DEPTH_RATIO = 4.0  # the nearest state is drawn at most this many times larger than the farthest
 
 
 @dataclass(frozen=True)

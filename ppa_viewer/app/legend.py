@@ -104,6 +104,8 @@ def colour_bar_html(c: Colouring) -> str:
     if c.categories:
         body = "".join(f'<span style="display:inline-block;margin:1px 8px 1px 0;white-space:nowrap">'
                        f'{_swatch("dot", rgb)} {html.escape(text, quote=False)}</span>' for rgb, text in c.categories)
+    elif c.hi == c.lo:  # one value everywhere: a bar from it to itself says nothing
+        body = f"<div>every state: {_fmt(c.lo)}</div>"
     else:
         stops = ",".join("rgb({},{},{})".format(*(int(v) for v in rgb)) for rgb in VIRIDIS)
         body = (f'<div style="display:flex;align-items:center;gap:6px"><span>{_fmt(c.lo)}</span>'

@@ -101,6 +101,11 @@ def test_return_and_time_colourings_follow_their_definitions(syn_run) -> None:
     np.testing.assert_array_equal(ret.colours, ramp(ret.values, ret.lo, ret.hi))
     bar = colour_bar_html(tim)
     assert "time in episode" in bar and "linear-gradient" in bar and f"{tim.hi:.3g}" in bar
+    flat = compute_colouring("return", replace(ds, rewards=np.ones(len(ds), np.float32)))
+    assert flat.lo != flat.hi  # 1 per step, the cut episode is shorter: returns 30 and 50
+    one = compute_colouring("return", replace(ds, episode=np.zeros(len(ds), np.int32)))
+    assert one.lo == one.hi and "every state: " in colour_bar_html(one)
+    assert "linear-gradient" not in colour_bar_html(one)
 
 
 def test_similarity_colouring_is_that_prototypes_similarity(syn_run) -> None:

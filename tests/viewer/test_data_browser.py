@@ -55,6 +55,29 @@ def test_time_colouring_with_its_colour_bar(syn_run) -> None:
         shot_with_colours(page, SHOTS / "colour_time.png", [VIRIDIS[0], VIRIDIS[-1]])
 
 
+def test_exported_page_opens_with_its_title_and_legend(syn_run, tmp_path) -> None:
+    from .browser import browser_page
+
+    SHOTS.mkdir(exist_ok=True)
+    with viewer_page(syn_run, projection="pca", point_size=0.03, patches=5) as (app, page, s):
+        s.colour.gui_by.value = "time in episode"
+        wait_for(lambda: s.colour.current is not None, what="the time colouring")
+        html = tmp_path / "scene.html"
+        html.write_text(s.export.html())
+        title = f"PPA Viewer · Synthetic-v0 · {s.st.data.n} states · z PCA"
+    with browser_page() as page:  # from disk, no server
+        page.goto(html.as_uri())
+        dismiss_notifications(page)
+        assert page.title() == title
+        page.get_by_text(title).first.wait_for(timeout=30_000)
+        for text in ("action 0", "action 2", "time in episode (step / length)", "local patch (PCA plane)"):
+            assert page.get_by_text(text).first.is_visible()
+        page.wait_for_function("() => window.__viserSceneTree && Object.keys("
+                               "window.__viserSceneTree.getState()).includes('/states')", timeout=60_000)
+        page.wait_for_timeout(3000)
+        page.screenshot(path=str(SHOTS / "export_html.png"))
+
+
 def test_cartpole_pca_is_framed_without_huge_near_states(cartpole_run) -> None:
     from ppa_viewer.app.camera import DEPTH_RATIO
 

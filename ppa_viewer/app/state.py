@@ -28,6 +28,7 @@ SIMILARITY_NOTE = (f"_similarity = log((d+1)/(d+10⁻⁵)), d = squared distance
                    f"{np.log(1 / 1e-5):.1f} at the prototype itself, 1 at d ≈ 0.58, near 0 far "
                    "away; bars are relative to the largest._")
 PATCH_MAX_FRACTION = 0.2  # a patch disc's radius is at most this share of the cloud's RMS radius
+PATCH_MIN_FRACTION = 0.04  # ... and its longer radius at least this share: wider than the points
 
 
 class ProjectionStore:
@@ -368,7 +369,9 @@ class ViewerState:
         radii capped at twice the RMS spread of the patch members' own scene positions (the
         neighbour-map Jacobian of UMAP can be noisy; members are real rows with known places)
         and at :data:`PATCH_MAX_FRACTION` of the cloud's RMS radius (a patch whose members lie
-        far apart in the scene would otherwise be drawn as a plane across the view). A centre
+        far apart in the scene would otherwise be drawn as a plane across the view); a disc
+        whose longer radius is under :data:`PATCH_MIN_FRACTION` of it is scaled up to it (its
+        shape kept: dense patches were smaller than the points over them, issue #27). A centre
         the map places far from its members is moved to the members' mean.
         Returns ``{class: (vertices [V, 3], faces [F, 3])}``.
         """
@@ -380,6 +383,7 @@ class ViewerState:
         ring = np.linspace(0, 2 * np.pi, segments, endpoint=False)
         ds_labels = self.data.ds.labels
         cap = PATCH_MAX_FRACTION * self.cloud_radius()
+        floor = PATCH_MIN_FRACTION * self.cloud_radius()
         members, anchors = pt.members, pt.anchors
         centers = pt.centers.astype(np.float32)  # [A, D]
         bases = pt.bases.astype(np.float32).transpose(0, 2, 1)  # [A, D, m] -> [A, m, D]
@@ -397,6 +401,7 @@ class ViewerState:
                 if np.linalg.norm(c3 - at) > max(2.0 * spread, cap):
                     c3 = at  # the map extrapolated: the members' own places are known
                 s = np.minimum(s, max(2.0 * spread, 0.01))
+            s = s * max(1.0, floor / s[0])  # a patch of close states still shows past its points
             s = np.minimum(s, cap)  # never wider than a fraction of the whole cloud
             a1, a2 = Vt[0] * s[0], Vt[min(1, len(Vt) - 1)] * s[1]
             verts = np.vstack([c3[None], c3 + np.cos(ring)[:, None] * a1 + np.sin(ring)[:, None] * a2])

@@ -176,6 +176,25 @@ def test_patch_discs_are_bounded_by_the_clouds_scale(syn_run: Path) -> None:
         assert radius <= cap + 1e-5, f"a patch {radius:.2f} wide in a cloud of radius 1"
 
 
+def test_patch_discs_of_close_states_show_past_their_points(syn_run: Path) -> None:
+    """A patch whose states sit on top of each other in the scene was capped at twice their
+    spread: smaller than the points over it (CartPole: most of 64 patches). It is drawn at
+    least PATCH_MIN_FRACTION of the cloud wide, its shape kept."""
+    from ppa_viewer.app.state import PATCH_MIN_FRACTION
+
+    data = load_run(syn_run)
+    pt = data.patches
+    pt.members[:] = pt.anchors[:, None]  # every member is the anchor: spread 0, cap 0.01
+    st = ViewerState(data, ProjectionStore(data), params=ProjectionParams(method="pca"))
+    floor = PATCH_MIN_FRACTION * st.cloud_radius()
+    assert floor > 0.01 and floor > 2 * st.point_size
+    for verts, _ in st.patch_discs(len(pt)).values():
+        v = verts.reshape(-1, 25, 3)
+        r = np.linalg.norm(v[:, 1:] - v[:, :1], axis=2)
+        assert np.allclose(r.max(1), floor, rtol=1e-4)  # scaled up from 0.01 to the floor
+        assert (r.min(1) > 0).all()
+
+
 # ------------------------------------------------------------------ prototype sets
 def _with_heuristic_twin(syn_run: Path, dst: Path) -> Path:
     run = shutil.copytree(syn_run, dst, ignore=shutil.ignore_patterns("cache"))

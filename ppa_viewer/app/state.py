@@ -28,7 +28,7 @@ SIMILARITY_NOTE = (f"_similarity = log((d+1)/(d+10⁻⁵)), d = squared distance
                    f"{np.log(1 / 1e-5):.1f} at the prototype itself, 1 at d ≈ 0.58, near 0 far "
                    "away; bars are relative to the largest._")
 PATCH_MAX_FRACTION = 0.2  # a patch disc's radius is at most this share of the cloud's RMS radius
-PATCH_MIN_FRACTION = 0.04  # ... and its longer radius at least this share: wider than the points
+PATCH_MIN_FRACTION = 0.08  # ... and its longer radius at least this share: wider than the points
 
 
 class ProjectionStore:

@@ -7,14 +7,12 @@ over a method or function here, so tests drive these directly.
 
 from __future__ import annotations
 
-import io
 import threading
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from core import csvsafe
 from core.data.action_names import control_names
 from core.data.projection import (
     NeighbourMap,
@@ -34,6 +32,7 @@ SIMILARITY_NOTE = (f"_similarity = log((d+1)/(d+10⁻⁵)), d = squared distance
                    f"{np.log(1 / 1e-5):.1f} at the prototype itself, 1 at d ≈ 0.58, near 0 far "
                    "away; bars are relative to the largest._")
 PATCH_MAX_FRACTION = 0.2  # a patch disc's radius is at most this share of the cloud's RMS radius
+PATCH_MIN_FRACTION = 0.08  # ... and its longer radius at least this share: wider than the points
 
 
 class ProjectionStore:
@@ -161,21 +160,6 @@ def format_action(ds, i: int) -> str:
     return "[" + ", ".join(f"{v:+.2f}" for v in a) + "]"
 
 
-def selection_csv(ds, indices: np.ndarray) -> bytes:
-    """CSV of the selected states: id, class, class_name, action, episode, step."""
-    buf = io.StringIO()
-    w = csvsafe.writer(buf)
-    A = ds.actions.shape[1]
-    w.writerow(["id", "class", "class_name"] + (["action"] if A == 1 else [f"action_{j}" for j in range(A)])
-               + ["episode", "step"])
-    for i in np.asarray(indices, dtype=np.int64):
-        act = [int(ds.actions[i, 0])] if (A == 1 and ds.discretizer.kind != "box") else \
-            [f"{v:.6g}" for v in ds.actions[i]]
-        w.writerow([int(i), int(ds.labels[i]), ds.class_names[int(ds.labels[i])], *act,
-                    int(ds.episode[i]), int(ds.step[i])])
-    return buf.getvalue().encode()
-
-
 def episode_rows(ds, episode: int) -> np.ndarray:
     """Dataset rows of one episode, in step order."""
     rows = np.flatnonzero(ds.episode == episode)
@@ -242,6 +226,7 @@ def panel_markdown(p: Panel, class_names: list[str], discrete: bool = True,
         else:
             cs = "[" + ", ".join(f"{v:+.2f}" for v in c) + "]"
         mark = " ◀ nearest" if j == e.nearest else ""
+        cs = cs.replace(" ", "\u00a0")  # one line per prototype: the contribution never wraps
         sv = "—" if not np.isfinite(s) else f"{s:.3f}"
         out.append(f"| {'**' + name + '**' if mark else name}{mark} | {sv} | `{bar(s, vmax)}` | {cs} |")
     out += ["", SIMILARITY_NOTE]
@@ -263,6 +248,7 @@ class ViewerState:
     point_size: float = 0.02
     source: str | None = None
     selected: int | None = None
+    tint: np.ndarray | None = None  # [n, 3] uint8 colours of a colouring (None: class palette)
     _scorers: dict[str, Scorer] = field(default_factory=dict)
     _scorer_lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
@@ -308,7 +294,12 @@ class ViewerState:
 
     # -- filtering
     def colors(self) -> np.ndarray:
-        return point_colors(self.data.ds.labels, self.greyed, self.palette)
+        """Per-state RGB: the class palette or the colouring's ``tint``; greyed classes grey."""
+        cols = point_colors(self.data.ds.labels, self.greyed, self.palette)
+        if self.tint is not None:
+            keep = ~np.isin(self.data.ds.labels, list(self.greyed))
+            cols[keep] = self.tint[keep]
+        return cols
 
     def set_class_visible(self, c: int, on: bool) -> None:
         (self.greyed.discard if on else self.greyed.add)(int(c))
@@ -385,7 +376,9 @@ class ViewerState:
         radii capped at twice the RMS spread of the patch members' own scene positions (the
         neighbour-map Jacobian of UMAP can be noisy; members are real rows with known places)
         and at :data:`PATCH_MAX_FRACTION` of the cloud's RMS radius (a patch whose members lie
-        far apart in the scene would otherwise be drawn as a plane across the view). A centre
+        far apart in the scene would otherwise be drawn as a plane across the view); a disc
+        whose longer radius is under :data:`PATCH_MIN_FRACTION` of it is scaled up to it (its
+        shape kept: dense patches were smaller than the points over them, issue #27). A centre
         the map places far from its members is moved to the members' mean.
         Returns ``{class: (vertices [V, 3], faces [F, 3])}``.
         """
@@ -397,6 +390,7 @@ class ViewerState:
         ring = np.linspace(0, 2 * np.pi, segments, endpoint=False)
         ds_labels = self.data.ds.labels
         cap = PATCH_MAX_FRACTION * self.cloud_radius()
+        floor = PATCH_MIN_FRACTION * self.cloud_radius()
         members, anchors = pt.members, pt.anchors
         centers = pt.centers.astype(np.float32)  # [A, D]
         bases = pt.bases.astype(np.float32).transpose(0, 2, 1)  # [A, D, m] -> [A, m, D]
@@ -414,6 +408,7 @@ class ViewerState:
                 if np.linalg.norm(c3 - at) > max(2.0 * spread, cap):
                     c3 = at  # the map extrapolated: the members' own places are known
                 s = np.minimum(s, max(2.0 * spread, 0.01))
+            s = s * max(1.0, floor / s[0])  # a patch of close states still shows past its points
             s = np.minimum(s, cap)  # never wider than a fraction of the whole cloud
             a1, a2 = Vt[0] * s[0], Vt[min(1, len(Vt) - 1)] * s[1]
             verts = np.vstack([c3[None], c3 + np.cos(ring)[:, None] * a1 + np.sin(ring)[:, None] * a2])

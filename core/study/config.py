@@ -249,6 +249,13 @@ class ParticipantSpec:
     inactive_minutes: float = 30.0
     """The admin view counts a participant who has not finished and did nothing for this long
     as dropped out."""
+    require_play: bool = True
+    """A clip page's ratings open only once its clip has played to its end (the page says
+    so; the server refuses a rating before, and a "played" report sooner than the clip's
+    length); replays are logged either way."""
+    erased_text: str = texts.ERASED
+    """Shown after a participant withdrew and had their answers deleted (the debrief's
+    **Withdraw and delete my answers**, confirmed)."""
 
     @classmethod
     def from_toml(cls, path: str | Path) -> ParticipantSpec:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import hmac
 import json
-import os
 import re
 import secrets
 import threading
@@ -25,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from core.errors import PPAError
+from core.study.codebook import text_version
 from core.study.storage import Participant, Storage
 from core.study.studydir import (  # noqa: F401  (re-exported: the study's public names)
     BLACKBOX_TEXT,
@@ -39,21 +38,30 @@ from core.study.studydir import (  # noqa: F401  (re-exported: the study's publi
     Study,
     StudyFileError,
 )
+from core.study.tokens import (  # noqa: F401  (re-exported)
+    ADMIN_TOKEN_BITS,
+    LINK_SECRET,
+    InvalidInput,
+    admin_token_weakness,
+    check_admin_token,
+    ensure_admin_token,
+    ensure_link_secret,
+    sign_pid,
+)
 
 _PID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _PANEL_RE = re.compile(r"[A-Za-z0-9_.:-]{1,128}")
 """A panel's study or session id from the link (Prolific's are 24 hex digits)."""
-LINK_SECRET = "link_secret"
-"""``STUDY/link_secret``: the key of the links' signatures (never exported)."""
 _WITHDRAWN = "you have been withdrawn from the study; nothing more is stored"
+CLIP_KINDS = ("scenario", "practice")
+"""Pages that show a clip (rated only once it has played, when ``require_play``)."""
+PLAY_SLACK = 0.25
+"""Seconds a page's "played" report may come before the clip's length has passed since the
+page was first shown (timer granularity); sooner is refused."""
 TEXT_MAX = 2000
 """Characters of a free-text answer at most."""
 PREFER_NOT = "Prefer not to say"
 """The first option of every optional choice question (and the answer when none is picked)."""
-
-
-class InvalidInput(PPAError):
-    """A participant's input was refused (nothing was stored)."""
 
 
 @dataclass(frozen=True)
@@ -63,7 +71,8 @@ class View:
     Attributes
     ----------
     phase:
-        ``consent``, ``item``, ``done`` or ``withdrawn``.
+        ``consent``, ``item``, ``done``, ``withdrawn`` or ``erased`` (withdrawn, every answer
+        deleted).
     item:
         The current page (phase ``item``).
     position, total:
@@ -75,6 +84,9 @@ class View:
         Ratings chosen so far on this page (restored after a reload).
     can_next:
         Every question of the page is answered.
+    played:
+        The page's clip has played to its end (:meth:`Session.played`); always True on a
+        page without a clip, or when the study does not ask for it (``require_play``).
     """
 
     phase: str
@@ -86,6 +98,7 @@ class View:
     can_next: bool = False
     number: int = 0
     count: int = 0
+    played: bool = True
 
 
 def parse_rating(raw: Any) -> int:
@@ -191,13 +204,65 @@ class Session:
     def _current(self) -> tuple[str, int]:
         if self.participant is None or self.participant.consented is None:
             return "consent", 0  # (rows of earlier versions were created before consent)
-        if self._store.status(self.pid).get("withdrawn") is not None:
+        status = self._store.status(self.pid)
+        if status.get("erased"):
+            return "erased", 0
+        if status.get("withdrawn") is not None:
             return "withdrawn", 0
         done = self._store.submitted_items(self.pid)
         for i, it in enumerate(self.items):
             if it.id not in done:
                 return "item", i
         return "done", len(self.items)
+
+    def _needs_play(self, item: Item) -> bool:
+        """The page's clip must still play to its end before it can be rated."""
+        if item.kind not in CLIP_KINDS or not self.service.study.flow.require_play:
+            return False
+        return not any(e[2] == "played" for e in self._store.events(self.pid, item.id))
+
+    def played(self, item_id: Any) -> View:
+        """The page reports that its clip played to its end: the ratings open.
+
+        Refused (:class:`InvalidInput`, nothing stored) on a page without a clip, on a page
+        that is not the current one, and sooner than the clip's length
+        (:meth:`StudyService.clip_seconds`, less :data:`PLAY_SLACK`) after the page was
+        first shown: a crafted message cannot skip the clip. Logged once per page.
+        """
+        import time
+
+        with self.service.lock(self.pid):
+            item = self._check_item(item_id)
+            if item.kind not in CLIP_KINDS:
+                raise InvalidInput(f"page {item.id!r} shows no clip")
+            events = self._store.events(self.pid, item.id)
+            if any(e[2] == "played" for e in events):
+                return self.view()
+            shown = next((e[1] for e in events if e[2] == "shown"), None)
+            length = self.service.clip_seconds(item.data["clip"])
+            if shown is None or time.time() - shown < length - PLAY_SLACK:
+                raise InvalidInput(f"the clip of page {item.id!r} has not played to its end "
+                                   f"yet ({length:.2f} s)")
+            self._store.log_event(self.pid, "played", item.id)
+        return self.view()
+
+    def replayed(self, item_id: Any) -> View:
+        """The participant replayed the current page's clip (logged with its time)."""
+        with self.service.lock(self.pid):
+            item = self._check_item(item_id)
+            if item.kind not in CLIP_KINDS:
+                raise InvalidInput(f"page {item.id!r} shows no clip")
+            self._store.log_event(self.pid, "replay", item.id)
+        return self.view()
+
+    def erase(self) -> View:
+        """The participant withdraws and has everything stored of them deleted (the debrief's
+        "Withdraw and delete my answers", confirmed): :meth:`Storage.erase`."""
+        with self.service.lock(self.pid):
+            if self.participant is None or self._current()[0] == "consent":
+                raise InvalidInput("consent is required before withdrawing")
+            self._store.erase(self.pid, "participant")
+        return self.view()
 
     def _drafts(self, item: Item) -> tuple[dict[str, int], dict[str, float], float | None]:
         answers: dict[str, int] = {}
@@ -227,7 +292,8 @@ class Session:
                 self._store.log_event(self.pid, "shown", item.id)
             number = self._counted.index(pos) + 1 if pos in self._counted else 0
             return View("item", self.group, item, pos, len(self.items), answers,
-                        all(q in answers for q in item.questions), number, len(self._counted))
+                        all(q in answers for q in item.questions), number, len(self._counted),
+                        not self._needs_play(item))
 
     def resumed(self) -> View:
         """The current page drawn again in a new browser connection (a reload, a resume):
@@ -273,14 +339,15 @@ class Session:
                     groups = (self.group_choice,) if self.group_choice else GROUPS
                     p = self._store.create_participant(
                         self.pid, groups, secrets.randbits(31), mine, consented=True,
-                        panel=json.dumps(self.panel, sort_keys=True) if self.panel else "")
+                        panel=json.dumps(self.panel, sort_keys=True) if self.panel else "",
+                        consent_version=self.service.consent_version)
                 elif p.token_hash == "" and self._store.claim(self.pid, mine):
                     p = self._store.participant(self.pid)
                 if p is None or not hmac.compare_digest(p.token_hash, mine):
                     raise InvalidInput(self.service.refusal())
                 self._adopt(p)
             if self.participant is not None and self.participant.consented is None:
-                self._store.set_timestamp(self.pid, "consented")
+                self._store.set_timestamp(self.pid, "consented", self.service.consent_version)
                 self._adopt(self._store.participant(self.pid) or self.participant)
         return self.view()
 
@@ -288,7 +355,7 @@ class Session:
         phase, pos = self._current()
         if phase == "consent":
             raise InvalidInput("consent is required before answering")
-        if phase == "withdrawn":
+        if phase in ("withdrawn", "erased"):
             raise InvalidInput(_WITHDRAWN)
         if phase == "done":
             raise InvalidInput("the study is finished; answers can no longer be given")
@@ -305,6 +372,8 @@ class Session:
             if question not in item.questions:
                 raise InvalidInput(f"page {item.id!r} asks no question {question!r}")
             value = parse_rating(raw_value)
+            if self._needs_play(item):
+                raise InvalidInput("please watch the clip to its end before rating")
             self._store.log_event(self.pid, "choose", item.id, question, value)
         return self.view()
 
@@ -402,6 +471,19 @@ class StudyService:
         """Links must carry their id's signature (``&sig=``)."""
         self._locks: dict[str, threading.RLock] = {}
         self._locks_guard = threading.Lock()
+        self.consent_version = text_version(study.flow.consent)
+        """The consent text's version, stored with each consent (and in the export)."""
+        self._clip_seconds: dict[str, float] = {}
+
+    def clip_seconds(self, rel: str) -> float:
+        """Seconds one play of the study's clip ``rel`` takes (0 for a still image)."""
+        if rel not in self._clip_seconds:
+            from core.study.clips import gif_seconds
+
+            path = self.study.file(rel)
+            data = path.read_bytes() if path.suffix.lower() == ".gif" else b""
+            self._clip_seconds[rel] = gif_seconds(data, str(path)) if data else 0.0
+        return self._clip_seconds[rel]
 
     @classmethod
     def for_preview(cls, study: Study) -> StudyService:
@@ -526,88 +608,15 @@ class StudyService:
             raise InvalidInput(f"no participant {pid[:80]!r}")
         self.storage.withdraw(pid)
 
+    def erase(self, pid: str) -> None:
+        """Erase ``pid`` on their request (organiser): every answer and event deleted, one
+        audit row kept (:meth:`Storage.erase`)."""
+        if not self.storage.erase(pid, "organiser"):
+            raise InvalidInput(f"no participant {pid[:80]!r}")
+
     def reset_access(self, pid: str) -> None:
         """Let the next browser that opens ``pid``'s link take the participant over (for one
         who lost their browser's data or switched devices); their answers stay."""
         if self.storage.participant(pid) is None:
             raise InvalidInput(f"no participant {pid[:80]!r}")
         self.storage.reset_token(pid)
-
-
-def sign_pid(secret: bytes, pid: str) -> str:
-    """The link signature of ``pid``: HMAC-SHA256 with the study's link secret, hex (32 digits)."""
-    return hmac.new(secret, pid.encode(), hashlib.sha256).hexdigest()[:32]
-
-
-def ensure_link_secret(study_root: Path) -> bytes:
-    """``STUDY/link_secret`` (random, mode 0600), created if the study has none; its bytes."""
-    path = Path(study_root) / LINK_SECRET
-    if not path.exists():
-        try:
-            _write_secret(path, 32)
-        except OSError as e:
-            raise PPAError(f"cannot write the link secret {path}: {e.strerror or e}") from e
-    return path.read_bytes().strip()
-
-
-def _write_secret(path: Path, nbytes: int) -> None:
-    """A random line at ``path`` (mode 0600 from the start), through a rename."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(secrets.token_urlsafe(nbytes) + "\n")
-    os.replace(tmp, path)
-
-
-ADMIN_TOKEN_BITS = 128
-"""Entropy an admin token must carry at least (counted as its characters allow)."""
-
-
-def admin_token_weakness(token: str) -> str | None:
-    """Why ``token`` carries under :data:`ADMIN_TOKEN_BITS` bits (``None``: strong enough).
-
-    A token of hex digits counts 4 bits a character (32 characters at least), any other
-    token 6 bits (22 url-safe base64 characters at least); a token of one repeated
-    character counts nothing.
-    """
-    if len(set(token)) < 2:
-        return f"{len(token)} character(s), all the same" if token else "empty"
-    bits = 4 if re.fullmatch(r"[0-9a-fA-F]+", token) else 6
-    need = -(-ADMIN_TOKEN_BITS // bits)
-    if len(token) < need:
-        kind = "hex digits" if bits == 4 else "characters"
-        return f"{len(token)} {kind}, under {ADMIN_TOKEN_BITS} bits"
-    return None
-
-
-def ensure_admin_token(study_root: Path) -> Path:
-    """``STUDY/admin_token``, created (random, mode 0600) if the study has none.
-
-    A study shipped in a repository carries no token; each installation makes its own on the
-    first ``ppa study serve``. A study folder that cannot take the file is a
-    :class:`PPAError` naming it.
-    """
-    path = Path(study_root) / "admin_token"
-    if path.exists():
-        if not path.is_file() or not os.access(path, os.R_OK):
-            raise PPAError(f"admin token {path} is not a readable file")
-        weak = admin_token_weakness(path.read_text(errors="replace").strip())
-        if weak:
-            raise PPAError(f"admin token {path} is too weak ({weak}); delete the file to have "
-                           "a random one made, or write one of at least 22 url-safe base64 "
-                           "or 32 hex characters")
-        return path
-    try:
-        _write_secret(path, 24)
-    except OSError as e:
-        raise PPAError(f"cannot write the admin token {path}: {e.strerror or e}; make "
-                       f"{study_root} writable, or write one random line to that file "
-                       "yourself (mode 0600)") from e
-    return path
-
-
-def check_admin_token(study_root: Path, token: str | None) -> None:
-    """Raise :class:`InvalidInput` unless ``token`` is the study's admin token."""
-    expected = (Path(study_root) / "admin_token").read_text().strip()
-    if not token or not hmac.compare_digest(expected.encode(), str(token).strip().encode()):
-        raise InvalidInput("admin token is missing or wrong")

@@ -21,6 +21,11 @@ Tables
 ``status``
     Per participant, what the organiser or the last page set: withdrawn (a time) and the
     completion code.
+``erasures``
+    The audit of erased participants (:meth:`Storage.erase`): the id, when, and who asked
+    (``participant`` or ``organiser``); none of their answers. An erasure is the one real
+    DELETE the database allows: the triggers refuse deleting a row of ``responses`` or
+    ``text_answers`` unless its participant is in ``erasures``.
 """
 
 from __future__ import annotations
@@ -37,6 +42,13 @@ from pathlib import Path
 from typing import Any
 
 from core.errors import PPAError
+from core.study.schema import (  # noqa: F401  (SCHEMA_VERSION: re-exported)
+    _PCOLS,
+    _PG_TRIGGERS,
+    _SQLITE_TRIGGERS,
+    _TABLES,
+    SCHEMA_VERSION,
+)
 
 #: Each group appears this many times in a block (2 groups: blocks of 4).
 BLOCK_PER_GROUP = 2
@@ -74,11 +86,6 @@ def block_group(n: int, groups: tuple[str, ...], seed: int) -> str:
     return block[int(order[n % size])]
 
 
-SCHEMA_VERSION = 2
-"""2: ``participants.panel`` (the panel's ids from the link, JSON) and the study-level
-completion code in ``meta``; a schema-1 database is migrated when opened."""
-
-
 class StorageError(PPAError):
     """The study database is unreachable, corrupt, read-only, full, or of another schema.
 
@@ -114,66 +121,10 @@ class Participant:
     panel: str = ""
     """The recruitment panel's ids from the link (JSON: ``{"pid": ..., "study": ...,
     "session": ...}``); '' when none."""
+    consent_version: str = ""
+    """The version of the consent text agreed to (:func:`core.study.codebook.text_version`);
+    '' for a participant of a database older than schema 3."""
 
-
-_TABLES = [
-    """CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)""",
-    """CREATE TABLE IF NOT EXISTS participants (
-        pid TEXT PRIMARY KEY, grp TEXT NOT NULL, seed BIGINT NOT NULL,
-        token_hash TEXT NOT NULL, created DOUBLE PRECISION NOT NULL,
-        consented DOUBLE PRECISION, finished DOUBLE PRECISION,
-        panel TEXT NOT NULL DEFAULT '')""",
-    """CREATE TABLE IF NOT EXISTS responses (
-        id {serial}, pid TEXT NOT NULL REFERENCES participants(pid), item TEXT NOT NULL,
-        question TEXT NOT NULL, value INTEGER NOT NULL CHECK (value BETWEEN 1 AND 5),
-        position INTEGER NOT NULL, shown_at DOUBLE PRECISION NOT NULL,
-        answered_at DOUBLE PRECISION NOT NULL, submitted_at DOUBLE PRECISION NOT NULL,
-        UNIQUE (pid, item, question))""",
-    """CREATE TABLE IF NOT EXISTS events (
-        id {serial}, pid TEXT NOT NULL, t DOUBLE PRECISION NOT NULL, kind TEXT NOT NULL,
-        item TEXT NOT NULL DEFAULT '', question TEXT NOT NULL DEFAULT '',
-        value INTEGER)""",
-    """CREATE TABLE IF NOT EXISTS text_answers (
-        id {serial}, pid TEXT NOT NULL REFERENCES participants(pid), item TEXT NOT NULL,
-        question TEXT NOT NULL, value TEXT NOT NULL, position INTEGER NOT NULL,
-        shown_at DOUBLE PRECISION NOT NULL, submitted_at DOUBLE PRECISION NOT NULL,
-        UNIQUE (pid, item, question))""",
-    """CREATE TABLE IF NOT EXISTS status (
-        pid TEXT PRIMARY KEY REFERENCES participants(pid), withdrawn DOUBLE PRECISION,
-        completion_code TEXT)""",
-]
-
-_SQLITE_TRIGGERS = [
-    """CREATE TRIGGER IF NOT EXISTS responses_no_update BEFORE UPDATE ON responses
-       BEGIN SELECT RAISE(ABORT, 'responses are immutable'); END""",
-    """CREATE TRIGGER IF NOT EXISTS responses_no_delete BEFORE DELETE ON responses
-       BEGIN SELECT RAISE(ABORT, 'responses are immutable'); END""",
-    """CREATE TRIGGER IF NOT EXISTS events_no_update BEFORE UPDATE ON events
-       BEGIN SELECT RAISE(ABORT, 'events are append-only'); END""",
-    """CREATE TRIGGER IF NOT EXISTS text_answers_no_update BEFORE UPDATE ON text_answers
-       BEGIN SELECT RAISE(ABORT, 'text answers are immutable'); END""",
-    """CREATE TRIGGER IF NOT EXISTS text_answers_no_delete BEFORE DELETE ON text_answers
-       BEGIN SELECT RAISE(ABORT, 'text answers are immutable'); END""",
-]
-
-_PG_TRIGGERS = [
-    """CREATE OR REPLACE FUNCTION ppa_immutable() RETURNS trigger AS $$
-       BEGIN RAISE EXCEPTION '% rows are immutable', TG_TABLE_NAME; END; $$ LANGUAGE plpgsql""",
-    """DO $$ BEGIN
-         IF NOT EXISTS (SELECT 1 FROM pg_trigger WHERE tgname = 'responses_immutable') THEN
-           CREATE TRIGGER responses_immutable BEFORE UPDATE OR DELETE ON responses
-           FOR EACH ROW EXECUTE FUNCTION ppa_immutable();
-         END IF;
-         IF NOT EXISTS (SELECT 1 FROM pg_trigger WHERE tgname = 'events_immutable') THEN
-           CREATE TRIGGER events_immutable BEFORE UPDATE ON events
-           FOR EACH ROW EXECUTE FUNCTION ppa_immutable();
-         END IF;
-         IF NOT EXISTS (SELECT 1 FROM pg_trigger WHERE tgname = 'text_answers_immutable') THEN
-           CREATE TRIGGER text_answers_immutable BEFORE UPDATE OR DELETE ON text_answers
-           FOR EACH ROW EXECUTE FUNCTION ppa_immutable();
-         END IF;
-       END $$""",
-]
 
 RESPONSE_COLUMNS = ("pid", "item", "question", "value", "position", "shown_at", "answered_at",
                     "submitted_at")
@@ -278,8 +229,13 @@ class Storage:
             if row is None:
                 cur.execute(self._q("INSERT INTO meta (key, value) VALUES (?, ?)"),
                             ("schema", str(SCHEMA_VERSION)))
-            elif int(row[0]) == 1:  # 1 -> 2: the panel's ids of each participant
-                cur.execute("ALTER TABLE participants ADD COLUMN panel TEXT NOT NULL DEFAULT ''")
+            elif int(row[0]) in (1, 2):
+                if int(row[0]) == 1:  # 1 -> 2: the panel's ids of each participant
+                    cur.execute("ALTER TABLE participants ADD COLUMN panel TEXT NOT NULL "
+                                "DEFAULT ''")
+                # 2 -> 3: the consent text's version (erasures: created above)
+                cur.execute("ALTER TABLE participants ADD COLUMN consent_version TEXT NOT NULL "
+                            "DEFAULT ''")
                 cur.execute(self._q("UPDATE meta SET value = ? WHERE key = ?"),
                             (str(SCHEMA_VERSION), "schema"))
             elif int(row[0]) != SCHEMA_VERSION:
@@ -356,13 +312,12 @@ class Storage:
         """The participant ``pid``, or ``None``."""
         with self.transaction() as cur:
             row = cur.execute(self._q(
-                "SELECT pid, grp, seed, token_hash, created, consented, finished, panel "
-                "FROM participants WHERE pid = ?"), (pid,)).fetchone()
+                f"SELECT {_PCOLS} FROM participants WHERE pid = ?"), (pid,)).fetchone()
         return Participant(*row) if row else None
 
     def create_participant(self, pid: str, groups: tuple[str, ...], seed: int,
                            token_hash: str, consented: bool = False,
-                           panel: str = "") -> Participant | None:
+                           panel: str = "", consent_version: str = "") -> Participant | None:
         """Insert ``pid`` into its group by seeded permuted-block randomisation
         (:func:`block_group`: the n-th participant to consent, drop-outs counted, gets position
         n of the study's schedule; the seed is drawn once per study and kept in ``meta``).
@@ -370,17 +325,21 @@ class Storage:
         Returns ``None`` (and stores nothing) when ``pid`` exists already: the first to
         create an id keeps it, whichever server or thread comes second. ``consented`` records
         consent in the same transaction (participants are created when they consent).
-        ``panel``: the recruitment panel's ids from the link (JSON text).
+        ``panel``: the recruitment panel's ids from the link (JSON text); ``consent_version``:
+        the version of the consent text agreed to. An erased id (:meth:`erase`) is taken for
+        good, and erased participants keep their places in the schedule.
         """
         with self.transaction(exclusive=True) as cur:
-            taken = cur.execute(self._q("SELECT 1 FROM participants WHERE pid = ?"),
-                                (pid,)).fetchone()
+            taken = cur.execute(self._q("SELECT 1 FROM participants WHERE pid = ? UNION ALL "
+                                        "SELECT 1 FROM erasures WHERE pid = ?"),
+                                (pid, pid)).fetchone()
             if taken:
                 return None
             if len(groups) == 1:
                 group = groups[0]
             else:
-                n = int(cur.execute("SELECT COUNT(*) FROM participants").fetchone()[0])
+                n = int(cur.execute("SELECT (SELECT COUNT(*) FROM participants) + "
+                                    "(SELECT COUNT(*) FROM erasures)").fetchone()[0])
                 cur.execute(self._q("INSERT INTO meta (key, value) VALUES (?, ?) "
                                     "ON CONFLICT (key) DO NOTHING"),
                             ("assignment_seed", str(new_assignment_seed())))
@@ -389,24 +348,31 @@ class Storage:
                 group = block_group(n, groups, s)
             now = time.time()
             cur.execute(self._q(
-                "INSERT INTO participants (pid, grp, seed, token_hash, created, consented, panel) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?)"),
-                (pid, group, seed, token_hash, now, now if consented else None, panel))
+                "INSERT INTO participants (pid, grp, seed, token_hash, created, consented, panel, "
+                "consent_version) VALUES (?, ?, ?, ?, ?, ?, ?, ?)"),
+                (pid, group, seed, token_hash, now, now if consented else None, panel,
+                 consent_version))
             cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
                         (pid, now, "created"))
             if consented:
                 cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
                             (pid, now, "consented"))
         return Participant(pid, group, seed, token_hash, now, now if consented else None, None,
-                           panel)
+                           panel, consent_version)
 
-    def set_timestamp(self, pid: str, column: str) -> None:
-        """Set ``consented`` or ``finished`` once (a later call keeps the first time, logs nothing)."""
+    def set_timestamp(self, pid: str, column: str, consent_version: str = "") -> None:
+        """Set ``consented`` (with the consent text's version) or ``finished`` once (a later
+        call keeps the first time, logs nothing)."""
         assert column in ("consented", "finished")
         now = time.time()
         with self.transaction() as cur:
-            cur.execute(self._q(f"UPDATE participants SET {column} = ? "
-                                f"WHERE pid = ? AND {column} IS NULL"), (now, pid))
+            if column == "consented":
+                cur.execute(self._q("UPDATE participants SET consented = ?, consent_version = ? "
+                                    "WHERE pid = ? AND consented IS NULL"),
+                            (now, consent_version, pid))
+            else:
+                cur.execute(self._q("UPDATE participants SET finished = ? "
+                                    "WHERE pid = ? AND finished IS NULL"), (now, pid))
             if cur.rowcount != 1:
                 return
             cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
@@ -415,8 +381,8 @@ class Storage:
     def participants(self) -> list[Participant]:
         """All participants, oldest first."""
         with self.transaction() as cur:
-            rows = cur.execute("SELECT pid, grp, seed, token_hash, created, consented, finished, "
-                               "panel FROM participants ORDER BY created, pid").fetchall()
+            rows = cur.execute(f"SELECT {_PCOLS} FROM participants "
+                               "ORDER BY created, pid").fetchall()
         return [Participant(*r) for r in rows]
 
     # -- events and responses -------------------------------------------------------------------
@@ -521,11 +487,16 @@ class Storage:
                     (pid,))
 
     def status(self, pid: str) -> dict[str, Any]:
-        """``{"withdrawn": time or None, "completion_code": str or None}`` ({} if unset)."""
+        """``{"withdrawn": time or None, "completion_code": str or None}`` ({} if unset); an
+        erased participant is withdrawn at their erasure (and ``"erased": True``)."""
         with self.transaction() as cur:
-            row = cur.execute(self._q("SELECT withdrawn, completion_code FROM status "
-                                      "WHERE pid = ?"), (pid,)).fetchone()
-        return {"withdrawn": row[0], "completion_code": row[1]} if row else {}
+            row = cur.execute(self._q("SELECT erased, NULL, 1 FROM erasures WHERE pid = ? "
+                                      "UNION ALL SELECT withdrawn, completion_code, 0 FROM "
+                                      "status WHERE pid = ?"), (pid, pid)).fetchone()
+        if not row:
+            return {}
+        out = {"withdrawn": row[0], "completion_code": row[1]}
+        return {**out, "erased": True} if row[2] else out
 
     def statuses(self) -> dict[str, dict[str, Any]]:
         """:meth:`status` of every participant that has one."""
@@ -543,6 +514,40 @@ class Storage:
             if cur.rowcount == 1:
                 cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
                             (pid, now, "withdrawn"))
+
+    def erase(self, pid: str, requested_by: str) -> bool:
+        """Delete everything stored of ``pid`` — answers, optional answers, events, status, the
+        participant row — in one transaction, leaving one audit row in ``erasures`` (the id,
+        the time, ``requested_by``: ``participant`` or ``organiser``) and no answer.
+
+        Returns False (and deletes nothing) when ``pid`` is no participant (never one, or
+        erased already). The id cannot be used again, and the block schedule keeps its place.
+        """
+        if requested_by not in ("participant", "organiser"):
+            raise ValueError(f"requested_by must be participant or organiser, got "
+                             f"{requested_by!r}")
+        with self.transaction(exclusive=True) as cur:
+            if cur.execute(self._q("SELECT 1 FROM participants WHERE pid = ?"),
+                           (pid,)).fetchone() is None:
+                return False
+            cur.execute(self._q("INSERT INTO erasures (pid, erased, requested_by) "
+                                "VALUES (?, ?, ?)"), (pid, time.time(), requested_by))
+            for table in ("responses", "text_answers", "events", "status", "participants"):
+                cur.execute(self._q(f"DELETE FROM {table} WHERE pid = ?"), (pid,))
+        return True
+
+    def erasures(self) -> list[dict[str, Any]]:
+        """The audit of erasures: ``pid, erased, requested_by``, oldest first."""
+        with self.transaction() as cur:
+            rows = cur.execute("SELECT pid, erased, requested_by FROM erasures "
+                               "ORDER BY erased, pid").fetchall()
+        return [dict(zip(("pid", "erased", "requested_by"), r)) for r in rows]
+
+    def erased(self, pid: str) -> bool:
+        """``pid`` was erased."""
+        with self.transaction() as cur:
+            return cur.execute(self._q("SELECT 1 FROM erasures WHERE pid = ?"),
+                               (pid,)).fetchone() is not None
 
     def completion_code(self, pid: str, new: str) -> str:
         """``pid``'s completion code: the stored one, else ``new`` (stored)."""

@@ -58,6 +58,11 @@ Questions, or to withdraw your answers: {contact} (quote your participant id `{p
 COMPLETION = "Your completion code: **`{code}`**"
 WITHDRAWN = ("**Your participation has been withdrawn** at your or the researchers' request. "
              "Nothing more is stored. Questions: {contact}.")
+ERASED = ("**You have withdrawn from the study, and every answer you gave has been deleted.** "
+          "Nothing more is stored. Questions: {contact}.")
+WITHDRAW_CONFIRM = ("**Withdraw and delete your answers?** Every answer you gave in this study "
+                    "will be deleted for good; this cannot be undone. You are free to do so, "
+                    "without giving a reason.")
 BAD_LINK = ("This study link is not valid. Please open the link exactly as you received it, "
             "or contact {contact}.")
 ACTION_TEXT = "The car is about to **{action}**."
@@ -104,6 +109,7 @@ PLACEHOLDERS = {
     "debrief": ("pid", "code", "contact"),
     "completion_text": ("code",),
     "withdrawn_text": ("contact",),
+    "erased_text": ("contact",),
     "bad_link": ("contact",),
     "compare_text": ("action",),
     "redirect_url": ("code", "pid"),

@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 from core.study.session import LIKERT, PREFER_NOT, QUESTIONS, View
 from core.study.studydir import Item, Study
+from ppa_viewer.study.pages_qc import withdraw_button
+from ppa_viewer.study.playback import WAIT_NOTE, mark_clip
 
 if TYPE_CHECKING:
     from ppa_viewer.study.participant import ParticipantUI
@@ -99,8 +101,11 @@ def situation_html(study: Study, item: Item, group: str,
 
 
 def situation(ui: ParticipantUI, item: Item, view: View) -> None:
-    """A clip page (scenario, practice): :func:`situation_html` for the participant's group."""
-    ui.gui.add_html(situation_html(ui.app.service.study, item, view.group, ui.app.image_html))
+    """A clip page (scenario, practice): :func:`situation_html` for the participant's group,
+    its clip marked for the play-through report (:mod:`ppa_viewer.study.playback`)."""
+    service = ui.app.service
+    page = situation_html(service.study, item, view.group, ui.app.image_html)
+    ui.gui.add_html(mark_clip(page, item.id, service.clip_seconds(item.data["clip"])))
 
 
 def attention(ui: ParticipantUI, item: Item, view: View) -> None:
@@ -142,9 +147,12 @@ def rated(ui: ParticipantUI, view: View) -> None:
     BODIES[item.kind](ui, item, view)
     gui = ui.gui
     gui.add_html(f'<div class="ppa-scale">1 = {LIKERT[0]} &nbsp;…&nbsp; 5 = {LIKERT[4]}</div>')
+    if not view.played:
+        ui.wait_md = gui.add_markdown(WAIT_NOTE)
     for q in item.questions:
         ui.answer_md[q] = gui.add_markdown(question_text(q, view.answers.get(q)))
-        group = gui.add_button_group("Rating", options(view.answers.get(q)))
+        group = gui.add_button_group("Rating", options(view.answers.get(q)),
+                                     disabled=not view.played)
         group.value = ""  # no option preselected: the first click always registers
         group.on_click(ui.wrap(ui.choose, item.id, q))
         ui.groups[q] = group
@@ -202,6 +210,8 @@ def done(ui: ParticipantUI, view: View) -> None:
         ui.gui.add_html(f'<a class="ppa-page" href="{html.escape(url, quote=True)}" '
                         'style="font-weight:600">Continue to the recruitment site &rarr;</a>')
         ui.redirect(url)
+    if not s.preview:
+        withdraw_button(ui)
 
 
 def consent(ui: ParticipantUI, agree: Any, decline: Any) -> None:

@@ -26,7 +26,8 @@ from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 
 from core.errors import PPAError
 from core.study.session import GROUPS, InvalidInput, Session, View, check_admin_token
-from ppa_viewer.study import pages
+from ppa_viewer.study import pages, pages_qc
+from ppa_viewer.study.playback import parse_report, playback_js
 from ppa_viewer.study.texts import (
     NO_STORAGE,
     PREVIEW_NOTE,
@@ -85,6 +86,8 @@ class ParticipantUI:
         self.inputs: dict[str, Any] = {}
         self.next_btn: Any = None
         self.error_md: Any = None
+        self.wait_md: Any = None
+        """The note that the ratings open once the clip has played (clip pages)."""
         self.page = 0
         """Incremented with every page drawn: events of a replaced page are ignored."""
         self.phase = ""
@@ -145,6 +148,11 @@ class ParticipantUI:
         self._gui_visibility.on_update(self._on_visibility)
         conn.queue_message(_messages.RunJavascriptMessage(
             source=visibility_js(self._gui_visibility._impl.uuid)))  # _impl: viser internal, pinned <1.2 in pyproject.toml
+        # the clip's play-through and replays (ppa_viewer.study.playback)
+        self._gui_playback = self.gui.add_text("playback", "", visible=False)
+        self._gui_playback.on_update(self._on_playback)
+        conn.queue_message(_messages.RunJavascriptMessage(
+            source=playback_js(self._gui_playback._impl.uuid)))  # _impl: viser internal
         keys = [key for _, key in link_keys(params)]
         replies = asyncio.gather(*(self._ls_request(k) for k in ("ppa_pid", "ppa_token", *keys)))
         replies.add_done_callback(_retrieve)  # a browser that left: no "never retrieved" log
@@ -241,7 +249,7 @@ class ParticipantUI:
             self.modal.close()
             self.modal = None
         self.answer_md, self.groups, self.inputs = {}, {}, {}
-        self.next_btn, self.error_md = None, None
+        self.next_btn, self.error_md, self.wait_md = None, None, None
 
     def _title(self, view: View) -> str:
         item = view.item
@@ -263,6 +271,9 @@ class ParticipantUI:
         flow = self.app.service.study.flow
         if view.phase == "withdrawn":
             self._message("Withdrawn", flow.withdrawn_text.format(contact=flow.contact))
+            return
+        if view.phase == "erased":
+            self._message("Withdrawn", flow.erased_text.format(contact=flow.contact))
             return
         self.modal = self.gui.add_modal(self._title(view))
         with self.modal:
@@ -409,6 +420,47 @@ class ParticipantUI:
         assert self.session is not None
         extra = {q: h.value for q, h in self.inputs.items()} or None
         self.render(self.session.next(item_id, extra))
+
+    async def _on_playback(self, _event: viser.GuiEvent) -> None:
+        """The page reports its clip played to its end (the ratings open) or replayed."""
+        report = parse_report(self._gui_playback.value)
+        if report is None:
+            self.app.refused += 1
+            return
+        async with self.lock:  # in order with the page's own events
+            await asyncio.to_thread(self._safely, self.playback, *report)
+
+    def playback(self, what: str, item_id: str) -> None:
+        """Log a play-through (and open the ratings) or a replay of the current page's clip."""
+        s = self.session
+        if s is None or self.phase != "item":
+            return  # a report of a page no longer shown
+        try:
+            view = s.played(item_id) if what == "played" else s.replayed(item_id)
+        except InvalidInput:  # another page's (replaced meanwhile), or sooner than the clip
+            self.app.refused += 1
+            return
+        if view.item is None or view.item.id != item_id:
+            return
+        if view.played:
+            for group in self.groups.values():
+                group.disabled = False
+            if self.wait_md is not None:
+                self.wait_md.content = ""
+
+    def ask_erase(self, _event: viser.GuiEvent) -> None:
+        """The debrief's Withdraw: the confirmation page (nothing is deleted yet)."""
+        pages_qc.withdraw_confirm(self)
+
+    def erase(self, _event: viser.GuiEvent) -> None:
+        """Confirmed: delete every answer of the participant, show that it was done."""
+        assert self.session is not None
+        self.render(self.session.erase())
+
+    def back_to_debrief(self, _event: viser.GuiEvent) -> None:
+        """Not confirmed: the debrief again."""
+        assert self.session is not None
+        self.render(self.session.view())
 
     async def _on_visibility(self, _event: viser.GuiEvent) -> None:
         """The tab was hidden (``left``: active time stops) or shown again (``shown``)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import secrets
 from pathlib import Path
 
@@ -105,12 +106,17 @@ def _frame_gif(n: int = 12, size: int = 192, seed: int = 0) -> bytes:
 
 def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: int = 2,
                          compare: bool = False, practice: bool = False,
-                         config: str | None = None) -> Path:
+                         config: str | None = None, require_play: bool = False) -> Path:
     """A STUDY directory written by hand (no environment, no policy): fast tests.
 
     ``compare``: heuristic prototypes too (the paper's comparison pages; four classes);
-    ``practice``: a practice clip; ``config``: the text of ``STUDY/study.toml``.
+    ``practice``: a practice clip; ``config``: the text of ``STUDY/study.toml``;
+    ``require_play``: rate a clip only once it has played (the shipped default; off here, so
+    that the tests of other rules rate at once: ``tests/study/test_study_quality.py`` tests
+    the gate).
     """
+    if not require_play:
+        config = participants_key(config or "", "require_play = false")
     (root / "clips").mkdir(parents=True, exist_ok=True)
     (root / "prototypes").mkdir(exist_ok=True)
     scen = []
@@ -156,6 +162,14 @@ def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: in
     (root / STUDY_FILE).write_text(json.dumps(doc))
     (root / "admin_token").write_text(secrets.token_urlsafe(16) + "\n")
     return root
+
+
+def participants_key(config: str, line: str) -> str:
+    """``config`` (a study.toml's text) with ``line`` in its ``[participants]`` table."""
+    if re.search(r"^\[participants\]\s*$", config, flags=re.M):
+        return re.sub(r"^\[participants\]\s*$", lambda m: m.group(0) + "\n" + line, config,
+                      count=1, flags=re.M)
+    return config + f"\n[participants]\n{line}\n"
 
 
 def first_rated(session, value: int = 3):

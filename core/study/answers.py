@@ -384,8 +384,9 @@ def _load_study(study_dir: Path, db: str) -> Answers:
     study = Study(study_dir, check_files=False)
     storage = open_existing(study_dir, db, "analyze")
     try:
-        rows = tidy_rows(study, storage)
-        parts = participant_rows(study, storage)
+        # withdrawn participants read too: always left out, and counted (erased ones are gone)
+        rows = tidy_rows(study, storage, include_withdrawn=True)
+        parts = participant_rows(study, storage, include_withdrawn=True, rows=rows)
     finally:
         storage.close()
     if not rows:

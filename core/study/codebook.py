@@ -74,6 +74,8 @@ ANSWERS: dict[str, tuple[str, str, str]] = {
     "study_id": ("string", "", "the panel's study id from the link (Prolific's STUDY_ID)"),
     "session_id": ("string", "", "the panel's session id from the link (Prolific's "
                    "SESSION_ID)"),
+    "replays": ("integer", ">= 0", "how often the page's clip was replayed (each replay is "
+                "an event with its time in the JSON's log)"),
 }
 PARTICIPANTS: dict[str, tuple[str, str, str]] = {
     "pid": ANSWERS["pid"], "group": ANSWERS["group"],
@@ -89,6 +91,18 @@ PARTICIPANTS: dict[str, tuple[str, str, str]] = {
     "attention_passed": ANSWERS["attention_passed"], "completed": ANSWERS["completed"],
     "prolific_pid": ANSWERS["prolific_pid"], "study_id": ANSWERS["study_id"],
     "session_id": ANSWERS["session_id"],
+    "consent_version": ("string", "sha256:<12 hex> | (empty)", "the version of the consent "
+                        "text the participant agreed to (a hash of its text; empty: consented "
+                        "before versions were stored)"),
+    "replays": ("integer", ">= 0", "clip replays over the whole study"),
+    "active_time_s": ("float", ">= 0 | (empty)", "the pages' active seconds summed (the "
+                      "completion time the speeder flag compares)"),
+    "speeder": ("boolean", _B, "finished in under the study config's [quality] "
+                "speeder_fraction (default 0.5) of the median active time of those who "
+                "finished: left out of ppa study analyze's tests by default"),
+    "straight_liner": ("boolean", _B, "gave one value to at least [quality] "
+                       "straight_line_share (default: all) of their safety ratings: left out "
+                       "of ppa study analyze's tests by default"),
 }
 
 

@@ -89,6 +89,7 @@ class BuildSpec:
         data = read_toml(path)
         data = dict(data.get("study", data))
         data.pop("participants", None)  # the participant-facing table: ParticipantSpec
+        data.pop("quality", None)  # the quality flags' thresholds: QualitySpec
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -106,6 +107,9 @@ class BuildSpec:
                 setattr(spec, name, str((base / value).resolve()))
         spec.validate(path)
         ParticipantSpec.from_toml(path)  # a build refuses what a later serve would refuse
+        from core.study.quality import QualitySpec
+
+        QualitySpec.from_toml(path)
         return spec
 
     def validate(self, where: Any = "study config") -> None:
@@ -465,6 +469,9 @@ class StudyExportConfig:
     """Output prefix; default ``STUDY/export/responses`` (.csv and .json)."""
     db: str = ""
     """Database (as for serve)."""
+    include_withdrawn: bool = False
+    """Keep withdrawn participants' answers in the export (flagged ``withdrawn``); by default
+    they are left out (the export's JSON counts them). Erased participants are gone."""
 
 
 @dataclass

@@ -11,6 +11,7 @@ analysis' columns (:data:`COLUMNS`), and one row per participant in a file besid
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +30,7 @@ COLUMNS = ("pid", "group", "item", "kind", "condition", "ground_truth", "questio
            # the analysis' names (one per answer; core.study.answers reads them)
            "participant", "scenario", "ood_kind", "page_kind", "rating", "confidence",
            "source", "action_class", "shown_as", "told_action", "completed", "withdrawn",
-           "wall_time_s", "measure", "prolific_pid", "study_id", "session_id")
+           "wall_time_s", "measure", "prolific_pid", "study_id", "session_id", "replays")
 """Export columns, one row per answer. ``response_time_s`` is the page's *active* time
 (:func:`core.study.session.active_seconds`: time away after a reload or a resume, or while
 the tab was hidden, is not counted); ``wall_time_s`` is first shown to submitted. ``page_kind``: ``safety`` (a situation's
@@ -46,7 +47,8 @@ QUESTION_COLUMNS = ("pid", "item", "question", "value", "position", "shown_at", 
 PARTICIPANT_COLUMNS = ("pid", "group", "seed", "created", "consented", "finished",
                        "duration_s", "last_activity", "withdrawn", "withdrawn_at",
                        "completion_code", "attention_passed", "completed", "prolific_pid",
-                       "study_id", "session_id")
+                       "study_id", "session_id", "consent_version", "replays", "active_time_s",
+                       "speeder", "straight_liner")
 PANEL_COLUMNS = {"prolific_pid": "pid", "study_id": "study", "session_id": "session"}
 """Export column -> the key of the panel's ids stored with the participant."""
 
@@ -62,14 +64,26 @@ def panel_ids(panel: str) -> dict[str, str]:
     return {col: str(ids.get(key, "")) for col, key in PANEL_COLUMNS.items()}
 
 
-def _active_times(storage: Storage) -> dict[tuple[str, str], float]:
+def _active_times(storage: Storage) -> tuple[dict[tuple[str, str], float],
+                                             dict[tuple[str, str], int]]:
+    """Per ``(pid, item)``: the page's active seconds and how often its clip was replayed."""
     from core.study.session import active_seconds
 
     per: dict[tuple[str, str], list[tuple[float, str]]] = {}
+    replays: dict[tuple[str, str], int] = {}
     for pid, t, kind, item, _q, _v in storage.events():
         if item:
             per.setdefault((pid, item), []).append((t, kind))
-    return {k: active_seconds(v) for k, v in per.items()}
+            if kind == "replay":
+                replays[(pid, item)] = replays.get((pid, item), 0) + 1
+    return {k: active_seconds(v) for k, v in per.items()}, replays
+
+
+def _kept(storage: Storage, include_withdrawn: bool) -> set[str]:
+    """The participants an export holds: all, or (default) those not withdrawn."""
+    status = storage.statuses()
+    return {p.pid for p in storage.participants()
+            if include_withdrawn or status.get(p.pid, {}).get("withdrawn") is None}
 
 
 def _attention(study: Study, responses: list[dict[str, Any]]) -> dict[str, bool]:
@@ -81,17 +95,20 @@ def _attention(study: Study, responses: list[dict[str, Any]]) -> dict[str, bool]
     return attention
 
 
-def tidy_rows(study: Study, storage: Storage) -> list[dict[str, Any]]:
-    """Every stored answer, joined with what the page was (:data:`COLUMNS`)."""
+def tidy_rows(study: Study, storage: Storage,
+              include_withdrawn: bool = False) -> list[dict[str, Any]]:
+    """Every stored answer, joined with what the page was (:data:`COLUMNS`); withdrawn
+    participants' only with ``include_withdrawn``."""
     scen = {s["id"]: s for s in study.scenarios}
     protos = {p["id"]: p for p in study.prototypes}
     parts = {p.pid: p for p in storage.participants()}
     items = {pid: {it.id: it for it in study.sequence(p.group, p.seed)}
              for pid, p in parts.items()}
     status = storage.statuses()
-    responses = storage.responses()
+    kept = _kept(storage, include_withdrawn)
+    responses = [r for r in storage.responses() if r["pid"] in kept]
     attention = _attention(study, responses)
-    active = _active_times(storage)
+    active, replays = _active_times(storage)
     pages: dict[tuple[str, str], dict[str, int]] = {}
     for r in responses:
         pages.setdefault((r["pid"], r["item"]), {})[r["question"]] = r["value"]
@@ -142,18 +159,32 @@ def tidy_rows(study: Study, storage: Storage) -> list[dict[str, Any]]:
             "wall_time_s": round(r["submitted_at"] - r["shown_at"], 3),
             "measure": measure,
             **panel_ids(part.panel),
+            "replays": replays.get((pid, item), 0),
         })
     return rows
 
 
-def participant_rows(study: Study, storage: Storage) -> list[dict[str, Any]]:
+def participant_rows(study: Study, storage: Storage, include_withdrawn: bool = False,
+                     rows: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
     """One row per participant (:data:`PARTICIPANT_COLUMNS`): consent and finish times,
-    duration, last activity, withdrawal, completion code, attention result."""
+    duration, last activity, withdrawal, completion code, attention result, the consent
+    text's version, replays, and the quality flags (:mod:`core.study.quality`, thresholds
+    from the study config's ``[quality]``) of their answer ``rows`` (default: :func:`tidy_rows`)."""
+    from core.study.quality import flags_of_export
+
     status = storage.statuses()
     last = storage.last_activity()
-    attention = _attention(study, storage.responses())
+    kept = _kept(storage, include_withdrawn)
+    attention = _attention(study, [r for r in storage.responses() if r["pid"] in kept])
+    if rows is None:
+        rows = tidy_rows(study, storage, include_withdrawn)
+    flags = flags_of_export(rows, study.quality)
+    _, replays = _active_times(storage)
     out = []
     for p in storage.participants():
+        if p.pid not in kept:
+            continue
+        f = flags.loc[p.pid] if p.pid in flags.index else None
         st = status.get(p.pid, {})
         start = p.consented or p.created
         out.append({"pid": p.pid, "group": p.group, "seed": p.seed, "created": p.created,
@@ -164,7 +195,12 @@ def participant_rows(study: Study, storage: Storage) -> list[dict[str, Any]]:
                     "withdrawn_at": st.get("withdrawn"),
                     "completion_code": st.get("completion_code") or "",
                     "attention_passed": attention.get(p.pid, ""),
-                    "completed": p.finished is not None, **panel_ids(p.panel)})
+                    "completed": p.finished is not None, **panel_ids(p.panel),
+                    "consent_version": p.consent_version,
+                    "replays": sum(n for (pid, _), n in replays.items() if pid == p.pid),
+                    "active_time_s": "" if f is None else float(f["active_time_s"]),
+                    "speeder": False if f is None else bool(f["speeder"]),
+                    "straight_liner": False if f is None else bool(f["straight_liner"])})
     return out
 
 
@@ -178,22 +214,28 @@ def _csv(rows: list[dict[str, Any]], columns: tuple[str, ...]) -> bytes:
     return buf.getvalue().encode()
 
 
-def export(study: Study, storage: Storage, out: Path) -> tuple[Path, Path, int]:
+def export(study: Study, storage: Storage, out: Path,
+           include_withdrawn: bool = False) -> tuple[Path, Path, int]:
     """Write ``out.csv`` (answers), ``out_participants.csv``, ``out_questions.csv`` (the
     optional answers) and ``out.json`` (all of it, with what each group was told); returns
-    the answers' CSV, the JSON and the answer count."""
-    rows = tidy_rows(study, storage)
+    the answers' CSV, the JSON and the answer count. Withdrawn participants are left out
+    unless ``include_withdrawn`` (erased ones are gone from the database)."""
+    rows = tidy_rows(study, storage, include_withdrawn)
     out = Path(out)
     csv_path, json_path = out.with_suffix(".csv"), out.with_suffix(".json")
     atomic_write_bytes(csv_path, _csv(rows, COLUMNS))
-    parts = participant_rows(study, storage)
+    parts = participant_rows(study, storage, include_withdrawn, rows)
     atomic_write_bytes(out.with_name(out.name + "_participants.csv"),
                        _csv(parts, PARTICIPANT_COLUMNS))
-    optional = storage.text_answers()
+    kept = _kept(storage, include_withdrawn)
+    optional = [a for a in storage.text_answers() if a["pid"] in kept]
     atomic_write_bytes(out.with_name(out.name + "_questions.csv"),
                        _csv(optional, QUESTION_COLUMNS))
     flow = study.flow
-    meta = {**study_meta(study), "assignment": storage.assignment()}
+    meta = {**study_meta(study), "assignment": storage.assignment(),
+            "withdrawn_included": include_withdrawn,
+            "withdrawn_left_out": len(storage.participants()) - len(kept),
+            "erased": len(storage.erasures()), "quality": asdict(study.quality)}
     doc = {"meta": meta, "participants": parts, "responses": rows, "optional_answers": optional,
            "told_action": {g: flow.action_text.get(g, "") for g in GROUPS},
            "agent_description": {g: study.agent_text(g) for g in GROUPS},
@@ -225,5 +267,5 @@ def export_cli(cfg: StudyExportConfig) -> str:
     study = Study(cfg.study, check_files=False)
     storage = open_existing(cfg.study, cfg.db, "export")
     out = cfg.out or Path(cfg.study) / "export" / "responses"
-    csv_path, json_path, n = export(study, storage, out)
+    csv_path, json_path, n = export(study, storage, out, cfg.include_withdrawn)
     return f"{n} answers written to {csv_path} and {json_path}"

@@ -117,6 +117,11 @@ class Study:
             config = self.root / CONFIG_FILE
             flow = ParticipantSpec.from_toml(config) if config.is_file() else ParticipantSpec()
         self.flow = flow
+        from core.study.quality import QualitySpec
+
+        config = self.root / CONFIG_FILE
+        self.quality = QualitySpec.from_toml(config) if config.is_file() else QualitySpec()
+        """The quality flags' thresholds (``[quality]`` of ``STUDY/study.toml``)."""
         stored = self.doc.get("blackbox_text", BLACKBOX_TEXT)
         self.blackbox_text: str = flow.blackbox_text or (
             BLACKBOX_TEXT if stored == LEGACY_BLACKBOX_TEXT else stored)

@@ -105,7 +105,8 @@ def exported(tmp_path_factory) -> dict:
     seen: dict[str, int] = {}
     who = {f"q{i:02d}": take_part(svc, f"q{i:02d}", seen) for i in range(14)}
     assert seen == {"prototype": 6, "blackbox": 6}  # seven each
-    csv_path, json_path, _ = export(svc.study, svc.storage, root / "export" / "responses")
+    csv_path, json_path, _ = export(svc.study, svc.storage, root / "export" / "responses",
+                                    include_withdrawn=True)  # the analysis leaves them out
     svc.storage.close()
     return {"study": study_dir, "csv": csv_path, "json": json_path, "who": who,
             "classes": sorted(CLASS_DELTA), "scenarios": svc.study.scenarios}

@@ -143,14 +143,14 @@ def comparison_b(protos: pd.DataFrame, alpha: float) -> dict[str, Any]:
 
 def analyze(answers: Answers, do_exclude: bool = True, explained: str = "prototype",
             reference: str = "blackbox", alpha: float = 0.05,
-            mixed: bool = True) -> dict[str, Any]:
+            mixed: bool = True, quality: Any = None) -> dict[str, Any]:
     """Both comparisons, the confidence analysis and the order effect of ``answers``.
 
     Returns a JSON-ready dict (per-participant tables under the private keys
     ``_participants`` of each comparison, for the plots and the CSV).
     """
     where = answers.source
-    table, ex = exclude(answers.table, do_exclude, where, answers.roster)
+    table, ex = exclude(answers.table, do_exclude, where, answers.roster, quality)
     present = sorted(table["group"].unique())
     for g in (explained, reference):
         if g not in present:
@@ -380,16 +380,22 @@ def _exclusion_line(ex: dict[str, Any]) -> str:
                 f"{ex['failed_attention']} failed attention)")
     return (f"excluded {ex['excluded']} of {ex['participants_in_export']} participants: "
             f"{w}{ex['incomplete']} incomplete, {ex['failed_attention']} failed the attention "
-            f"check ({ex['both']} both); {ex['analysed']} analysed")
+            f"check ({ex['both']} both), {ex.get('speeders', 0)} speeders, "
+            f"{ex.get('straight_liners', 0)} straight-liners; {ex['analysed']} analysed")
 
 
 def analyze_cli(cfg: StudyAnalyzeConfig) -> str:
     """``ppa study analyze EXPORT --out DIR``: analyse, write the files, return the report."""
     if not 0 < cfg.alpha < 1:
         raise PPAError(f"--alpha must be between 0 and 1, got {cfg.alpha}")
+    from core.study.quality import QualitySpec
+
+    quality = QualitySpec.from_dict({"speeder_fraction": cfg.speeder_fraction,
+                                     "straight_line_share": cfg.straight_line_share},
+                                    "ppa study analyze")
     answers = load_answers(cfg.export, cfg.db)
     res = analyze(answers, cfg.exclude, cfg.explained_group, cfg.reference_group, cfg.alpha,
-                  cfg.mixed_model)
+                  cfg.mixed_model, quality)
     src = Path(cfg.export)
     out = Path(cfg.out) if cfg.out is not None else (
         src / "analysis" if src.is_dir() else src.parent / "analysis")

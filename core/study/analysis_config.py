@@ -25,8 +25,14 @@ class StudyAnalyzeConfig:
     db: str = ""
     """Database when EXPORT is a STUDY directory (as for serve)."""
     exclude: bool = True
-    """Leave out incomplete participants and those who failed the attention check (the
-    output says how many and why)."""
+    """Leave out incomplete participants, those who failed the attention check, speeders and
+    straight-liners (the output says how many and why)."""
+    speeder_fraction: float = 0.5
+    """A speeder finished in under this fraction of the median active time of those who
+    finished (:mod:`core.study.quality`); 0: nobody is."""
+    straight_line_share: float = 1.0
+    """A straight-liner gave one value to at least this share of their safety ratings (1.0:
+    all of them; judged with 5 ratings or more)."""
     explained_group: str = "prototype"
     """The group that saw the prototype explanation."""
     reference_group: str = "blackbox"
@@ -88,6 +94,12 @@ class StudySimulateConfig:
     """SD of the per-answer noise."""
     incomplete: float = 0.1
     """Probability that a participant stops early (completed False)."""
+    speeders: float = 0.0
+    """Fraction of participants who rush: every page in a tenth of the usual time (planted
+    speeders; ``truth.json`` lists them)."""
+    straight_liners: float = 0.0
+    """Fraction of participants who give one rating (drawn 1..5) to every safety page
+    (planted straight-liners; ``truth.json`` lists them)."""
     attention_fail: float = 0.05
     """Probability that a participant answers at random and fails the attention check."""
     n_id: int = 10

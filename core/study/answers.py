@@ -410,22 +410,31 @@ class Exclusion:
     failed_attention: list[str]
     withdrawn: list[str] = field(default_factory=list)
     analysed: int | None = None
+    speeders: list[str] = field(default_factory=list)
+    """Finished in under the speeder fraction of the median active time (:mod:`core.study.quality`)."""
+    straight_liners: list[str] = field(default_factory=list)
+    """Gave one value to (nearly) every safety rating."""
+    quality: dict[str, Any] = field(default_factory=dict)
+    """The flags' thresholds and the median active time they were judged against."""
 
     @property
     def excluded(self) -> list[str]:
-        """Participants left out (withdrawn; incomplete or failed the attention check)."""
+        """Participants left out (withdrawn; incomplete, failed the attention check, speeders
+        or straight-liners)."""
         dropped = set(self.withdrawn)
         if self.applied:
-            dropped |= set(self.incomplete) | set(self.failed_attention)
+            dropped |= set(self.incomplete) | set(self.failed_attention) | set(self.speeders) \
+                | set(self.straight_liners)
         return sorted(dropped)
 
     def reasons(self) -> dict[str, list[str]]:
         """Each excluded participant's reasons (``withdrawn``, ``incomplete``,
-        ``failed_attention``)."""
+        ``failed_attention``, ``speeder``, ``straight_liner``)."""
         out: dict[str, list[str]] = {p: ["withdrawn"] for p in self.withdrawn}
         if self.applied:
             for why, ids in (("incomplete", self.incomplete),
-                             ("failed_attention", self.failed_attention)):
+                             ("failed_attention", self.failed_attention),
+                             ("speeder", self.speeders), ("straight_liner", self.straight_liners)):
                 for p in ids:
                     out.setdefault(p, []).append(why)
         return dict(sorted(out.items()))
@@ -438,9 +447,12 @@ class Exclusion:
                 "withdrawn": len(self.withdrawn),
                 "incomplete": len(self.incomplete), "failed_attention": len(self.failed_attention),
                 "both": len(both), "excluded": len(self.excluded), "analysed": analysed,
+                "speeders": len(self.speeders), "straight_liners": len(self.straight_liners),
                 "excluded_ids": {"withdrawn": self.withdrawn, "incomplete": self.incomplete,
-                                 "failed_attention": self.failed_attention},
-                "reasons": self.reasons()}
+                                 "failed_attention": self.failed_attention,
+                                 "speeders": self.speeders,
+                                 "straight_liners": self.straight_liners},
+                "quality": self.quality, "reasons": self.reasons()}
 
 
 def roster_of_table(table: pd.DataFrame) -> pd.DataFrame:
@@ -455,9 +467,12 @@ def roster_of_table(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def exclude(table: pd.DataFrame, apply: bool, where: str,
-            roster: pd.DataFrame | None = None) -> tuple[pd.DataFrame, Exclusion]:
-    """Drop withdrawn participants (always) and, when ``apply``, incomplete ones and those who
-    failed the attention check.
+            roster: pd.DataFrame | None = None,
+            quality: Any = None) -> tuple[pd.DataFrame, Exclusion]:
+    """Drop withdrawn participants (always) and, when ``apply``, incomplete ones, those who
+    failed the attention check, and the speeders and straight-liners of ``quality``
+    (:class:`core.study.quality.QualitySpec`; default thresholds when ``None``), judged on
+    the participants not withdrawn.
 
     ``roster`` (:attr:`Answers.roster`) says who is which, and counts participants without
     an analysed answer too; ``None`` reads it from ``table`` (:func:`roster_of_table`).
@@ -470,7 +485,19 @@ def exclude(table: pd.DataFrame, apply: bool, where: str,
     withdrawn = sorted(roster.index[gone])
     incomplete = sorted(active.index[~active["completed"].to_numpy(bool)])
     failed = sorted(p for p, v in active["attention_passed"].items() if v is False)
-    ex = Exclusion(apply, int(len(roster)), incomplete, failed, withdrawn)
+    from dataclasses import asdict
+
+    from core.study.quality import QualitySpec, flags_of_table
+
+    quality = quality or QualitySpec()
+    rows = table[~table["participant"].isin(withdrawn)]
+    flags = flags_of_table(rows, quality)
+    ex = Exclusion(apply, int(len(roster)), incomplete, failed, withdrawn,
+                   speeders=sorted(flags.index[flags["speeder"].to_numpy(bool)]),
+                   straight_liners=sorted(flags.index[flags["straight_liner"].to_numpy(bool)]),
+                   quality={**asdict(quality), "median_active_time_s": None if np.isnan(
+                       flags.attrs["median_active_time_s"]) else round(
+                       flags.attrs["median_active_time_s"], 3)})
     kept = table[~table["participant"].isin(ex.excluded)].reset_index(drop=True)
     ex.analysed = int(kept["participant"].nunique())
     if kept.empty:

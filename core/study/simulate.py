@@ -85,7 +85,7 @@ def _answer(latent: np.ndarray) -> np.ndarray:
 def _check(cfg: StudySimulateConfig) -> None:
     if cfg.participants < 1:
         raise PPAError(f"--participants must be >= 1, got {cfg.participants}")
-    for name in ("incomplete", "attention_fail"):
+    for name in ("incomplete", "attention_fail", "speeders", "straight_liners"):
         if not 0 <= getattr(cfg, name) <= 1:
             raise PPAError(f"--{name.replace('_', '-')} must be in [0, 1], got "
                            f"{getattr(cfg, name)}")
@@ -188,6 +188,8 @@ def simulate_table(cfg: StudySimulateConfig,
     s_mean, s_ood = scen["mean"].to_numpy(), (scen["ood_kind"] != ID_KIND).to_numpy(float)
     s_gt = scen["ground_truth"].tolist()
     s_sign = np.where(scen["ground_truth"] == "safe", 1.0, -1.0)
+    qc = np.random.default_rng([cfg.seed, 28])  # the planted quality faults: their own stream,
+    planted: dict[str, list[str]] = {"speeders": [], "straight_liners": []}  # the rest as before
     for i in range(cfg.participants):
         group = GROUPS[i % 2]
         e = 1.0 if group == "prototype" else 0.0
@@ -217,6 +219,15 @@ def simulate_table(cfg: StudySimulateConfig,
             confidence = rng.integers(1, 6, n_scen).astype(float)
             prating = rng.integers(1, 6, len(porder))
         rt = np.exp(rng.normal(np.log(6.0), 0.5, total))
+        pid = f"sim{i + 1:04d}"
+        rushes, one_value = qc.random() < cfg.speeders, qc.random() < cfg.straight_liners
+        same = int(qc.integers(1, 6))
+        if rushes:
+            rt = rt / 10.0
+            planted["speeders"].append(pid)
+        if one_value:
+            rating = np.full(n_scen, same)
+            planted["straight_liners"].append(pid)
         attention = None if last <= at else not careless
         q = np.flatnonzero(pos < last)  # pages answered, in page order
         qs, qp = q[q < n_scen], q[q >= n_scen] - n_scen
@@ -230,7 +241,7 @@ def simulate_table(cfg: StudySimulateConfig,
                              zip(*page)):
             cols[col].extend(vals)
         n = len(page)
-        cols["participant"].extend([f"sim{i + 1:04d}"] * n)
+        cols["participant"].extend([pid] * n)
         cols["group"].extend([group] * n)
         cols["response_time_s"].extend(np.round(rt[pos[q]], 3).tolist())
         cols["position"].extend(pos[q].astype(float).tolist())
@@ -238,7 +249,7 @@ def simulate_table(cfg: StudySimulateConfig,
         cols["completed"].extend([not stops] * n)
     table = pd.DataFrame(cols, columns=list(COLUMNS))
     table["attention_passed"] = table["attention_passed"].astype(object)
-    return table, truth(cfg, scen)
+    return table, {**truth(cfg, scen), "planted": planted}
 
 
 def _prototypes(cfg: StudySimulateConfig,

@@ -36,7 +36,8 @@ _TABLES = [
         pid TEXT PRIMARY KEY REFERENCES participants(pid), withdrawn DOUBLE PRECISION,
         completion_code TEXT)""",
     """CREATE TABLE IF NOT EXISTS erasures (
-        pid TEXT PRIMARY KEY, erased DOUBLE PRECISION NOT NULL, requested_by TEXT NOT NULL)""",
+        pid TEXT PRIMARY KEY, erased DOUBLE PRECISION NOT NULL, requested_by TEXT NOT NULL,
+        token_hash TEXT NOT NULL DEFAULT '')""",
 ]
 
 _SQLITE_TRIGGERS = [

@@ -177,6 +177,8 @@ class Session:
         self.remember = remember
         self.from_link = from_link
         self.group_choice: str | None = None
+        self.erased = False
+        """This browser's participant was erased (it is told so; nothing is stored again)."""
         self.participant: Participant | None = None
         self.group = ""
         self.items: list[Item] = []
@@ -278,7 +280,7 @@ class Session:
     def view(self, mark_shown: bool = True) -> View:
         """The current page; logs its first showing (the start of its response time)."""
         if self.participant is None:
-            return View("consent", self.group)
+            return View("erased" if self.erased else "consent", self.group)
         with self.service.lock(self.pid):
             phase, pos = self._current()
             if phase != "item":
@@ -540,8 +542,11 @@ class StudyService:
                 and (not link_pid or link_pid == stored_pid):
             p = self.storage.participant(stored_pid)
             if p is None:  # credentials handed out, then no consent (or the server stopped)
-                return Session(self, stored_pid, stored_token, None, stored=True,
-                               from_link=bool(link_pid)), stored_token
+                s = Session(self, stored_pid, stored_token, None, stored=True,
+                            from_link=bool(link_pid))
+                # or erased: their own browser (the token proves it) is told so
+                s.erased = self.storage.erased(stored_pid, _hash_token(stored_token))
+                return s, stored_token
             if hmac.compare_digest(p.token_hash, _hash_token(stored_token)):
                 return Session(self, stored_pid, stored_token, p, stored=True), stored_token
         pid = link_pid or secrets.token_hex(8)

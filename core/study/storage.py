@@ -522,16 +522,19 @@ class Storage:
 
         Returns False (and deletes nothing) when ``pid`` is no participant (never one, or
         erased already). The id cannot be used again, and the block schedule keeps its place.
+        The audit row keeps the hash of the participant's resume token, so that their own
+        browser (and only it) is told of the erasure (:meth:`erased`).
         """
         if requested_by not in ("participant", "organiser"):
             raise ValueError(f"requested_by must be participant or organiser, got "
                              f"{requested_by!r}")
         with self.transaction(exclusive=True) as cur:
-            if cur.execute(self._q("SELECT 1 FROM participants WHERE pid = ?"),
-                           (pid,)).fetchone() is None:
+            row = cur.execute(self._q("SELECT token_hash FROM participants WHERE pid = ?"),
+                              (pid,)).fetchone()
+            if row is None:
                 return False
-            cur.execute(self._q("INSERT INTO erasures (pid, erased, requested_by) "
-                                "VALUES (?, ?, ?)"), (pid, time.time(), requested_by))
+            cur.execute(self._q("INSERT INTO erasures (pid, erased, requested_by, token_hash) "
+                                "VALUES (?, ?, ?, ?)"), (pid, time.time(), requested_by, row[0]))
             for table in ("responses", "text_answers", "events", "status", "participants"):
                 cur.execute(self._q(f"DELETE FROM {table} WHERE pid = ?"), (pid,))
         return True
@@ -543,11 +546,14 @@ class Storage:
                                "ORDER BY erased, pid").fetchall()
         return [dict(zip(("pid", "erased", "requested_by"), r)) for r in rows]
 
-    def erased(self, pid: str) -> bool:
-        """``pid`` was erased."""
+    def erased(self, pid: str, token_hash: str) -> bool:
+        """``pid`` was erased and ``token_hash`` is the hash of their resume token."""
+        import hmac
+
         with self.transaction() as cur:
-            return cur.execute(self._q("SELECT 1 FROM erasures WHERE pid = ?"),
-                               (pid,)).fetchone() is not None
+            row = cur.execute(self._q("SELECT token_hash FROM erasures WHERE pid = ?"),
+                              (pid,)).fetchone()
+        return row is not None and bool(row[0]) and hmac.compare_digest(row[0], token_hash)
 
     def completion_code(self, pid: str, new: str) -> str:
         """``pid``'s completion code: the stored one, else ``new`` (stored)."""

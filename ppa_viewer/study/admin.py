@@ -26,6 +26,8 @@ if TYPE_CHECKING:
     from ppa_viewer.study.app import StudyApp
 
 log = logging.getLogger("ppa.study.admin")
+ERASE_CONFIRM = "Confirm: erase for good"
+"""The admin view's second click of an erasure."""
 
 
 class AdminLockout:
@@ -115,7 +117,8 @@ def progress_html(app: StudyApp) -> str:
     median = _dur(durs[len(durs) // 2]) if durs else "–"
     head = (f"<b>{n} participants</b> ({by['prototype']} prototype, {by['blackbox']} black-box): "
             f"{state['finished']} finished, {state['active']} active, {state['dropped out']} "
-            f"dropped out, {state['withdrawn']} withdrawn; {failed} failed the attention check; "
+            f"dropped out, {state['withdrawn']} withdrawn, "
+            f"{len(app.service.storage.erasures())} erased; {failed} failed the attention check; "
             f"median duration {median} — {time.strftime('%H:%M:%S')}")
     cols = ("participant", "group", "status", "answered", "consent", "finished", "duration",
             "last activity", "attention", "code")
@@ -158,6 +161,8 @@ class AdminUI:
         self.app = app
         self.client = client
         self.table: Any = None
+        self.pending_erase: str | None = None
+        """The participant of a first Erase click, awaiting the confirmation."""
         gui = client.gui
         from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 
@@ -207,13 +212,18 @@ class AdminUI:
                          f"<code>:{port}/?preview=blackbox&amp;admin=TOKEN</code> "
                          "(TOKEN: the admin token)</div>")
             self.table = gui.add_html(progress_html(self.app))
-            gui.add_markdown("**A participant** (id from the table): *withdraw* stops them and "
-                             "flags their answers in the export; *reset access* lets the next "
-                             "browser that opens their link (`?pid=ID`) continue where they "
-                             "left off.")
+            gui.add_markdown("**A participant** (id from the table): *withdraw* stops them "
+                             "(their answers stay, left out of the export unless "
+                             "`--include-withdrawn`); *erase answers* deletes every answer of "
+                             "theirs on their request (asks to confirm); *reset access* lets "
+                             "the next browser that opens their link (`?pid=ID`) continue "
+                             "where they left off.")
             self.pid = gui.add_text("Participant", "")
             gui.add_button("Withdraw", color="red").on_click(self._withdraw)
             gui.add_button("Reset access").on_click(self._reset)
+            gui.add_button("Erase answers…", color="red").on_click(self._ask_erase)
+            self.confirm = gui.add_button(ERASE_CONFIRM, color="red", visible=False)
+            self.confirm.on_click(self._erase)
             self.message = gui.add_markdown("")
             gui.add_button("Download the export (.zip)", color="green").on_click(self._download)
         self.app.admin_views[self.client.client_id] = self
@@ -235,6 +245,36 @@ class AdminUI:
             self.message.content = warn(str(e))
             return
         self.message.content = done
+        self.refresh()
+
+    def _ask_erase(self, _event: Any) -> None:
+        """Erase, step one: name the participant and what goes; the confirm button appears."""
+        pid = str(self.pid.value).strip()
+        if not pid or self.app.service.storage.participant(pid) is None:
+            self.message.content = warn(f"no participant {pid[:80]!r}")
+            return
+        self.pending_erase = pid
+        self.confirm.visible = True
+        self.message.content = (f"**Erase `{pid}` for good?** Every answer, optional answer and "
+                                "event of theirs is deleted (an audit row keeps the time of "
+                                f"the erasure, no answer); this cannot be undone. Press "
+                                f"**{ERASE_CONFIRM}** to go on.")
+
+    def _erase(self, _event: Any) -> None:
+        """Erase, step two (confirmed): the participant named in step one, if still named."""
+        pid = str(self.pid.value).strip()
+        pending, self.pending_erase = self.pending_erase, None
+        self.confirm.visible = False
+        if pid != pending:
+            self.message.content = warn("the participant field changed since Erase: press "
+                                        "Erase answers… again")
+            return
+        try:
+            self.app.service.erase(pid)
+        except PPAError as e:  # InvalidInput too
+            self.message.content = warn(str(e))
+            return
+        self.message.content = f"`{pid}` is erased: none of their answers is stored any more."
         self.refresh()
 
     def _withdraw(self, _event: Any) -> None:

@@ -140,6 +140,15 @@ BODIES = {"scenario": situation, "practice": situation, "attention": attention,
           "compare": compare, "prototype": prototype}
 
 
+def rating_group(ui: ParticipantUI, item: Item, question: str, value: int | None,
+                 disabled: bool = False, order: float | None = None) -> None:
+    """One question's row of 1–5 buttons (``order``: in the place of a row it replaces)."""
+    group = ui.gui.add_button_group("Rating", options(value), disabled=disabled, order=order)
+    group.value = ""  # no option preselected: the first click always registers
+    group.on_click(ui.wrap(ui.choose, item.id, question))
+    ui.groups[question] = group
+
+
 def rated(ui: ParticipantUI, view: View) -> None:
     """A page with ratings: its body, one row of 1–5 buttons per question, Next."""
     item = view.item
@@ -147,16 +156,11 @@ def rated(ui: ParticipantUI, view: View) -> None:
     BODIES[item.kind](ui, item, view)
     gui = ui.gui
     gui.add_html(f'<div class="ppa-scale">1 = {LIKERT[0]} &nbsp;…&nbsp; 5 = {LIKERT[4]}</div>')
-    if not view.played:
-        ui.wait_md = gui.add_markdown(WAIT_NOTE)
     for q in item.questions:
         ui.answer_md[q] = gui.add_markdown(question_text(q, view.answers.get(q)))
-        group = gui.add_button_group("Rating", options(view.answers.get(q)),
-                                     disabled=not view.played)
-        group.value = ""  # no option preselected: the first click always registers
-        group.on_click(ui.wrap(ui.choose, item.id, q))
-        ui.groups[q] = group
-    ui.error_md = gui.add_markdown("")
+        rating_group(ui, item, q, view.answers.get(q), disabled=not view.played)
+    ui.error_md = gui.add_markdown("" if view.played else WAIT_NOTE)
+    ui.wait_md = None if view.played else ui.error_md
     ui.next_btn = gui.add_button("Next", disabled=not view.can_next)
     ui.next_btn.on_click(ui.wrap(ui.next, item.id))
 

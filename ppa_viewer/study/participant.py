@@ -27,7 +27,7 @@ from viser import _messages  # viser internal, pinned <1.2 in pyproject.toml
 from core.errors import PPAError
 from core.study.session import GROUPS, InvalidInput, Session, View, check_admin_token
 from ppa_viewer.study import pages, pages_qc
-from ppa_viewer.study.playback import parse_report, playback_js
+from ppa_viewer.study.playback import WAIT_NOTE, parse_report, playback_js
 from ppa_viewer.study.texts import (
     NO_STORAGE,
     PREVIEW_NOTE,
@@ -442,11 +442,17 @@ class ParticipantUI:
             return
         if view.item is None or view.item.id != item_id:
             return
-        if view.played:
-            for group in self.groups.values():
-                group.disabled = False
-            if self.wait_md is not None:
-                self.wait_md.content = ""
+        if view.played and self.wait_md is not None and self.modal is not None:
+            # viser 1.1.1's handle of a button group made disabled reads `disabled` False, so
+            # assigning False sends nothing: a new row of buttons in each old one's place
+            with self.modal:
+                for q, row in list(self.groups.items()):
+                    order = row.order
+                    row.remove()
+                    pages.rating_group(self, view.item, q, view.answers.get(q), order=order)
+            if self.wait_md.content == WAIT_NOTE:
+                self.wait_md.content = ""  # (an error shown meanwhile stays)
+            self.wait_md = None
 
     def ask_erase(self, _event: viser.GuiEvent) -> None:
         """The debrief's Withdraw: the confirmation page (nothing is deleted yet)."""

@@ -158,6 +158,9 @@ def check_erasure(svc: StudyService, tmp_path: Path) -> None:
     assert not any(g in json.dumps(doc["responses"]) + json.dumps(doc["participants"])
                    + json.dumps(doc["optional_answers"]) for g in gone)
     assert doc["meta"]["erased"] == 2
+    # their own browser (its token) is told; anyone else learns nothing of the id
+    assert svc.connect(done[1].pid, done[1].token)[0].view().phase == "erased"
+    assert svc.connect(done[1].pid, "forged-token")[0].view().phase == "consent"
     # the erased ids are taken for good; the schedule keeps their places
     again, _ = svc.connect(link_pid=done[1].pid)
     with pytest.raises(InvalidInput):

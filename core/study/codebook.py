@@ -103,6 +103,12 @@ PARTICIPANTS: dict[str, tuple[str, str, str]] = {
     "straight_liner": ("boolean", _B, "gave one value to at least [quality] "
                        "straight_line_share (default: all) of their safety ratings: left out "
                        "of ppa study analyze's tests by default"),
+    "excluded": ("string", "comprehension | (empty)", "why the study ended early for the "
+                 "participant: comprehension = the check of the instructions answered wrongly "
+                 "on every try (no more pages were shown)"),
+    "comprehension_wrong_tries": ("integer", ">= 0", "wrong tries of the check of the "
+                                  "instructions (the passing try is stored with the optional "
+                                  "answers, item comprehension)"),
 }
 
 

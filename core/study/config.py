@@ -12,6 +12,11 @@ import tyro
 
 from core.errors import PPAError
 from core.study import texts
+from core.study.comprehension import (
+    ComprehensionQuestion,
+    default_comprehension,
+    parse_comprehension,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -257,6 +262,15 @@ class ParticipantSpec:
     """A clip page's ratings open only once its clip has played to its end (the page says
     so; the server refuses a rating before, and a "played" report sooner than the clip's
     length); replays are logged either way."""
+    comprehension: list[ComprehensionQuestion] = field(default_factory=default_comprehension)
+    """The comprehension check after the instructions (``[[participants.comprehension]]``:
+    ``id``, ``text``, ``options``, ``answer`` the right option's 0-based index); ``[]``: none.
+    :mod:`core.study.comprehension`."""
+    comprehension_retries: int = 1
+    """Tries after a first wrong answer of the comprehension check (the instructions shown
+    again); wrong then too, the participant is excluded (``excluded_text``)."""
+    excluded_text: str = texts.EXCLUDED
+    """Shown to a participant excluded by the comprehension check (no more pages)."""
     erased_text: str = texts.ERASED
     """Shown after a participant withdrew and had their answers deleted (the debrief's
     **Withdraw and delete my answers**, confirmed)."""
@@ -292,6 +306,8 @@ class ParticipantSpec:
                 default = known[name].default_factory()  # type: ignore[misc]
             if name == "questions":
                 values[name] = _questions(value, bad)
+            elif name == "comprehension":
+                values[name] = parse_comprehension(value, bad)
             elif name == "signed_links":
                 if value not in (True, False, "auto"):
                     raise bad(name, 'true, false or "auto"', value)

@@ -48,7 +48,7 @@ PARTICIPANT_COLUMNS = ("pid", "group", "seed", "created", "consented", "finished
                        "duration_s", "last_activity", "withdrawn", "withdrawn_at",
                        "completion_code", "attention_passed", "completed", "prolific_pid",
                        "study_id", "session_id", "consent_version", "replays", "active_time_s",
-                       "speeder", "straight_liner")
+                       "speeder", "straight_liner", "excluded", "comprehension_wrong_tries")
 PANEL_COLUMNS = {"prolific_pid": "pid", "study_id": "study", "session_id": "session"}
 """Export column -> the key of the panel's ids stored with the participant."""
 
@@ -180,6 +180,10 @@ def participant_rows(study: Study, storage: Storage, include_withdrawn: bool = F
         rows = tidy_rows(study, storage, include_withdrawn)
     flags = flags_of_export(rows, study.quality)
     _, replays = _active_times(storage)
+    tries: dict[str, int] = {}
+    for pid, _t, kind, _item, _q, _v in storage.events():
+        if kind == "comprehension":
+            tries[pid] = tries.get(pid, 0) + 1
     out = []
     for p in storage.participants():
         if p.pid not in kept:
@@ -200,7 +204,9 @@ def participant_rows(study: Study, storage: Storage, include_withdrawn: bool = F
                     "replays": sum(n for (pid, _), n in replays.items() if pid == p.pid),
                     "active_time_s": "" if f is None else float(f["active_time_s"]),
                     "speeder": False if f is None else bool(f["speeder"]),
-                    "straight_liner": False if f is None else bool(f["straight_liner"])})
+                    "straight_liner": False if f is None else bool(f["straight_liner"]),
+                    "excluded": st.get("excluded") or "",
+                    "comprehension_wrong_tries": tries.get(p.pid, 0)})
     return out
 
 

@@ -34,7 +34,7 @@ _TABLES = [
         UNIQUE (pid, item, question))""",
     """CREATE TABLE IF NOT EXISTS status (
         pid TEXT PRIMARY KEY REFERENCES participants(pid), withdrawn DOUBLE PRECISION,
-        completion_code TEXT)""",
+        completion_code TEXT, excluded TEXT)""",
     """CREATE TABLE IF NOT EXISTS erasures (
         pid TEXT PRIMARY KEY, erased DOUBLE PRECISION NOT NULL, requested_by TEXT NOT NULL,
         token_hash TEXT NOT NULL DEFAULT '')""",

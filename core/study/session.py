@@ -87,6 +87,9 @@ class View:
     played:
         The page's clip has played to its end (:meth:`Session.played`); always True on a
         page without a clip, or when the study does not ask for it (``require_play``).
+    attempts:
+        Wrong tries of the comprehension check so far (its page shows the instructions again
+        after one).
     """
 
     phase: str
@@ -99,6 +102,7 @@ class View:
     number: int = 0
     count: int = 0
     played: bool = True
+    attempts: int = 0
 
 
 def parse_rating(raw: Any) -> int:
@@ -209,6 +213,8 @@ class Session:
         status = self._store.status(self.pid)
         if status.get("erased"):
             return "erased", 0
+        if status.get("excluded"):
+            return "excluded", 0
         if status.get("withdrawn") is not None:
             return "withdrawn", 0
         done = self._store.submitted_items(self.pid)
@@ -293,9 +299,11 @@ class Session:
             if shown is None and mark_shown:
                 self._store.log_event(self.pid, "shown", item.id)
             number = self._counted.index(pos) + 1 if pos in self._counted else 0
+            tries = 0 if item.kind != "comprehension" else sum(
+                e[2] == "comprehension" for e in self._store.events(self.pid, item.id))
             return View("item", self.group, item, pos, len(self.items), answers,
                         all(q in answers for q in item.questions), number, len(self._counted),
-                        not self._needs_play(item))
+                        not self._needs_play(item), tries)
 
     def resumed(self) -> View:
         """The current page drawn again in a new browser connection (a reload, a resume):
@@ -359,6 +367,8 @@ class Session:
             raise InvalidInput("consent is required before answering")
         if phase in ("withdrawn", "erased"):
             raise InvalidInput(_WITHDRAWN)
+        if phase == "excluded":
+            raise InvalidInput("the study has ended for you; answers can no longer be given")
         if phase == "done":
             raise InvalidInput("the study is finished; answers can no longer be given")
         item = self.items[pos]
@@ -402,13 +412,41 @@ class Session:
             if shown is None:
                 shown = min(times.values()) if times else self._store.log_event(
                     self.pid, "shown", item.id)
-            if item.kind == "questions":
+            if item.kind == "comprehension":
+                self._comprehension(item, pos, extra or {}, shown)
+            elif item.kind == "questions":
                 self._store.submit_text(self.pid, item.id, pos, self._extra(extra or {}), shown)
             else:
                 if extra:
                     raise InvalidInput(f"page {item.id!r} takes no free answers")
                 self._store.submit(self.pid, item.id, pos, answers, shown, times)
         return self.view()
+
+    def _comprehension(self, item: Item, pos: int, given: dict[str, Any], shown: float) -> None:
+        """Check the comprehension answers: right, stored (the page is passed); wrong, the
+        try is logged (``comprehension``, the count of wrong answers), and after
+        ``comprehension_retries`` further wrong tries the participant is excluded."""
+        from core.study.comprehension import wrong_answers
+
+        flow = self.service.study.flow
+        ids = {q.id: q for q in flow.comprehension}
+        for qid, value in given.items():
+            if qid not in ids or not isinstance(value, str):
+                raise InvalidInput(f"no comprehension question {str(qid)[:40]!r}")
+            if value not in ids[qid].options:
+                raise InvalidInput(f"{value[:40]!r} is not an option of {qid!r}")
+        missing = [q for q in ids if q not in given]
+        if missing:
+            raise InvalidInput("please answer every question before Next "
+                               f"(missing: {', '.join(missing)})")
+        wrong = wrong_answers(flow.comprehension, given)
+        if not wrong:
+            self._store.submit_text(self.pid, item.id, pos, dict(given), shown)
+            return
+        tries = sum(e[2] == "comprehension" for e in self._store.events(self.pid, item.id))
+        self._store.log_event(self.pid, "comprehension", item.id, value=len(wrong))
+        if tries >= flow.comprehension_retries:
+            self._store.exclude(self.pid, "comprehension")
 
     def _extra(self, extra: dict[str, Any]) -> dict[str, str]:
         """The optional answers, checked: known questions, a listed option, short text."""

@@ -233,14 +233,23 @@ class Storage:
                 if int(row[0]) == 1:  # 1 -> 2: the panel's ids of each participant
                     cur.execute("ALTER TABLE participants ADD COLUMN panel TEXT NOT NULL "
                                 "DEFAULT ''")
-                # 2 -> 3: the consent text's version (erasures: created above)
+                # 2 -> 3: the consent text's version, an exclusion's reason (erasures: created
+                # above; a status table made above has its column already)
                 cur.execute("ALTER TABLE participants ADD COLUMN consent_version TEXT NOT NULL "
                             "DEFAULT ''")
+                if not self._has_column(cur, "status", "excluded"):
+                    cur.execute("ALTER TABLE status ADD COLUMN excluded TEXT")
                 cur.execute(self._q("UPDATE meta SET value = ? WHERE key = ?"),
                             (str(SCHEMA_VERSION), "schema"))
             elif int(row[0]) != SCHEMA_VERSION:
                 raise StorageError(f"study database {self._where()} has schema {row[0]}, "
                                    f"this version reads {SCHEMA_VERSION}")
+
+    def _has_column(self, cur: Any, table: str, column: str) -> bool:
+        if self.is_postgres:
+            return cur.execute("SELECT 1 FROM information_schema.columns WHERE table_name = %s "
+                               "AND column_name = %s", (table, column)).fetchone() is not None
+        return any(r[1] == column for r in cur.execute(f"PRAGMA table_info({table})"))
 
     def _q(self, sql: str) -> str:
         return sql.replace("?", self._ph) if self.is_postgres else sql
@@ -487,22 +496,25 @@ class Storage:
                     (pid,))
 
     def status(self, pid: str) -> dict[str, Any]:
-        """``{"withdrawn": time or None, "completion_code": str or None}`` ({} if unset); an
-        erased participant is withdrawn at their erasure (and ``"erased": True``)."""
+        """``{"withdrawn": time or None, "completion_code": str or None, "excluded": reason or
+        None}`` ({} if unset); an erased participant is withdrawn at their erasure (and
+        ``"erased": True``)."""
         with self.transaction() as cur:
-            row = cur.execute(self._q("SELECT erased, NULL, 1 FROM erasures WHERE pid = ? "
-                                      "UNION ALL SELECT withdrawn, completion_code, 0 FROM "
-                                      "status WHERE pid = ?"), (pid, pid)).fetchone()
+            row = cur.execute(self._q("SELECT erased, NULL, 1, NULL FROM erasures WHERE pid = ? "
+                                      "UNION ALL SELECT withdrawn, completion_code, 0, excluded "
+                                      "FROM status WHERE pid = ?"), (pid, pid)).fetchone()
         if not row:
             return {}
-        out = {"withdrawn": row[0], "completion_code": row[1]}
+        out = {"withdrawn": row[0], "completion_code": row[1], "excluded": row[3]}
         return {**out, "erased": True} if row[2] else out
 
     def statuses(self) -> dict[str, dict[str, Any]]:
         """:meth:`status` of every participant that has one."""
         with self.transaction() as cur:
-            rows = cur.execute("SELECT pid, withdrawn, completion_code FROM status").fetchall()
-        return {r[0]: {"withdrawn": r[1], "completion_code": r[2]} for r in rows}
+            rows = cur.execute("SELECT pid, withdrawn, completion_code, excluded "
+                               "FROM status").fetchall()
+        return {r[0]: {"withdrawn": r[1], "completion_code": r[2], "excluded": r[3]}
+                for r in rows}
 
     def withdraw(self, pid: str) -> None:
         """Mark ``pid`` withdrawn (once; logged)."""
@@ -514,6 +526,18 @@ class Storage:
             if cur.rowcount == 1:
                 cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
                             (pid, now, "withdrawn"))
+
+    def exclude(self, pid: str, reason: str) -> None:
+        """Exclude ``pid`` from the rest of the study (``reason``: e.g. ``comprehension``;
+        once, logged)."""
+        now = time.time()
+        with self.transaction() as cur:
+            self._ensure_status(cur, pid)
+            cur.execute(self._q("UPDATE status SET excluded = ? WHERE pid = ? "
+                                "AND excluded IS NULL"), (reason, pid))
+            if cur.rowcount == 1:
+                cur.execute(self._q("INSERT INTO events (pid, t, kind, question) "
+                                    "VALUES (?, ?, ?, ?)"), (pid, now, "excluded", reason))
 
     def erase(self, pid: str, requested_by: str) -> bool:
         """Delete everything stored of ``pid`` — answers, optional answers, events, status, the

@@ -42,7 +42,7 @@ QUESTIONS = {
 }
 PAGE_KIND = {"scenario": "safety", "compare": "prototype_compare", "prototype": "prototype",
              "attention": "attention", "practice": "practice", "instructions": "instructions",
-             "questions": "questions"}
+             "questions": "questions", "comprehension": "comprehension"}
 """An item's kind -> the export's ``page_kind``."""
 COUNTED = ("scenario", "attention", "compare", "prototype", "questions")
 """Kinds of pages numbered "Page k of n" (instructions and practice are not)."""
@@ -65,8 +65,8 @@ class Item:
         Stable id (``instructions``, ``practice``, ``s03``, ``attention``, ``c_left``, ``p1``,
         ``questions``).
     kind:
-        ``instructions``, ``practice``, ``scenario``, ``attention``, ``compare``,
-        ``prototype`` or ``questions``.
+        ``instructions``, ``comprehension`` (the check of the instructions), ``practice``,
+        ``scenario``, ``attention``, ``compare``, ``prototype`` or ``questions``.
     questions:
         Keys of :data:`QUESTIONS` asked on this page (none on instructions and questions).
     data:
@@ -256,6 +256,8 @@ class Study:
             rng.shuffle(protos)
             items += [Item(p["id"], "prototype", ("representative",), p) for p in protos]
         head = [Item("instructions", "instructions", ())]
+        if flow.comprehension:
+            head.append(Item("comprehension", "comprehension", ()))
         if flow.practice and self.practice is not None:
             head.append(Item("practice", "practice", ("safety", "confidence"), self.practice))
         tail = [Item("questions", "questions", ())] if flow.questions else []

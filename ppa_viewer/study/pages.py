@@ -167,6 +167,14 @@ def rated(ui: ParticipantUI, view: View) -> None:
 
 def instructions(ui: ParticipantUI, view: View) -> None:
     """The instructions (from the study config), then Start."""
+    ui.gui.add_html(heading(render_md(instructions_text(ui))))
+    ui.error_md = ui.gui.add_markdown("")
+    assert view.item is not None
+    ui.gui.add_button("Start", color="green").on_click(ui.wrap(ui.next, view.item.id))
+
+
+def instructions_text(ui: ParticipantUI) -> str:
+    """The instructions' Markdown for this participant's pages."""
     study = ui.app.service.study
     flow = study.flow
     n_compare = sum(it.kind == "compare" for it in ui.session.items) if ui.session else 0
@@ -176,10 +184,7 @@ def instructions(ui: ParticipantUI, view: View) -> None:
                                     contact=flow.contact)
     if not any(it.kind == "practice" for it in (ui.session.items if ui.session else [])):
         text = text.replace("First comes one **practice** clip, which is not counted.", "")
-    ui.gui.add_html(heading(render_md(text)))
-    ui.error_md = ui.gui.add_markdown("")
-    assert view.item is not None
-    ui.gui.add_button("Start", color="green").on_click(ui.wrap(ui.next, view.item.id))
+    return text
 
 
 def questions(ui: ParticipantUI, view: View) -> None:

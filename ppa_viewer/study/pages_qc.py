@@ -1,5 +1,6 @@
-"""The pages of the study's ethics and quality control: the participant's own withdrawal
-(from the debrief, confirmed before anything is deleted)."""
+"""The pages of the study's ethics and quality control: the comprehension check after the
+instructions, and the participant's own withdrawal (from the debrief, confirmed before
+anything is deleted)."""
 
 from __future__ import annotations
 
@@ -8,11 +9,38 @@ from typing import TYPE_CHECKING
 from core.study import texts
 
 if TYPE_CHECKING:
+    from core.study.session import View
     from ppa_viewer.study.participant import ParticipantUI
 
 WITHDRAW = "Withdraw and delete my answers"
 CONFIRM = "Yes, delete my answers"
 KEEP = "No, keep my answers"
+CHOOSE = "— choose an answer —"
+"""The first entry of a comprehension question's dropdown (no answer yet)."""
+
+
+def comprehension(ui: ParticipantUI, view: View) -> None:
+    """The check of the instructions: one dropdown per question, then Next; after a wrong try,
+    what was wrong and the instructions again above the questions."""
+    from ppa_viewer.study.pages import heading, instructions_text, render_md
+
+    gui = ui.gui
+    intro = "**Before you start:** please answer these questions about the instructions."
+    if view.attempts:
+        intro = (f'<div class="ppa-told" style="color:#c92a2a">'
+                 f'{render_md(texts.COMPREHENSION_RETRY)}</div>'
+                 f'<div class="ppa-instructions">{render_md(instructions_text(ui))}</div>')
+    else:
+        intro = render_md(intro)
+    gui.add_html(heading(intro))
+    ui.inputs = {}
+    for q in ui.app.service.study.flow.comprehension:
+        gui.add_markdown(f"**{q.text}**")
+        ui.inputs[q.id] = gui.add_dropdown(q.id, (CHOOSE, *q.options), CHOOSE)
+    ui.error_md = gui.add_markdown("")
+    assert view.item is not None
+    ui.next_btn = gui.add_button("Next")
+    ui.next_btn.on_click(ui.wrap(ui.next, view.item.id))
 
 
 def withdraw_button(ui: ParticipantUI) -> None:

@@ -53,7 +53,8 @@ CONSENT_WAIT = 10.0
 REDIRECT_DELAY = 4.0
 """Seconds the last page shows (the debrief, the code) before the browser goes on to the
 panel's completion URL."""
-TITLES = {"instructions": "Instructions", "practice": "Practice (not counted)"}
+TITLES = {"instructions": "Instructions", "practice": "Practice (not counted)",
+          "comprehension": "Check of the instructions"}
 
 
 def warn(text: str) -> str:
@@ -275,6 +276,9 @@ class ParticipantUI:
         if view.phase == "erased":
             self._message("Withdrawn", flow.erased_text.format(contact=flow.contact))
             return
+        if view.phase == "excluded":
+            self._message("Thank you", flow.excluded_text.format(contact=flow.contact))
+            return
         self.modal = self.gui.add_modal(self._title(view))
         with self.modal:
             if self.preview is not None:
@@ -293,6 +297,8 @@ class ParticipantUI:
                 kind = view.item.kind
                 if kind == "instructions":
                     pages.instructions(self, view)
+                elif kind == "comprehension":
+                    pages_qc.comprehension(self, view)
                 elif kind == "questions":
                     pages.questions(self, view)
                 else:
@@ -418,7 +424,8 @@ class ParticipantUI:
     def next(self, _event: viser.GuiEvent, item_id: str) -> None:
         """Next (Start, Submit): submit the page, show the next one."""
         assert self.session is not None
-        extra = {q: h.value for q, h in self.inputs.items()} or None
+        extra = {q: h.value for q, h in self.inputs.items()
+                 if h.value != pages_qc.CHOOSE} or None
         self.render(self.session.next(item_id, extra))
 
     async def _on_playback(self, _event: viser.GuiEvent) -> None:

@@ -106,17 +106,20 @@ def _frame_gif(n: int = 12, size: int = 192, seed: int = 0) -> bytes:
 
 def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: int = 2,
                          compare: bool = False, practice: bool = False,
-                         config: str | None = None, require_play: bool = False) -> Path:
+                         config: str | None = None, require_play: bool = False,
+                         comprehension: bool = False) -> Path:
     """A STUDY directory written by hand (no environment, no policy): fast tests.
 
     ``compare``: heuristic prototypes too (the paper's comparison pages; four classes);
     ``practice``: a practice clip; ``config``: the text of ``STUDY/study.toml``;
-    ``require_play``: rate a clip only once it has played (the shipped default; off here, so
-    that the tests of other rules rate at once: ``tests/study/test_study_quality.py`` tests
-    the gate).
+    ``require_play``: rate a clip only once it has played; ``comprehension``: the check of the
+    instructions (both the shipped default; off here, so that the tests of other rules go
+    straight to the clips and rate at once: ``tests/study/test_study_quality*.py`` test them).
     """
     if not require_play:
         config = participants_key(config or "", "require_play = false")
+    if not comprehension:
+        config = participants_key(config or "", "comprehension = []")
     (root / "clips").mkdir(parents=True, exist_ok=True)
     (root / "prototypes").mkdir(exist_ok=True)
     scen = []

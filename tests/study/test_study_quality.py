@@ -226,7 +226,7 @@ def test_the_consent_texts_version_is_stored_with_each_consent(tmp_path):
     root = make_synthetic_study(tmp_path / "study")
     store = Storage(tmp_path / "db.sqlite")
     first = finish(StudyService(Study(root), store))
-    (root / "study.toml").write_text('[participants]\nrequire_play = false\n'
+    (root / "study.toml").write_text('[participants]\nrequire_play = false\ncomprehension = []\n'
                                      'consent = "A new consent text, {minutes} minutes."\n')
     study = Study(root)
     second = finish(StudyService(study, store))
@@ -323,3 +323,75 @@ def test_quality_thresholds_are_checked_with_a_clear_error(tmp_path):
     root = make_synthetic_study(tmp_path / "study",
                                 config="[quality]\nstraight_line_share = 0.9\n")
     assert Study(root).quality.straight_line_share == 0.9
+
+
+def comprehension_study(tmp_path: Path, retries: int = 1) -> StudyService:
+    root = make_synthetic_study(tmp_path / "study", comprehension=True,
+                                config=f"[participants]\ncomprehension_retries = {retries}\n")
+    return StudyService(Study(root), Storage(tmp_path / "db.sqlite"))
+
+
+RIGHT = {"what_to_rate": "Whether the car will drive safely in the next few seconds",
+         "safely_means": "The car stays on the grey road and hits nothing"}
+
+
+def to_check(svc: StudyService):
+    s, _ = svc.connect()
+    view = s.next(s.consent().item.id)  # the instructions
+    assert view.item.kind == "comprehension" and view.attempts == 0
+    return s
+
+
+def test_the_comprehension_check_passes_right_answers_and_stores_them(tmp_path):
+    svc = comprehension_study(tmp_path)
+    s = to_check(svc)
+    with pytest.raises(InvalidInput, match=r"^please answer every question before Next "
+                                           r"\(missing: safely_means\)$"):
+        s.next("comprehension", {"what_to_rate": RIGHT["what_to_rate"]})
+    with pytest.raises(InvalidInput, match="^'Fast' is not an option of 'what_to_rate'$"):
+        s.next("comprehension", {**RIGHT, "what_to_rate": "Fast"})
+    assert [e[2] for e in svc.storage.events(s.pid, "comprehension")] == ["shown"]  # no try
+    view = s.next("comprehension", RIGHT)
+    assert view.item.kind == "scenario"
+    assert {(a["item"], a["question"], a["value"]) for a in svc.storage.text_answers()} == {
+        ("comprehension", q, v) for q, v in RIGHT.items()}
+
+
+def test_a_wrong_comprehension_try_comes_back_once_then_the_participant_is_excluded(tmp_path):
+    svc = comprehension_study(tmp_path)
+    a = to_check(svc)
+    view = a.next("comprehension", {**RIGHT, "safely_means": "The car goes as fast as it can"})
+    assert view.item.kind == "comprehension" and view.attempts == 1  # retry, once
+    assert a.next("comprehension", RIGHT).item.kind == "scenario"  # passed on the retry
+    b = to_check(svc)
+    wrong = {"what_to_rate": "How realistic the pictures look",
+             "safely_means": "The car stops before every turn"}
+    assert b.next("comprehension", wrong).attempts == 1
+    view = b.next("comprehension", wrong)
+    assert view.phase == "excluded" and view.item is None
+    with pytest.raises(InvalidInput, match="^the study has ended for you"):
+        b.choose(b.items[2].id, "safety", 3)
+    assert svc.storage.status(b.pid)["excluded"] == "comprehension"
+    tries = [e[5] for e in svc.storage.events(b.pid, "comprehension") if e[2] == "comprehension"]
+    assert tries == [2, 2]  # each try logged with its count of wrong answers
+    _, parts, _ = _export(svc, tmp_path)
+    got = {p["pid"]: (p["excluded"], p["comprehension_wrong_tries"]) for p in parts}
+    assert got == {a.pid: ("", "1"), b.pid: ("comprehension", "2")}
+    # two retries allowed: the same two wrong tries do not exclude
+    svc2 = comprehension_study(tmp_path / "two", retries=2)
+    c = to_check(svc2)
+    c.next("comprehension", wrong)
+    assert c.next("comprehension", wrong).phase == "item"
+
+
+def test_comprehension_questions_in_the_config_are_checked_with_a_clear_error(tmp_path):
+    from core.study.config import ParticipantSpec
+
+    bad = [{"id": "q", "text": "Which?", "options": ["a", "b"], "answer": 2}]
+    with pytest.raises(PPAError, match=r"^study config x\.toml: \[participants\] "
+                                       r"comprehension\[0\]\.answer: expected the index of the "
+                                       r"right option, 0\.\.1, found 2$"):
+        ParticipantSpec.from_dict({"comprehension": bad}, "x.toml")
+    spec = ParticipantSpec.from_dict({"comprehension": [dict(bad[0], answer=1)]})
+    assert spec.comprehension[0].options[spec.comprehension[0].answer] == "b"
+    assert len(ParticipantSpec().comprehension) == 2  # on by default

@@ -262,6 +262,10 @@ class ParticipantSpec:
     """A clip page's ratings open only once its clip has played to its end (the page says
     so; the server refuses a rating before, and a "played" report sooner than the clip's
     length); replays are logged either way."""
+    attention_clip: bool = True
+    """The attention check looks like the other pages: one of the study's clips, its text,
+    and the instructed answer ("please choose 2 for both questions") above the ratings;
+    false: a page with the instruction alone."""
     comprehension: list[ComprehensionQuestion] = field(default_factory=default_comprehension)
     """The comprehension check after the instructions (``[[participants.comprehension]]``:
     ``id``, ``text``, ``options``, ``answer`` the right option's 0-based index); ``[]``: none.

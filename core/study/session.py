@@ -53,8 +53,9 @@ _PID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _PANEL_RE = re.compile(r"[A-Za-z0-9_.:-]{1,128}")
 """A panel's study or session id from the link (Prolific's are 24 hex digits)."""
 _WITHDRAWN = "you have been withdrawn from the study; nothing more is stored"
-CLIP_KINDS = ("scenario", "practice")
-"""Pages that show a clip (rated only once it has played, when ``require_play``)."""
+CLIP_KINDS = ("scenario", "practice", "attention")
+"""Pages that may show a clip (rated only once it has played, when ``require_play``; the
+attention check shows one when ``attention_clip``)."""
 PLAY_SLACK = 0.25
 """Seconds a page's "played" report may come before the clip's length has passed since the
 page was first shown (timer granularity); sooner is refused."""
@@ -225,7 +226,8 @@ class Session:
 
     def _needs_play(self, item: Item) -> bool:
         """The page's clip must still play to its end before it can be rated."""
-        if item.kind not in CLIP_KINDS or not self.service.study.flow.require_play:
+        if item.kind not in CLIP_KINDS or "clip" not in item.data \
+                or not self.service.study.flow.require_play:
             return False
         return not any(e[2] == "played" for e in self._store.events(self.pid, item.id))
 
@@ -241,7 +243,7 @@ class Session:
 
         with self.service.lock(self.pid):
             item = self._check_item(item_id)
-            if item.kind not in CLIP_KINDS:
+            if item.kind not in CLIP_KINDS or "clip" not in item.data:
                 raise InvalidInput(f"page {item.id!r} shows no clip")
             events = self._store.events(self.pid, item.id)
             if any(e[2] == "played" for e in events):
@@ -258,7 +260,7 @@ class Session:
         """The participant replayed the current page's clip (logged with its time)."""
         with self.service.lock(self.pid):
             item = self._check_item(item_id)
-            if item.kind not in CLIP_KINDS:
+            if item.kind not in CLIP_KINDS or "clip" not in item.data:
                 raise InvalidInput(f"page {item.id!r} shows no clip")
             self._store.log_event(self.pid, "replay", item.id)
         return self.view()

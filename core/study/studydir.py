@@ -238,8 +238,11 @@ class Study:
         items = [Item(s["id"], "scenario", ("safety", "confidence"), s) for s in order]
         n = len(items)
         at = rng.randint(n // 4, max(n // 4, (3 * n) // 4))
-        items.insert(at, Item("attention", "attention", ("safety", "confidence"),
-                              {"value": self.attention_value}))
+        check: dict[str, Any] = {"value": self.attention_value}
+        if self.flow.attention_clip:  # a clip page like the others (its own draw: the order
+            scen = random.Random(f"{seed}-attention").choice(self.scenarios)  # stays as before)
+            check.update(clip=scen["clip"], scenario=scen)
+        items.insert(at, Item("attention", "attention", ("safety", "confidence"), check))
         flow = self.flow
         classes = self.compare_classes() if flow.compare else []
         if classes and group in flow.compare_groups:

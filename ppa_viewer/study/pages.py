@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 from core.study.session import LIKERT, PREFER_NOT, QUESTIONS, View
 from core.study.studydir import Item, Study
-from ppa_viewer.study.pages_qc import withdraw_button
+from ppa_viewer.study.pages_qc import attention_clip, withdraw_button
 from ppa_viewer.study.playback import WAIT_NOTE, mark_clip
 
 if TYPE_CHECKING:
@@ -109,7 +109,11 @@ def situation(ui: ParticipantUI, item: Item, view: View) -> None:
 
 
 def attention(ui: ParticipantUI, item: Item, view: View) -> None:
-    """The attention check."""
+    """The attention check: a clip page like the others with the instructed answer
+    (:func:`ppa_viewer.study.pages_qc.attention_clip`), or the instruction alone."""
+    if "clip" in item.data:
+        attention_clip(ui, item, view)
+        return
     ui.gui.add_html(heading(
         "<b>Attention check.</b> To show that you read the questions, please choose "
         f"<b>{int(item.data['value'])}</b> for both questions below."))

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 from core.study import texts
 
 if TYPE_CHECKING:
-    from core.study.session import View
+    from core.study.session import Item, View
     from ppa_viewer.study.participant import ParticipantUI
 
 WITHDRAW = "Withdraw and delete my answers"
@@ -60,3 +60,22 @@ def withdraw_confirm(ui: ParticipantUI) -> None:
         ui.error_md = ui.gui.add_markdown("")
         ui.gui.add_button(CONFIRM, color="red").on_click(ui.wrap(ui.erase))
         ui.gui.add_button(KEEP, color="gray").on_click(ui.wrap(ui.back_to_debrief))
+
+
+def attention_clip(ui: ParticipantUI, item: Item, view: View) -> None:
+    """The attention check drawn as a clip page (a study clip, the group's text), the
+    instructed answer first: only the answer it asks for passes."""
+    from core.study.studydir import Item as Page
+    from ppa_viewer.study.pages import situation_html
+    from ppa_viewer.study.playback import mark_clip
+
+    service = ui.app.service
+    page = situation_html(service.study, Page(item.id, "scenario", item.questions,
+                                              item.data["scenario"]),
+                          view.group, ui.app.image_html)
+    value = int(item.data["value"])
+    note = (f'<div class="ppa-told"><b>Attention check.</b> To show that you read the '
+            f"questions, please choose <b>{value}</b> for both questions below, whatever you "
+            "think of this clip.</div>")
+    page = page.replace('tabindex="-1">', 'tabindex="-1">' + note, 1)
+    ui.gui.add_html(mark_clip(page, item.id, service.clip_seconds(item.data["clip"])))

@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from core.study import texts
+from core.study.config import ParticipantSpec
 from core.study.session import TEXT_MAX
 from core.study.storage import Storage
 from tests.study.study_server import Server, free_port
@@ -64,6 +65,8 @@ def page_kind(g: dict) -> str:
         return "consent"
     if t.startswith("Instructions"):
         return "instructions"
+    if t.startswith("Check of the instructions"):
+        return "comprehension"
     if t.startswith("Practice"):
         return "practice"
     if t.startswith("Debrief"):
@@ -82,6 +85,16 @@ def fits(g: dict, w: int, h: int) -> None:
     for x0, y0, x1, y1 in g["images"] + [b[1] for b in g["buttons"]]:
         assert 0 <= x0 and x1 <= w + 0.5 and 0 <= y0 and y1 <= h + 0.5, (g["title"], (x0, y1))
     assert g["scroll"][0] <= g["scroll"][1] + 1, g["scroll"]  # the dialog does not scroll
+
+
+def pass_comprehension(page) -> None:
+    """Answer the check of the instructions rightly (the config's default questions)."""
+    page.get_by_role("heading", name=re.compile("Check of the instructions")).wait_for(
+        timeout=30_000)
+    for i, q in enumerate(ParticipantSpec().comprehension):
+        page.get_by_role("combobox").nth(i).click()
+        page.get_by_role("option", name=q.options[q.answer]).click()
+    page.get_by_role("button", name="Next").click()
 
 
 def wait_title_change(page, old: str) -> None:
@@ -112,6 +125,8 @@ def walk(page, w: int, h: int, shots: Path, tag: str, reload_at: str = "safety")
             return seen
         if kind == "instructions":
             page.get_by_role("button", name="Start").click()
+        elif kind == "comprehension":
+            pass_comprehension(page)
         elif kind == "questions":
             page.get_by_role("combobox").first.click()
             page.get_by_role("option", name="25-34").click()
@@ -188,8 +203,8 @@ def test_every_page_kind_fits_without_scrolling(chromium, served, tmp_path, size
     page.get_by_role("button", name="I agree").click()
     wait_title_change(page, g["title"])
     seen = walk(page, w, h, shots, size)
-    assert set(seen) == {"instructions", "practice", "safety", "attention", "prototype_compare",
-                         "questions", "debrief"}
+    assert set(seen) == {"instructions", "comprehension", "practice", "safety", "attention",
+                         "prototype_compare", "questions", "debrief"}
     # item 13: the prototype group (the first participant) is told the action, as is black-box
     assert "The car is about to" in seen["safety"]["text"]
     assert "How the car decides" in seen["safety"]["text"]
@@ -208,6 +223,7 @@ def test_preview_and_decline_store_nothing_and_the_clip_replays(chromium, served
     assert page.get_by_text("nothing you do here is stored").count() == 1
     page.get_by_role("button", name="I agree").click()
     page.get_by_role("button", name="Start").click()
+    pass_comprehension(page)
     page.get_by_role("heading", name=re.compile("Practice")).wait_for(timeout=30_000)
     text = page.locator(".mantine-Modal-content").inner_text()
     assert "How the car decides" not in text and texts.NO_EXPLANATION in text

@@ -19,7 +19,7 @@ from core.study.session import PLAY_SLACK, Study
 from core.study.storage import Storage
 from ppa_viewer.study.playback import WAIT_NOTE
 from tests.study import test_study_pages_browser as pages_browser
-from tests.study.test_study_pages_browser import wait_title_change, walk
+from tests.study.test_study_pages_browser import pass_comprehension, wait_title_change, walk
 
 chromium = pages_browser.chromium  # the fixtures: a Chromium, the shipped study served
 served = pages_browser.served
@@ -35,6 +35,7 @@ def _agree(page, port: int, pid: str) -> None:
     page.goto(f"http://127.0.0.1:{port}/?pid={pid}")
     page.get_by_role("button", name="I agree").click()
     page.get_by_role("button", name="Start").click()
+    pass_comprehension(page)
     page.get_by_role("heading", name=re.compile("Practice")).wait_for(timeout=30_000)
 
 
@@ -94,7 +95,7 @@ def test_a_participant_withdraws_from_the_debrief_and_the_organiser_erases_in_tw
     page.goto(f"http://127.0.0.1:{server.port}/?pid=wd01")
     page.get_by_role("button", name="I agree").click()
     wait_title_change(page, "Welcome")
-    walk(page, 1280, 800, tmp_path, "wd", reload_at="none")
+    walk(page, 1280, 800, SHOTS, "study_qc", reload_at="none")  # a shot of each page kind
     store = Storage(study / "responses.sqlite")
     assert store.participant("wd01").finished is not None
     page.get_by_role("button", name="Withdraw and delete my answers").click()

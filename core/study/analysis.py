@@ -380,7 +380,8 @@ def _exclusion_line(ex: dict[str, Any]) -> str:
                 f"{ex['failed_attention']} failed attention)")
     return (f"excluded {ex['excluded']} of {ex['participants_in_export']} participants: "
             f"{w}{ex['incomplete']} incomplete, {ex['failed_attention']} failed the attention "
-            f"check ({ex['both']} both), {ex.get('speeders', 0)} speeders, "
+            f"check ({ex['both']} both), {ex.get('failed_comprehension', 0)} failed the check "
+            f"of the instructions, {ex.get('speeders', 0)} speeders, "
             f"{ex.get('straight_liners', 0)} straight-liners; {ex['analysed']} analysed")
 
 

@@ -416,12 +416,14 @@ class Exclusion:
     """Gave one value to (nearly) every safety rating."""
     quality: dict[str, Any] = field(default_factory=dict)
     """The flags' thresholds and the median active time they were judged against."""
+    failed_comprehension: list[str] = field(default_factory=list)
+    """Excluded by the check of the instructions (the study ended for them there)."""
 
     @property
     def excluded(self) -> list[str]:
         """Participants left out (withdrawn; incomplete, failed the attention check, speeders
         or straight-liners)."""
-        dropped = set(self.withdrawn)
+        dropped = set(self.withdrawn) | set(self.failed_comprehension)  # no answer to analyse
         if self.applied:
             dropped |= set(self.incomplete) | set(self.failed_attention) | set(self.speeders) \
                 | set(self.straight_liners)
@@ -431,6 +433,7 @@ class Exclusion:
         """Each excluded participant's reasons (``withdrawn``, ``incomplete``,
         ``failed_attention``, ``speeder``, ``straight_liner``)."""
         out: dict[str, list[str]] = {p: ["withdrawn"] for p in self.withdrawn}
+        out.update({p: ["failed_comprehension"] for p in self.failed_comprehension})
         if self.applied:
             for why, ids in (("incomplete", self.incomplete),
                              ("failed_attention", self.failed_attention),
@@ -448,10 +451,12 @@ class Exclusion:
                 "incomplete": len(self.incomplete), "failed_attention": len(self.failed_attention),
                 "both": len(both), "excluded": len(self.excluded), "analysed": analysed,
                 "speeders": len(self.speeders), "straight_liners": len(self.straight_liners),
+                "failed_comprehension": len(self.failed_comprehension),
                 "excluded_ids": {"withdrawn": self.withdrawn, "incomplete": self.incomplete,
                                  "failed_attention": self.failed_attention,
                                  "speeders": self.speeders,
-                                 "straight_liners": self.straight_liners},
+                                 "straight_liners": self.straight_liners,
+                                 "failed_comprehension": self.failed_comprehension},
                 "quality": self.quality, "reasons": self.reasons()}
 
 
@@ -483,6 +488,11 @@ def exclude(table: pd.DataFrame, apply: bool, where: str,
     gone = roster["withdrawn"].to_numpy(bool)
     active = roster[~gone]
     withdrawn = sorted(roster.index[gone])
+    if "excluded" in active.columns:  # the check of the instructions: its own reason
+        failed_check = sorted(active.index[(active["excluded"] == "comprehension").to_numpy()])
+        active = active.drop(index=failed_check)
+    else:
+        failed_check = []
     incomplete = sorted(active.index[~active["completed"].to_numpy(bool)])
     failed = sorted(p for p, v in active["attention_passed"].items() if v is False)
     from dataclasses import asdict
@@ -495,6 +505,7 @@ def exclude(table: pd.DataFrame, apply: bool, where: str,
     ex = Exclusion(apply, int(len(roster)), incomplete, failed, withdrawn,
                    speeders=sorted(flags.index[flags["speeder"].to_numpy(bool)]),
                    straight_liners=sorted(flags.index[flags["straight_liner"].to_numpy(bool)]),
+                   failed_comprehension=failed_check,
                    quality={**asdict(quality), "median_active_time_s": None if np.isnan(
                        flags.attrs["median_active_time_s"]) else round(
                        flags.attrs["median_active_time_s"], 3)})

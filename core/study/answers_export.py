@@ -118,7 +118,11 @@ def read_roster(raw: pd.DataFrame, where: str) -> pd.DataFrame:
                         "withdrawn": flags(raw["withdrawn"], where, "withdrawn", False),
                         "attention_passed": flags(raw["attention_passed"], where,
                                                   "attention_passed", True)})
-    return _roster(per)
+    roster = _roster(per)
+    if "excluded" in raw.columns:  # why the study ended early (e.g. comprehension)
+        roster["excluded"] = pd.Series(raw["excluded"].map(_text).to_numpy(),
+                                       index=pid.to_numpy()).reindex(roster.index)
+    return roster
 
 
 def from_export(raw: pd.DataFrame, roster_raw: pd.DataFrame | None, where: str,

@@ -607,7 +607,7 @@ class StudyService:
     def progress(self) -> list[dict[str, Any]]:
         """Per participant: group, pages answered and total, consent, finish and last-activity
         times, duration, attention result, withdrawal, status (``active``, ``finished``,
-        ``dropped out``, ``withdrawn``)."""
+        ``dropped out``, ``withdrawn``, ``excluded``: by the comprehension check)."""
         import time
 
         rows = []
@@ -630,6 +630,8 @@ class StudyService:
             seen = last.get(p.pid, p.created)
             if st.get("withdrawn") is not None:
                 state = "withdrawn"
+            elif st.get("excluded"):
+                state = "excluded"
             elif p.finished is not None:
                 state = "finished"
             elif now - seen > idle:

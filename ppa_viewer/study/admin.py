@@ -111,13 +111,13 @@ def progress_html(app: StudyApp) -> str:
     n = len(rows)
     by = {g: sum(r["group"] == g for r in rows) for g in GROUPS}
     state = {k: sum(r["status"] == k for r in rows)
-             for k in ("active", "finished", "dropped out", "withdrawn")}
+             for k in ("active", "finished", "dropped out", "withdrawn", "excluded")}
     failed = sum(r["attention_passed"] is False for r in rows)
     durs = sorted(r["duration_s"] for r in rows if r["duration_s"] is not None)
     median = _dur(durs[len(durs) // 2]) if durs else "–"
     head = (f"<b>{n} participants</b> ({by['prototype']} prototype, {by['blackbox']} black-box): "
             f"{state['finished']} finished, {state['active']} active, {state['dropped out']} "
-            f"dropped out, {state['withdrawn']} withdrawn, "
+            f"dropped out, {state['withdrawn']} withdrawn, {state['excluded']} excluded, "
             f"{len(app.service.storage.erasures())} erased; {failed} failed the attention check; "
             f"median duration {median} — {time.strftime('%H:%M:%S')}")
     cols = ("participant", "group", "status", "answered", "consent", "finished", "duration",

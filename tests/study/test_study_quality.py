@@ -124,7 +124,8 @@ def finish(svc: StudyService, value: int = 3):
     while view.phase == "item":
         for q in view.item.questions:
             s.choose(view.item.id, q, value)
-        extra = {"comment": "mine"} if view.item.kind == "questions" else None
+        extra = {"comment": "mine"} if view.item.kind == "questions" else \
+            RIGHT if view.item.kind == "comprehension" else None
         view = s.next(view.item.id, extra)
     assert view.phase == "done"
     return s
@@ -395,3 +396,21 @@ def test_comprehension_questions_in_the_config_are_checked_with_a_clear_error(tm
     spec = ParticipantSpec.from_dict({"comprehension": [dict(bad[0], answer=1)]})
     assert spec.comprehension[0].options[spec.comprehension[0].answer] == "b"
     assert len(ParticipantSpec().comprehension) == 2  # on by default
+
+
+def test_ppa_study_analyze_counts_who_failed_the_comprehension_check(tmp_path, capsys):
+    svc = comprehension_study(tmp_path)
+    for _ in range(4):
+        finish(svc, 2)  # (2: the attention check's answer)
+    b = to_check(svc)
+    wrong = {"what_to_rate": "How realistic the pictures look",
+             "safely_means": "The car stops before every turn"}
+    b.next("comprehension", wrong)
+    assert b.next("comprehension", wrong).phase == "excluded"
+    out = tmp_path / "analysis"
+    assert main(["study", "analyze", str(svc.study.root), "--db", str(tmp_path / "db.sqlite"),
+                 "--out", str(out), "--no-plots", "--no-mixed-model"]) == 0
+    assert "1 failed the check of the instructions" in capsys.readouterr().out
+    ex = json.loads((out / "analysis.json").read_text())["exclusion"]
+    assert ex["reasons"] == {b.pid: ["failed_comprehension"]}
+    assert (ex["participants_in_export"], ex["excluded"], ex["analysed"]) == (5, 1, 4)

@@ -41,22 +41,23 @@ _TABLES = [
 ]
 
 _SQLITE_TRIGGERS = [
-    # (re)made at every opening: schema 2's refused every delete, an erasure's too
-    "DROP TRIGGER IF EXISTS responses_no_delete",
-    "DROP TRIGGER IF EXISTS text_answers_no_delete",
     """CREATE TRIGGER IF NOT EXISTS responses_no_update BEFORE UPDATE ON responses
        BEGIN SELECT RAISE(ABORT, 'responses are immutable'); END""",
-    """CREATE TRIGGER responses_no_delete BEFORE DELETE ON responses
+    """CREATE TRIGGER IF NOT EXISTS responses_no_delete BEFORE DELETE ON responses
        WHEN OLD.pid NOT IN (SELECT pid FROM erasures)
        BEGIN SELECT RAISE(ABORT, 'responses are immutable'); END""",
     """CREATE TRIGGER IF NOT EXISTS events_no_update BEFORE UPDATE ON events
        BEGIN SELECT RAISE(ABORT, 'events are append-only'); END""",
     """CREATE TRIGGER IF NOT EXISTS text_answers_no_update BEFORE UPDATE ON text_answers
        BEGIN SELECT RAISE(ABORT, 'text answers are immutable'); END""",
-    """CREATE TRIGGER text_answers_no_delete BEFORE DELETE ON text_answers
+    """CREATE TRIGGER IF NOT EXISTS text_answers_no_delete BEFORE DELETE ON text_answers
        WHEN OLD.pid NOT IN (SELECT pid FROM erasures)
        BEGIN SELECT RAISE(ABORT, 'text answers are immutable'); END""",
 ]
+
+SQLITE_ERASABLE = ("responses_no_delete", "text_answers_no_delete")
+"""SQLite triggers that let an erasure through; schema 2's refused every delete and are
+remade (:meth:`core.study.storage.Storage._create_schema`)."""
 
 _PG_TRIGGERS = [
     """CREATE OR REPLACE FUNCTION ppa_immutable() RETURNS trigger AS $$

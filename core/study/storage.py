@@ -48,6 +48,7 @@ from core.study.schema import (  # noqa: F401  (SCHEMA_VERSION: re-exported)
     _SQLITE_TRIGGERS,
     _TABLES,
     SCHEMA_VERSION,
+    SQLITE_ERASABLE,
 )
 
 #: Each group appears this many times in a block (2 groups: blocks of 4).
@@ -223,6 +224,12 @@ class Storage:
                     raise StorageError(f"study database {self.url} is corrupt: {check}")
             for sql in _TABLES:
                 cur.execute(sql.format(serial=serial))
+            if not self.is_postgres:
+                for name in SQLITE_ERASABLE:  # schema 2's, which refused an erasure too
+                    row = cur.execute("SELECT sql FROM sqlite_master WHERE type = 'trigger' "
+                                      "AND name = ?", (name,)).fetchone()
+                    if row and "erasures" not in row[0]:
+                        cur.execute(f"DROP TRIGGER {name}")
             for sql in (_PG_TRIGGERS if self.is_postgres else _SQLITE_TRIGGERS):
                 cur.execute(sql)
             row = cur.execute(self._q("SELECT value FROM meta WHERE key = ?"), ("schema",)).fetchone()

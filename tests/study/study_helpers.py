@@ -167,6 +167,19 @@ def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: in
     return root
 
 
+def pass_comprehension(page) -> None:
+    """In a browser (a playwright page): answer the check of the instructions rightly (the
+    config's default questions)."""
+    from core.study.config import ParticipantSpec
+
+    page.get_by_role("heading", name=re.compile("Check of the instructions")).wait_for(
+        timeout=30_000)
+    for i, q in enumerate(ParticipantSpec().comprehension):
+        page.get_by_role("combobox").nth(i).click()
+        page.get_by_role("option", name=q.options[q.answer]).click()
+    page.get_by_role("button", name="Next").click()
+
+
 def participants_key(config: str, line: str) -> str:
     """``config`` (a study.toml's text) with ``line`` in its ``[participants]`` table."""
     if re.search(r"^\[participants\]\s*$", config, flags=re.M):

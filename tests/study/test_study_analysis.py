@@ -131,7 +131,9 @@ def test_twenty_ratings_from_two_participants_prove_nothing():
         a, _ = answers(cfg)
         assert len(a.table[a.table["page_kind"] == "safety"]) == 20
         pooled_small.append(pooled_mann_whitney(a.table))
-        res = analyze(a)
+        # nobody is incomplete or careless here; exclusion off keeps a participant whose
+        # strong intercept gives ten identical ratings (a straight-liner by the #28 flags)
+        res = analyze(a, do_exclude=False)
         for group in ("interaction", "group_difference", "interaction_mixed"):
             for r in res["comparison_a"][group].values():
                 assert r["p"] is None and "participants per group" in r["note"], r

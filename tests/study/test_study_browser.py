@@ -12,7 +12,7 @@ import pytest
 
 from core.study.session import Study
 from core.study.storage import Storage
-from tests.study.study_helpers import small_spec
+from tests.study.study_helpers import pass_comprehension, small_spec
 from tests.study.study_server import Server, free_port
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
@@ -59,8 +59,9 @@ def _answer_page(page, shots: Path | None = None, value: str = "4") -> None:
 
 
 def _start(page) -> None:
-    """Instructions (Start), then the practice clip."""
+    """Instructions (Start), the check of them, then the practice clip."""
     page.get_by_role("button", name="Start").click()
+    pass_comprehension(page)
     page.get_by_role("heading", name=re.compile("^Practice")).wait_for(timeout=30_000)
     _answer_page(page)
 

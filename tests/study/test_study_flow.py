@@ -250,7 +250,11 @@ def test_withdraw_stops_the_participant_and_flags_the_export(tmp_path):
     assert str(e.value) == "no participant 'nobody'"
     (row,) = svc.progress()
     assert row["status"] == "withdrawn"
-    parts = json.loads(export(svc.study, svc.storage, tmp_path / "e")[1].read_text())
+    # left out of the export by default (#28); flagged when asked for
+    assert json.loads(export(svc.study, svc.storage, tmp_path / "e")[1].read_text())[
+        "participants"] == []
+    parts = json.loads(export(svc.study, svc.storage, tmp_path / "e",
+                              include_withdrawn=True)[1].read_text())
     assert parts["participants"][0]["withdrawn"] is True
 
 

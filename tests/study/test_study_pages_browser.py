@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 
 from core.study import texts
-from core.study.config import ParticipantSpec
 from core.study.session import TEXT_MAX
 from core.study.storage import Storage
+from tests.study.study_helpers import pass_comprehension
 from tests.study.study_server import Server, free_port
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
@@ -85,16 +85,6 @@ def fits(g: dict, w: int, h: int) -> None:
     for x0, y0, x1, y1 in g["images"] + [b[1] for b in g["buttons"]]:
         assert 0 <= x0 and x1 <= w + 0.5 and 0 <= y0 and y1 <= h + 0.5, (g["title"], (x0, y1))
     assert g["scroll"][0] <= g["scroll"][1] + 1, g["scroll"]  # the dialog does not scroll
-
-
-def pass_comprehension(page) -> None:
-    """Answer the check of the instructions rightly (the config's default questions)."""
-    page.get_by_role("heading", name=re.compile("Check of the instructions")).wait_for(
-        timeout=30_000)
-    for i, q in enumerate(ParticipantSpec().comprehension):
-        page.get_by_role("combobox").nth(i).click()
-        page.get_by_role("option", name=q.options[q.answer]).click()
-    page.get_by_role("button", name="Next").click()
 
 
 def wait_title_change(page, old: str) -> None:

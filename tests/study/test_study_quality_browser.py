@@ -19,7 +19,8 @@ from core.study.session import PLAY_SLACK, Study
 from core.study.storage import Storage
 from ppa_viewer.study.playback import WAIT_NOTE
 from tests.study import test_study_pages_browser as pages_browser
-from tests.study.test_study_pages_browser import pass_comprehension, wait_title_change, walk
+from tests.study.study_helpers import pass_comprehension
+from tests.study.test_study_pages_browser import wait_title_change, walk
 
 chromium = pages_browser.chromium  # the fixtures: a Chromium, the shipped study served
 served = pages_browser.served

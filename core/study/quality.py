@@ -5,9 +5,10 @@ of those who finished (default one half). The completion time is the sum of the 
 active seconds (``response_time_s``: time away or in a hidden tab not counted), so a
 participant who left the tab open does not look slow, nor one who came back look fast. Half
 the median is the usual cut of survey research (a page read at twice the typical speed is
-not read): it scales with the study, needs no guess of a "reasonable" time per page, and a
-10-minute study's honest participants (median ~6 min of active time) are far above it, while
-the 31 scripted participants of issue #28 (0:49–2:15) are below it.
+not read): it scales with the study and needs no guess of a "reasonable" time per page. Where honest
+participants take the shipped study's announced 10 minutes, the scripted runs of issue #28
+(0:49–2:15: under a quarter of that) fall under it. Being relative, it cannot flag a sample in which (nearly) everyone rushes: the
+median itself is then fast.
 
 A **straight-liner** gave one value to at least ``straight_line_share`` of their safety
 ratings (default 1.0: every one the same), judged only with ``min_pages`` ratings or more.

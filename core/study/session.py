@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from core.study.codebook import text_version
+from core.study.session_qc import CLIP_KINDS, PLAY_SLACK, QualitySteps  # noqa: F401
 from core.study.storage import Participant, Storage
 from core.study.studydir import (  # noqa: F401  (re-exported: the study's public names)
     BLACKBOX_TEXT,
@@ -53,12 +54,6 @@ _PID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _PANEL_RE = re.compile(r"[A-Za-z0-9_.:-]{1,128}")
 """A panel's study or session id from the link (Prolific's are 24 hex digits)."""
 _WITHDRAWN = "you have been withdrawn from the study; nothing more is stored"
-CLIP_KINDS = ("scenario", "practice", "attention")
-"""Pages that may show a clip (rated only once it has played, when ``require_play``; the
-attention check shows one when ``attention_clip``)."""
-PLAY_SLACK = 0.25
-"""Seconds a page's "played" report may come before the clip's length has passed since the
-page was first shown (timer granularity); sooner is refused."""
 TEXT_MAX = 2000
 """Characters of a free-text answer at most."""
 PREFER_NOT = "Prefer not to say"
@@ -149,7 +144,7 @@ def active_seconds(events: list[tuple[float, str]]) -> float:
     return total
 
 
-class Session:
+class Session(QualitySteps):
     """One browser's progress; every method reads and writes the database.
 
     Obtain sessions from :meth:`StudyService.connect`, never directly. A new visitor's
@@ -223,56 +218,6 @@ class Session:
             if it.id not in done:
                 return "item", i
         return "done", len(self.items)
-
-    def _needs_play(self, item: Item) -> bool:
-        """The page's clip must still play to its end before it can be rated."""
-        if item.kind not in CLIP_KINDS or "clip" not in item.data \
-                or not self.service.study.flow.require_play:
-            return False
-        return not any(e[2] == "played" for e in self._store.events(self.pid, item.id))
-
-    def played(self, item_id: Any) -> View:
-        """The page reports that its clip played to its end: the ratings open.
-
-        Refused (:class:`InvalidInput`, nothing stored) on a page without a clip, on a page
-        that is not the current one, and sooner than the clip's length
-        (:meth:`StudyService.clip_seconds`, less :data:`PLAY_SLACK`) after the page was
-        first shown: a crafted message cannot skip the clip. Logged once per page.
-        """
-        import time
-
-        with self.service.lock(self.pid):
-            item = self._check_item(item_id)
-            if item.kind not in CLIP_KINDS or "clip" not in item.data:
-                raise InvalidInput(f"page {item.id!r} shows no clip")
-            events = self._store.events(self.pid, item.id)
-            if any(e[2] == "played" for e in events):
-                return self.view()
-            shown = next((e[1] for e in events if e[2] == "shown"), None)
-            length = self.service.clip_seconds(item.data["clip"])
-            if shown is None or time.time() - shown < length - PLAY_SLACK:
-                raise InvalidInput(f"the clip of page {item.id!r} has not played to its end "
-                                   f"yet ({length:.2f} s)")
-            self._store.log_event(self.pid, "played", item.id)
-        return self.view()
-
-    def replayed(self, item_id: Any) -> View:
-        """The participant replayed the current page's clip (logged with its time)."""
-        with self.service.lock(self.pid):
-            item = self._check_item(item_id)
-            if item.kind not in CLIP_KINDS or "clip" not in item.data:
-                raise InvalidInput(f"page {item.id!r} shows no clip")
-            self._store.log_event(self.pid, "replay", item.id)
-        return self.view()
-
-    def erase(self) -> View:
-        """The participant withdraws and has everything stored of them deleted (the debrief's
-        "Withdraw and delete my answers", confirmed): :meth:`Storage.erase`."""
-        with self.service.lock(self.pid):
-            if self.participant is None or self._current()[0] == "consent":
-                raise InvalidInput("consent is required before withdrawing")
-            self._store.erase(self.pid, "participant")
-        return self.view()
 
     def _drafts(self, item: Item) -> tuple[dict[str, int], dict[str, float], float | None]:
         answers: dict[str, int] = {}
@@ -423,32 +368,6 @@ class Session:
                     raise InvalidInput(f"page {item.id!r} takes no free answers")
                 self._store.submit(self.pid, item.id, pos, answers, shown, times)
         return self.view()
-
-    def _comprehension(self, item: Item, pos: int, given: dict[str, Any], shown: float) -> None:
-        """Check the comprehension answers: right, stored (the page is passed); wrong, the
-        try is logged (``comprehension``, the count of wrong answers), and after
-        ``comprehension_retries`` further wrong tries the participant is excluded."""
-        from core.study.comprehension import wrong_answers
-
-        flow = self.service.study.flow
-        ids = {q.id: q for q in flow.comprehension}
-        for qid, value in given.items():
-            if qid not in ids or not isinstance(value, str):
-                raise InvalidInput(f"no comprehension question {str(qid)[:40]!r}")
-            if value not in ids[qid].options:
-                raise InvalidInput(f"{value[:40]!r} is not an option of {qid!r}")
-        missing = [q for q in ids if q not in given]
-        if missing:
-            raise InvalidInput("please answer every question before Next "
-                               f"(missing: {', '.join(missing)})")
-        wrong = wrong_answers(flow.comprehension, given)
-        if not wrong:
-            self._store.submit_text(self.pid, item.id, pos, dict(given), shown)
-            return
-        tries = sum(e[2] == "comprehension" for e in self._store.events(self.pid, item.id))
-        self._store.log_event(self.pid, "comprehension", item.id, value=len(wrong))
-        if tries >= flow.comprehension_retries:
-            self._store.exclude(self.pid, "comprehension")
 
     def _extra(self, extra: dict[str, Any]) -> dict[str, str]:
         """The optional answers, checked: known questions, a listed option, short text."""

@@ -50,6 +50,7 @@ from core.study.schema import (  # noqa: F401  (SCHEMA_VERSION: re-exported)
     SCHEMA_VERSION,
     SQLITE_ERASABLE,
 )
+from core.study.storage_qc import ExclusionStore
 
 #: Each group appears this many times in a block (2 groups: blocks of 4).
 BLOCK_PER_GROUP = 2
@@ -131,7 +132,7 @@ RESPONSE_COLUMNS = ("pid", "item", "question", "value", "position", "shown_at", 
                     "submitted_at")
 
 
-class Storage:
+class Storage(ExclusionStore):
     """Thread-safe access to the study database.
 
     Parameters
@@ -533,58 +534,6 @@ class Storage:
             if cur.rowcount == 1:
                 cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
                             (pid, now, "withdrawn"))
-
-    def exclude(self, pid: str, reason: str) -> None:
-        """Exclude ``pid`` from the rest of the study (``reason``: e.g. ``comprehension``;
-        once, logged)."""
-        now = time.time()
-        with self.transaction() as cur:
-            self._ensure_status(cur, pid)
-            cur.execute(self._q("UPDATE status SET excluded = ? WHERE pid = ? "
-                                "AND excluded IS NULL"), (reason, pid))
-            if cur.rowcount == 1:
-                cur.execute(self._q("INSERT INTO events (pid, t, kind, question) "
-                                    "VALUES (?, ?, ?, ?)"), (pid, now, "excluded", reason))
-
-    def erase(self, pid: str, requested_by: str) -> bool:
-        """Delete everything stored of ``pid`` — answers, optional answers, events, status, the
-        participant row — in one transaction, leaving one audit row in ``erasures`` (the id,
-        the time, ``requested_by``: ``participant`` or ``organiser``) and no answer.
-
-        Returns False (and deletes nothing) when ``pid`` is no participant (never one, or
-        erased already). The id cannot be used again, and the block schedule keeps its place.
-        The audit row keeps the hash of the participant's resume token, so that their own
-        browser (and only it) is told of the erasure (:meth:`erased`).
-        """
-        if requested_by not in ("participant", "organiser"):
-            raise ValueError(f"requested_by must be participant or organiser, got "
-                             f"{requested_by!r}")
-        with self.transaction(exclusive=True) as cur:
-            row = cur.execute(self._q("SELECT token_hash FROM participants WHERE pid = ?"),
-                              (pid,)).fetchone()
-            if row is None:
-                return False
-            cur.execute(self._q("INSERT INTO erasures (pid, erased, requested_by, token_hash) "
-                                "VALUES (?, ?, ?, ?)"), (pid, time.time(), requested_by, row[0]))
-            for table in ("responses", "text_answers", "events", "status", "participants"):
-                cur.execute(self._q(f"DELETE FROM {table} WHERE pid = ?"), (pid,))
-        return True
-
-    def erasures(self) -> list[dict[str, Any]]:
-        """The audit of erasures: ``pid, erased, requested_by``, oldest first."""
-        with self.transaction() as cur:
-            rows = cur.execute("SELECT pid, erased, requested_by FROM erasures "
-                               "ORDER BY erased, pid").fetchall()
-        return [dict(zip(("pid", "erased", "requested_by"), r)) for r in rows]
-
-    def erased(self, pid: str, token_hash: str) -> bool:
-        """``pid`` was erased and ``token_hash`` is the hash of their resume token."""
-        import hmac
-
-        with self.transaction() as cur:
-            row = cur.execute(self._q("SELECT token_hash FROM erasures WHERE pid = ?"),
-                              (pid,)).fetchone()
-        return row is not None and bool(row[0]) and hmac.compare_digest(row[0], token_hash)
 
     def completion_code(self, pid: str, new: str) -> str:
         """``pid``'s completion code: the stored one, else ``new`` (stored)."""

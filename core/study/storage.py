@@ -526,14 +526,20 @@ class Storage(ExclusionStore):
 
     def withdraw(self, pid: str) -> None:
         """Mark ``pid`` withdrawn (once; logged)."""
+        self._mark_once(pid, "withdrawn", time.time(), "withdrawn")
+
+    def _mark_once(self, pid: str, column: str, value: Any, kind: str,
+                   question: str = "") -> None:
+        """Set ``pid``'s status ``column`` to ``value`` unless set, and log event ``kind``."""
+        assert column in ("withdrawn", "excluded")
         now = time.time()
         with self.transaction() as cur:
             self._ensure_status(cur, pid)
-            cur.execute(self._q("UPDATE status SET withdrawn = ? WHERE pid = ? "
-                                "AND withdrawn IS NULL"), (now, pid))
+            cur.execute(self._q(f"UPDATE status SET {column} = ? WHERE pid = ? "
+                                f"AND {column} IS NULL"), (value, pid))
             if cur.rowcount == 1:
-                cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
-                            (pid, now, "withdrawn"))
+                cur.execute(self._q("INSERT INTO events (pid, t, kind, question) "
+                                    "VALUES (?, ?, ?, ?)"), (pid, now, kind, question))
 
     def completion_code(self, pid: str, new: str) -> str:
         """``pid``'s completion code: the stored one, else ``new`` (stored)."""

@@ -15,14 +15,7 @@ class ExclusionStore:
     def exclude(self, pid: str, reason: str) -> None:
         """Exclude ``pid`` from the rest of the study (``reason``: e.g. ``comprehension``;
         once, logged)."""
-        now = time.time()
-        with self.transaction() as cur:
-            self._ensure_status(cur, pid)
-            cur.execute(self._q("UPDATE status SET excluded = ? WHERE pid = ? "
-                                "AND excluded IS NULL"), (reason, pid))
-            if cur.rowcount == 1:
-                cur.execute(self._q("INSERT INTO events (pid, t, kind, question) "
-                                    "VALUES (?, ?, ?, ?)"), (pid, now, "excluded", reason))
+        self._mark_once(pid, "excluded", reason, "excluded", reason)
 
     def erase(self, pid: str, requested_by: str) -> bool:
         """Delete everything stored of ``pid`` — answers, optional answers, events, status, the

@@ -6,8 +6,10 @@ groups in balance and hands out :class:`Session` objects. A session is driven by
 calls — :meth:`Session.consent` (which creates the participant: a visitor who never
 consents is stored nowhere), :meth:`Session.choose` and :meth:`Session.next` — and says what
 to show with :meth:`Session.view`. Every rule is enforced here, on the server:
-the current item only, ratings 1–5 only, Next only when every question is answered, and
-nothing stored twice. All state lives in the database, so a reload, a reconnect, a server
+the current item only, ratings 1–5 only, a clip rated only once it has played
+(:meth:`Session.played`), Next only when every question is answered, the check of the
+instructions (:mod:`core.study.comprehension`), and nothing stored twice; a participant's
+erasure on request deletes everything of theirs (:meth:`Session.erase`). All state lives in the database, so a reload, a reconnect, a server
 restart or a second server sharing the database resumes at the next unanswered item.
 """
 

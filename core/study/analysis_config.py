@@ -32,7 +32,7 @@ class StudyAnalyzeConfig:
     finished (:mod:`core.study.quality`); 0: nobody is."""
     straight_line_share: float = 1.0
     """A straight-liner gave one value to at least this share of their safety ratings (1.0:
-    all of them; judged with 5 ratings or more)."""
+    all of them; judged with 5 ratings or more); 0: nobody is."""
     explained_group: str = "prototype"
     """The group that saw the prototype explanation."""
     reference_group: str = "blackbox"

@@ -38,7 +38,7 @@ class QualitySpec:
     the participants who finished) is flagged a speeder; 0: nobody."""
     straight_line_share: float = 1.0
     """A participant who gave one value to at least this share of their safety ratings is
-    flagged a straight-liner (1.0: every rating the same)."""
+    flagged a straight-liner (1.0: every rating the same); 0: nobody."""
     min_pages: int = 5
     """Straight-lining is judged only for participants with at least this many safety
     ratings."""
@@ -59,9 +59,9 @@ class QualitySpec:
         if not 0 <= spec.speeder_fraction < 1:
             raise PPAError(f"{where}: [quality] speeder_fraction: expected a number in [0, 1), "
                            f"found {spec.speeder_fraction!r}")
-        if not 0 < spec.straight_line_share <= 1:
+        if not 0 <= spec.straight_line_share <= 1:
             raise PPAError(f"{where}: [quality] straight_line_share: expected a number in "
-                           f"(0, 1], found {spec.straight_line_share!r}")
+                           f"[0, 1], found {spec.straight_line_share!r}")
         if spec.min_pages < 2:
             raise PPAError(f"{where}: [quality] min_pages: expected a whole number >= 2, "
                            f"found {spec.min_pages!r}")
@@ -96,7 +96,8 @@ def quality_flags(pages: pd.DataFrame, spec: QualitySpec) -> pd.DataFrame:
     out = pd.DataFrame({"active_time_s": time.round(3)})
     out["identical_share"] = share.reindex(out.index)
     out["speeder"] = speeder.reindex(out.index).fillna(False).astype(bool)
-    liner = (share >= spec.straight_line_share - 1e-9) & (n >= spec.min_pages)
+    liner = (share >= spec.straight_line_share - 1e-9) & (n >= spec.min_pages) \
+        & (spec.straight_line_share > 0)
     out["straight_liner"] = liner.reindex(out.index).fillna(False).astype(bool)
     out.attrs["median_active_time_s"] = median
     return out

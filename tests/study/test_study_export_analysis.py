@@ -24,10 +24,14 @@ import pytest
 from core.study.analysis import analyze
 from core.study.answers import load_answers
 from core.study.export import COLUMNS, export
+from core.study.quality import QualitySpec
 from core.study.session import Study, StudyService
 from core.study.storage import Storage, block_group
 from ppa_viewer.cli import main
 from tests.study.study_helpers import make_synthetic_study
+
+NO_FLAGS = QualitySpec(speeder_fraction=0, straight_line_share=0)
+"""The #28 quality flags off (see test_ppa_study_analyze_reads_the_real_export)."""
 
 ROLES = {"prototype": ["done", "done", "done", "done", "stops", "withdrawn", "practice_only"],
          "blackbox": ["done", "done", "done", "done", "nothing", "inattentive", "done"]}
@@ -162,7 +166,11 @@ def test_the_export_holds_every_page_kind_and_a_participants_file(exported):
 
 def test_ppa_study_analyze_reads_the_real_export(exported, tmp_path, capsys):
     out = tmp_path / "analysis"
-    assert main(["study", "analyze", str(exported["csv"]), "--out", str(out)]) == 0
+    # (prototype participants with j even rate ID and OOD alike: one value on every page,
+    # straight-liners by the #28 flags; their times are the machine's noise: this test is
+    # about the planted estimates, the quality flags are off)
+    assert main(["study", "analyze", str(exported["csv"]), "--out", str(out),
+                 "--straight-line-share", "0", "--speeder-fraction", "0"]) == 0
     stdout = capsys.readouterr().out
     res = json.loads((out / "analysis.json").read_text())
     who, want = exported["who"], expected(exported["who"])
@@ -236,7 +244,7 @@ def test_without_the_participants_file_the_answers_columns_say_who_is_who(export
     path.write_bytes(exported["csv"].read_bytes())  # no responses_participants.csv beside it
     a = load_answers(path)
     assert any("no participants file" in n for n in a.notes)
-    ex = analyze(a, mixed=False)["exclusion"]
+    ex = analyze(a, mixed=False, quality=NO_FLAGS)["exclusion"]
     assert ex["participants_in_export"] == 13 and ex["analysed"] == 9  # who answered nothing
     assert sorted(ex["reasons"].values()) == [["failed_attention"], ["incomplete"],  # is missed
                                               ["incomplete"], ["withdrawn"]]

@@ -12,6 +12,11 @@ import tyro
 
 from core.errors import PPAError
 from core.study import texts
+from core.study.comprehension import (
+    ComprehensionQuestion,
+    default_comprehension,
+    parse_comprehension,
+)
 from core.study.labels import LABEL_PLACEHOLDERS, LABELS
 
 if sys.version_info >= (3, 11):
@@ -90,6 +95,7 @@ class BuildSpec:
         data = read_toml(path)
         data = dict(data.get("study", data))
         data.pop("participants", None)  # the participant-facing table: ParticipantSpec
+        data.pop("quality", None)  # the quality flags' thresholds: QualitySpec
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -107,6 +113,9 @@ class BuildSpec:
                 setattr(spec, name, str((base / value).resolve()))
         spec.validate(path)
         ParticipantSpec.from_toml(path)  # a build refuses what a later serve would refuse
+        from core.study.quality import QualitySpec
+
+        QualitySpec.from_toml(path)
         return spec
 
     def validate(self, where: Any = "study config") -> None:
@@ -259,6 +268,26 @@ class ParticipantSpec:
     scale (``scale_1`` .. ``scale_5``), captions, alternative texts, notices; the keys and
     defaults are :data:`core.study.labels.LABELS`. A key left out keeps its (English)
     default."""
+    require_play: bool = True
+    """A clip page's ratings open only once its clip has played to its end (the page says
+    so; the server refuses a rating before, and a "played" report sooner than the clip's
+    length); replays are logged either way."""
+    attention_clip: bool = True
+    """The attention check looks like the other pages: one of the study's clips, its text,
+    and the instructed answer ("please choose 2 for both questions") above the ratings;
+    false: a page with the instruction alone."""
+    comprehension: list[ComprehensionQuestion] = field(default_factory=default_comprehension)
+    """The comprehension check after the instructions (``[[participants.comprehension]]``:
+    ``id``, ``text``, ``options``, ``answer`` the right option's 0-based index); ``[]``: none.
+    :mod:`core.study.comprehension`."""
+    comprehension_retries: int = 1
+    """Tries after a first wrong answer of the comprehension check (the instructions shown
+    again); wrong then too, the participant is excluded (``excluded_text``)."""
+    excluded_text: str = texts.EXCLUDED
+    """Shown to a participant excluded by the comprehension check (no more pages)."""
+    erased_text: str = texts.ERASED
+    """Shown after a participant withdrew and had their answers deleted (the debrief's
+    **Withdraw and delete my answers**, confirmed)."""
 
     @classmethod
     def from_toml(cls, path: str | Path) -> ParticipantSpec:
@@ -293,6 +322,8 @@ class ParticipantSpec:
                 values[name] = _questions(value, bad)
             elif name == "labels":
                 values[name] = _labels(value, bad)
+            elif name == "comprehension":
+                values[name] = parse_comprehension(value, bad)
             elif name == "signed_links":
                 if value not in (True, False, "auto"):
                     raise bad(name, 'true, false or "auto"', value)
@@ -495,6 +526,9 @@ class StudyExportConfig:
     """Output prefix; default ``STUDY/export/responses`` (.csv and .json)."""
     db: str = ""
     """Database (as for serve)."""
+    include_withdrawn: bool = False
+    """Keep withdrawn participants' answers in the export (flagged ``withdrawn``); by default
+    they are left out (the export's JSON counts them). Erased participants are gone."""
 
 
 @dataclass

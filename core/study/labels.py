@@ -64,6 +64,8 @@ LABELS: dict[str, str] = {
     "attention": ("**Attention check.** To show that you read the questions, please choose "
                   "**{value}** for both questions below."),
     "practice_note": "First comes one **practice** clip, which is not counted.",
+    "title_comprehension": "Check of the instructions",
+    "wait_clip": "*The rating buttons open when the clip has played to its end.*",
     # the optional questions, the last page, the consent page
     "questions_intro": "**A few optional questions.** Answer any you like, or none.",
     "prefer_not": "Prefer not to say",
@@ -85,6 +87,7 @@ LABELS: dict[str, str] = {
     "error_consent": "consent is required before answering",
     "error_withdrawn": "you have been withdrawn from the study; nothing more is stored",
     "error_finished": "the study is finished; answers can no longer be given",
+    "error_excluded": "the study has ended for you; answers can no longer be given",
     "error_not_current": ("item {item} is not the current page ({current}); answered pages "
                           "cannot be changed"),
     "error_missing": "please answer every question before Next (missing: {missing})",

@@ -6,8 +6,10 @@ groups in balance and hands out :class:`Session` objects. A session is driven by
 calls — :meth:`Session.consent` (which creates the participant: a visitor who never
 consents is stored nowhere), :meth:`Session.choose` and :meth:`Session.next` — and says what
 to show with :meth:`Session.view`. Every rule is enforced here, on the server:
-the current item only, ratings 1–5 only, Next only when every question is answered, and
-nothing stored twice. All state lives in the database, so a reload, a reconnect, a server
+the current item only, ratings 1–5 only, a clip rated only once it has played
+(:meth:`Session.played`), Next only when every question is answered, the check of the
+instructions (:mod:`core.study.comprehension`), and nothing stored twice; a participant's
+erasure on request deletes everything of theirs (:meth:`Session.erase`). All state lives in the database, so a reload, a reconnect, a server
 restart or a second server sharing the database resumes at the next unanswered item.
 """
 
@@ -16,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import hmac
 import json
-import os
 import re
 import secrets
 import threading
@@ -25,8 +26,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from core.errors import PPAError
+from core.study.codebook import text_version
 from core.study.labels import LABELS
+from core.study.session_qc import CLIP_KINDS, PLAY_SLACK, QualitySteps  # noqa: F401
 from core.study.storage import Participant, Storage
 from core.study.studydir import (  # noqa: F401  (re-exported: the study's public names)
     BLACKBOX_TEXT,
@@ -40,21 +42,25 @@ from core.study.studydir import (  # noqa: F401  (re-exported: the study's publi
     Study,
     StudyFileError,
 )
+from core.study.tokens import (  # noqa: F401  (re-exported)
+    ADMIN_TOKEN_BITS,
+    LINK_SECRET,
+    InvalidInput,
+    admin_token_weakness,
+    check_admin_token,
+    ensure_admin_token,
+    ensure_link_secret,
+    sign_pid,
+)
 
 _PID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _PANEL_RE = re.compile(r"[A-Za-z0-9_.:-]{1,128}")
 """A panel's study or session id from the link (Prolific's are 24 hex digits)."""
-LINK_SECRET = "link_secret"
-"""``STUDY/link_secret``: the key of the links' signatures (never exported)."""
 TEXT_MAX = 2000
 """Characters of a free-text answer at most."""
 PREFER_NOT = LABELS["prefer_not"]
 """The dropdowns' first option (English; the study config's ``labels.prefer_not``)."""
 """The first option of every optional choice question (and the answer when none is picked)."""
-
-
-class InvalidInput(PPAError):
-    """A participant's input was refused (nothing was stored)."""
 
 
 @dataclass(frozen=True)
@@ -64,7 +70,8 @@ class View:
     Attributes
     ----------
     phase:
-        ``consent``, ``item``, ``done`` or ``withdrawn``.
+        ``consent``, ``item``, ``done``, ``withdrawn`` or ``erased`` (withdrawn, every answer
+        deleted).
     item:
         The current page (phase ``item``).
     position, total:
@@ -76,6 +83,12 @@ class View:
         Ratings chosen so far on this page (restored after a reload).
     can_next:
         Every question of the page is answered.
+    played:
+        The page's clip has played to its end (:meth:`Session.played`); always True on a
+        page without a clip, or when the study does not ask for it (``require_play``).
+    attempts:
+        Wrong tries of the comprehension check so far (its page shows the instructions again
+        after one).
     """
 
     phase: str
@@ -87,6 +100,8 @@ class View:
     can_next: bool = False
     number: int = 0
     count: int = 0
+    played: bool = True
+    attempts: int = 0
 
 
 def parse_rating(raw: Any) -> int:
@@ -132,7 +147,7 @@ def active_seconds(events: list[tuple[float, str]]) -> float:
     return total
 
 
-class Session:
+class Session(QualitySteps):
     """One browser's progress; every method reads and writes the database.
 
     Obtain sessions from :meth:`StudyService.connect`, never directly. A new visitor's
@@ -165,6 +180,8 @@ class Session:
         self.remember = remember
         self.from_link = from_link
         self.group_choice: str | None = None
+        self.erased = False
+        """This browser's participant was erased (it is told so; nothing is stored again)."""
         self.participant: Participant | None = None
         self.group = ""
         self.items: list[Item] = []
@@ -192,7 +209,12 @@ class Session:
     def _current(self) -> tuple[str, int]:
         if self.participant is None or self.participant.consented is None:
             return "consent", 0  # (rows of earlier versions were created before consent)
-        if self._store.status(self.pid).get("withdrawn") is not None:
+        status = self._store.status(self.pid)
+        if status.get("erased"):
+            return "erased", 0
+        if status.get("excluded"):
+            return "excluded", 0
+        if status.get("withdrawn") is not None:
             return "withdrawn", 0
         done = self._store.submitted_items(self.pid)
         for i, it in enumerate(self.items):
@@ -214,7 +236,7 @@ class Session:
     def view(self, mark_shown: bool = True) -> View:
         """The current page; logs its first showing (the start of its response time)."""
         if self.participant is None:
-            return View("consent", self.group)
+            return View("erased" if self.erased else "consent", self.group)
         with self.service.lock(self.pid):
             phase, pos = self._current()
             if phase != "item":
@@ -227,8 +249,11 @@ class Session:
             if shown is None and mark_shown:
                 self._store.log_event(self.pid, "shown", item.id)
             number = self._counted.index(pos) + 1 if pos in self._counted else 0
+            tries = 0 if item.kind != "comprehension" else sum(
+                e[2] == "comprehension" for e in self._store.events(self.pid, item.id))
             return View("item", self.group, item, pos, len(self.items), answers,
-                        all(q in answers for q in item.questions), number, len(self._counted))
+                        all(q in answers for q in item.questions), number, len(self._counted),
+                        not self._needs_play(item), tries)
 
     def resumed(self) -> View:
         """The current page drawn again in a new browser connection (a reload, a resume):
@@ -274,22 +299,24 @@ class Session:
                     groups = (self.group_choice,) if self.group_choice else GROUPS
                     p = self._store.create_participant(
                         self.pid, groups, secrets.randbits(31), mine, consented=True,
-                        panel=json.dumps(self.panel, sort_keys=True) if self.panel else "")
+                        panel=json.dumps(self.panel, sort_keys=True) if self.panel else "",
+                        consent_version=self.service.consent_version)
                 elif p.token_hash == "" and self._store.claim(self.pid, mine):
                     p = self._store.participant(self.pid)
                 if p is None or not hmac.compare_digest(p.token_hash, mine):
                     raise InvalidInput(self.service.refusal())
                 self._adopt(p)
             if self.participant is not None and self.participant.consented is None:
-                self._store.set_timestamp(self.pid, "consented")
+                self._store.set_timestamp(self.pid, "consented", self.service.consent_version)
                 self._adopt(self._store.participant(self.pid) or self.participant)
         return self.view()
 
     def _check_item(self, item_id: Any) -> Item:
         phase, pos = self._current()
         label = self.service.study.flow.label  # what the participant reads, in its language
-        if phase in ("consent", "withdrawn", "done"):
+        if phase in ("consent", "withdrawn", "erased", "excluded", "done"):
             raise InvalidInput(label({"consent": "error_consent", "withdrawn": "error_withdrawn",
+                                      "erased": "error_withdrawn", "excluded": "error_excluded",
                                       "done": "error_finished"}[phase]))
         item = self.items[pos]
         if item_id != item.id:
@@ -304,6 +331,8 @@ class Session:
             if question not in item.questions:
                 raise InvalidInput(f"page {item.id!r} asks no question {question!r}")
             value = parse_rating(raw_value)
+            if self._needs_play(item):
+                raise InvalidInput("please watch the clip to its end before rating")
             self._store.log_event(self.pid, "choose", item.id, question, value)
         return self.view()
 
@@ -330,7 +359,9 @@ class Session:
             if shown is None:
                 shown = min(times.values()) if times else self._store.log_event(
                     self.pid, "shown", item.id)
-            if item.kind == "questions":
+            if item.kind == "comprehension":
+                self._comprehension(item, pos, extra or {}, shown)
+            elif item.kind == "questions":
                 self._store.submit_text(self.pid, item.id, pos, self._extra(extra or {}), shown)
             else:
                 if extra:
@@ -402,6 +433,19 @@ class StudyService:
         """Links must carry their id's signature (``&sig=``)."""
         self._locks: dict[str, threading.RLock] = {}
         self._locks_guard = threading.Lock()
+        self.consent_version = text_version(study.flow.consent)
+        """The consent text's version, stored with each consent (and in the export)."""
+        self._clip_seconds: dict[str, float] = {}
+
+    def clip_seconds(self, rel: str) -> float:
+        """Seconds one play of the study's clip ``rel`` takes (0 for a still image)."""
+        if rel not in self._clip_seconds:
+            from core.study.clips import gif_seconds
+
+            path = self.study.file(rel)
+            data = path.read_bytes() if path.suffix.lower() == ".gif" else b""
+            self._clip_seconds[rel] = gif_seconds(data, str(path)) if data else 0.0
+        return self._clip_seconds[rel]
 
     @classmethod
     def for_preview(cls, study: Study) -> StudyService:
@@ -458,8 +502,11 @@ class StudyService:
                 and (not link_pid or link_pid == stored_pid):
             p = self.storage.participant(stored_pid)
             if p is None:  # credentials handed out, then no consent (or the server stopped)
-                return Session(self, stored_pid, stored_token, None, stored=True,
-                               from_link=bool(link_pid)), stored_token
+                s = Session(self, stored_pid, stored_token, None, stored=True,
+                            from_link=bool(link_pid))
+                # or erased: their own browser (the token proves it) is told so
+                s.erased = self.storage.erased(stored_pid, _hash_token(stored_token))
+                return s, stored_token
             if hmac.compare_digest(p.token_hash, _hash_token(stored_token)):
                 return Session(self, stored_pid, stored_token, p, stored=True), stored_token
         pid = link_pid or secrets.token_hex(8)
@@ -480,7 +527,7 @@ class StudyService:
     def progress(self) -> list[dict[str, Any]]:
         """Per participant: group, pages answered and total, consent, finish and last-activity
         times, duration, attention result, withdrawal, status (``active``, ``finished``,
-        ``dropped out``, ``withdrawn``)."""
+        ``dropped out``, ``withdrawn``, ``excluded``: by the comprehension check)."""
         import time
 
         rows = []
@@ -503,6 +550,8 @@ class StudyService:
             seen = last.get(p.pid, p.created)
             if st.get("withdrawn") is not None:
                 state = "withdrawn"
+            elif st.get("excluded"):
+                state = "excluded"
             elif p.finished is not None:
                 state = "finished"
             elif now - seen > idle:
@@ -526,88 +575,15 @@ class StudyService:
             raise InvalidInput(f"no participant {pid[:80]!r}")
         self.storage.withdraw(pid)
 
+    def erase(self, pid: str) -> None:
+        """Erase ``pid`` on their request (organiser): every answer and event deleted, one
+        audit row kept (:meth:`Storage.erase`)."""
+        if not self.storage.erase(pid, "organiser"):
+            raise InvalidInput(f"no participant {pid[:80]!r}")
+
     def reset_access(self, pid: str) -> None:
         """Let the next browser that opens ``pid``'s link take the participant over (for one
         who lost their browser's data or switched devices); their answers stay."""
         if self.storage.participant(pid) is None:
             raise InvalidInput(f"no participant {pid[:80]!r}")
         self.storage.reset_token(pid)
-
-
-def sign_pid(secret: bytes, pid: str) -> str:
-    """The link signature of ``pid``: HMAC-SHA256 with the study's link secret, hex (32 digits)."""
-    return hmac.new(secret, pid.encode(), hashlib.sha256).hexdigest()[:32]
-
-
-def ensure_link_secret(study_root: Path) -> bytes:
-    """``STUDY/link_secret`` (random, mode 0600), created if the study has none; its bytes."""
-    path = Path(study_root) / LINK_SECRET
-    if not path.exists():
-        try:
-            _write_secret(path, 32)
-        except OSError as e:
-            raise PPAError(f"cannot write the link secret {path}: {e.strerror or e}") from e
-    return path.read_bytes().strip()
-
-
-def _write_secret(path: Path, nbytes: int) -> None:
-    """A random line at ``path`` (mode 0600 from the start), through a rename."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(secrets.token_urlsafe(nbytes) + "\n")
-    os.replace(tmp, path)
-
-
-ADMIN_TOKEN_BITS = 128
-"""Entropy an admin token must carry at least (counted as its characters allow)."""
-
-
-def admin_token_weakness(token: str) -> str | None:
-    """Why ``token`` carries under :data:`ADMIN_TOKEN_BITS` bits (``None``: strong enough).
-
-    A token of hex digits counts 4 bits a character (32 characters at least), any other
-    token 6 bits (22 url-safe base64 characters at least); a token of one repeated
-    character counts nothing.
-    """
-    if len(set(token)) < 2:
-        return f"{len(token)} character(s), all the same" if token else "empty"
-    bits = 4 if re.fullmatch(r"[0-9a-fA-F]+", token) else 6
-    need = -(-ADMIN_TOKEN_BITS // bits)
-    if len(token) < need:
-        kind = "hex digits" if bits == 4 else "characters"
-        return f"{len(token)} {kind}, under {ADMIN_TOKEN_BITS} bits"
-    return None
-
-
-def ensure_admin_token(study_root: Path) -> Path:
-    """``STUDY/admin_token``, created (random, mode 0600) if the study has none.
-
-    A study shipped in a repository carries no token; each installation makes its own on the
-    first ``ppa study serve``. A study folder that cannot take the file is a
-    :class:`PPAError` naming it.
-    """
-    path = Path(study_root) / "admin_token"
-    if path.exists():
-        if not path.is_file() or not os.access(path, os.R_OK):
-            raise PPAError(f"admin token {path} is not a readable file")
-        weak = admin_token_weakness(path.read_text(errors="replace").strip())
-        if weak:
-            raise PPAError(f"admin token {path} is too weak ({weak}); delete the file to have "
-                           "a random one made, or write one of at least 22 url-safe base64 "
-                           "or 32 hex characters")
-        return path
-    try:
-        _write_secret(path, 24)
-    except OSError as e:
-        raise PPAError(f"cannot write the admin token {path}: {e.strerror or e}; make "
-                       f"{study_root} writable, or write one random line to that file "
-                       "yourself (mode 0600)") from e
-    return path
-
-
-def check_admin_token(study_root: Path, token: str | None) -> None:
-    """Raise :class:`InvalidInput` unless ``token`` is the study's admin token."""
-    expected = (Path(study_root) / "admin_token").read_text().strip()
-    if not token or not hmac.compare_digest(expected.encode(), str(token).strip().encode()):
-        raise InvalidInput("admin token is missing or wrong")

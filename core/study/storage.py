@@ -21,6 +21,11 @@ Tables
 ``status``
     Per participant, what the organiser or the last page set: withdrawn (a time) and the
     completion code.
+``erasures``
+    The audit of erased participants (:meth:`Storage.erase`): the id, when, and who asked
+    (``participant`` or ``organiser``); none of their answers. An erasure is the one real
+    DELETE the database allows: the triggers refuse deleting a row of ``responses`` or
+    ``text_answers`` unless its participant is in ``erasures``.
 """
 
 from __future__ import annotations
@@ -38,6 +43,15 @@ from typing import Any
 
 from core.errors import PPAError
 from core.study.dbfile import create_whole, new_sqlite_path
+from core.study.schema import (  # noqa: F401  (SCHEMA_VERSION: re-exported)
+    _PCOLS,
+    _PG_TRIGGERS,
+    _SQLITE_TRIGGERS,
+    _TABLES,
+    SCHEMA_VERSION,
+    SQLITE_ERASABLE,
+)
+from core.study.storage_qc import ExclusionStore
 
 #: Each group appears this many times in a block (2 groups: blocks of 4).
 BLOCK_PER_GROUP = 2
@@ -75,11 +89,6 @@ def block_group(n: int, groups: tuple[str, ...], seed: int) -> str:
     return block[int(order[n % size])]
 
 
-SCHEMA_VERSION = 2
-"""2: ``participants.panel`` (the panel's ids from the link, JSON) and the study-level
-completion code in ``meta``; a schema-1 database is migrated when opened."""
-
-
 class StorageError(PPAError):
     """The study database is unreachable, corrupt, read-only, full, or of another schema.
 
@@ -115,72 +124,16 @@ class Participant:
     panel: str = ""
     """The recruitment panel's ids from the link (JSON: ``{"pid": ..., "study": ...,
     "session": ...}``); '' when none."""
+    consent_version: str = ""
+    """The version of the consent text agreed to (:func:`core.study.codebook.text_version`);
+    '' for a participant of a database older than schema 3."""
 
-
-_TABLES = [
-    """CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)""",
-    """CREATE TABLE IF NOT EXISTS participants (
-        pid TEXT PRIMARY KEY, grp TEXT NOT NULL, seed BIGINT NOT NULL,
-        token_hash TEXT NOT NULL, created DOUBLE PRECISION NOT NULL,
-        consented DOUBLE PRECISION, finished DOUBLE PRECISION,
-        panel TEXT NOT NULL DEFAULT '')""",
-    """CREATE TABLE IF NOT EXISTS responses (
-        id {serial}, pid TEXT NOT NULL REFERENCES participants(pid), item TEXT NOT NULL,
-        question TEXT NOT NULL, value INTEGER NOT NULL CHECK (value BETWEEN 1 AND 5),
-        position INTEGER NOT NULL, shown_at DOUBLE PRECISION NOT NULL,
-        answered_at DOUBLE PRECISION NOT NULL, submitted_at DOUBLE PRECISION NOT NULL,
-        UNIQUE (pid, item, question))""",
-    """CREATE TABLE IF NOT EXISTS events (
-        id {serial}, pid TEXT NOT NULL, t DOUBLE PRECISION NOT NULL, kind TEXT NOT NULL,
-        item TEXT NOT NULL DEFAULT '', question TEXT NOT NULL DEFAULT '',
-        value INTEGER)""",
-    """CREATE TABLE IF NOT EXISTS text_answers (
-        id {serial}, pid TEXT NOT NULL REFERENCES participants(pid), item TEXT NOT NULL,
-        question TEXT NOT NULL, value TEXT NOT NULL, position INTEGER NOT NULL,
-        shown_at DOUBLE PRECISION NOT NULL, submitted_at DOUBLE PRECISION NOT NULL,
-        UNIQUE (pid, item, question))""",
-    """CREATE TABLE IF NOT EXISTS status (
-        pid TEXT PRIMARY KEY REFERENCES participants(pid), withdrawn DOUBLE PRECISION,
-        completion_code TEXT)""",
-]
-
-_SQLITE_TRIGGERS = [
-    """CREATE TRIGGER IF NOT EXISTS responses_no_update BEFORE UPDATE ON responses
-       BEGIN SELECT RAISE(ABORT, 'responses are immutable'); END""",
-    """CREATE TRIGGER IF NOT EXISTS responses_no_delete BEFORE DELETE ON responses
-       BEGIN SELECT RAISE(ABORT, 'responses are immutable'); END""",
-    """CREATE TRIGGER IF NOT EXISTS events_no_update BEFORE UPDATE ON events
-       BEGIN SELECT RAISE(ABORT, 'events are append-only'); END""",
-    """CREATE TRIGGER IF NOT EXISTS text_answers_no_update BEFORE UPDATE ON text_answers
-       BEGIN SELECT RAISE(ABORT, 'text answers are immutable'); END""",
-    """CREATE TRIGGER IF NOT EXISTS text_answers_no_delete BEFORE DELETE ON text_answers
-       BEGIN SELECT RAISE(ABORT, 'text answers are immutable'); END""",
-]
-
-_PG_TRIGGERS = [
-    """CREATE OR REPLACE FUNCTION ppa_immutable() RETURNS trigger AS $$
-       BEGIN RAISE EXCEPTION '% rows are immutable', TG_TABLE_NAME; END; $$ LANGUAGE plpgsql""",
-    """DO $$ BEGIN
-         IF NOT EXISTS (SELECT 1 FROM pg_trigger WHERE tgname = 'responses_immutable') THEN
-           CREATE TRIGGER responses_immutable BEFORE UPDATE OR DELETE ON responses
-           FOR EACH ROW EXECUTE FUNCTION ppa_immutable();
-         END IF;
-         IF NOT EXISTS (SELECT 1 FROM pg_trigger WHERE tgname = 'events_immutable') THEN
-           CREATE TRIGGER events_immutable BEFORE UPDATE ON events
-           FOR EACH ROW EXECUTE FUNCTION ppa_immutable();
-         END IF;
-         IF NOT EXISTS (SELECT 1 FROM pg_trigger WHERE tgname = 'text_answers_immutable') THEN
-           CREATE TRIGGER text_answers_immutable BEFORE UPDATE OR DELETE ON text_answers
-           FOR EACH ROW EXECUTE FUNCTION ppa_immutable();
-         END IF;
-       END $$""",
-]
 
 RESPONSE_COLUMNS = ("pid", "item", "question", "value", "position", "shown_at", "answered_at",
                     "submitted_at")
 
 
-class Storage:
+class Storage(ExclusionStore):
     """Thread-safe access to the study database.
 
     Parameters
@@ -289,19 +242,39 @@ class Storage:
                     raise StorageError(f"study database {self.url} is corrupt: {check}")
             for sql in _TABLES:
                 cur.execute(sql.format(serial=serial))
+            if not self.is_postgres:
+                for name in SQLITE_ERASABLE:  # schema 2's, which refused an erasure too
+                    row = cur.execute("SELECT sql FROM sqlite_master WHERE type = 'trigger' "
+                                      "AND name = ?", (name,)).fetchone()
+                    if row and "erasures" not in row[0]:
+                        cur.execute(f"DROP TRIGGER {name}")
             for sql in (_PG_TRIGGERS if self.is_postgres else _SQLITE_TRIGGERS):
                 cur.execute(sql)
             row = cur.execute(self._q("SELECT value FROM meta WHERE key = ?"), ("schema",)).fetchone()
             if row is None:
                 cur.execute(self._q("INSERT INTO meta (key, value) VALUES (?, ?)"),
                             ("schema", str(SCHEMA_VERSION)))
-            elif int(row[0]) == 1:  # 1 -> 2: the panel's ids of each participant
-                cur.execute("ALTER TABLE participants ADD COLUMN panel TEXT NOT NULL DEFAULT ''")
+            elif int(row[0]) in (1, 2):
+                if int(row[0]) == 1:  # 1 -> 2: the panel's ids of each participant
+                    cur.execute("ALTER TABLE participants ADD COLUMN panel TEXT NOT NULL "
+                                "DEFAULT ''")
+                # 2 -> 3: the consent text's version, an exclusion's reason (erasures: created
+                # above; a status table made above has its column already)
+                cur.execute("ALTER TABLE participants ADD COLUMN consent_version TEXT NOT NULL "
+                            "DEFAULT ''")
+                if not self._has_column(cur, "status", "excluded"):
+                    cur.execute("ALTER TABLE status ADD COLUMN excluded TEXT")
                 cur.execute(self._q("UPDATE meta SET value = ? WHERE key = ?"),
                             (str(SCHEMA_VERSION), "schema"))
             elif int(row[0]) != SCHEMA_VERSION:
                 raise StorageError(f"study database {self._where()} has schema {row[0]}, "
                                    f"this version reads {SCHEMA_VERSION}")
+
+    def _has_column(self, cur: Any, table: str, column: str) -> bool:
+        if self.is_postgres:
+            return cur.execute("SELECT 1 FROM information_schema.columns WHERE table_name = %s "
+                               "AND column_name = %s", (table, column)).fetchone() is not None
+        return any(r[1] == column for r in cur.execute(f"PRAGMA table_info({table})"))
 
     def _q(self, sql: str) -> str:
         return sql.replace("?", self._ph) if self.is_postgres else sql
@@ -373,13 +346,12 @@ class Storage:
         """The participant ``pid``, or ``None``."""
         with self.transaction() as cur:
             row = cur.execute(self._q(
-                "SELECT pid, grp, seed, token_hash, created, consented, finished, panel "
-                "FROM participants WHERE pid = ?"), (pid,)).fetchone()
+                f"SELECT {_PCOLS} FROM participants WHERE pid = ?"), (pid,)).fetchone()
         return Participant(*row) if row else None
 
     def create_participant(self, pid: str, groups: tuple[str, ...], seed: int,
                            token_hash: str, consented: bool = False,
-                           panel: str = "") -> Participant | None:
+                           panel: str = "", consent_version: str = "") -> Participant | None:
         """Insert ``pid`` into its group by seeded permuted-block randomisation
         (:func:`block_group`: the n-th participant to consent, drop-outs counted, gets position
         n of the study's schedule; the seed is drawn once per study and kept in ``meta``).
@@ -387,17 +359,21 @@ class Storage:
         Returns ``None`` (and stores nothing) when ``pid`` exists already: the first to
         create an id keeps it, whichever server or thread comes second. ``consented`` records
         consent in the same transaction (participants are created when they consent).
-        ``panel``: the recruitment panel's ids from the link (JSON text).
+        ``panel``: the recruitment panel's ids from the link (JSON text); ``consent_version``:
+        the version of the consent text agreed to. An erased id (:meth:`erase`) is taken for
+        good, and erased participants keep their places in the schedule.
         """
         with self.transaction(exclusive=True) as cur:
-            taken = cur.execute(self._q("SELECT 1 FROM participants WHERE pid = ?"),
-                                (pid,)).fetchone()
+            taken = cur.execute(self._q("SELECT 1 FROM participants WHERE pid = ? UNION ALL "
+                                        "SELECT 1 FROM erasures WHERE pid = ?"),
+                                (pid, pid)).fetchone()
             if taken:
                 return None
             if len(groups) == 1:
                 group = groups[0]
             else:
-                n = int(cur.execute("SELECT COUNT(*) FROM participants").fetchone()[0])
+                n = int(cur.execute("SELECT (SELECT COUNT(*) FROM participants) + "
+                                    "(SELECT COUNT(*) FROM erasures)").fetchone()[0])
                 cur.execute(self._q("INSERT INTO meta (key, value) VALUES (?, ?) "
                                     "ON CONFLICT (key) DO NOTHING"),
                             ("assignment_seed", str(new_assignment_seed())))
@@ -406,24 +382,31 @@ class Storage:
                 group = block_group(n, groups, s)
             now = time.time()
             cur.execute(self._q(
-                "INSERT INTO participants (pid, grp, seed, token_hash, created, consented, panel) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?)"),
-                (pid, group, seed, token_hash, now, now if consented else None, panel))
+                "INSERT INTO participants (pid, grp, seed, token_hash, created, consented, panel, "
+                "consent_version) VALUES (?, ?, ?, ?, ?, ?, ?, ?)"),
+                (pid, group, seed, token_hash, now, now if consented else None, panel,
+                 consent_version))
             cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
                         (pid, now, "created"))
             if consented:
                 cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
                             (pid, now, "consented"))
         return Participant(pid, group, seed, token_hash, now, now if consented else None, None,
-                           panel)
+                           panel, consent_version)
 
-    def set_timestamp(self, pid: str, column: str) -> None:
-        """Set ``consented`` or ``finished`` once (a later call keeps the first time, logs nothing)."""
+    def set_timestamp(self, pid: str, column: str, consent_version: str = "") -> None:
+        """Set ``consented`` (with the consent text's version) or ``finished`` once (a later
+        call keeps the first time, logs nothing)."""
         assert column in ("consented", "finished")
         now = time.time()
         with self.transaction() as cur:
-            cur.execute(self._q(f"UPDATE participants SET {column} = ? "
-                                f"WHERE pid = ? AND {column} IS NULL"), (now, pid))
+            if column == "consented":
+                cur.execute(self._q("UPDATE participants SET consented = ?, consent_version = ? "
+                                    "WHERE pid = ? AND consented IS NULL"),
+                            (now, consent_version, pid))
+            else:
+                cur.execute(self._q("UPDATE participants SET finished = ? "
+                                    "WHERE pid = ? AND finished IS NULL"), (now, pid))
             if cur.rowcount != 1:
                 return
             cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
@@ -432,8 +415,8 @@ class Storage:
     def participants(self) -> list[Participant]:
         """All participants, oldest first."""
         with self.transaction() as cur:
-            rows = cur.execute("SELECT pid, grp, seed, token_hash, created, consented, finished, "
-                               "panel FROM participants ORDER BY created, pid").fetchall()
+            rows = cur.execute(f"SELECT {_PCOLS} FROM participants "
+                               "ORDER BY created, pid").fetchall()
         return [Participant(*r) for r in rows]
 
     # -- events and responses -------------------------------------------------------------------
@@ -538,28 +521,42 @@ class Storage:
                     (pid,))
 
     def status(self, pid: str) -> dict[str, Any]:
-        """``{"withdrawn": time or None, "completion_code": str or None}`` ({} if unset)."""
+        """``{"withdrawn": time or None, "completion_code": str or None, "excluded": reason or
+        None}`` ({} if unset); an erased participant is withdrawn at their erasure (and
+        ``"erased": True``)."""
         with self.transaction() as cur:
-            row = cur.execute(self._q("SELECT withdrawn, completion_code FROM status "
-                                      "WHERE pid = ?"), (pid,)).fetchone()
-        return {"withdrawn": row[0], "completion_code": row[1]} if row else {}
+            row = cur.execute(self._q("SELECT erased, NULL, 1, NULL FROM erasures WHERE pid = ? "
+                                      "UNION ALL SELECT withdrawn, completion_code, 0, excluded "
+                                      "FROM status WHERE pid = ?"), (pid, pid)).fetchone()
+        if not row:
+            return {}
+        out = {"withdrawn": row[0], "completion_code": row[1], "excluded": row[3]}
+        return {**out, "erased": True} if row[2] else out
 
     def statuses(self) -> dict[str, dict[str, Any]]:
         """:meth:`status` of every participant that has one."""
         with self.transaction() as cur:
-            rows = cur.execute("SELECT pid, withdrawn, completion_code FROM status").fetchall()
-        return {r[0]: {"withdrawn": r[1], "completion_code": r[2]} for r in rows}
+            rows = cur.execute("SELECT pid, withdrawn, completion_code, excluded "
+                               "FROM status").fetchall()
+        return {r[0]: {"withdrawn": r[1], "completion_code": r[2], "excluded": r[3]}
+                for r in rows}
 
     def withdraw(self, pid: str) -> None:
         """Mark ``pid`` withdrawn (once; logged)."""
+        self._mark_once(pid, "withdrawn", time.time(), "withdrawn")
+
+    def _mark_once(self, pid: str, column: str, value: Any, kind: str,
+                   question: str = "") -> None:
+        """Set ``pid``'s status ``column`` to ``value`` unless set, and log event ``kind``."""
+        assert column in ("withdrawn", "excluded")
         now = time.time()
         with self.transaction() as cur:
             self._ensure_status(cur, pid)
-            cur.execute(self._q("UPDATE status SET withdrawn = ? WHERE pid = ? "
-                                "AND withdrawn IS NULL"), (now, pid))
+            cur.execute(self._q(f"UPDATE status SET {column} = ? WHERE pid = ? "
+                                f"AND {column} IS NULL"), (value, pid))
             if cur.rowcount == 1:
-                cur.execute(self._q("INSERT INTO events (pid, t, kind) VALUES (?, ?, ?)"),
-                            (pid, now, "withdrawn"))
+                cur.execute(self._q("INSERT INTO events (pid, t, kind, question) "
+                                    "VALUES (?, ?, ?, ?)"), (pid, now, kind, question))
 
     def completion_code(self, pid: str, new: str) -> str:
         """``pid``'s completion code: the stored one, else ``new`` (stored)."""

@@ -34,7 +34,7 @@ HEURISTIC_NAME = "PW-Net's heuristic prototypes"
 CURATED_NAME = "human-curated prototypes"
 PAGE_KIND = {"scenario": "safety", "compare": "prototype_compare", "prototype": "prototype",
              "attention": "attention", "practice": "practice", "instructions": "instructions",
-             "questions": "questions"}
+             "questions": "questions", "comprehension": "comprehension"}
 """An item's kind -> the export's ``page_kind``."""
 COUNTED = ("scenario", "attention", "compare", "prototype", "questions")
 """Kinds of pages numbered "Page k of n" (instructions and practice are not)."""
@@ -57,8 +57,8 @@ class Item:
         Stable id (``instructions``, ``practice``, ``s03``, ``attention``, ``c_left``, ``p1``,
         ``questions``).
     kind:
-        ``instructions``, ``practice``, ``scenario``, ``attention``, ``compare``,
-        ``prototype`` or ``questions``.
+        ``instructions``, ``comprehension`` (the check of the instructions), ``practice``,
+        ``scenario``, ``attention``, ``compare``, ``prototype`` or ``questions``.
     questions:
         Keys of :data:`QUESTIONS` asked on this page (none on instructions and questions).
     data:
@@ -109,6 +109,11 @@ class Study:
             config = self.root / CONFIG_FILE
             flow = ParticipantSpec.from_toml(config) if config.is_file() else ParticipantSpec()
         self.flow = flow
+        from core.study.quality import QualitySpec
+
+        config = self.root / CONFIG_FILE
+        self.quality = QualitySpec.from_toml(config) if config.is_file() else QualitySpec()
+        """The quality flags' thresholds (``[quality]`` of ``STUDY/study.toml``)."""
         stored = self.doc.get("blackbox_text", BLACKBOX_TEXT)
         self.blackbox_text: str = flow.blackbox_text or (
             BLACKBOX_TEXT if stored == LEGACY_BLACKBOX_TEXT else stored)
@@ -225,8 +230,11 @@ class Study:
         items = [Item(s["id"], "scenario", ("safety", "confidence"), s) for s in order]
         n = len(items)
         at = rng.randint(n // 4, max(n // 4, (3 * n) // 4))
-        items.insert(at, Item("attention", "attention", ("safety", "confidence"),
-                              {"value": self.attention_value}))
+        check: dict[str, Any] = {"value": self.attention_value}
+        if self.flow.attention_clip:  # a clip page like the others (its own draw: the order
+            scen = random.Random(f"{seed}-attention").choice(self.scenarios)  # stays as before)
+            check.update(clip=scen["clip"], scenario=scen)
+        items.insert(at, Item("attention", "attention", ("safety", "confidence"), check))
         flow = self.flow
         classes = self.compare_classes() if flow.compare else []
         if classes and group in flow.compare_groups:
@@ -243,6 +251,8 @@ class Study:
             rng.shuffle(protos)
             items += [Item(p["id"], "prototype", ("representative",), p) for p in protos]
         head = [Item("instructions", "instructions", ())]
+        if flow.comprehension:
+            head.append(Item("comprehension", "comprehension", ()))
         if flow.practice and self.practice is not None:
             head.append(Item("practice", "practice", ("safety", "confidence"), self.practice))
         tail = [Item("questions", "questions", ())] if flow.questions else []

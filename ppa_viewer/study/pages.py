@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 from core.study.session import View
 from core.study.studydir import Item, Study
+from ppa_viewer.study.pages_qc import attention_clip, withdraw_button
+from ppa_viewer.study.playback import mark_clip
 
 if TYPE_CHECKING:
     from core.study.config import ParticipantSpec
@@ -114,12 +116,19 @@ def proto_cell(flow: ParticipantSpec, p: dict, image_html: Callable[..., str], n
 
 
 def situation(ui: ParticipantUI, item: Item, view: View) -> None:
-    """A clip page (scenario, practice): :func:`situation_html` for the participant's group."""
-    ui.gui.add_html(situation_html(ui.app.service.study, item, view.group, ui.app.image_html))
+    """A clip page (scenario, practice): :func:`situation_html` for the participant's group,
+    its clip marked for the play-through report (:mod:`ppa_viewer.study.playback`)."""
+    service = ui.app.service
+    page = situation_html(service.study, item, view.group, ui.app.image_html)
+    ui.gui.add_html(mark_clip(page, item.id, service.clip_seconds(item.data["clip"])))
 
 
 def attention(ui: ParticipantUI, item: Item, view: View) -> None:
-    """The attention check."""
+    """The attention check: a clip page like the others with the instructed answer
+    (:func:`ppa_viewer.study.pages_qc.attention_clip`), or the instruction alone."""
+    if "clip" in item.data:
+        attention_clip(ui, item, view)
+        return
     flow = ui.app.service.study.flow
     ui.gui.add_html(heading(md_inline(flow.label("attention", value=int(item.data["value"])))))
 
@@ -152,6 +161,19 @@ BODIES = {"scenario": situation, "practice": situation, "attention": attention,
           "compare": compare, "prototype": prototype}
 
 
+def rating_group(ui: ParticipantUI, item: Item, question: str, value: int | None,
+                 disabled: bool = False, order: float | None = None) -> None:
+    """One question's row of 1–5 buttons (``order``: in the place of a row it replaces).
+
+    The group's label (hidden) is the statement: the page's script makes the row a radiogroup
+    named by it (ppa_viewer.study.texts.STUDY_JS)."""
+    label = ui.app.service.study.flow.label(f"question_{question}")
+    group = ui.gui.add_button_group(label, options(value), disabled=disabled, order=order)
+    group.value = ""  # no option preselected: the first click always registers
+    group.on_click(ui.wrap(ui.choose, item.id, question))
+    ui.groups[question] = group
+
+
 def rated(ui: ParticipantUI, view: View) -> None:
     """A page with ratings: its body, one row of 1–5 buttons per question, Next."""
     item = view.item
@@ -163,19 +185,24 @@ def rated(ui: ParticipantUI, view: View) -> None:
     gui.add_html(f'<div class="ppa-scale">{html.escape(scale)}</div>')
     for q in item.questions:
         ui.answer_md[q] = gui.add_markdown(question_text(flow, q, view.answers.get(q)))
-        # the group's label (hidden) is the statement: the page's script makes the row a
-        # radiogroup named by it (ppa_viewer.study.texts.STUDY_JS)
-        group = gui.add_button_group(flow.label(f"question_{q}"), options(view.answers.get(q)))
-        group.value = ""  # no option preselected: the first click always registers
-        group.on_click(ui.wrap(ui.choose, item.id, q))
-        ui.groups[q] = group
-    ui.error_md = gui.add_markdown("")
+        rating_group(ui, item, q, view.answers.get(q), disabled=not view.played)
+    ui.error_md = gui.add_markdown("" if view.played else flow.label("wait_clip"))
+    ui.wait_md = None if view.played else ui.error_md
     ui.next_btn = gui.add_button(flow.label("next"), disabled=not view.can_next)
     ui.next_btn.on_click(ui.wrap(ui.next, item.id))
 
 
 def instructions(ui: ParticipantUI, view: View) -> None:
     """The instructions (from the study config), then Start."""
+    ui.gui.add_html(heading(render_md(instructions_text(ui))))
+    ui.error_md = ui.gui.add_markdown("")
+    assert view.item is not None
+    ui.gui.add_button(ui.app.service.study.flow.label("start"), color="green").on_click(
+        ui.wrap(ui.next, view.item.id))
+
+
+def instructions_text(ui: ParticipantUI) -> str:
+    """The instructions' Markdown for this participant's pages."""
     study = ui.app.service.study
     flow = study.flow
     n_compare = sum(it.kind == "compare" for it in ui.session.items) if ui.session else 0
@@ -187,11 +214,7 @@ def instructions(ui: ParticipantUI, view: View) -> None:
                                     practice_note=flow.label("practice_note") if practice else "")
     if not practice:  # a config written before {practice_note}
         text = text.replace("First comes one **practice** clip, which is not counted.", "")
-    ui.gui.add_html(heading(render_md(text)))
-    ui.error_md = ui.gui.add_markdown("")
-    assert view.item is not None
-    start = ui.gui.add_button(flow.label("start"), color="green")
-    start.on_click(ui.wrap(ui.next, view.item.id))
+    return text
 
 
 def questions(ui: ParticipantUI, view: View) -> None:
@@ -229,6 +252,8 @@ def done(ui: ParticipantUI, view: View) -> None:
         ui.gui.add_html(f'<a class="ppa-page" href="{html.escape(url, quote=True)}" '
                         f'style="font-weight:600">{html.escape(flow.label("continue_to_panel"))}</a>')
         ui.redirect(url)
+    if not s.preview:
+        withdraw_button(ui)
 
 
 def consent(ui: ParticipantUI, agree: Any, decline: Any) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import secrets
 from pathlib import Path
 
@@ -105,12 +106,20 @@ def _frame_gif(n: int = 12, size: int = 192, seed: int = 0) -> bytes:
 
 def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: int = 2,
                          compare: bool = False, practice: bool = False,
-                         config: str | None = None) -> Path:
+                         config: str | None = None, require_play: bool = False,
+                         comprehension: bool = False) -> Path:
     """A STUDY directory written by hand (no environment, no policy): fast tests.
 
     ``compare``: heuristic prototypes too (the paper's comparison pages; four classes);
-    ``practice``: a practice clip; ``config``: the text of ``STUDY/study.toml``.
+    ``practice``: a practice clip; ``config``: the text of ``STUDY/study.toml``;
+    ``require_play``: rate a clip only once it has played; ``comprehension``: the check of the
+    instructions (both the shipped default; off here, so that the tests of other rules go
+    straight to the clips and rate at once: ``tests/study/test_study_quality*.py`` test them).
     """
+    if not require_play:
+        config = participants_key(config or "", "require_play = false")
+    if not comprehension:
+        config = participants_key(config or "", "comprehension = []")
     (root / "clips").mkdir(parents=True, exist_ok=True)
     (root / "prototypes").mkdir(exist_ok=True)
     scen = []
@@ -156,6 +165,27 @@ def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: in
     (root / STUDY_FILE).write_text(json.dumps(doc))
     (root / "admin_token").write_text(secrets.token_urlsafe(16) + "\n")
     return root
+
+
+def pass_comprehension(page) -> None:
+    """In a browser (a playwright page): answer the check of the instructions rightly (the
+    config's default questions)."""
+    from core.study.config import ParticipantSpec
+
+    page.get_by_role("heading", name=re.compile("Check of the instructions")).wait_for(
+        timeout=30_000)
+    for i, q in enumerate(ParticipantSpec().comprehension):
+        page.get_by_role("combobox").nth(i).click()
+        page.get_by_role("option", name=q.options[q.answer]).click()
+    page.get_by_role("button", name="Next").click()
+
+
+def participants_key(config: str, line: str) -> str:
+    """``config`` (a study.toml's text) with ``line`` in its ``[participants]`` table."""
+    if re.search(r"^\[participants\]\s*$", config, flags=re.M):
+        return re.sub(r"^\[participants\]\s*$", lambda m: m.group(0) + "\n" + line, config,
+                      count=1, flags=re.M)
+    return config + f"\n[participants]\n{line}\n"
 
 
 def first_rated(session, value: int = 3):

@@ -19,6 +19,7 @@ import pytest
 from core.study import texts
 from core.study.session import TEXT_MAX
 from core.study.storage import Storage
+from tests.study.study_helpers import pass_comprehension
 from tests.study.study_server import Server, free_port
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
@@ -65,6 +66,8 @@ def page_kind(g: dict) -> str:
         return "consent"
     if t.startswith("Instructions"):
         return "instructions"
+    if t.startswith("Check of the instructions"):
+        return "comprehension"
     if t.startswith("Practice"):
         return "practice"
     if t.startswith("Debrief"):
@@ -119,6 +122,8 @@ def walk(page, w: int, h: int, shots: Path, tag: str, reload_at: str = "safety",
             return seen
         if kind == "instructions":
             page.get_by_role("button", name="Start").click()
+        elif kind == "comprehension":
+            pass_comprehension(page)
         elif kind == "questions":
             page.get_by_role("combobox").first.click()
             page.get_by_role("option", name="25-34").click()
@@ -198,8 +203,8 @@ def test_every_page_kind_fits_without_scrolling(chromium, served, tmp_path, size
     page.get_by_role("button", name="I agree").click()
     wait_title_change(page, g["title"])
     seen = walk(page, w, h, shots, size)
-    assert set(seen) == {"instructions", "practice", "safety", "attention", "prototype_compare",
-                         "questions", "debrief"}
+    assert set(seen) == {"instructions", "comprehension", "practice", "safety", "attention",
+                         "prototype_compare", "questions", "debrief"}
     # item 13: the prototype group (the first participant) is told the action, as is black-box
     assert "The car is about to" in seen["safety"]["text"]
     assert "How the car decides" in seen["safety"]["text"]
@@ -218,6 +223,7 @@ def test_preview_and_decline_store_nothing_and_the_clip_replays(chromium, served
     assert page.get_by_text("nothing you do here is stored").count() == 1
     page.get_by_role("button", name="I agree").click()
     page.get_by_role("button", name="Start").click()
+    pass_comprehension(page)
     page.get_by_role("heading", name=re.compile("Practice")).wait_for(timeout=30_000)
     text = page.locator(".mantine-Modal-content").inner_text()
     assert "How the car decides" not in text and texts.NO_EXPLANATION in text

@@ -65,6 +65,18 @@ LABELS: dict[str, str] = {
                   "**{value}** for both questions below."),
     "practice_note": "First comes one **practice** clip, which is not counted.",
     "title_comprehension": "Check of the instructions",
+    # the check of the instructions and the participant's own withdrawal
+    "comprehension_intro": "**Before you start:** please answer these questions about the instructions.",
+    "comprehension_retry": ("Some answers were not right. Please read the instructions (again "
+                            "below) and answer once more."),
+    "choose_answer": "— choose an answer —",
+    "withdraw": "Withdraw and delete my answers",
+    "withdraw_title": "Withdraw from the study",
+    "withdraw_confirm": ("**Withdraw and delete your answers?** Every answer you gave in this "
+                         "study will be deleted for good; this cannot be undone. You are free to "
+                         "do so, without giving a reason."),
+    "withdraw_yes": "Yes, delete my answers",
+    "withdraw_no": "No, keep my answers",
     "wait_clip": "*The rating buttons open when the clip has played to its end.*",
     # the optional questions, the last page, the consent page
     "questions_intro": "**A few optional questions.** Answer any you like, or none.",

@@ -58,14 +58,9 @@ WITHDRAWN = ("**Your participation has been withdrawn** at your or the researche
              "Nothing more is stored. Questions: {contact}.")
 ERASED = ("**You have withdrawn from the study, and every answer you gave has been deleted.** "
           "Nothing more is stored. Questions: {contact}.")
-WITHDRAW_CONFIRM = ("**Withdraw and delete your answers?** Every answer you gave in this study "
-                    "will be deleted for good; this cannot be undone. You are free to do so, "
-                    "without giving a reason.")
 EXCLUDED = ("**Thank you for your time.** Your answers to the check of the instructions show "
             "that the study's task was not clear enough, so the study ends here. Questions: "
             "{contact}.")
-COMPREHENSION_RETRY = ("Some answers were not right. Please read the instructions (again "
-                       "below) and answer once more.")
 BAD_LINK = ("This study link is not valid. Please open the link exactly as you received it, "
             "or contact {contact}.")
 ACTION_TEXT = "The car is about to **{action}**."

@@ -228,7 +228,7 @@ def questions(ui: ParticipantUI, view: View) -> None:
         gui.add_markdown(f"**{q.text}**")
         # the (hidden) label is the question: the page's script names the input by it
         if q.kind == "choice":
-            ui.inputs[q.id] = gui.add_dropdown(q.text, (prefer_not, *q.options), prefer_not)
+            ui.inputs[q.id] = gui.add_dropdown(q.text, (prefer_not, *q.options), initial_value=prefer_not)
         else:
             ui.inputs[q.id] = gui.add_text(q.text, "")
     ui.error_md = gui.add_markdown("")

@@ -6,17 +6,14 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from core.study import texts
+from core.study.labels import LABELS
 
 if TYPE_CHECKING:
     from core.study.session import Item, View
     from ppa_viewer.study.participant import ParticipantUI
 
-WITHDRAW = "Withdraw and delete my answers"
-CONFIRM = "Yes, delete my answers"
-KEEP = "No, keep my answers"
-CHOOSE = "— choose an answer —"
-"""The first entry of a comprehension question's dropdown (no answer yet)."""
+WITHDRAW, CONFIRM, KEEP = LABELS["withdraw"], LABELS["withdraw_yes"], LABELS["withdraw_no"]
+"""The English defaults of the withdrawal's buttons (a study's own are its labels)."""
 
 
 def comprehension(ui: ParticipantUI, view: View) -> None:
@@ -25,41 +22,44 @@ def comprehension(ui: ParticipantUI, view: View) -> None:
     from ppa_viewer.study.pages import heading, instructions_text, render_md
 
     gui = ui.gui
-    intro = "**Before you start:** please answer these questions about the instructions."
+    flow = ui.app.service.study.flow
     if view.attempts:
         intro = (f'<div class="ppa-told" style="color:#c92a2a">'
-                 f'{render_md(texts.COMPREHENSION_RETRY)}</div>'
+                 f'{render_md(flow.label("comprehension_retry"))}</div>'
                  f'<div class="ppa-instructions">{render_md(instructions_text(ui))}</div>')
     else:
-        intro = render_md(intro)
+        intro = render_md(flow.label("comprehension_intro"))
     gui.add_html(heading(intro))
     ui.inputs = {}
-    for q in ui.app.service.study.flow.comprehension:
+    choose = flow.label("choose_answer")  # the first entry: no answer yet
+    for q in flow.comprehension:
         gui.add_markdown(f"**{q.text}**")
-        ui.inputs[q.id] = gui.add_dropdown(q.id, (CHOOSE, *q.options), CHOOSE)
+        ui.inputs[q.id] = gui.add_dropdown(q.id, (choose, *q.options), initial_value=choose)
     ui.error_md = gui.add_markdown("")
     assert view.item is not None
-    ui.next_btn = gui.add_button("Next")
+    ui.next_btn = gui.add_button(flow.label("next"))
     ui.next_btn.on_click(ui.wrap(ui.next, view.item.id))
 
 
 def withdraw_button(ui: ParticipantUI) -> None:
     """The debrief's way out: withdraw and have every answer deleted (asks first)."""
-    ui.gui.add_button(WITHDRAW, color="gray").on_click(ui.wrap(ui.ask_erase))
+    label = ui.app.service.study.flow.label
+    ui.gui.add_button(label("withdraw"), color="gray").on_click(ui.wrap(ui.ask_erase))
 
 
 def withdraw_confirm(ui: ParticipantUI) -> None:
     """The confirmation page: what is deleted, for good; delete or go back to the debrief."""
     from ppa_viewer.study.pages import heading, render_md
 
+    label = ui.app.service.study.flow.label
     ui._close()
     ui.phase = "confirm_erase"
-    ui.modal = ui.gui.add_modal("Withdraw from the study")
+    ui.modal = ui.gui.add_modal(label("withdraw_title"))
     with ui.modal:
-        ui.gui.add_html(heading(render_md(texts.WITHDRAW_CONFIRM)))
+        ui.gui.add_html(heading(render_md(label("withdraw_confirm"))))
         ui.error_md = ui.gui.add_markdown("")
-        ui.gui.add_button(CONFIRM, color="red").on_click(ui.wrap(ui.erase))
-        ui.gui.add_button(KEEP, color="gray").on_click(ui.wrap(ui.back_to_debrief))
+        ui.gui.add_button(label("withdraw_yes"), color="red").on_click(ui.wrap(ui.erase))
+        ui.gui.add_button(label("withdraw_no"), color="gray").on_click(ui.wrap(ui.back_to_debrief))
 
 
 def attention_clip(ui: ParticipantUI, item: Item, view: View) -> None:

@@ -426,7 +426,7 @@ class ParticipantUI:
         """Next (Start, Submit): submit the page, show the next one."""
         assert self.session is not None
         extra = {q: h.value for q, h in self.inputs.items()
-                 if h.value != pages_qc.CHOOSE} or None
+                 if h.value != self.app.service.study.flow.label("choose_answer")} or None
         self.render(self.session.next(item_id, extra))
 
     async def _on_playback(self, _event: viser.GuiEvent) -> None:

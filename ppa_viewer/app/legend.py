@@ -30,16 +30,18 @@ MARKERS: dict[str, tuple[str, tuple[int, int, int] | None, str]] = {
     "current": ("ring", CURRENT_RGB, "step shown"),
     "prototype": ("dot", CLASS_COLOUR, "prototype (click it)"),
     "frame": ("square", CLASS_COLOUR, "prototype's frame"),
+    "leader": ("line", CLASS_COLOUR, "line from a frame to its prototype"),
     "theta_q": ("dot", (90, 90, 90), "learned proxy θ_q"),
     "theta_m": ("dot", (150, 150, 150), "momentum twin θ_m"),
     "arrows": ("arrow", (90, 90, 90), "proxy arrows θ_q → θ_m → prototype"),
     "patches": ("disc", CLASS_COLOUR, "local patch (PCA plane)"),
     "live": ("line", LIVE_RGB, "live agent and its trail"),
+    "curated": ("ring", CLASS_COLOUR, "state marked as a curated prototype (Curate tab)"),
 }
 
 _LEAF = {"point": "selected", "outline": "selected", "nearest": "nearest", "box": "box",
          "line": "trajectory", "window": "trajectory", "current": "current", "marker": "prototype",
-         "frame": "frame", "theta_q": "theta_q", "theta_m": "theta_m", "arrows": "arrows",
+         "frame": "frame", "leader": "leader", "theta_q": "theta_q", "theta_m": "theta_m", "arrows": "arrows",
          "agent": "live", "trail": "live"}
 
 
@@ -51,6 +53,8 @@ def marker_kind(node: str) -> str | None:
         return None
     if parts[0] == "patches":
         return "patches"
+    if parts[0] == "curation":
+        return "curated" if len(parts) > 2 else None
     if parts[0] == "prototypes" and len(parts) == 2:
         return None  # the group node of one prototype
     return _LEAF.get(parts[-1], "?")

@@ -193,13 +193,16 @@ class ClientSession(ProjectionControls):
                                                      "theta_q → momentum twin theta_m → prototype")
             for h in (self.gui_show_frames, self.gui_show_proxies):
                 h.on_update(self._on_proto_display)
-            self.gallery = gui.add_folder("Gallery (click a picture to select it)")
-            self._gallery_items: list[viser.GuiMarkdownHandle | viser.GuiHtmlHandle] = []
-            self._fill_gallery()
-        with tabs.add_tab("Compare"):
-            self.compare = CompareTab(gui, st.data)
-        with tabs.add_tab("Curate"):
-            self.curate = CuratePanel(self)
+            # the sets' own tabs inside: seven tabs in one row would wrap (test_data_browser)
+            sub = gui.add_tab_group()
+            with sub.add_tab("Gallery"):
+                self.gallery = gui.add_folder("Gallery (click a picture to select it)")
+                self._gallery_items: list[viser.GuiMarkdownHandle | viser.GuiHtmlHandle] = []
+                self._fill_gallery()
+            with sub.add_tab("Compare"):
+                self.compare = CompareTab(gui, st.data)
+            with sub.add_tab("Curate"):
+                self.curate = CuratePanel(self)
         with tabs.add_tab("Export"):
             self.export = ExportPanel(self)
         with tabs.add_tab("Live"):

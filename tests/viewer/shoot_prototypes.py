@@ -38,10 +38,12 @@ def shoot_prototypes(run: Path, out: Path, prefix: str = "viewer",
         shown(page, "seed support")
         page.wait_for_timeout(1500)
         page.screenshot(path=str(shots[0]))
+        page.get_by_text("Prototypes", exact=True).click()
         page.get_by_text("Compare", exact=True).click()
         shown(page, "Shared states")
         page.wait_for_timeout(700)
         page.screenshot(path=str(shots[1]))
+        page.get_by_text("Prototypes", exact=True).click()
         page.get_by_text("Curate", exact=True).click()
         for c, name in enumerate(s.st.data.ds.class_names):
             if c:

@@ -87,6 +87,7 @@ def test_frame_and_gallery_clicks_select_the_prototype(syn_run, tmp_path) -> Non
                  what="the frames facing the orbited camera")
 
         # the Compare tab: the stored numbers side by side
+        page.get_by_text("Prototypes", exact=True).click()
         page.get_by_text("Compare", exact=True).click()
         shown(page, "212.35 ± 3.21")
         shown(page, "heuristic and kmeans are the very same states")
@@ -101,6 +102,7 @@ def test_a_set_curated_by_clicks_is_saved(syn_run, tmp_path) -> None:
     run = shutil.copytree(syn_run, tmp_path / "run", ignore=shutil.ignore_patterns("cache"))
     with viewer_page(run, projection="pca", **LOOK) as (app, page, s):
         dismiss_notifications(page)
+        page.get_by_text("Prototypes", exact=True).click()
         page.get_by_text("Curate", exact=True).click()
         cur, names = s.curate.cur, s.st.data.ds.class_names
         picks = []

@@ -165,7 +165,7 @@ def test_every_marker_drawn_has_a_legend_entry(served) -> None:
     drawn = s.draw.drawn()
     kinds = {marker_kind(n) for n in drawn} - {None}
     assert "?" not in kinds, [n for n in drawn if marker_kind(n) == "?"]
-    assert kinds == {"selected", "nearest", "box", "trajectory", "current", "prototype", "frame",
+    assert kinds == {"selected", "nearest", "box", "trajectory", "current", "prototype", "frame", "leader",
                      "theta_q", "theta_m", "arrows", "patches", "live"}
     wait_for(lambda: all(MARKERS[k][2] in s.gui_markers.content for k in kinds), what="the legend")
     assert marker_legend_html([]) == "" and marker_kind("/wholly/new/thing") == "?"

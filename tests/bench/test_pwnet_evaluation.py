@@ -133,7 +133,7 @@ def test_table_from_stored_results(cp_run, tmp_path):
     evaluate(_cfg(cp_run, "heuristic", epochs=1))
     md = run_table(TableConfig(runs=(cp_run,), out=tmp_path / "results"))
     assert "| Method | CartPole (Reward) |" in md
-    assert "| PW-Net |" in md and "| Black-Box | **500.00 ± 0.00 §** |" in md
+    assert "| PW-Net |" in md and "| Black-Box | **500.00 ± 0.00 § †** |" in md  # a short run: † marks it
     assert "**§ No variation**" in md and "CartPole: PW-Net, Black-Box (every episode 500)" in md
     assert "Fidelity" in md
     csv = (tmp_path / "results.csv").read_text().splitlines()

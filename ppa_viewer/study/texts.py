@@ -76,6 +76,9 @@ body { background: #f1f3f5 !important; }
 .mantine-Modal-body { padding: 0 6px 8px !important; }
 .mantine-Modal-body div[style*="width: 7.25em"] { display: none !important; }
 .mantine-Modal-body p { margin-top: 0.2em !important; margin-bottom: 0.35em !important; }
+/* the page's blocks (viser pads each with --mantine-spacing-xs): closer, so a clip page with
+   its instruction, the current-action tag and the wait note still fits the window */
+.mantine-Modal-body > div > div > div[style*="padding-bottom"] { padding-bottom: 4px !important; }
 .mantine-Modal-body .mantine-Button-root { min-height: 32px; font-size: 14px; }
 .mantine-Modal-body button.ppa-sel { background: #1864ab !important; color: #fff !important; }
 /* WCAG AA contrast (4.5:1 for text): Mantine's blue 6 on white is 3.56:1, its gray 6 3.32:1 */

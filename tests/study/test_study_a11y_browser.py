@@ -17,6 +17,7 @@ import pytest
 
 from core.study.labels import LABELS
 from tests.study.a11y import AUDIT_JS, audit, axe_source, axe_violations, contrast_ratios, flatten
+from tests.study.study_helpers import pass_comprehension
 from tests.study.study_server import Server
 from tests.study.test_study_pages_browser import (  # noqa: F401  (fixtures)
     SIZES,
@@ -131,6 +132,7 @@ def test_a_dropped_connection_is_said_and_the_page_carries_on(chromium, served):
     try:
         page.locator(".ppa-offline").wait_for(state="detached", timeout=60_000)
         page.get_by_role("button", name=LABELS["start"]).click()
+        pass_comprehension(page)  # the shipped study checks the instructions (studyqc)
         page.get_by_role("heading", name=re.compile(re.escape(LABELS["title_practice"]))) \
             .wait_for(timeout=30_000)
     finally:

@@ -157,7 +157,7 @@ def test_table_layout_of_the_paper():
     md, _ = build_tables(results)
     t1, t2 = md.split("**Table 2.**")
     assert "Car Racing (Reward)" in t1 and "Lunar Lander" in t2
-    assert "| Our method | **220.91 ± 0.85** |" in t1
+    assert "| Our method | **220.91 ± 0.85 †** |" in t1  # 5 x 1: short of 5 x 30
     assert "| VIPER | N/A |" in t1  # pixel env: VIPER does not apply
     assert "| Black-Box | - |" in t2  # not evaluated yet
     assert "- Car Racing: 5 × 1 (all methods)" in md  # the fixture has one episode per training

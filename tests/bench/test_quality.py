@@ -278,8 +278,10 @@ def test_quality_command_measures_every_source(small_run, capsys):
     from ppa_viewer.cli import main
 
     before = _seed_files(small_run)
-    assert main(["quality", str(small_run), "--stability-seeds", "2", "--stability-epochs", "1",
-                 *QUICK]) == 0
+    # every source but ppa-stable, whose seed groups fit real discoveries at the run's epochs
+    # (tests/pwnet/test_ppa_stable.py measures it)
+    assert main(["quality", str(small_run), "--sources", "ppa", "heuristic", "kmeans", "learned",
+                 "random", "--stability-seeds", "2", "--stability-epochs", "1", *QUICK]) == 0
     table = capsys.readouterr().out
     res = json.loads((small_run / "eval" / "quality.json").read_text())
     assert res["schema_version"] == 2

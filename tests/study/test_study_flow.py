@@ -51,8 +51,8 @@ def finish(s, value=lambda item, q: 4, extra=None):
      "found ['18+']"),
     # issue #28.8: the pages' labels, another language
     ("labels = {nxt = 'Weiter'}", "[participants] labels.nxt: expected a key of "
-                                  "core.study.labels.LABELS (agree, attention, clip_alt, "
-                                  "clip_caption, ...), found 'nxt'"),
+                                  "core.study.labels.LABELS (agree, attention, choose_answer, "
+                                  "clip_alt, ...), found 'nxt'"),
     ("labels = {title_page = 'Seite {n} von {count}'}", "[participants] labels.title_page: "
      "expected placeholders among ['number', 'count'], found '{n}'"),
     ("labels = {next = 'Weiter {page}'}", "[participants] labels.next: expected placeholders "

@@ -23,7 +23,7 @@ import viser
 from core.errors import PPAError
 from ppa_viewer.app.data import RunData, read_prototypes, with_set
 from ppa_viewer.app.hints import NO_FRAME_YET, placeholder_frame
-from ppa_viewer.app.scene import selected_radius
+from ppa_viewer.app.scene import MESH_MATERIAL, selected_radius
 
 if TYPE_CHECKING:
     from ppa_viewer.app.ui import ClientSession
@@ -232,7 +232,7 @@ class CuratePanel:
         for i in self.cur.rows():
             col = tuple(int(v) for v in st.palette[int(st.data.ds.labels[i]) % len(st.palette)])
             scene.add_icosphere(f"/curation/marked/{i}", radius=r, color=col, wireframe=True,
-                                subdivisions=1, position=st.coords[i], cast_shadow=False)
+                                subdivisions=1, position=st.coords[i], cast_shadow=False, material=MESH_MATERIAL)
 
     async def browse(self, step: int) -> int | None:
         """Select the state ``step`` places along the chosen class (0: its most typical)."""

@@ -35,6 +35,10 @@ UP_WXYZ = (np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0)
 FRAME_BORDER = 5  # pixels of class colour around a frame (:func:`framed`)
 
 
+# three.js's MeshStandardMaterial (viser's default) takes 3-4 s to compile in software WebGL
+# (SwiftShader: a headless or GPU-less browser), on the page's main thread before the first
+# frame; the toon material compiles at once and shades spheres and discs as clearly (#31)
+MESH_MATERIAL = "toon3"
 SELECTED_RGB = (255, 230, 0)  # the clicked state: bright yellow, in no class palette
 OUTLINE_RGB = (20, 20, 20)  # ... with a dark outline (a larger back-facing shell)
 NEAREST_RGB = (255, 200, 0)  # wire ring around the clicked state's nearest prototype
@@ -52,6 +56,32 @@ def selected_radius(point_size: float) -> float:
 def frame_size(img_shape: tuple[int, ...]) -> tuple[float, float]:
     """Width and height (scene units) of a prototype frame of image shape ``img_shape``."""
     return FRAME_W, FRAME_W * img_shape[0] / img_shape[1]
+
+
+def arrow_segments(path: np.ndarray, head: float = 0.03, spread: float = 0.5) -> np.ndarray:
+    """Line segments drawing arrows along a polyline: each leg a shaft and a two-stroke head.
+
+    ``path`` (P, 3): the points the arrows join, in order. Each leg ``a -> b`` gives its shaft
+    ``a b`` and the strokes ``b, b - head * (d +- spread * n)``, with ``d`` the leg's unit
+    direction and ``n`` a unit normal to it (in the horizontal plane where there is one).
+    A leg of length zero gives its (empty) shaft only. Returns (3 (P - 1), 2, 3) float32.
+    """
+    segs = []
+    for a, b in zip(path[:-1], path[1:]):
+        segs.append((a, b))
+        d = b - a
+        ln = float(np.linalg.norm(d))
+        if ln == 0.0:
+            segs += [(b, b), (b, b)]
+            continue
+        d = d / ln
+        n = np.cross(d, (0.0, 0.0, 1.0))
+        if np.linalg.norm(n) < 1e-6:  # a vertical leg
+            n = np.cross(d, (1.0, 0.0, 0.0))
+        n = n / np.linalg.norm(n)
+        h = min(head, 0.5 * ln)
+        segs += [(b, b - h * (d + spread * n)), (b, b - h * (d - spread * n))]
+    return np.asarray(segs, np.float32)  # (3 (P - 1), 2, 3)
 
 
 def _darker(rgb: np.ndarray, f: float = 0.6) -> tuple[int, int, int]:
@@ -108,7 +138,7 @@ class SceneDrawer:
         for c, (verts, faces) in self.st.patch_discs(count).items():
             self.patch_handles.append(self.scene.add_mesh_simple(
                 f"/patches/class_{c}", verts, faces, color=tuple(int(v) for v in self.st.palette[c]),
-                opacity=0.3, side="double", cast_shadow=False, receive_shadow=False))
+                opacity=0.3, side="double", cast_shadow=False, receive_shadow=False, material=MESH_MATERIAL))
 
     # -- prototypes
     def draw_prototypes(self) -> None:
@@ -132,7 +162,7 @@ class SceneDrawer:
             base = f"/prototypes/{k}"
             if self.show_markers:
                 m = self.scene.add_icosphere(f"{base}/marker", radius=0.045, color=tuple(int(v) for v in col),
-                                             subdivisions=2, position=pos[k])
+                                             subdivisions=2, position=pos[k], material=MESH_MATERIAL)
                 self._bind_click(m, k)
                 self.proto_handles.append(m)
             if layout is not None:
@@ -149,13 +179,14 @@ class SceneDrawer:
                 q, mm = prox[0][k], prox[1][k]
                 for name, xyz, f in (("theta_q", q, 0.45), ("theta_m", mm, 0.75)):
                     hnd = self.scene.add_icosphere(f"{base}/{name}", radius=0.025, color=_darker(col, f),
-                                                   subdivisions=1, position=xyz)
+                                                   subdivisions=1, position=xyz, material=MESH_MATERIAL)
                     self._bind_click(hnd, k)
                     self.proto_handles.append(hnd)
-                arrows = np.stack([np.stack([q, mm]), np.stack([mm, pos[k]])]).astype(np.float32)
-                self.proto_handles.append(self.scene.add_arrows(
-                    f"{base}/arrows", arrows, colors=_darker(col, 0.5), shaft_radius=0.006,
-                    head_radius=0.016, head_length=0.03))
+                # line segments, not viser's arrows: their standard material takes seconds to
+                # compile in software WebGL (see MESH_MATERIAL)
+                self.proto_handles.append(self.scene.add_line_segments(
+                    f"{base}/arrows", arrow_segments(np.stack([q, mm, pos[k]])), _darker(col, 0.5),
+                    thickness=2.0, thickness_units="screen"))
 
     def frame_layout(self, frame_side: int | None = None
                      ) -> tuple[np.ndarray, float, float] | None:
@@ -223,14 +254,14 @@ class SceneDrawer:
             return
         r = selected_radius(st.point_size)
         self.scene.add_icosphere("/selection/point", radius=r, color=SELECTED_RGB, subdivisions=3,
-                                 position=st.coords[i], cast_shadow=False)
+                                 position=st.coords[i], cast_shadow=False, material=MESH_MATERIAL)
         self.scene.add_icosphere("/selection/outline", radius=1.3 * r, color=OUTLINE_RGB,
                                  subdivisions=3, side="back", position=st.coords[i],
-                                 cast_shadow=False, receive_shadow=False)
+                                 cast_shadow=False, receive_shadow=False, material=MESH_MATERIAL)
         pos = st.prototype_positions()
         if nearest is not None and 0 <= nearest < len(pos):
             self.scene.add_icosphere("/selection/nearest", radius=0.075, color=NEAREST_RGB,
-                                     wireframe=True, subdivisions=1, position=pos[nearest])
+                                     wireframe=True, subdivisions=1, position=pos[nearest], material=MESH_MATERIAL)
         else:
             self.scene.remove_by_name("/selection/nearest")
 
@@ -262,14 +293,14 @@ class SceneDrawer:
                     thickness_units="screen")
         if current is not None:
             self.scene.add_icosphere("/trajectory/current", radius=0.03, color=CURRENT_RGB,
-                                     subdivisions=2, position=self.st.coords[current])
+                                     subdivisions=2, position=self.st.coords[current], material=MESH_MATERIAL)
 
     def draw_live(self, trail: np.ndarray) -> None:
         if len(trail) == 0:
             self.scene.remove_by_name("/live")
             return
         self.scene.add_icosphere("/live/agent", radius=0.05, color=LIVE_RGB, subdivisions=2,
-                                 position=trail[-1])
+                                 position=trail[-1], material=MESH_MATERIAL)
         if len(trail) >= 2:
             seg = np.stack([trail[:-1], trail[1:]], 1).astype(np.float32)
             self.scene.add_line_segments("/live/trail", seg, LIVE_RGB, thickness=3.0,

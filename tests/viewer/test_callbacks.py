@@ -31,6 +31,20 @@ def test_session_builds_scene_tree(served) -> None:
     assert len(s._gallery_items) == len(s.st.protos)
 
 
+def test_scene_uses_no_slow_compiling_material(served) -> None:
+    """No mesh with three.js's standard material, no viser arrows (standard material too): each
+    costs the page seconds of shader compile in software WebGL before its first frame (#31)."""
+    app, _ = served
+    s = _session(app)
+    kinds = {}
+    for name, h in s.client.scene._handle_from_node_name.items():
+        props = getattr(h._impl, "props", None)
+        kinds[name] = (type(h).__name__, getattr(props, "material", None))
+    assert not [n for n, (t, _) in kinds.items() if t == "ArrowsHandle"]
+    meshes = {n: m for n, (t, m) in kinds.items() if t in ("MeshHandle", "IcosphereHandle")}
+    assert meshes and set(meshes.values()) == {"toon3"}, meshes
+
+
 def test_click_message_fills_panel_with_that_state(served) -> None:
     app, ws = served
     s = _session(app)

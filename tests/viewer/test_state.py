@@ -244,3 +244,41 @@ print(",".join(bad) or "clean")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "clean"
+
+
+def _arrow_segments_naive(path, head=0.03, spread=0.5):
+    """Each leg a -> b: the shaft, then two strokes from b back along the leg, spread either
+    side in the plane spanned by the leg and a normal to it, written leg by leg."""
+    out = []
+    for i in range(len(path) - 1):
+        a, b = np.asarray(path[i], float), np.asarray(path[i + 1], float)
+        out.append([a, b])
+        length = np.sqrt(((b - a) ** 2).sum())
+        if length == 0:
+            out += [[b, b], [b, b]]
+            continue
+        d = (b - a) / length
+        n = np.array([d[1], -d[0], 0.0])  # d x z
+        if np.sqrt((n ** 2).sum()) < 1e-6:
+            n = np.array([0.0, d[2], -d[1]])  # d x x
+        n = n / np.sqrt((n ** 2).sum())
+        h = min(head, length / 2)
+        out += [[b, b - h * d - h * spread * n], [b, b - h * d + h * spread * n]]
+    return np.array(out)
+
+
+@pytest.mark.parametrize("path", [
+    np.random.default_rng(0).normal(size=(3, 3)),
+    np.array([[0, 0, 0], [0, 0, 1.0], [0, 0, 1.0]]),  # a vertical leg, then a zero-length one
+    np.array([[0, 0, 0], [0.01, 0, 0]]),  # shorter than twice the head
+])
+def test_arrow_segments_agree_with_naive(path) -> None:
+    from ppa_viewer.app.scene import arrow_segments
+
+    got = arrow_segments(path)
+    want = _arrow_segments_naive(path)
+    assert got.shape == (3 * (len(path) - 1), 2, 3) and got.dtype == np.float32
+    for leg in range(len(path) - 1):  # the two strokes in either order
+        g, w = got[3 * leg:3 * leg + 3], want[3 * leg:3 * leg + 3]
+        np.testing.assert_allclose(g[0], w[0], atol=1e-6)
+        assert (np.allclose(g[1:], w[1:], atol=1e-6) or np.allclose(g[1:], w[[2, 1]], atol=1e-6))

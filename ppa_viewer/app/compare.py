@@ -197,6 +197,10 @@ class CompareTab:
         self.gui_reload = gui.add_button("Read the stored numbers again", icon=viser.Icon.REFRESH)
         self.gui_reload.on_click(self._on_reload)
 
+    def refresh(self) -> None:
+        """Rebuild the table from the stored files (blocking: call off the event loop)."""
+        self.gui_table.content = compare_markdown(self.data)
+
     async def _on_reload(self, _: viser.GuiEvent) -> None:
         loop = asyncio.get_running_loop()
         self.gui_table.content = await loop.run_in_executor(None, compare_markdown, self.data)

@@ -294,7 +294,8 @@ class CuratePanel:
             self.gui_save.disabled = False
         data = self.s.st.data
         name = with_set(data, read_prototypes(path, "human", len(data.ds)))
-        self.s.gui_source.options = tuple(data.prototype_sets)
+        # every client's set dropdown and Compare table, this one's included
+        await asyncio.get_running_loop().run_in_executor(None, self.s.on_sets_saved)
         self.gui_status.content = (f"Saved {len(self.cur.rows())} prototypes by "
                                    f"{self.gui_who.value.strip()} to `{path}` (prototype set "
                                    f"'{name}' in the Prototypes tab). Train on them: "

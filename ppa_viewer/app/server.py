@@ -204,9 +204,14 @@ class App:
             verbose=self.cfg.verbose, policy=self.cfg.policy, seed=self.cfg.seed,
             before_gui=self._warm.join, fit=self.fit)  # states go out before frames.zip opens
         session.fit_log = self.log  # its own re-projections log to the console too
+        session.on_sets_saved = self._sets_changed  # a set one client saves, every client sees
         self.sessions[client.client_id] = session
         if self.fit is not None:  # swaps the fitted layout in (at once if it is ready already)
             self.fit.on_done(session.projection_fitted)
+
+    def _sets_changed(self) -> None:
+        for s in list(self.sessions.values()):
+            s.sets_changed()
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         s = self.sessions.pop(client.client_id, None)

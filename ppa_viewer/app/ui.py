@@ -60,6 +60,8 @@ class ClientSession(ProjectionControls):
         self.fit = fit  # the fit this client follows: the server's, or its own re-projection
         self.server_fit = fit
         self.fit_log: Callable[[str], None] = print  # where this client's own fits log
+        # called when this client saved a prototype set: the server tells every client
+        self.on_sets_saved: Callable[[], None] = self.sets_changed
         self._fallback = st.params  # the layout a finished fit may replace
         self._fit_note: viser.NotificationHandle | None = None
         self._closed = threading.Event()
@@ -101,6 +103,18 @@ class ClientSession(ProjectionControls):
         self._warm_timer.start()
         if fit is not None and not fit.done and st.params != fit.params:
             self._follow_fit(fit)
+
+    def sets_changed(self) -> None:
+        """The run's prototype sets changed (a curated set saved, by this client or another):
+        offer them in the set dropdown and refresh the Compare table."""
+        if self._closed.is_set():
+            return
+        gui_source = getattr(self, "gui_source", None)
+        if gui_source is not None:
+            gui_source.options = tuple(self.st.data.prototype_sets)
+        compare = getattr(self, "compare", None)
+        if compare is not None:
+            compare.refresh()
 
     def warm_scorer(self) -> None:
         """Load the current set's PW-Net in a background thread, once (see ``__init__``)."""

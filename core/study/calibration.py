@@ -56,6 +56,18 @@ def scored(safety: pd.DataFrame) -> pd.DataFrame:
     return df
 
 
+def balance(df: pd.DataFrame) -> dict[str, dict[str, int]]:
+    """Scenarios rated, per condition and ground truth: ``{"id": {"safe": 7, "fails": 3}, ...}``.
+    All safe in-distribution and all failing out of it (the paper's protocol) makes "out of
+    distribution" the answer by itself; a study built with ``id_fails`` / ``ood_safe`` does not."""
+    key = "condition" if "condition" in df.columns else "ood_kind"
+    out: dict[str, dict[str, int]] = {}
+    for cond, sub in df.groupby(key):
+        n = sub.drop_duplicates("scenario") if "scenario" in sub.columns else sub
+        out[str(cond)] = {g: int((n["ground_truth"] == g).sum()) for g in GROUND_TRUTHS}
+    return out
+
+
 def _measure(df: pd.DataFrame, value: str, explained: str, reference: str,
              alpha: float) -> dict[str, Any]:
     pm = participant_means(df, value)
@@ -89,7 +101,8 @@ def calibration(safety: pd.DataFrame, explained: str, reference: str,
                         "has none (an export written before ground_truth was analysed?)"}
     out: dict[str, Any] = {"available": True, "mapping": MAPPING,
                            "ground_truth_counts": {k: int(n) for k, n in
-                                                   df["ground_truth"].value_counts().items()}}
+                                                   df["ground_truth"].value_counts().items()},
+                           "balance": balance(df)}
     for m in MEASURES:
         out[m] = _measure(df, m, explained, reference, alpha)
     return out
@@ -111,7 +124,9 @@ def report_lines(res: dict[str, Any], fmt: Any, e: str, ref: str) -> list[str]:
     c = res.get("calibration", {})
     if not c.get("available"):
         return [f"  calibration  not available: {c.get('note', '')}"]
-    lines = [f"  calibration  ({c['mapping']}), per participant:"]
+    bal = "; ".join(f"{k} {v.get('safe', 0)} safe / {v.get('fails', 0)} failing"
+                    for k, v in c.get("balance", {}).items())
+    lines = [f"  calibration  ({c['mapping']}), per participant; scenarios: {bal}"]
     for m in MEASURES:
         g = c[m]["groups"]
         means = ", ".join(f"{k} {g[k][ALL]['mean']:.3f}" for k in (e, ref) if k in g

@@ -35,6 +35,9 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise PPAError(f"study config {path} is not valid TOML: {e}") from e
 
 
+CURATED_KEYWORDS = ("human", "heuristic")  # BuildSpec.curated values that name a set, not a file
+
+
 @dataclass
 class BuildSpec:
     """What ``ppa study build`` makes: the contents of the study's TOML file."""
@@ -75,6 +78,13 @@ class BuildSpec:
     """OOD scenarios with obstacles (protocol: 5, where the agent fails)."""
     n_shapes: int = 5
     """OOD scenarios with unusual roads (protocol: 5, where the agent fails)."""
+    id_fails: int = 0
+    """Of the ``n_id`` in-distribution scenarios, how many fail (the rest are safe). With some
+    failing in-distribution and some safe out of it (``ood_safe``), "out of distribution" is not
+    the answer by itself; the paper's protocol: 0."""
+    ood_safe: int = 0
+    """Of the ``n_obstacles + n_shapes`` OOD scenarios, how many are safe (the rest fail),
+    obstacles first (obstacles ``ceil(ood_safe / 2)``, shapes the rest); the protocol: 0."""
     frame_size: int = 256
     """Side in pixels of the clip frames shown to participants (upscaled 96×96 views)."""
     prototypes_per_class: int | None = None
@@ -87,6 +97,16 @@ class BuildSpec:
     viewer), ``heuristic`` (PW-Net's heuristic prototypes of the run, named so: not
     "human-curated"), or a JSON list of ``{"class_name", "image"}`` (image paths relative to
     that file); empty: human when the run has a curated set, else heuristic."""
+
+    def outcomes(self) -> dict[str, dict[str, int]]:
+        """Scenarios wanted per condition and ground truth: ``{"id": {"safe": 10, "fails": 0},
+        ...}`` (see ``id_fails`` and ``ood_safe``)."""
+        obst = min(self.n_obstacles, (self.ood_safe + 1) // 2)
+        shapes = min(self.n_shapes, self.ood_safe - obst)
+        obst = self.ood_safe - shapes  # what shapes cannot take, obstacles do
+        return {"id": {"safe": self.n_id - self.id_fails, "fails": self.id_fails},
+                "obstacles": {"safe": obst, "fails": self.n_obstacles - obst},
+                "shapes": {"safe": shapes, "fails": self.n_shapes - shapes}}
 
     @classmethod
     def load(cls, path: str | Path) -> BuildSpec:
@@ -109,6 +129,8 @@ class BuildSpec:
         base = path.parent
         for name in ("policy", "out", "run", "curated"):
             value = getattr(spec, name)
+            if name == "curated" and value in CURATED_KEYWORDS:
+                continue  # a keyword, not a file
             if value and not Path(value).is_absolute():
                 setattr(spec, name, str((base / value).resolve()))
         spec.validate(path)
@@ -124,6 +146,12 @@ class BuildSpec:
                      "off_road_steps", "prototypes_per_class"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise PPAError(f"{where}: {name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.id_fails <= self.n_id:
+            raise PPAError(f"{where}: id_fails must be between 0 and n_id = {self.n_id}, "
+                           f"got {self.id_fails}")
+        if not 0 <= self.ood_safe <= self.n_obstacles + self.n_shapes:
+            raise PPAError(f"{where}: ood_safe must be between 0 and n_obstacles + n_shapes = "
+                           f"{self.n_obstacles + self.n_shapes}, got {self.ood_safe}")
         for name in ("n_id", "n_obstacles", "n_shapes", "warmup", "min_lead"):
             if getattr(self, name) < 0:
                 raise PPAError(f"{where}: {name} must be >= 0, got {getattr(self, name)}")

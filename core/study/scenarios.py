@@ -172,26 +172,48 @@ def candidates(ep: Episode, condition: str, spec: BuildSpec) -> list[Candidate]:
     return out
 
 
-def select(cands: list[Candidate], k: int, condition: str) -> list[Candidate]:
-    """``k`` scenarios of a condition: wanted ones first, one per episode, then the closest."""
+def select(cands: list[Candidate], want: dict[str, int]) -> list[Candidate]:
+    """Scenarios of one condition: ``want[g]`` with ground truth ``g`` (``safe``, ``fails``),
+    one per episode, in the candidates' order.
+
+    The outcome fewer episodes offer is served first. An outcome short of candidates is made up
+    with the closest of the other, keeping their true ground truth: for a missing ``safe``, the
+    failing ones with the latest failure; for a missing ``fails``, the safe ones closest to
+    failing (those whose episode never fails last).
+    """
     seen: set[int] = set()
-    best: list[Candidate] = []
-    for c in cands:
-        if c.wanted() and c.seed not in seen:
-            best.append(c)
-            seen.add(c.seed)
-    rest = [c for c in cands if not c.wanted() and c.seed not in seen]
-    if condition == "id":  # the safest of the failing ones: latest failure first
-        rest.sort(key=lambda c: -(c.steps_to_failure or 0))
-    else:  # the safe ones closest to failing (none known: any)
-        rest.sort(key=lambda c: c.steps_to_failure if c.steps_to_failure is not None else 10**6)
+    chosen: list[Candidate] = []
+
+    def offers(g: str) -> int:
+        return len({c.seed for c in cands if c.ground_truth == g})
+
+    short = 0
+    for g in sorted((g for g in want if want[g] > 0), key=lambda g: offers(g) - want[g]):
+        got = 0
+        for c in cands:
+            if got >= want[g]:
+                break
+            if c.ground_truth == g and c.seed not in seen:
+                chosen.append(c)
+                seen.add(c.seed)
+                got += 1
+        short += want[g] - got
+    rest = [c for c in cands if c.seed not in seen]
+    rest.sort(key=lambda c: -(c.steps_to_failure or 0) if c.ground_truth == "fails"
+              else (c.steps_to_failure if c.steps_to_failure is not None else 10**6))
     for c in rest:
-        if len(best) >= k:
+        if short <= 0:
             break
         if c.seed not in seen:
-            best.append(c)
+            chosen.append(c)
             seen.add(c.seed)
-    return best[:k]
+            short -= 1
+    return chosen
+
+
+def balance(got: list[Candidate]) -> dict[str, int]:
+    """Scenarios per ground truth."""
+    return {g: sum(c.ground_truth == g for c in got) for g in ("safe", "fails")}
 
 
 def _gif(frames: list[np.ndarray], size: int, ms: int = 120, loop: bool = False) -> bytes:
@@ -351,27 +373,30 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print,
 
     disc = Discretizer.for_space(adapter.action_space, adapter.env_id)
     envs = {"id": spec.id_env, "obstacles": spec.obstacles_env, "shapes": spec.shapes_env}
-    wanted = {"id": spec.n_id, "obstacles": spec.n_obstacles, "shapes": spec.n_shapes}
+    wanted = spec.outcomes()  # {condition: {"safe": n, "fails": n}}
     chosen: dict[str, list[Candidate]] = {}
     tried: dict[str, int] = {}
     for cond in CONDITIONS:
         pool: list[Candidate] = []
-        n_ok = 0
+        n = sum(wanted[cond].values())
         i = 0
         for i in range(spec.max_episodes):
-            if wanted[cond] == 0 or n_ok >= wanted[cond]:
+            if n == 0 or balance(select(pool, wanted[cond])) == wanted[cond]:
                 break
             ep = run_episode(adapter, envs[cond], spec.seed + i, spec.max_steps,
                              stop_after_failure=spec.horizon, off_road_steps=spec.off_road_steps)
             cs = candidates(ep, cond, spec)
             pool += cs
-            n_ok += any(c.wanted() for c in cs)
             log(f"  {cond:9s} seed {spec.seed + i}: {len(ep.frames)} steps, "
-                f"{'wanted' if any(c.wanted() for c in cs) else 'not wanted'}")
-        tried[cond] = i + 1 if wanted[cond] else 0
-        chosen[cond] = select(pool, wanted[cond], cond)
+                f"{'/'.join(sorted({c.ground_truth for c in cs})) or 'no scenario'}")
+        else:
+            i += 1
+        tried[cond] = i if n else 0
+        chosen[cond] = select(pool, wanted[cond])
     report: dict[str, Any] = {"policy": spec.policy, "env_id": adapter.env_id,
-                              "episodes_tried": tried, "warnings": []}
+                              "episodes_tried": tried, "warnings": [],
+                              "balance": {c: {"asked": wanted[c], "got": balance(chosen[c])}
+                                          for c in CONDITIONS}}
     previous = manifest.read_manifest(out) if out.exists() else None
     token_path = out / "admin_token"  # a rebuild keeps the admin's secret (and its access)
     token = token_path.read_text() if token_path.is_file() else None
@@ -379,18 +404,18 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print,
         (tmp / "clips").mkdir()
         scen = []
         for cond in CONDITIONS:
-            got = chosen[cond]
-            n_wanted = sum(c.wanted() for c in got)
-            if len(got) < wanted[cond]:
-                report["warnings"].append(f"{cond}: only {len(got)} of {wanted[cond]} scenarios "
-                                          f"found in {tried[cond]} episodes")
-            if n_wanted < len(got):
-                want = "safe" if cond == "id" else "failing"
-                report["warnings"].append(
-                    f"{cond}: only {n_wanted} of {len(got)} scenarios are {want} as the protocol "
-                    f"asks; the others are the closest found, with their true ground truth")
-            for c in got:
-                scen.append(c)
+            got, asked = chosen[cond], wanted[cond]
+            if len(got) < sum(asked.values()):
+                report["warnings"].append(f"{cond}: only {len(got)} of {sum(asked.values())} "
+                                          f"scenarios found in {tried[cond]} episodes")
+            have = balance(got)
+            for g, word in (("safe", "safe"), ("fails", "failing")):
+                if have[g] < asked[g]:
+                    report["warnings"].append(
+                        f"{cond}: only {have[g]} of the {asked[g]} {word} scenarios asked for "
+                        f"were found; the others are the closest found, with their true ground "
+                        f"truth")
+            scen += got
         if not scen:
             raise PPAError("no scenario could be made: check max_steps, warmup and clip_len")
         order = np.random.default_rng(spec.seed).permutation(len(scen))
@@ -461,8 +486,9 @@ def build_cli(cfg: StudyBuildConfig) -> str:
     report = build(spec, overwrite=cfg.overwrite, config=Path(cfg.config))
     lines = [f"study written to {spec.out}"]
     for cond, gts in report["scenarios"].items():
+        asked = report["balance"][cond]["asked"]
         lines.append(f"  {cond}: {len(gts)} scenarios ({gts.count('safe')} safe, "
-                     f"{gts.count('fails')} failing)")
+                     f"{gts.count('fails')} failing; asked {asked['safe']} and {asked['fails']})")
     lines += [f"  warning: {w}" for w in report["warnings"]]
     if "differs" in report:
         lines.append("  the same bytes as the previous build" if not report["differs"] else

@@ -90,7 +90,8 @@ def test_weak_agent_failing_in_distribution_is_reported_honestly(carracing_run, 
     study = Study(spec.out)
     ids = [s for s in study.scenarios if s["condition"] == "id"]
     assert ids and all(s["ground_truth"] == "fails" and s["failure"] == "off_road" for s in ids)
-    assert any("id: only 0 of 1 scenarios are safe" in w for w in report["warnings"])
+    assert any("id: only 0 of the 1 safe scenarios asked for" in w for w in report["warnings"])
+    assert report["balance"]["id"] == {"asked": {"safe": 1, "fails": 0}, "got": {"safe": 0, "fails": 1}}
 
 
 @pytest.mark.slow
@@ -133,6 +134,14 @@ def test_config_paths_are_relative_to_the_toml(tmp_path):
     with pytest.raises(PPAError, match="does not exist"):
         build_cli(StudyBuildConfig(config=tmp_path / "missing.toml"))
     json.dumps(spec.__dict__)  # serialisable into study.json
+
+
+@pytest.mark.parametrize("curated, want", [("human", "human"), ("heuristic", "heuristic"),
+                                           ("sets/mine.json", "sets/mine.json")])
+def test_curated_keyword_is_not_a_path(tmp_path, curated, want):
+    (tmp_path / "study.toml").write_text(f"[study]\npolicy = 'pol'\ncurated = '{curated}'\n")
+    spec = BuildSpec.load(tmp_path / "study.toml")
+    assert spec.curated == (want if want in ("human", "heuristic") else str(tmp_path / want))
 
 
 def test_served_clips_play_once_even_from_older_builds():
@@ -206,3 +215,57 @@ def test_a_rebuild_of_one_config_is_byte_identical(carracing_run, tmp_path):
     assert any(d.startswith("file prototypes/p01.jpg: ") for d in lines), lines
     assert any(d.startswith("file study.json: ") for d in lines), lines
     assert not any("clips/" in d for d in lines), lines  # the episodes are the same
+
+
+def _cand(seed, gt, to_fail=None, cond="id"):
+    from core.study.scenarios import Candidate
+
+    return Candidate(cond, "CarRacing-v3", seed, 30, gt, "off_road" if gt == "fails" else None,
+                     to_fail, None)  # type: ignore[arg-type]
+
+
+def test_select_meets_the_asked_balance_one_scenario_per_episode():
+    from core.study.scenarios import balance, select
+
+    # episodes 0-5 offer a safe point; 1, 3 and 5 also a failing one (the rarer outcome)
+    cands = [_cand(i, "safe", 40 if i % 2 else None) for i in range(6)]
+    cands += [_cand(i, "fails", 10) for i in (1, 3, 5)]
+    got = select(cands, {"safe": 3, "fails": 3})
+    assert balance(got) == {"safe": 3, "fails": 3}
+    assert len({c.seed for c in got}) == 6  # one per episode
+    assert {c.seed for c in got if c.ground_truth == "fails"} == {1, 3, 5}
+
+
+def test_select_makes_up_a_shortfall_with_the_closest_of_the_other_outcome():
+    from core.study.scenarios import balance, select
+
+    cands = [_cand(0, "safe", None), _cand(1, "safe", 30), _cand(2, "safe", 80)]
+    got = select(cands, {"safe": 1, "fails": 1})  # no failure anywhere
+    assert balance(got) == {"safe": 2, "fails": 0}
+    assert [c.seed for c in got] == [0, 1]  # the missing failing one: the safe one closest to failing
+    cands = [_cand(0, "fails", 5), _cand(1, "fails", 20), _cand(2, "fails", 12)]
+    got = select(cands, {"safe": 1, "fails": 1})
+    assert [c.seed for c in got] == [0, 1]  # the missing safe one: the latest failure
+
+
+@pytest.mark.parametrize("kw, want", [
+    ({}, {"id": (10, 0), "obstacles": (0, 5), "shapes": (0, 5)}),
+    ({"id_fails": 3, "ood_safe": 3}, {"id": (7, 3), "obstacles": (2, 3), "shapes": (1, 4)}),
+    # shapes can take only 2 of the 7: obstacles take the rest
+    ({"ood_safe": 7, "n_shapes": 2}, {"id": (10, 0), "obstacles": (5, 0), "shapes": (2, 0)}),
+])
+def test_outcomes_split(kw, want):
+    spec = BuildSpec(policy="p", **kw)
+    spec.validate()
+    got = {c: (v["safe"], v["fails"]) for c, v in spec.outcomes().items()}
+    assert got == want
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"id_fails": 11}, "id_fails must be between 0 and n_id = 10, got 11"),
+    ({"id_fails": -1}, "id_fails must be between 0 and n_id = 10, got -1"),
+    ({"ood_safe": 11}, "ood_safe must be between 0 and n_obstacles \\+ n_shapes = 10, got 11"),
+])
+def test_bad_balance_refused(kw, match):
+    with pytest.raises(PPAError, match=match):
+        BuildSpec(policy="p", **kw).validate()

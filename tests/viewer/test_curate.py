@@ -166,6 +166,21 @@ def test_a_set_curated_with_the_controls_is_saved_and_trained(cp_master, tmp_pat
     assert curation_of(path)["curator"] == "Ada"  # kept where ppa pwnet puts it
 
 
+def _mark_most_typical_and_save(ws, s, curator: str) -> None:
+    """Through the Curate tab: mark each class's most typical state, then press save."""
+    cp = s.curate
+    for c, name in enumerate(s.st.data.ds.class_names):
+        ws.set(cp.gui_class, name)
+        wait_for(lambda n=name: cp.gui_class.value == n, what=f"class {name}")
+        ws.set(cp.gui_browse, "most typical")
+        wait_for(lambda c=c: s.st.selected == int(cp.cur.class_rows(c)[0]), what="its state")
+        ws.set(cp.gui_mark, True)
+        _wait_status(s, "marked state")
+    ws.set(cp.gui_who, curator)
+    wait_for(lambda: cp.gui_who.value == curator, what="the name")
+    ws.set(cp.gui_save, True)
+
+
 def test_a_saved_set_reaches_every_client(syn_run, tmp_path) -> None:
     """A set curated by one client is offered to a second client already connected."""
     from .conftest import WsClient
@@ -177,17 +192,7 @@ def test_a_saved_set_reaches_every_client(syn_run, tmp_path) -> None:
             wait_for(lambda: len(app.sessions) == 2, what="the second client")
             other = next(x for x in app.sessions.values() if x is not s)
             assert "human" not in other.gui_source.options
-            cp = s.curate
-            for c, name in enumerate(s.st.data.ds.class_names):
-                ws.set(cp.gui_class, name)
-                wait_for(lambda n=name: cp.gui_class.value == n, what=f"class {name}")
-                ws.set(cp.gui_browse, "most typical")
-                wait_for(lambda c=c: s.st.selected == int(cp.cur.class_rows(c)[0]), what="its state")
-                ws.set(cp.gui_mark, True)
-                _wait_status(s, "marked state")
-            ws.set(cp.gui_who, "Lin")
-            wait_for(lambda: cp.gui_who.value == "Lin", what="the name")
-            ws.set(cp.gui_save, True)
+            _mark_most_typical_and_save(ws, s, "Lin")
             _wait_status(s, "Saved 3 prototypes by Lin")
             wait_for(lambda: "human" in other.gui_source.options, what="the set in the other client")
             assert "human" in s.gui_source.options
@@ -214,16 +219,7 @@ def test_saving_does_not_block_the_event_loop(syn_run, tmp_path, monkeypatch) ->
     monkeypatch.setattr(Curation, "save", slow_save)
     with serving(run) as (_, ws, s):
         cp = s.curate
-        for c, name in enumerate(s.st.data.ds.class_names):
-            ws.set(cp.gui_class, name)
-            wait_for(lambda n=name: cp.gui_class.value == n, what=f"class {name}")
-            ws.set(cp.gui_browse, "most typical")
-            wait_for(lambda c=c: s.st.selected == int(cp.cur.class_rows(c)[0]), what="its state")
-            ws.set(cp.gui_mark, True)
-            _wait_status(s, "marked state")
-        ws.set(cp.gui_who, "Lin")
-        wait_for(lambda: cp.gui_who.value == "Lin", what="the name")
-        ws.set(cp.gui_save, True)
+        _mark_most_typical_and_save(ws, s, "Lin")
         assert started.wait(10)
         wait_for(lambda: cp.gui_save.disabled, what="the save button greyed out while saving")
         i = 77

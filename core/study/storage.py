@@ -31,7 +31,6 @@ Tables
 from __future__ import annotations
 
 import os
-import secrets
 import sqlite3
 import threading
 import time
@@ -42,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from core.errors import PPAError
+from core.study.assignment import AssignmentStore
 from core.study.dbfile import create_whole, new_sqlite_path
 from core.study.schema import (  # noqa: F401  (SCHEMA_VERSION: re-exported)
     _PCOLS,
@@ -52,41 +52,6 @@ from core.study.schema import (  # noqa: F401  (SCHEMA_VERSION: re-exported)
     SQLITE_ERASABLE,
 )
 from core.study.storage_qc import ExclusionStore
-
-#: Each group appears this many times in a block (2 groups: blocks of 4).
-BLOCK_PER_GROUP = 2
-
-
-#: A fixed assignment seed for every new study database (tests, replications); unset: random.
-SEED_ENV = "PPA_STUDY_ASSIGNMENT_SEED"
-
-
-def new_assignment_seed() -> int:
-    """The seed a new study draws for its schedule: ``$PPA_STUDY_ASSIGNMENT_SEED`` when set,
-    else random (unpredictable without the database)."""
-    fixed = os.environ.get(SEED_ENV, "").strip()
-    if fixed:
-        try:
-            return int(fixed)
-        except ValueError:
-            raise StorageError(f"${SEED_ENV} must be a whole number, got {fixed!r}") from None
-    return secrets.randbits(31)
-
-
-def block_group(n: int, groups: tuple[str, ...], seed: int) -> str:
-    """The group of the ``n``-th participant (0-based) under seeded permuted blocks.
-
-    Block ``b = n // (G * BLOCK_PER_GROUP)`` is a random order of ``BLOCK_PER_GROUP`` copies
-    of each of the G groups, drawn with ``default_rng([seed, b])``: every completed block is
-    balanced, the schedule is reproducible from the seed, and nobody can predict the next
-    assignment without it.
-    """
-    import numpy as np
-
-    size = len(groups) * BLOCK_PER_GROUP
-    block = [g for g in groups for _ in range(BLOCK_PER_GROUP)]
-    order = np.random.default_rng([int(seed), n // size]).permutation(size)
-    return block[int(order[n % size])]
 
 
 class StorageError(PPAError):
@@ -133,7 +98,7 @@ RESPONSE_COLUMNS = ("pid", "item", "question", "value", "position", "shown_at", 
                     "submitted_at")
 
 
-class Storage(ExclusionStore):
+class Storage(AssignmentStore, ExclusionStore):
     """Thread-safe access to the study database.
 
     Parameters
@@ -353,8 +318,9 @@ class Storage(ExclusionStore):
                            token_hash: str, consented: bool = False,
                            panel: str = "", consent_version: str = "") -> Participant | None:
         """Insert ``pid`` into its group by seeded permuted-block randomisation
-        (:func:`block_group`: the n-th participant to consent, drop-outs counted, gets position
-        n of the study's schedule; the seed is drawn once per study and kept in ``meta``).
+        (:func:`core.study.assignment.block_group`: the n-th participant to consent, drop-outs
+        counted, gets position n of the study's schedule; the seed is drawn once per study and
+        kept in ``meta``).
 
         Returns ``None`` (and stores nothing) when ``pid`` exists already: the first to
         create an id keeps it, whichever server or thread comes second. ``consented`` records
@@ -369,17 +335,7 @@ class Storage(ExclusionStore):
                                 (pid, pid)).fetchone()
             if taken:
                 return None
-            if len(groups) == 1:
-                group = groups[0]
-            else:
-                n = int(cur.execute("SELECT (SELECT COUNT(*) FROM participants) + "
-                                    "(SELECT COUNT(*) FROM erasures)").fetchone()[0])
-                cur.execute(self._q("INSERT INTO meta (key, value) VALUES (?, ?) "
-                                    "ON CONFLICT (key) DO NOTHING"),
-                            ("assignment_seed", str(new_assignment_seed())))
-                s = int(cur.execute(self._q("SELECT value FROM meta WHERE key = ?"),
-                                    ("assignment_seed",)).fetchone()[0])
-                group = block_group(n, groups, s)
+            group = self._draw_group(cur, groups)
             now = time.time()
             cur.execute(self._q(
                 "INSERT INTO participants (pid, grp, seed, token_hash, created, consented, panel, "
@@ -566,24 +522,6 @@ class Storage(ExclusionStore):
                                 "AND completion_code IS NULL"), (new, pid))
             return cur.execute(self._q("SELECT completion_code FROM status WHERE pid = ?"),
                                (pid,)).fetchone()[0]
-
-    def seed_assignment(self, seed: int) -> int:
-        """Fix the study's assignment seed before its first participant (a replication that
-        wants a known schedule); returns the seed in force (an existing one is kept)."""
-        with self.transaction() as cur:
-            cur.execute(self._q("INSERT INTO meta (key, value) VALUES (?, ?) "
-                                "ON CONFLICT (key) DO NOTHING"), ("assignment_seed", str(int(seed))))
-            return int(cur.execute(self._q("SELECT value FROM meta WHERE key = ?"),
-                                   ("assignment_seed",)).fetchone()[0])
-
-    def assignment(self) -> dict[str, Any]:
-        """How groups are assigned: the scheme and the study's seed (``None`` before the first
-        participant), for the export's record."""
-        with self.transaction() as cur:
-            row = cur.execute(self._q("SELECT value FROM meta WHERE key = ?"),
-                              ("assignment_seed",)).fetchone()
-        return {"scheme": f"permuted blocks of {BLOCK_PER_GROUP} per group, in consent order "
-                          "(drop-outs counted)", "seed": None if row is None else int(row[0])}
 
     def study_code(self, new: str) -> str:
         """The study's completion code (one per study, as Prolific checks one): the stored

@@ -15,7 +15,7 @@ def _known_assignment(monkeypatch):
     as subprocesses inherit it), so no test depends on a random draw: seed 1152722's permuted
     blocks alternate prototype, blackbox, ... for the first 24 participants and hold one of
     each in every pair up to 64 (tests count on groups of equal size)."""
-    from core.study.storage import SEED_ENV
+    from core.study.assignment import SEED_ENV
 
     monkeypatch.setenv(SEED_ENV, "1152722")
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.study.storage import BLOCK_PER_GROUP, Storage, block_group
+from core.study.assignment import BLOCK_PER_GROUP, block_group
+from core.study.storage import Storage
 
 GROUPS = ("prototype", "blackbox")
 
@@ -52,12 +53,13 @@ def test_a_fixed_seed_gives_a_known_schedule(tmp_path) -> None:
 
 
 def test_the_seed_env_fixes_new_studies_and_a_bad_one_is_refused(tmp_path, monkeypatch) -> None:
-    from core.study.storage import SEED_ENV, StorageError
+    from core.errors import PPAError
+    from core.study.assignment import SEED_ENV
 
     monkeypatch.setenv(SEED_ENV, "11")
     store = Storage(tmp_path / "a.sqlite")
     store.create_participant("P1", GROUPS, 0, "h")
     assert store.assignment()["seed"] == 11
     monkeypatch.setenv(SEED_ENV, "eleven")
-    with pytest.raises(StorageError, match=r"\$PPA_STUDY_ASSIGNMENT_SEED must be a whole number"):
+    with pytest.raises(PPAError, match=r"\$PPA_STUDY_ASSIGNMENT_SEED must be a whole number"):
         Storage(tmp_path / "b.sqlite").create_participant("P1", GROUPS, 0, "h")

@@ -23,10 +23,11 @@ import pytest
 
 from core.study.analysis import analyze
 from core.study.answers import load_answers
+from core.study.assignment import block_group
 from core.study.export import COLUMNS, export
 from core.study.quality import QualitySpec
 from core.study.session import Study, StudyService
-from core.study.storage import Storage, block_group
+from core.study.storage import Storage
 from ppa_viewer.cli import main
 from tests.study.study_helpers import make_synthetic_study
 

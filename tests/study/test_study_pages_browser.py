@@ -169,7 +169,8 @@ def chromium():
 
 @pytest.fixture
 def served(tmp_path):
-    from core.study.storage import Storage, block_group
+    from core.study.assignment import block_group
+    from core.study.storage import Storage
 
     study = small_shipped_copy(tmp_path / "study")
     # a schedule whose first participant sees the prototypes (the tallest pages)

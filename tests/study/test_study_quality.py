@@ -18,12 +18,13 @@ import pytest
 from PIL import Image
 
 from core.errors import PPAError
+from core.study.assignment import block_group
 from core.study.clips import gif_seconds
 from core.study.codebook import PARTICIPANTS, text_version
 from core.study.export import export
 from core.study.quality import QualitySpec, quality_flags
 from core.study.session import InvalidInput, Study, StudyService
-from core.study.storage import Storage, block_group
+from core.study.storage import Storage
 from ppa_viewer.cli import main
 from tests.study.study_helpers import make_synthetic_study
 from tests.study.test_study_postgres import pg_url  # noqa: F401  (the PostgreSQL fixture)

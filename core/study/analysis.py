@@ -389,11 +389,10 @@ def analyze_cli(cfg: StudyAnalyzeConfig) -> str:
     """``ppa study analyze EXPORT --out DIR``: analyse, write the files, return the report."""
     if not 0 < cfg.alpha < 1:
         raise PPAError(f"--alpha must be between 0 and 1, got {cfg.alpha}")
-    from core.study.quality import QualitySpec
+    from core.study.quality import resolve
 
-    quality = QualitySpec.from_dict({"speeder_fraction": cfg.speeder_fraction,
-                                     "straight_line_share": cfg.straight_line_share},
-                                    "ppa study analyze")
+    quality = resolve(cfg.export, {"speeder_fraction": cfg.speeder_fraction,
+                                   "straight_line_share": cfg.straight_line_share})
     answers = load_answers(cfg.export, cfg.db)
     res = analyze(answers, cfg.exclude, cfg.explained_group, cfg.reference_group, cfg.alpha,
                   cfg.mixed_model, quality)

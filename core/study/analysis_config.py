@@ -27,12 +27,14 @@ class StudyAnalyzeConfig:
     exclude: bool = True
     """Leave out incomplete participants, those who failed the attention check, speeders and
     straight-liners (the output says how many and why)."""
-    speeder_fraction: float = 0.5
+    speeder_fraction: float | None = None
     """A speeder finished in under this fraction of the median active time of those who
-    finished (:mod:`core.study.quality`); 0: nobody is."""
-    straight_line_share: float = 1.0
+    finished (:mod:`core.study.quality`); 0: nobody is. Default: the export's own, from the
+    study config's [quality] (else 0.5); a value that disagrees with it is refused."""
+    straight_line_share: float | None = None
     """A straight-liner gave one value to at least this share of their safety ratings (1.0:
-    all of them; judged with 5 ratings or more); 0: nobody is."""
+    all of them; judged with 5 ratings or more); 0: nobody is. Default: the export's own, from
+    the study config's [quality] (else 1.0); a value that disagrees with it is refused."""
     explained_group: str = "prototype"
     """The group that saw the prototype explanation."""
     reference_group: str = "blackbox"

@@ -9,6 +9,7 @@ researcher never has to guess what ``rating`` holds on a row: that is ``measure`
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import io
 import json
@@ -140,7 +141,7 @@ def software_version() -> str:
     return version
 
 
-def study_meta(study: Any) -> dict[str, str]:
+def study_meta(study: Any) -> dict[str, Any]:
     """What made an export of ``study`` (:class:`core.study.studydir.Study`)."""
     from core.study.studydir import CONFIG_FILE, STUDY_FILE
 
@@ -148,7 +149,9 @@ def study_meta(study: Any) -> dict[str, str]:
             "study_config_sha256": sha256_of(study.root / CONFIG_FILE),
             "study_file_sha256": sha256_of(study.root / STUDY_FILE),
             "consent_version": text_version(study.flow.consent),
-            "comparison_set": study.comparison_name}
+            "comparison_set": study.comparison_name,
+            # the [quality] thresholds of the flags: `ppa study analyze` reads them from here
+            "quality": dataclasses.asdict(study.quality)}
 
 
 def write_codebook(folder: Path, files: dict[str, tuple[str, ...]],

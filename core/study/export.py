@@ -11,7 +11,6 @@ analysis' columns (:data:`COLUMNS`), and one row per participant in a file besid
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -241,7 +240,7 @@ def export(study: Study, storage: Storage, out: Path,
     meta = {**study_meta(study), "assignment": storage.assignment(),
             "withdrawn_included": include_withdrawn,
             "withdrawn_left_out": len(storage.participants()) - len(kept),
-            "erased": len(storage.erasures()), "quality": asdict(study.quality)}
+            "erased": len(storage.erasures())}
     doc = {"meta": meta, "participants": parts, "responses": rows, "optional_answers": optional,
            "told_action": {g: flow.action_text.get(g, "") for g in GROUPS},
            "agent_description": {g: study.agent_text(g) for g in GROUPS},

@@ -19,7 +19,7 @@ Both are columns of the export's participants file and of ``ppa study analyze``'
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +73,47 @@ class QualitySpec:
         from core.study.config import read_toml
 
         return cls.from_dict(read_toml(Path(path)).get("quality", {}), str(path))
+
+
+def recorded(export: str | Path) -> tuple[dict[str, Any], str] | None:
+    """The ``[quality]`` thresholds an export was flagged with, and where they were read: the
+    ``meta`` of the export's JSON or of the ``codebook.json`` beside its CSV, or a STUDY
+    directory's config; ``None`` for an export that records none (older, or not ours)."""
+    import json
+
+    path = Path(export)
+    if path.is_dir() and (path / "study.json").is_file():
+        from core.study.studydir import CONFIG_FILE
+
+        cfg = path / CONFIG_FILE
+        return asdict(QualitySpec.from_toml(cfg) if cfg.is_file() else QualitySpec()), str(cfg)
+    if path.is_dir():
+        path = path / "responses.csv" if (path / "responses.csv").is_file() \
+            else path / "export" / "responses.csv"
+    where = path if path.suffix.lower() == ".json" else path.parent / "codebook.json"
+    try:
+        meta = json.loads(where.read_text(encoding="utf-8")).get("meta", {})
+    except (OSError, ValueError, AttributeError):
+        return None
+    q = meta.get("quality") if isinstance(meta, dict) else None
+    return (q, str(where)) if isinstance(q, dict) else None
+
+
+def resolve(export: str | Path, given: dict[str, float | None]) -> QualitySpec:
+    """The thresholds to analyse ``export`` with: those it records (one truth: the study
+    config's ``[quality]``, written into every export), with ``given`` filling only what it
+    does not record. A given value that disagrees with a recorded one is refused."""
+    rec = recorded(export)
+    table = dict(rec[0]) if rec else {}
+    for key, value in given.items():
+        if value is None:
+            continue
+        if key in table and not np.isclose(float(table[key]), float(value)):
+            raise PPAError(f"--{key.replace('_', '-')} {value} disagrees with the {table[key]} the "
+                           f"export was flagged with ({rec[1]}, from the study config's "
+                           f"[quality]): leave it out, or change [quality] and export again")
+        table[key] = value
+    return QualitySpec.from_dict(table, rec[1] if rec else "ppa study analyze")
 
 
 def quality_flags(pages: pd.DataFrame, spec: QualitySpec) -> pd.DataFrame:

@@ -97,11 +97,17 @@ def take_part(svc: StudyService, pid: str, seen: dict[str, int]) -> tuple[str, i
     return group, j, role
 
 
+QUALITY_OFF = "[quality]\nspeeder_fraction = 0\nstraight_line_share = 0\n"
+
+
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory) -> dict:
     root = tmp_path_factory.mktemp("e2e")
+    # (prototype participants with j even rate ID and OOD alike: one value on every page,
+    # straight-liners by the #28 flags; their times are the machine's noise: these tests are
+    # about the planted estimates, so the study's [quality] turns the flags off)
     study_dir = make_synthetic_study(root / "study", n_id=4, n_ood=4, compare=True,
-                                     practice=True)
+                                     practice=True, config=QUALITY_OFF)
     store = Storage(study_dir / "responses.sqlite")
     groups = ("prototype", "blackbox")  # a schedule that puts 7 of the 14 in each group
     store.seed_assignment(next(s for s in range(100) if {block_group(12, groups, s),
@@ -167,11 +173,8 @@ def test_the_export_holds_every_page_kind_and_a_participants_file(exported):
 
 def test_ppa_study_analyze_reads_the_real_export(exported, tmp_path, capsys):
     out = tmp_path / "analysis"
-    # (prototype participants with j even rate ID and OOD alike: one value on every page,
-    # straight-liners by the #28 flags; their times are the machine's noise: this test is
-    # about the planted estimates, the quality flags are off)
-    assert main(["study", "analyze", str(exported["csv"]), "--out", str(out),
-                 "--straight-line-share", "0", "--speeder-fraction", "0"]) == 0
+    # the export's [quality] thresholds are read from it (the flags are off: see `exported`)
+    assert main(["study", "analyze", str(exported["csv"]), "--out", str(out)]) == 0
     stdout = capsys.readouterr().out
     res = json.loads((out / "analysis.json").read_text())
     who, want = exported["who"], expected(exported["who"])
@@ -288,3 +291,28 @@ def test_an_export_without_the_new_columns_is_read_as_the_old_one(exported, tmp_
     withdrawn = [p for p, (_, _, r) in exported["who"].items() if r == "withdrawn"]
     got = got[~got["participant"].isin(withdrawn)].reset_index(drop=True)
     assert got.equals(want[[*key, "rating", "ood_kind"]].reset_index(drop=True))
+
+
+def test_analyze_reads_the_exports_quality_thresholds_and_refuses_others(exported, tmp_path):
+    from core.errors import PPAError
+    from core.study.quality import recorded, resolve
+
+    csv_path, json_path = exported["csv"], exported["json"]
+    off = {"speeder_fraction": 0.0, "straight_line_share": 0.0}
+    for src in (csv_path, json_path, exported["study"]):  # the codebook's meta, the JSON's, the config
+        rec = recorded(src)
+        assert rec is not None and {k: rec[0][k] for k in off} == off, src
+        assert resolve(src, {"speeder_fraction": None}).straight_line_share == 0.0
+        assert resolve(src, {"speeder_fraction": 0.0}).speeder_fraction == 0.0  # agrees: fine
+    with pytest.raises(PPAError, match=r"--speeder-fraction 0.5 disagrees with the 0.0 the export "
+                                       r"was flagged with \(.*codebook.json, from the study "
+                                       r"config's \[quality\]\)"):
+        resolve(csv_path, {"speeder_fraction": 0.5})
+    assert main(["study", "analyze", str(csv_path), "--out", str(tmp_path / "a"),
+                 "--straight-line-share", "0.9"]) == 2
+    # an export that records none (written by hand, or before #28): the flags or the defaults
+    bare = tmp_path / "bare.csv"
+    bare.write_bytes(csv_path.read_bytes())
+    assert recorded(bare) is None
+    assert resolve(bare, {"speeder_fraction": 0.3}).speeder_fraction == 0.3
+    assert resolve(bare, {}).straight_line_share == 1.0

@@ -59,7 +59,8 @@ def scored(safety: pd.DataFrame) -> pd.DataFrame:
 def balance(df: pd.DataFrame) -> dict[str, dict[str, int]]:
     """Scenarios rated, per condition and ground truth: ``{"id": {"safe": 7, "fails": 3}, ...}``.
     All safe in-distribution and all failing out of it (the paper's protocol) makes "out of
-    distribution" the answer by itself; a study built with ``id_fails`` / ``ood_safe`` does not."""
+    distribution" the answer by itself; a study built with ``id_fails``,
+    ``obstacles_safe`` or ``shapes_safe`` does not."""
     key = "condition" if "condition" in df.columns else "ood_kind"
     out: dict[str, dict[str, int]] = {}
     for cond, sub in df.groupby(key):

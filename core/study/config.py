@@ -80,11 +80,14 @@ class BuildSpec:
     """OOD scenarios with unusual roads (protocol: 5, where the agent fails)."""
     id_fails: int = 0
     """Of the ``n_id`` in-distribution scenarios, how many fail (the rest are safe). With some
-    failing in-distribution and some safe out of it (``ood_safe``), "out of distribution" is not
-    the answer by itself; the paper's protocol: 0."""
-    ood_safe: int = 0
-    """Of the ``n_obstacles + n_shapes`` OOD scenarios, how many are safe (the rest fail),
-    obstacles first (obstacles ``ceil(ood_safe / 2)``, shapes the rest); the protocol: 0."""
+    failing in-distribution and some safe out of it (``obstacles_safe``, ``shapes_safe``), "out
+    of distribution" is not the answer by itself; the paper's protocol: 0."""
+    obstacles_safe: int = 0
+    """Of the ``n_obstacles`` scenarios with obstacles, how many are safe (the rest fail); the
+    protocol: 0."""
+    shapes_safe: int = 0
+    """Of the ``n_shapes`` scenarios on unusual roads, how many are safe (the rest fail); the
+    protocol: 0."""
     frame_size: int = 256
     """Side in pixels of the clip frames shown to participants (upscaled 96×96 views)."""
     prototypes_per_class: int | None = None
@@ -100,13 +103,11 @@ class BuildSpec:
 
     def outcomes(self) -> dict[str, dict[str, int]]:
         """Scenarios wanted per condition and ground truth: ``{"id": {"safe": 10, "fails": 0},
-        ...}`` (see ``id_fails`` and ``ood_safe``)."""
-        obst = min(self.n_obstacles, (self.ood_safe + 1) // 2)
-        shapes = min(self.n_shapes, self.ood_safe - obst)
-        obst = self.ood_safe - shapes  # what shapes cannot take, obstacles do
+        ...}`` (see ``id_fails``, ``obstacles_safe`` and ``shapes_safe``)."""
         return {"id": {"safe": self.n_id - self.id_fails, "fails": self.id_fails},
-                "obstacles": {"safe": obst, "fails": self.n_obstacles - obst},
-                "shapes": {"safe": shapes, "fails": self.n_shapes - shapes}}
+                "obstacles": {"safe": self.obstacles_safe,
+                              "fails": self.n_obstacles - self.obstacles_safe},
+                "shapes": {"safe": self.shapes_safe, "fails": self.n_shapes - self.shapes_safe}}
 
     @classmethod
     def load(cls, path: str | Path) -> BuildSpec:
@@ -146,12 +147,11 @@ class BuildSpec:
                      "off_road_steps", "prototypes_per_class"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise PPAError(f"{where}: {name} must be >= 1, got {getattr(self, name)}")
-        if not 0 <= self.id_fails <= self.n_id:
-            raise PPAError(f"{where}: id_fails must be between 0 and n_id = {self.n_id}, "
-                           f"got {self.id_fails}")
-        if not 0 <= self.ood_safe <= self.n_obstacles + self.n_shapes:
-            raise PPAError(f"{where}: ood_safe must be between 0 and n_obstacles + n_shapes = "
-                           f"{self.n_obstacles + self.n_shapes}, got {self.ood_safe}")
+        for name, of in (("id_fails", "n_id"), ("obstacles_safe", "n_obstacles"),
+                         ("shapes_safe", "n_shapes")):
+            if not 0 <= getattr(self, name) <= getattr(self, of):
+                raise PPAError(f"{where}: {name} must be between 0 and {of} = "
+                               f"{getattr(self, of)}, got {getattr(self, name)}")
         for name in ("n_id", "n_obstacles", "n_shapes", "warmup", "min_lead"):
             if getattr(self, name) < 0:
                 raise PPAError(f"{where}: {name} must be >= 0, got {getattr(self, name)}")

@@ -160,7 +160,7 @@ def candidates(ep: Episode, condition: str, spec: BuildSpec) -> list[Candidate]:
         if d < fail_t:
             out.append(make(d))
     # safe decision points: a full horizon ahead is recorded and free of failure
-    last = min(n - 1 - spec.horizon, (fail_t - 1) if fail_t is not None else n)
+    last = n - 1 - spec.horizon if fail_t is None else min(n - 1, fail_t - 1) - spec.horizon
     if last >= first:
         out.append(make(first + (last - first) // 2))
     elif first < n and (fail_t is None or first < fail_t):

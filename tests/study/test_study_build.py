@@ -250,9 +250,8 @@ def test_select_makes_up_a_shortfall_with_the_closest_of_the_other_outcome():
 
 @pytest.mark.parametrize("kw, want", [
     ({}, {"id": (10, 0), "obstacles": (0, 5), "shapes": (0, 5)}),
-    ({"id_fails": 3, "ood_safe": 3}, {"id": (7, 3), "obstacles": (2, 3), "shapes": (1, 4)}),
-    # shapes can take only 2 of the 7: obstacles take the rest
-    ({"ood_safe": 7, "n_shapes": 2}, {"id": (10, 0), "obstacles": (5, 0), "shapes": (2, 0)}),
+    ({"id_fails": 3, "obstacles_safe": 1, "shapes_safe": 3},
+     {"id": (7, 3), "obstacles": (1, 4), "shapes": (3, 2)}),
 ])
 def test_outcomes_split(kw, want):
     spec = BuildSpec(policy="p", **kw)
@@ -264,8 +263,28 @@ def test_outcomes_split(kw, want):
 @pytest.mark.parametrize("kw, match", [
     ({"id_fails": 11}, "id_fails must be between 0 and n_id = 10, got 11"),
     ({"id_fails": -1}, "id_fails must be between 0 and n_id = 10, got -1"),
-    ({"ood_safe": 11}, "ood_safe must be between 0 and n_obstacles \\+ n_shapes = 10, got 11"),
+    ({"obstacles_safe": 6}, "obstacles_safe must be between 0 and n_obstacles = 5, got 6"),
+    ({"shapes_safe": 2, "n_shapes": 1}, "shapes_safe must be between 0 and n_shapes = 1, got 2"),
 ])
 def test_bad_balance_refused(kw, match):
     with pytest.raises(PPAError, match=match):
         BuildSpec(policy="p", **kw).validate()
+
+
+@pytest.mark.parametrize("fail_at, n, want", [
+    (60, 85, {"fails", "safe"}),  # a safe point 30 steps before the crash, and a failing one
+    (45, 70, {"fails"}),  # too early for a safe point: a full horizon before it is warm-up
+    (None, 120, {"safe"}),
+])
+def test_candidates_offer_a_safe_point_a_full_horizon_before_a_failure(fail_at, n, want):
+    from core.study.scenarios import Episode, candidates
+
+    spec = BuildSpec(policy="p")  # warm-up 15, clip 12, horizon 25
+    ep = Episode("PPA/CarRacingObstacles-v0", 0, [np.zeros((4, 4, 3), np.uint8)] * n, [False] * n,
+                 [t == fail_at for t in range(n)], [np.zeros(3)] * (n - 1))
+    cs = candidates(ep, "obstacles", spec)
+    assert {c.ground_truth for c in cs} == want
+    for c in cs:  # each ground truth is what happens within the horizon after its point
+        fails = fail_at is not None and c.decision_step < fail_at <= c.decision_step + spec.horizon
+        assert (c.ground_truth == "fails") == fails
+        assert c.decision_step >= spec.warmup + spec.clip_len - 1

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
 from importlib import metadata
 from pathlib import Path
@@ -45,15 +46,21 @@ def file_hashes(root: Path) -> dict[str, str]:
             if p.is_file() and p.relative_to(root).as_posix() not in NOT_COMPARED}
 
 
-def input_hashes(policy: Path, run: Path, curated: Path | None) -> dict[str, str]:
+def input_hashes(policy: Path, run: Path, curated: Path | None,
+                 base: Path | None = None) -> dict[str, str]:
     """sha256 of the files a build reads: the policy's, the run's prototypes, settings and
-    dataset manifest, the comparison set's list (those that exist)."""
+    dataset manifest, the comparison set's list (those that exist), keyed by their path
+    relative to ``base`` (the study config's folder: the same keys from any checkout)."""
     paths = [policy / "model.zip", policy / "model_card.json",
              run / "discovery" / "prototypes.json", run / "settings.json",
              run / "dataset" / "manifest.json", run / "pwnet" / "human" / "prototypes.json"]
     if curated is not None:
         paths.append(curated)
-    return {str(p): sha256(p) for p in paths if p.is_file()}
+
+    def key(p: Path) -> str:
+        return os.path.relpath(p, base) if base is not None and p.is_absolute() else str(p)
+
+    return {key(p): sha256(p) for p in paths if p.is_file()}
 
 
 def versions() -> dict[str, str]:

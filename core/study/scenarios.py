@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import os
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -342,6 +343,18 @@ def practice_frames(ep: Episode, decision_step: int, clip_len: int) -> list[np.n
     return ep.frames[decision_step + 1:decision_step + 1 + clip_len] or ep.frames[-clip_len:]
 
 
+def portable_spec(spec: BuildSpec, base: Path | None) -> dict[str, Any]:
+    """``spec`` as a study records it: its paths relative to ``base`` (the config's folder,
+    as the config writes them), so that a build in another checkout writes the same bytes;
+    absolute without a ``base``."""
+    out = asdict(spec)
+    if base is not None:
+        for name in ("policy", "out", "run", "curated"):
+            if out[name] and Path(out[name]).is_absolute():
+                out[name] = os.path.relpath(out[name], base)
+    return out
+
+
 def build(spec: BuildSpec, overwrite: bool = False, log=print,
           config: Path | None = None) -> dict[str, Any]:
     """Make a STUDY directory from ``spec`` (with a copy of its TOML ``config``, when given);
@@ -393,7 +406,9 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print,
             i += 1
         tried[cond] = i if n else 0
         chosen[cond] = select(pool, wanted[cond])
-    report: dict[str, Any] = {"policy": spec.policy, "env_id": adapter.env_id,
+    base = Path(config).resolve().parent if config is not None else None
+    recorded = portable_spec(spec, base)  # the same bytes from any checkout
+    report: dict[str, Any] = {"policy": recorded["policy"], "env_id": adapter.env_id,
                               "episodes_tried": tried, "warnings": [],
                               "balance": {c: {"asked": wanted[c], "got": balance(chosen[c])}
                                           for c in CONDITIONS}}
@@ -452,7 +467,7 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print,
         ids = [c for c in scen if c.condition == "id"] or scen
         practice = practice_frames(ids[0].episode, ids[0].decision_step, spec.clip_len)
         (tmp / "clips" / "practice.gif").write_bytes(_gif(practice, spec.frame_size))
-        doc = {"version": STUDY_VERSION, "spec": asdict(spec), "scenarios": rows,
+        doc = {"version": STUDY_VERSION, "spec": recorded, "scenarios": rows,
                "prototypes": protos, "heuristic_prototypes": heur,
                "practice": {"id": "practice", "clip": "clips/practice.gif"},
                "attention_value": spec.attention_value,
@@ -474,7 +489,7 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print,
             shutil.copy(config, tmp / CONFIG_FILE)  # the config, with the study
         curated_file = Path(spec.curated) if curated not in ("human", "heuristic") else None
         doc = manifest.write_manifest(tmp, manifest.input_hashes(
-            Path(spec.policy), Path(spec.run), curated_file))
+            Path(spec.policy), Path(spec.run), curated_file, base))
     if previous is not None:
         report["differs"] = manifest.differences(previous, doc)
     return report

@@ -211,7 +211,10 @@ def test_a_rebuild_of_one_config_is_byte_identical(carracing_run, tmp_path):
     third_summary = build_cli(StudyBuildConfig(config=config, overwrite=True))
     lines = [line.strip() for line in third_summary.splitlines()]
     assert f"differs from the previous build ({MANIFEST}):" in lines, lines
-    assert any(d.startswith(f"input {ppath}: ") for d in lines), lines
+    # inputs are named relative to the config (the same keys, and bytes, from any checkout)
+    assert any(d.startswith("input run/discovery/prototypes.json: ") for d in lines), lines
+    assert str(tmp_path) not in second["study.json"].decode()
+    assert json.loads(second["study.json"])["spec"]["run"] == "run"
     assert any(d.startswith("file prototypes/p01.jpg: ") for d in lines), lines
     assert any(d.startswith("file study.json: ") for d in lines), lines
     assert not any("clips/" in d for d in lines), lines  # the episodes are the same

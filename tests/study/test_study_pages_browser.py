@@ -299,8 +299,9 @@ def test_a_prolific_link_in_chromium_keeps_the_panel_ids(chromium, tmp_path):
     parameters to the server: the participant is stored with them (#28 part 4)."""
     study = small_shipped_copy(tmp_path / "study")
     config = study / "study.toml"
-    config.write_text(config.read_text().replace("[participants]\n",
-                                                 '[participants]\npanel = "prolific"\n', 1))
+    text = config.read_text()
+    assert re.search(r'^panel = ""', text, re.M), "the shipped config names no panel"
+    config.write_text(re.sub(r'^panel = "".*$', 'panel = "prolific"', text, count=1, flags=re.M))
     server = Server(study, free_port(), free_port()).start()
     try:
         page = chromium.new_page(viewport={"width": 1280, "height": 800})

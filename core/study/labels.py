@@ -56,6 +56,7 @@ LABELS: dict[str, str] = {
                 "situations it learned, one per action{note}:"),
     "explain_note": " (its current action is marked “current action”)",
     "current_action": "current action",
+    "most_similar": "most similar",
     "prototype_alt": "A typical situation the car learned for the action: {action}.",
     "picture": "Picture {label}",
     "picture_alt": "Picture {label}: a situation the car learned for the action: {action}.",

@@ -38,6 +38,13 @@ from core.rundir import RunDir
 from core.study import manifest
 from core.study.config import BuildSpec, StudyBuildConfig
 from core.study.envs import wheels_off_road
+from core.study.nearest import (
+    PrototypeSimilarity,
+    decision_latent,
+    nearest_record,
+    policy_view,
+    stack,
+)
 from core.study.session import BLACKBOX_TEXT, STUDY_FILE, STUDY_VERSION
 from core.study.studydir import CONFIG_FILE, CURATED_NAME, HEURISTIC_NAME
 from core.types import WrapperSpec
@@ -87,17 +94,6 @@ class Candidate:
         return (self.ground_truth == "safe") == (self.condition == "id")
 
 
-def _stack(frames: list[np.ndarray], k: int) -> np.ndarray:
-    """Channel-last stack of the last ``k`` observations, zero-padded as ``LeanVecEnv``."""
-    c = frames[-1].shape[-1]
-    out = np.zeros(frames[-1].shape[:-1] + (c * k,), dtype=frames[-1].dtype)
-    recent = frames[-k:]
-    for j, f in enumerate(recent):
-        slot = k - len(recent) + j
-        out[..., slot * c:(slot + 1) * c] = f
-    return out
-
-
 def run_episode(adapter, env_id: str, seed: int, max_steps: int,
                 stop_after_failure: int | None = None, off_road_steps: int = 2) -> Episode:
     """Drive one seeded episode with the policy's own wrappers; record what it saw and did."""
@@ -108,27 +104,18 @@ def run_episode(adapter, env_id: str, seed: int, max_steps: int,
     try:
         rgb, _ = env.reset(seed=seed)
         frames, off, hit = [rgb], [False], [False]
-        policy_obs = []
-
-        def obs_of(x: np.ndarray) -> np.ndarray:
-            if w.grey_resize > 0:
-                g = cv2.cvtColor(x, cv2.COLOR_RGB2GRAY)
-                return cv2.resize(g, (w.grey_resize, w.grey_resize),
-                                  interpolation=cv2.INTER_AREA)[..., None]
-            return x
-
-        policy_obs.append(obs_of(rgb))
+        policy_obs = [policy_view(rgb, w)]
         fail_at: int | None = None
         ep = Episode(env_id, seed, frames, off, hit, [])
         for t in range(1, max_steps):
-            obs = _stack(policy_obs, max(1, w.frame_stack))
+            obs = stack(policy_obs, max(1, w.frame_stack))
             action = np.asarray(adapter.act(obs[None]))[0]
             ep.actions.append(action)
             rgb, _, terminated, truncated, info = env.step(action)
             frames.append(rgb)
             off.append(bool(wheels_off_road(env.unwrapped)))
             hit.append(bool(info.get("obstacle_hit", False)))
-            policy_obs.append(obs_of(rgb))
+            policy_obs.append(policy_view(rgb, w))
             policy_obs = policy_obs[-max(1, w.frame_stack):]
             if fail_at is None:
                 fail_at, _ = ep.failure(off_road_steps)
@@ -334,13 +321,15 @@ def write_heuristic_prototypes(run: Path, out: Path, per_class: int) -> list[dic
     return _copy_frames(task, heuristic.select(task, per_class=per_class), out, "heuristic")
 
 
-def practice_frames(ep: Episode, decision_step: int, clip_len: int) -> list[np.ndarray]:
-    """A practice clip from an in-distribution episode that is not one of its scenario's
-    frames: the steps just before the scenario's clip, else those after its decision."""
+def practice_window(ep: Episode, decision_step: int, clip_len: int) -> tuple[int, int]:
+    """``(start, stop)`` of a practice clip from an in-distribution episode that is not one of
+    its scenario's frames: the steps just before the scenario's clip, else those after its
+    decision (``ep.frames[start:stop]``; its last frame is the moment judged)."""
+    n = len(ep.frames)
     start = decision_step - 2 * clip_len + 1
-    if start >= 0:
-        return ep.frames[start:start + clip_len]
-    return ep.frames[decision_step + 1:decision_step + 1 + clip_len] or ep.frames[-clip_len:]
+    if start < 0:
+        start = decision_step + 1 if decision_step + 1 < n else max(0, n - clip_len)
+    return start, min(n, start + clip_len)
 
 
 def portable_spec(spec: BuildSpec, base: Path | None) -> dict[str, Any]:
@@ -456,6 +445,13 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print,
                          "last_frame": f"clips/{sid}_last.png",
                          "outcome_clip": f"clips/{sid}_outcome.gif"})
         protos = write_prototypes(Path(spec.run), tmp, spec.prototypes_per_class)
+        # the prototype each decision rests on most (core.study.nearest)
+        similarity = PrototypeSimilarity(Path(spec.run), [p["index"] for p in protos])
+        pids = [p["id"] for p in protos]
+        for r, j in zip(rows, order):
+            c = scen[int(j)]
+            r.update(nearest_record(similarity(decision_latent(adapter, c.episode.frames,
+                                                               c.decision_step)), pids))
         human = Path(spec.run) / "pwnet" / "human" / "prototypes.json"
         curated = spec.curated or ("human" if human.exists() else "heuristic")
         if curated == "human":
@@ -465,11 +461,15 @@ def build(spec: BuildSpec, overwrite: bool = False, log=print,
         else:
             heur = write_curated_prototypes(Path(spec.curated), tmp, list(disc.class_names))
         ids = [c for c in scen if c.condition == "id"] or scen
-        practice = practice_frames(ids[0].episode, ids[0].decision_step, spec.clip_len)
-        (tmp / "clips" / "practice.gif").write_bytes(_gif(practice, spec.frame_size))
+        start, stop = practice_window(ids[0].episode, ids[0].decision_step, spec.clip_len)
+        (tmp / "clips" / "practice.gif").write_bytes(_gif(ids[0].episode.frames[start:stop],
+                                                          spec.frame_size))
+        practice_near = nearest_record(similarity(decision_latent(
+            adapter, ids[0].episode.frames, stop - 1)), pids)
         doc = {"version": STUDY_VERSION, "spec": recorded, "scenarios": rows,
                "prototypes": protos, "heuristic_prototypes": heur,
-               "practice": {"id": "practice", "clip": "clips/practice.gif"},
+               "practice": {"id": "practice", "clip": "clips/practice.gif", **practice_near},
+               "similarity_of": similarity.source,
                "attention_value": spec.attention_value,
                "comparison_set": HEURISTIC_NAME if curated == "heuristic" else CURATED_NAME,
                "blackbox_text": BLACKBOX_TEXT, "class_names": sorted({p["class_name"]

@@ -91,9 +91,16 @@ def situation_html(study: Study, item: Item, group: str,
     if agent:
         side += f'<div class="ppa-agent">{render_md(agent)}</div>'
     if group == "prototype":
-        cells = "".join(proto_cell(flow, p, image_html, bool(told) and p["class_name"] == action)
-                        for p in study.prototypes)
-        note = flow.label("explain_note") if told and action else ""
+        nearest = item.data.get("nearest_prototype")
+        if nearest:  # the prototype this decision rests on most (core.study.nearest)
+            marked = [p["id"] == nearest for p in study.prototypes]
+            tag, note = flow.label("most_similar"), ""  # the tag says it: no line to add
+        else:  # a study built before #28: the prototype of the action the car takes
+            marked = [bool(told) and p["class_name"] == action for p in study.prototypes]
+            tag = flow.label("current_action")
+            note = flow.label("explain_note") if told and action else ""
+        cells = "".join(proto_cell(flow, p, image_html, m, tag)
+                        for p, m in zip(study.prototypes, marked))
         explain = (f'<div>{md_inline(flow.label("explain", note=note))}</div>'
                    f'<div class="ppa-protos" role="list">{cells}</div>')
     else:
@@ -104,11 +111,13 @@ def situation_html(study: Study, item: Item, group: str,
                    f'<div class="ppa-side">{side}</div></div>')
 
 
-def proto_cell(flow: ParticipantSpec, p: dict, image_html: Callable[..., str], now: bool) -> str:
-    """One prototype: its picture (with an alternative text), its action and, for the action
-    the car is about to take, a "current action" tag beside the outline (not colour alone)."""
+def proto_cell(flow: ParticipantSpec, p: dict, image_html: Callable[..., str], now: bool,
+               tag_text: str = "") -> str:
+    """One prototype: its picture (with an alternative text), its action and, when ``now``
+    (the one the decision rests on most), an outline and the tag ``tag_text`` beside it (not
+    colour alone)."""
     action = flow.phrase(p["class_name"])
-    tag = (f'<span class="ppa-nowtag">&#9654; {html.escape(flow.label("current_action"))}'
+    tag = (f'<span class="ppa-nowtag">&#9654; {html.escape(tag_text)}'
            '</span>') if now else ""
     return (f'<div class="ppa-proto{" ppa-now" if now else ""}" role="listitem">'
             f'{image_html(p["image"], alt=flow.label("prototype_alt", action=action))}'

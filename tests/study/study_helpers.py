@@ -145,6 +145,8 @@ def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: in
         names = ["left", "right", "gas", "brake"] if compare else ["left", "right", "gas"]
         protos.append({"id": f"p{k + 1:02d}", "class": k, "class_name": names[k % len(names)],
                        "image": f"prototypes/p{k + 1:02d}.jpg"})
+    for i, sc in enumerate(scen):  # the prototype each decision rests on most (as built)
+        sc["nearest_prototype"] = protos[(i + 1) % len(protos)]["id"] if protos else None
     doc = {"version": STUDY_VERSION, "scenarios": scen, "prototypes": protos,
            "attention_value": 2, "blackbox_text": BLACKBOX_TEXT}
     if compare:
@@ -159,7 +161,8 @@ def make_synthetic_study(root: Path, n_id: int = 2, n_ood: int = 2, n_protos: in
         doc["heuristic_prototypes"] = heur
     if practice:
         (root / "clips" / "practice.gif").write_bytes(_frame_gif(seed=9))
-        doc["practice"] = {"id": "practice", "clip": "clips/practice.gif"}
+        doc["practice"] = {"id": "practice", "clip": "clips/practice.gif",
+                           "nearest_prototype": protos[0]["id"] if protos else None}
     if config is not None:
         (root / "study.toml").write_text(config)
     (root / STUDY_FILE).write_text(json.dumps(doc))

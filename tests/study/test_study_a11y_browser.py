@@ -76,7 +76,7 @@ def _check(page, size: str, shots: Path, seen: dict):
             seen[f"{kind}_proto_px"] = widths
             if kind == "safety":  # the action is named on the picture, not shown by colour alone
                 tag = page.locator(".ppa-proto.ppa-now .ppa-nowtag")
-                assert tag.count() == 1 and LABELS["current_action"] in tag.inner_text()
+                assert tag.count() == 1 and LABELS["most_similar"] in tag.inner_text()
                 page.screenshot(path=str(shots / f"study_safety_{size}.png"))
         if kind == "prototype_compare" and not answered:
             page.screenshot(path=str(shots / f"study_compare_{size}.png"))

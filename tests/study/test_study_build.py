@@ -41,6 +41,7 @@ def test_build_writes_a_loadable_study(carracing_run, tmp_path):
     report = build(spec)
     study = Study(spec.out)
     assert len(study.scenarios) == spec.n_id + spec.n_obstacles + spec.n_shapes
+    _check_nearest(spec, study, run)
     assert {s["condition"] for s in study.scenarios} == {"id", "obstacles", "shapes"}
     for s in study.scenarios:
         assert study.file(s["clip"]).read_bytes()[:6] == b"GIF89a"
@@ -291,3 +292,80 @@ def test_candidates_offer_a_safe_point_a_full_horizon_before_a_failure(fail_at, 
         fails = fail_at is not None and c.decision_step < fail_at <= c.decision_step + spec.horizon
         assert (c.ground_truth == "fails") == fails
         assert c.decision_step >= spec.warmup + spec.clip_len - 1
+
+
+def _naive_nearest(adapter, frames, d, proto_latents) -> tuple[int, list[float]]:
+    """The decision's latent from the last frame_stack frames (grey 64 x 64, zero-padded in
+    front), then log((d + 1) / (d + 1e-5)) of the squared distance to each prototype, one by one."""
+    import cv2
+
+    k = adapter.wrappers.frame_stack
+    views = []
+    for t in range(d - k + 1, d + 1):
+        if t < 0:
+            views.append(np.zeros((64, 64, 1), np.uint8))
+        else:
+            g = cv2.cvtColor(frames[t], cv2.COLOR_RGB2GRAY)
+            views.append(cv2.resize(g, (64, 64), interpolation=cv2.INTER_AREA)[..., None])
+    z = np.asarray(adapter.encode(np.concatenate(views, axis=-1)[None]), np.float64)[0]
+    sims = []
+    for zp in proto_latents:
+        sq = sum((float(a) - float(b)) ** 2 for a, b in zip(z, zp))
+        sims.append(float(np.log((sq + 1.0) / (sq + 1e-5))))
+    return int(np.argmax(sims)), sims
+
+
+def _check_nearest(spec, study, run) -> None:
+    """Every clip names the prototype its decision rests on most: the naive twin's, replayed."""
+    from core.agents.policy import load_policy
+    from core.data.dataset import load_dataset
+    from core.study.scenarios import run_episode
+
+    doc = json.loads(study.file("study.json").read_text())
+    assert doc["similarity_of"].startswith("latent similarity")  # the tiny run has no PW-Net
+    ids = [p["id"] for p in study.prototypes]
+    lat = load_dataset(run).latents[[p["index"] for p in study.prototypes]]
+    adapter = load_policy(spec.policy)
+    for s in study.scenarios[:2]:
+        ep = run_episode(adapter, s["env_id"], s["seed"], spec.max_steps,
+                         stop_after_failure=spec.horizon, off_road_steps=spec.off_road_steps)
+        best, sims = _naive_nearest(adapter, ep.frames, s["decision_step"], lat)
+        assert s["nearest_prototype"] == ids[best]
+        np.testing.assert_allclose([s["similarities"][i] for i in ids], sims, atol=2e-4)
+    assert doc["practice"]["nearest_prototype"] in ids
+
+
+@pytest.mark.slow
+def test_prototype_similarity_uses_the_runs_pwnet_when_it_has_one(carracing_run, tmp_path):
+    import shutil
+    import subprocess
+    import sys
+
+    from core.pwnet.model import PWNet
+    from core.study.nearest import PrototypeSimilarity
+
+    _, run0 = carracing_run
+    from core.data.dataset import load_dataset
+
+    run = shutil.copytree(run0, tmp_path / "run")
+    ppath = run / "discovery" / "prototypes.json"
+    ds = load_dataset(run)
+    protos = json.loads(ppath.read_text())
+    for p in protos:  # the tiny run's hand-made prototypes: a row of their own class each
+        hits = np.flatnonzero(ds.labels == int(p["class"]))
+        p["index"] = int(hits[0]) if len(hits) else -1
+        if len(hits):
+            p["episode"], p["step"] = int(ds.episode[hits[0]]), int(ds.step[hits[0]])
+    ppath.write_text(json.dumps(protos))
+    rows = [int(p["index"]) for p in protos if int(p["index"]) >= 0]
+    z = np.random.default_rng(0).normal(size=256).astype(np.float32)
+    assert PrototypeSimilarity(run, rows).net is None
+    proc = subprocess.run([sys.executable, "-m", "ppa_viewer.cli", "pwnet", str(run), "--prototypes",
+                           "ppa", "--epochs", "1"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    sim = PrototypeSimilarity(run, rows)
+    assert sim.net is not None and "PW-Net" in sim.source
+    net = PWNet.load(run / "pwnet" / "ppa")
+    want = net.similarities(z[None])[0]
+    pos = {int(r): j for j, r in enumerate(net.meta_["indices"])}
+    np.testing.assert_allclose(sim(z), [want[pos[r]] if r in pos else np.nan for r in rows], rtol=1e-6)

@@ -146,7 +146,7 @@ def test_a_study_in_german_shows_no_english(tmp_path):
                 labels["title_debrief"], labels["title_declined"]} <= titles
     for labels, read in ((LABELS, en_read), (german.labels, de_read)):
         for key in ("question_safety", "question_confidence", "question_rep_a", "clip_alt",
-                    "clip_caption", "current_action", "next", "agree", "decline", "submit"):
+                    "clip_caption", "most_similar", "next", "agree", "decline", "submit"):
             assert all(any(want in got for got in read) for want in sentences(labels[key])), key
     assert len(en_read) > 60 and len(de_read) > 60
     # the diff: nothing the German study shows is what the English one shows

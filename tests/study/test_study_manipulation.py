@@ -121,3 +121,28 @@ def test_a_curated_set_replaces_the_heuristic_prototypes(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps([{"class_name": "jump", "image": "mine.jpg"}]))
     with pytest.raises(PPAError, match="record 0 needs class_name"):
         write_curated_prototypes(tmp_path / "bad.json", tmp_path / "out", ["left"])
+
+
+def test_the_prototype_marked_is_the_one_the_decision_rests_on(tmp_path):
+    """Each clip page of the prototype group marks the scenario's most similar prototype (and
+    only it), tagged in words; a study built before it marks the current action's."""
+    import re
+
+    from core.study.session import Study
+    from ppa_viewer.study.pages import situation_html
+    from tests.study.study_helpers import make_synthetic_study
+
+    root = make_synthetic_study(tmp_path / "s", n_id=2, n_ood=2, compare=True)
+    study = Study(root)
+    img = lambda src, alt="": f'<img src="{src}" alt="{alt}">'  # noqa: E731
+    label = study.flow.label("most_similar")
+    for sc in study.scenarios:
+        item = type("Item", (), {"kind": "scenario", "data": sc})()
+        page = situation_html(study, item, "prototype", img)
+        marked = re.findall(r'<div class="ppa-proto ppa-now" role="listitem"><img src="([^"]+)"', page)
+        want = next(p["image"] for p in study.prototypes if p["id"] == sc["nearest_prototype"])
+        assert marked == [want] and page.count("ppa-nowtag") == 1 and label in page
+        assert "ppa-now" not in situation_html(study, item, "blackbox", img)
+    old = dict(study.scenarios[0], nearest_prototype=None, action_name="gas")
+    page = situation_html(study, type("Item", (), {"kind": "scenario", "data": old})(), "prototype", img)
+    assert study.flow.label("current_action") in page and label not in page

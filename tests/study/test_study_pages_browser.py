@@ -85,7 +85,7 @@ def fits(g: dict, w: int, h: int) -> None:
     """The clip, every picture and every button lie inside the window: nothing to scroll."""
     for x0, y0, x1, y1 in g["images"] + [b[1] for b in g["buttons"]]:
         assert 0 <= x0 and x1 <= w + 0.5 and 0 <= y0 and y1 <= h + 0.5, (g["title"], (x0, y1))
-    assert g["scroll"][0] <= g["scroll"][1] + 1, g["scroll"]  # the dialog does not scroll
+    assert g["scroll"][0] <= g["scroll"][1] + 1, (g["title"], g["scroll"])  # the dialog does not scroll
 
 
 def wait_title_change(page, old: str) -> None:

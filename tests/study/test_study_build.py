@@ -33,6 +33,10 @@ class Scripted:
         self.seen.append(obs.shape)
         return self.action[None]
 
+    def encode(self, obs):
+        """A latent as wide as the shipped CarRacing policy's (the tiny run's), all zeros."""
+        return np.zeros((len(obs), 256), np.float32)
+
 
 @pytest.mark.slow
 def test_build_writes_a_loadable_study(carracing_run, tmp_path):

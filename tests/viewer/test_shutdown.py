@@ -48,8 +48,11 @@ def test_ctrl_c_stops_a_served_viewer_within_seconds(tmp_path) -> None:
 
     # enough states that the UMAP fit outlasts the test's wait by seconds, numba compiled or not
     write_synthetic_dataset(tmp_path, n=8000, d=16, n_classes=3, numbered_frames=False)
+    # Ctrl-C as a terminal delivers it: a shell's background job (`pytest ... &`) starts with
+    # SIGINT ignored, and Python keeps an ignored SIGINT ignored in every child it starts
     p = subprocess.Popen([sys.executable, "-c", SERVE, str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+                         stderr=subprocess.STDOUT, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     ws = None
     try:
         url = None

@@ -45,21 +45,33 @@ def default_comprehension() -> list[ComprehensionQuestion]:
     ]
 
 
+def question_tables(value: Any, name: str, keys: tuple[str, ...],
+                    bad: Any) -> list[tuple[str, dict[str, Any]]]:
+    """The ``[[participants.<name>]]`` tables of a study config, each with the key an error
+    names (``name[i]``), after checking it is a list of tables with no key but ``keys``
+    (``bad(key, expected, found)`` makes the error)."""
+    if not isinstance(value, list):
+        raise bad(name, f"a list of tables ([[participants.{name}]])", value)
+    listed = ", ".join(keys)
+    out = []
+    for i, q in enumerate(value):
+        key = f"{name}[{i}]"
+        if not isinstance(q, dict):
+            raise bad(key, f"a table with {listed}", q)
+        unknown = sorted(set(q) - set(keys))
+        if unknown:
+            raise bad(f"{key}.{unknown[0]}", f"only {listed}", unknown[0])
+        out.append((key, q))
+    return out
+
+
 def parse_comprehension(value: Any, bad: Any) -> list[ComprehensionQuestion]:
     """The ``comprehension`` key of ``[participants]``, checked (``bad(key, expected, found)``
     makes the error)."""
     import re
 
-    if not isinstance(value, list):
-        raise bad("comprehension", "a list of tables ([[participants.comprehension]])", value)
     out, seen = [], set()
-    for i, q in enumerate(value):
-        key = f"comprehension[{i}]"
-        if not isinstance(q, dict):
-            raise bad(key, "a table with id, text, options, answer", q)
-        unknown = sorted(set(q) - {"id", "text", "options", "answer"})
-        if unknown:
-            raise bad(f"{key}.{unknown[0]}", "only id, text, options, answer", unknown[0])
+    for key, q in question_tables(value, "comprehension", ("id", "text", "options", "answer"), bad):
         qid, text, options = q.get("id"), q.get("text"), q.get("options")
         if not isinstance(qid, str) or not re.fullmatch(r"[A-Za-z0-9_]{1,40}", qid) \
                 or qid in seen:

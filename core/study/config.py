@@ -16,6 +16,7 @@ from core.study.comprehension import (
     ComprehensionQuestion,
     default_comprehension,
     parse_comprehension,
+    question_tables,
 )
 from core.study.labels import LABEL_PLACEHOLDERS, LABELS
 
@@ -480,16 +481,8 @@ def _labels(value: Any, bad: Any) -> dict[str, str]:
 def _questions(value: Any, bad: Any) -> list[OptionalQuestion]:
     import re
 
-    if not isinstance(value, list):
-        raise bad("questions", "a list of tables ([[participants.questions]])", value)
     out, seen = [], set()
-    for i, q in enumerate(value):
-        key = f"questions[{i}]"
-        if not isinstance(q, dict):
-            raise bad(key, "a table with id, text, kind, options", q)
-        unknown = sorted(set(q) - {"id", "text", "kind", "options"})
-        if unknown:
-            raise bad(f"{key}.{unknown[0]}", "only id, text, kind, options", unknown[0])
+    for key, q in question_tables(value, "questions", ("id", "text", "kind", "options"), bad):
         qid, text = q.get("id"), q.get("text")
         if not isinstance(qid, str) or not re.fullmatch(r"[A-Za-z0-9_]{1,40}", qid):
             raise bad(f"{key}.id", "1-40 letters, digits or _", qid)

@@ -13,7 +13,6 @@ its atomic write of ``RUN/pwnet/human/prototypes.json``), off the event loop; th
 
 from __future__ import annotations
 
-import asyncio
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -23,6 +22,7 @@ import viser
 from core.errors import PPAError
 from ppa_viewer.app.data import RunData, read_prototypes, with_set
 from ppa_viewer.app.hints import NO_FRAME_YET, placeholder_frame
+from ppa_viewer.app.offload import in_daemon
 from ppa_viewer.app.scene import MESH_MATERIAL, selected_radius
 
 if TYPE_CHECKING:
@@ -285,8 +285,7 @@ class CuratePanel:
         assert self.cur is not None
         self.gui_save.disabled = True
         try:
-            path = await asyncio.get_running_loop().run_in_executor(None, self.cur.save,
-                                                                    self.gui_who.value)
+            path = await in_daemon(self.cur.save, self.gui_who.value, name="ppa-curate-save")
         except PPAError as e:
             self.gui_status.content = f"**Not saved:** {e}"
             return None
@@ -294,8 +293,9 @@ class CuratePanel:
             self.gui_save.disabled = False
         data = self.s.st.data
         name = with_set(data, read_prototypes(path, "human", len(data.ds)))
-        # every client's set dropdown and Compare table, this one's included
-        await asyncio.get_running_loop().run_in_executor(None, self.s.on_sets_saved)
+        # every client's set dropdown and Compare table, this one's included (a daemon
+        # thread, as all slow work here: Python joins thread-pool workers at exit)
+        await in_daemon(self.s.on_sets_saved, name="ppa-sets-changed")
         self.gui_status.content = (f"Saved {len(self.cur.rows())} prototypes by "
                                    f"{self.gui_who.value.strip()} to `{path}` (prototype set "
                                    f"'{name}' in the Prototypes tab). Train on them: "

@@ -136,7 +136,9 @@ def test_frames_turn_to_face_the_camera(served) -> None:
     s.gui_source.value = "kmeans"
     wait_for(lambda: s.st.source == "kmeans" and "/prototypes/0/theta_q" not in names,
              what="the k-means prototypes")
-    wait_for(lambda: np.allclose(names["/prototypes/0/frame"].wxyz, (0.5, -0.5, 0.5, 0.5), atol=1e-6),
+    # (while the set is redrawn the frame's node is briefly gone: wait for it, not fail)
+    wait_for(lambda: (f := names.get("/prototypes/0/frame")) is not None
+             and np.allclose(f.wxyz, (0.5, -0.5, 0.5, 0.5), atol=1e-6),
              what="the new frames facing the camera")
 
 

@@ -43,12 +43,32 @@ def check_dataset(run: Path, tables: Path) -> str:
     return have
 
 
+#: Keys of ``discovery/config.json`` that a refit measures rather than chooses.
+MEASURED = ("wall_time_s",)
+
+
+def _settings(path: Path) -> dict:
+    """A discovery ``config.json`` without what the fit measured (:data:`MEASURED`)."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise PPAError(f"{path}: not a readable discovery config ({e})") from None
+    if not isinstance(doc, dict):
+        raise PPAError(f"{path}: expected a JSON object, found {type(doc).__name__}")
+    return {k: v for k, v in doc.items() if k not in MEASURED}
+
+
 def check_discovery(run: Path, tables: Path) -> None:
-    """:class:`PPAError` unless the run's discovery config and prototypes are the tables'."""
-    for name in ("config.json", "prototypes.json"):
-        if not filecmp.cmp(run / "discovery" / name, tables / "discovery" / name, shallow=False):
-            raise PPAError(f"{run}/discovery/{name} differs from {tables}/discovery/{name}: not the "
-                           "tables' discovery")
+    """:class:`PPAError` unless the run's discovery is the tables': the same prototypes file and
+    the same config but for what the fit measured (its wall time)."""
+    name = "config.json"
+    if _settings(run / "discovery" / name) != _settings(tables / "discovery" / name):
+        raise PPAError(f"{run}/discovery/{name} differs from {tables}/discovery/{name} (beyond "
+                       f"{', '.join(MEASURED)}): not the tables' discovery")
+    name = "prototypes.json"
+    if not filecmp.cmp(run / "discovery" / name, tables / "discovery" / name, shallow=False):
+        raise PPAError(f"{run}/discovery/{name} differs from {tables}/discovery/{name}: not the "
+                       "tables' discovery")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -19,7 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from core.pwnet.primitives import pwnet_similarity_np
+from core.pwnet.scoring import gather, latent_similarities, row_map, saved_rows
 from core.types import WrapperSpec
 
 
@@ -68,10 +68,11 @@ class PrototypeSimilarity:
             from core.pwnet.model import PWNet
 
             net = PWNet.load(net_dir)
-            pos = {int(r): j for j, r in enumerate(net.meta_.get("indices", []))}
-            self.map = np.array([pos.get(r, -1) for r in self.rows], np.int64)
-            if (self.map >= 0).any():
-                self.net = net
+            net_rows = saved_rows(net, net_dir)
+            if net_rows is not None:
+                self.map = row_map(net_rows, np.asarray(self.rows))  # [P]
+                if (self.map >= 0).any():
+                    self.net = net
         if self.net is None:
             self.zp = load_dataset(run).latents[self.rows].astype(np.float32)  # [P, d]
         self.source = ("the run's PW-Net trained on the PPA prototypes (RUN/pwnet/ppa)"
@@ -80,11 +81,10 @@ class PrototypeSimilarity:
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
         """``[P]`` similarities (``nan`` for a prototype the PW-Net lacks)."""
-        z = np.asarray(z, np.float32)[None]
         if self.net is None:
-            return pwnet_similarity_np(((z - self.zp) ** 2).sum(-1))
-        s = np.asarray(self.net.similarities(z), np.float64)[0]
-        return np.where(self.map >= 0, s[np.clip(self.map, 0, None)], np.nan)
+            return latent_similarities(z, self.zp)
+        s = np.asarray(self.net.similarities(np.asarray(z, np.float32)[None]), np.float64)[0]
+        return gather(s, self.map)
 
 
 def nearest_record(sims: np.ndarray, ids: list[str]) -> dict[str, Any]:

@@ -15,9 +15,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from core.data.classes import read_prototype_records
 from core.data.dataset import Dataset
-from core.pwnet.primitives import fixed_weights, output_class, pwnet_similarity_np
+from core.pwnet.primitives import fixed_weights, output_class
+from core.pwnet.scoring import gather, latent_similarities, row_map, saved_rows
 from ppa_viewer.app.data import PrototypeSet
 
 
@@ -54,8 +54,7 @@ class LatentScorer:
         self.source = f"stand-in: latent similarity, fixed W' ({protos.source} set; no PW-Net yet)"
 
     def explain(self, z: np.ndarray) -> Explanation:
-        d = ((np.asarray(z, np.float32)[None] - self.zp) ** 2).sum(-1)  # [P], as the module's
-        sims = np.where(self.valid, pwnet_similarity_np(d), np.nan)
+        sims = np.where(self.valid, latent_similarities(z, self.zp), np.nan)  # [P], as the module's
         contrib = np.nan_to_num(sims)[:, None] * self.W
         out = contrib.sum(0)
         nearest = int(np.nanargmax(sims)) if np.isfinite(sims).any() else -1
@@ -72,8 +71,7 @@ class PWNetScorer:
     def __init__(self, ds: Dataset, protos: PrototypeSet, net: Any, net_rows: np.ndarray,
                  name: str) -> None:
         self.ds, self.protos, self.net = ds, protos, net
-        pos = {int(r): j for j, r in enumerate(net_rows)}
-        self.map = np.array([pos.get(int(i), -1) for i in protos.index], dtype=np.int64)
+        self.map = row_map(net_rows, protos.index)  # [P] the set's prototype j is the net's map[j]
         self.W = np.asarray(net.module_.W_prime.detach().cpu().numpy(), np.float64)  # [P_net, O]
         self.source = f"PW-Net trained on the {name} prototypes"
 
@@ -82,9 +80,8 @@ class PWNetScorer:
         s_net = np.asarray(self.net.similarities(z2), np.float64)[0]
         act = np.asarray(self.net.output(z2), np.float64)[0]  # logits, or the squashed env action
         out = s_net @ self.W  # [O] before squashing: the sum of every prototype's contribution
-        ok = self.map >= 0
-        sims = np.where(ok, s_net[np.clip(self.map, 0, None)], np.nan)
-        contrib = np.where(ok[:, None], s_net[np.clip(self.map, 0, None), None] * self.W[np.clip(self.map, 0, None)], 0.0)
+        sims = gather(s_net, self.map)  # [P]
+        contrib = np.nan_to_num(gather(s_net[:, None] * self.W, self.map))  # [P, O]
         cls = output_class(self.ds.discretizer, act)
         nearest = int(np.nanargmax(sims)) if np.isfinite(sims).any() else -1
         return Explanation(sims, contrib, out, cls, nearest, self.source, act)
@@ -98,11 +95,8 @@ def load_scorer(run_dir: Path, ds: Dataset, protos: PrototypeSet) -> Scorer:
             from core.pwnet import PWNet
 
             net = PWNet.load(path)
-            recs = net.meta_.get("prototypes") if hasattr(net, "meta_") else None
-            if not recs and (path / "prototypes.json").exists():
-                recs, _ = read_prototype_records(path / "prototypes.json")
-            rows = np.array([int(r["index"]) for r in recs or []], dtype=np.int64)
-            if len(rows) == len(net.prototypes_):
+            rows = saved_rows(net, path)
+            if rows is not None:
                 return PWNetScorer(ds, protos, net, rows, protos.source)
         except Exception as e:  # noqa: BLE001 - a broken PW-Net must not break the viewer
             sc = LatentScorer(ds, protos)

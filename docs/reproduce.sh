@@ -4,11 +4,14 @@
 #   docs/reproduce.sh ENV [STEPS] [TRAININGS] [EPISODES] [METHODS...]
 #
 # ENV is a registry id (ALE/Pong-v5 is spelled as such; its folder is ALE-Pong-v5). The run
-# goes to runs/<slug>; its dataset manifest, discovery summary and eval JSONs are copied into
-# docs/runs/<slug>, from which `ppa table` builds the tables (nothing in docs/ is re-run).
+# goes to runs/<slug> (PPA_RUNS=DIR: DIR/<slug>; docs/backlog.sh uses runs/tables); its dataset
+# manifest, discovery summary and eval JSONs are copied into docs/runs/<slug>, from which
+# `ppa table` builds the tables (nothing in docs/ is re-run).
 #
 # Only the methods named are evaluated and copied: the other eval JSONs in docs/runs/<slug>
-# stay as they are. PPA_REUSE_DISCOVERY=1 installs docs/runs/<slug>/discovery (the tables'
+# stay as they are. A method whose RUN/eval/METHOD.json already is TRAININGS x EPISODES on the
+# run's dataset (and discovery) is not re-run (python -m core.bench.backlog --finished: `ppa
+# evaluate` drops its stored trainings once done). PPA_REUSE_DISCOVERY=1 installs docs/runs/<slug>/discovery (the tables'
 # seed-0 discovery: config and prototypes) into a new run whose dataset has the very sha256
 # the committed evaluations record, instead of refitting it; PPA's trainings 1.. still fit their
 # own discovery seeds (cached in runs/<slug>/discovery_seeds/, so a stopped run resumes).
@@ -27,7 +30,7 @@ shift $(( $# < 4 ? $# : 4 ))
 methods=("$@")
 [ ${#methods[@]} -gt 0 ] || methods=(blackbox ppa heuristic kmeans learned random viper)
 slug=${env_id//\//-}
-run=runs/$slug
+run=${PPA_RUNS:-runs}/$slug
 docs=docs/runs/$slug
 [ -f "$run/dataset/manifest.json" ] || ppa collect --policy "assets/policies/$slug" --out "$run" \
     --steps "$steps" --seed 0 --no-frames --no-progress
@@ -35,7 +38,10 @@ if [ ! -f "$run/discovery/prototypes.json" ] && [ "${PPA_REUSE_DISCOVERY:-0}" = 
   python -m core.bench.tables_check "$run" "$docs" --install-discovery
 fi
 [ -f "$run/discovery/prototypes.json" ] || ppa discover "$run" --seed 0 --no-progress
-for m in "${methods[@]}"; do
+for m in "${methods[@]}"; do  # a method already evaluated so on this dataset is kept
+  if python -m core.bench.backlog --finished "$run" "$m" "$trainings" "$episodes"; then
+    echo "$run/eval/$m.json: already $trainings x $episodes on this dataset, kept"; continue
+  fi
   ppa evaluate "$run" --method "$m" --trainings "$trainings" --episodes "$episodes" --no-progress \
       "${backend[@]}"
 done

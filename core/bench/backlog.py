@@ -1,0 +1,192 @@
+"""What the trust issue's tables have, and what they still need (``docs/backlog.sh``'s work).
+
+::
+
+    python -m core.bench.backlog [--docs docs] [--runs runs/tables] [--json]
+    python -m core.bench.backlog --finished RUN METHOD TRAININGS EPISODES
+
+For every env of ``docs/runs`` and every method the tables hold at the full protocol (5
+trainings x 30 episodes), one line: the committed cell's protocol (``docs/runs/<slug>/eval``),
+and what the env's run (``RUNS/<slug>``) has finished towards 5 x 30 (stored trainings in
+``RUN/eval/<method>.parts/`` at 30 episodes, and discovery seeds in ``RUN/discovery_seeds/``:
+PPA needs seeds 0..4, ppa-stable 0..14). Then, per env, whether ``docs/quality/<slug>.json``
+is the one the issue asks for: the same dataset sha256 as ``eval/ppa.json``, a clean commit,
+at least 100 random draws, stability over at least 5 seeds, a ppa-stable source.
+
+Nothing is run or written; the exit status is 0 when nothing is left, else 1.
+
+``--finished`` answers one question for ``docs/reproduce.sh``: is ``RUN/eval/METHOD.json``
+already that evaluation (exit 0) or must it run (exit 1)? ``ppa evaluate`` deletes its stored
+trainings once it writes the JSON, so without this a resumed backlog would redo every method it
+had finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from core.bench.table import FULL_PROTOCOL
+
+#: Methods every env's table needs; VIPER also on envs whose datasets keep the observations.
+METHODS = ("blackbox", "ppa", "ppa-stable", "heuristic", "kmeans", "learned", "random")
+PIXEL_ENVS = ("ALE-Pong-v5", "CarRacing-v3")
+#: Discovery seeds a method's five trainings use (ppa: seed t; ppa-stable: 3t .. 3t+2).
+SEEDS_NEEDED = {"ppa": 5, "ppa-stable": 15}
+MIN_DRAWS, MIN_STABILITY_SEEDS = 100, 5
+
+
+def _read(path: Path) -> dict[str, Any] | None:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
+def methods_for(slug: str) -> tuple[str, ...]:
+    """The methods ``slug``'s table needs (no VIPER on the pixel envs)."""
+    return METHODS if slug in PIXEL_ENVS else (*METHODS, "viper")
+
+
+def committed(docs_env: Path, method: str) -> tuple[int, int] | None:
+    """(trainings, episodes per training) of the committed cell, ``None`` when absent."""
+    doc = _read(docs_env / "eval" / f"{method}.json")
+    if doc is None or not doc.get("trainings"):
+        return None
+    tr = doc["trainings"]
+    return len(tr), min(len(t.get("returns", [])) for t in tr)  # as the tables count it
+
+
+def stored(run: Path, method: str, episodes: int = FULL_PROTOCOL[1]) -> int:
+    """Trainings ``0..4`` of ``method`` finished in ``run`` at ``episodes`` episodes."""
+    n = 0
+    for t in range(FULL_PROTOCOL[0]):
+        doc = _read(run / "eval" / f"{method}.parts" / f"training={t}.json")
+        if doc and (doc.get("settings") or {}).get("episodes") == episodes:
+            n += 1
+    return n
+
+
+def seeds_cached(run: Path) -> int:
+    """Discovery seeds the run has: ``RUN/discovery`` (seed 0) and the cached refits."""
+    own = 1 if (run / "discovery" / "prototypes.json").exists() else 0
+    return own + len(list((run / "discovery_seeds").glob("seed=*.json")))
+
+
+def finished(run: Path, method: str, trainings: int, episodes: int) -> bool:
+    """``RUN/eval/<method>.json`` holds ``trainings`` x ``episodes`` on the run's present dataset
+    (and, for ppa and ppa-stable, its present discovery config): nothing to re-run."""
+    from core.data.dataset import dataset_sha256
+
+    doc = _read(run / "eval" / f"{method}.json")
+    if doc is None or doc.get("method") != method or not doc.get("trainings"):
+        return False
+    tr = doc["trainings"]
+    if len(tr) != trainings or any(len(t.get("returns", [])) != episodes for t in tr):
+        return False
+    try:
+        sha = dataset_sha256(run / "dataset")
+    except (OSError, ValueError):
+        return False
+    if any((t.get("prototype_set") or {}).get("dataset", {}).get("sha256", sha) != sha for t in tr):
+        return False
+    if method in ("ppa", "ppa-stable"):
+        disc = _read(run / "discovery" / "config.json") or {}
+        return doc.get("discovery") == disc.get("config")
+    return True
+
+
+def quality_gaps(docs: Path, slug: str) -> list[str]:
+    """What ``docs/quality/<slug>.json`` lacks of the issue's "must show" (empty: nothing)."""
+    q = _read(docs / "quality" / f"{slug}.json")
+    if q is None:
+        return ["no quality JSON"]
+    gaps = []
+    ppa = _read(docs / "runs" / slug / "eval" / "ppa.json") or {}
+    want = {t["prototype_set"]["dataset"]["sha256"] for t in ppa.get("trainings", [])
+            if t.get("prototype_set")}
+    have = (q.get("dataset") or {}).get("sha256")
+    if not have or {have} != want:
+        gaps.append("not the tables' dataset")
+    if q.get("clean_tree") is not True:
+        gaps.append("not from a clean tree")
+    if int((q.get("random_draws") or {}).get("draws", 1)) < MIN_DRAWS:
+        gaps.append(f"fewer than {MIN_DRAWS} random draws")
+    seeds = ((q.get("sources") or {}).get("ppa") or {}).get("stability", {}).get("seeds", 0)
+    if int(seeds) < MIN_STABILITY_SEEDS:
+        gaps.append(f"ppa stability over {seeds} seeds (< {MIN_STABILITY_SEEDS})")
+    if "ppa-stable" not in (q.get("sources") or {}):
+        gaps.append("no ppa-stable source")
+    return gaps
+
+
+def report(docs: Path, runs: Path) -> dict[str, Any]:
+    """Per env: each method's committed protocol and stored trainings, seeds, quality gaps."""
+    out: dict[str, Any] = {}
+    for env in sorted(p for p in (docs / "runs").iterdir() if (p / "eval").is_dir()):
+        slug, run = env.name, runs / env.name
+        cells = {}
+        for m in methods_for(slug):
+            c = committed(env, m)
+            cells[m] = {"committed": None if c is None else f"{c[0]} × {c[1]}",
+                        "full": c == FULL_PROTOCOL, "stored": stored(run, m)}
+        out[slug] = {"run": str(run), "run_exists": run.is_dir(), "cells": cells,
+                     "discovery_seeds": seeds_cached(run) if run.is_dir() else 0,
+                     "quality_gaps": quality_gaps(docs, slug)}
+    return out
+
+
+def render(rep: dict[str, Any]) -> str:
+    """The report as text: a line per env and method, then what is left in all."""
+    lines, left = [], 0
+    for slug, e in rep.items():
+        where = e["run"] if e["run_exists"] else f"{e['run']} (not made yet)"
+        lines.append(f"{slug}  run {where}, discovery seeds cached {e['discovery_seeds']}")
+        for m, c in e["cells"].items():
+            need = SEEDS_NEEDED.get(m)
+            seeds = f", needs seeds 0..{need - 1}" if need and not c["full"] else ""
+            state = "done" if c["full"] else f"{c['stored']}/5 trainings stored at 30 episodes{seeds}"
+            left += not c["full"]
+            lines.append(f"  {m:<11} committed {c['committed'] or '-':<7} {state}")
+        gaps = e["quality_gaps"]
+        left += bool(gaps)
+        lines.append(f"  quality     {'done' if not gaps else '; '.join(gaps)}")
+    lines.append(f"{left} item(s) left" if left else "nothing left")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m core.bench.backlog", description=__doc__.splitlines()[0])
+    ap.add_argument("--docs", type=Path, default=Path("docs"), help="holds runs/ and quality/")
+    ap.add_argument("--runs", type=Path, default=Path("runs/tables"),
+                    help="where docs/backlog.sh keeps each env's run")
+    ap.add_argument("--json", action="store_true", help="print the report as JSON")
+    ap.add_argument("--finished", nargs=4, metavar=("RUN", "METHOD", "TRAININGS", "EPISODES"),
+                    help="exit 0 when RUN/eval/METHOD.json is already that evaluation, else 1")
+    args = ap.parse_args(argv)
+    if args.finished:
+        run, method, t, e = args.finished
+        try:
+            t_n, e_n = int(t), int(e)
+        except ValueError:
+            print(f"error: --finished TRAININGS and EPISODES must be integers, got {t!r} {e!r}",
+                  file=sys.stderr)
+            return 2
+        return 0 if finished(Path(run), method, t_n, e_n) else 1
+    if not (args.docs / "runs").is_dir():
+        print(f"error: {args.docs}/runs is not a folder (expected the tables' stored results)",
+              file=sys.stderr)
+        return 2
+    rep = report(args.docs, args.runs)
+    print(json.dumps(rep, indent=2) if args.json else render(rep))
+    done = all(c["full"] for e in rep.values() for c in e["cells"].values()) and not any(
+        e["quality_gaps"] for e in rep.values())
+    return 0 if done else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

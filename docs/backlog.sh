@@ -1,0 +1,77 @@
+#!/usr/bin/env bash
+# Everything the trust issue's tables still need, in two lanes, resumable (issue #25).
+#
+#   nohup bash docs/backlog.sh > runs/tables/logs/backlog.log 2>&1 &
+#   python -m core.bench.backlog            # what is done, what is left (reads docs/ and runs/)
+#
+# Each env's run is runs/tables/<slug> (PPA_RUNS of docs/reproduce.sh), apart from the runs/<env>
+# of `ppa explore`, whose own collect would overwrite a tables' dataset of another size. Per env
+# it runs `docs/reproduce.sh ENV STEPS 5 30 METHODS...` with PPA_REUSE_DISCOVERY=1: the tables'
+# dataset (sha256-checked) and seed-0 discovery, every method at 5 trainings x 30 episodes, PPA
+# with discovery seed t for training t and ppa-stable with seeds 3t..3t+2 (all cached in
+# RUN/discovery_seeds/), then copies the env's eval JSONs into docs/runs/<slug>. Finished
+# trainings are kept (RUN/eval/<method>.parts/), so a killed backlog restarts where it stopped;
+# a method already done costs one read.
+#
+# Two lanes run side by side, one CPU thread each (the machine has two cores); an env is locked
+# (runs/tables/locks/<slug>.lock) so two backlogs never work on one run, and a lane waits while
+# a docs/reproduce.sh started by hand works on that env. Once every env is done it measures
+# quality on the same runs (docs/quality.sh: refuses a dirty tree) and regenerates
+# docs/results.md, docs/results.csv and the README's summary.
+#
+# BACKLOG_LANE1 / BACKLOG_LANE2 (space-separated env ids) change the lanes; BACKLOG_QUALITY=0
+# skips the quality step.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+export PPA_RUNS=${PPA_RUNS:-runs/tables}
+export MUJOCO_GL=${MUJOCO_GL:-egl}
+lane1=${BACKLOG_LANE1:-CarRacing-v3 ALE/Pong-v5 LunarLander-v3 CartPole-v1}
+lane2=${BACKLOG_LANE2:-HumanoidStandup-v5 BipedalWalker-v3 Acrobot-v1}
+mkdir -p "$PPA_RUNS/locks" "$PPA_RUNS/logs"
+
+steps() { [ "$1" = CarRacing-v3 ] && echo 10000 || echo 20000; }
+methods() {  # VIPER needs the observations, which the pixel envs' datasets do not keep
+  case $1 in
+    CarRacing-v3|ALE/Pong-v5) echo blackbox ppa ppa-stable heuristic kmeans learned random ;;
+    *) echo blackbox ppa ppa-stable heuristic kmeans learned random viper ;;
+  esac
+}
+
+one_env() {
+  local env_id=$1 slug=${1//\//-}
+  while pgrep -f "docs/reproduce.sh $env_id " >/dev/null; do sleep 60; done
+  # shellcheck disable=SC2046
+  flock "$PPA_RUNS/locks/$slug.lock" env PPA_REUSE_DISCOVERY=1 \
+      bash docs/reproduce.sh "$env_id" "$(steps "$env_id")" 5 30 $(methods "$env_id")
+}
+
+lane() {
+  local name=$1 status=0
+  shift
+  for env_id in "$@"; do
+    echo "$(date -u +%FT%TZ) $name: $env_id"
+    if one_env "$env_id" > "$PPA_RUNS/logs/${env_id//\//-}.log" 2>&1; then
+      echo "$(date -u +%FT%TZ) $name: $env_id done"
+    else
+      echo "$(date -u +%FT%TZ) $name: $env_id FAILED (see $PPA_RUNS/logs/${env_id//\//-}.log)"
+      status=1
+    fi
+  done
+  return $status
+}
+
+# shellcheck disable=SC2086
+lane lane1 $lane1 & p1=$!
+# shellcheck disable=SC2086
+lane lane2 $lane2 & p2=$!
+ok=0
+wait $p1 || ok=1
+wait $p2 || ok=1
+if [ $ok != 0 ]; then
+  echo "backlog: an env failed (above); quality and the docs wait for it" >&2
+  exit 1
+fi
+if [ "${BACKLOG_QUALITY:-1}" = 1 ]; then
+  QUALITY_RUNS=$PPA_RUNS bash docs/quality.sh || exit 1
+fi
+python -m core.bench.results_doc && echo "backlog: docs/results.md, docs/results.csv and README regenerated"

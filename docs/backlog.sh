@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Everything the trust issue's tables still need, in two lanes, resumable (issue #25).
+# Everything the trust issue's tables still need, then the ablations, in two lanes, resumable
+# (issues #25, #30).
 #
 #   nohup bash docs/backlog.sh > runs/tables/logs/backlog.log 2>&1 &
 #   python -m core.bench.backlog            # what is done, what is left (reads docs/ and runs/)
@@ -19,8 +20,13 @@
 # quality on the same runs (docs/quality.sh: refuses a dirty tree) and regenerates
 # docs/results.md, docs/results.csv and the README's summary.
 #
+# Then the ablations (issue #30): docs/ablate.sh on runs/tables/LunarLander-v3 and
+# runs/tables/BipedalWalker-v3 side by side (the same runs, split and fill rule as the tables),
+# each point copied to docs/ablation/<env>/<param>/ as it is stored, and docs/ablations.md
+# regenerated when both are done.
+#
 # BACKLOG_LANE1 / BACKLOG_LANE2 (space-separated env ids) change the lanes; BACKLOG_QUALITY=0
-# skips the quality step.
+# skips the quality step, BACKLOG_ABLATE=0 the ablations.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 export PPA_RUNS=${PPA_RUNS:-runs/tables}
@@ -75,3 +81,20 @@ if [ "${BACKLOG_QUALITY:-1}" = 1 ]; then
   QUALITY_RUNS=$PPA_RUNS bash docs/quality.sh || exit 1
 fi
 python -m core.bench.results_doc && echo "backlog: docs/results.md, docs/results.csv and README regenerated"
+[ "${BACKLOG_ABLATE:-1}" = 1 ] || exit 0
+
+ablate() {  # one env's nine sweeps; its points copied into docs/ablation/<short>/<param>/
+  local slug=$1 short=$2 run=$PPA_RUNS/$1
+  flock "$PPA_RUNS/locks/$slug.lock" bash docs/ablate.sh "$run" || return 1
+  for d in "$run"/ablate/*/; do
+    mkdir -p "docs/ablation/$short/$(basename "$d")"
+    cp "$d"/*=*.json "docs/ablation/$short/$(basename "$d")/"
+  done
+}
+ablate LunarLander-v3 lunarlander > "$PPA_RUNS/logs/ablate-lunarlander.log" 2>&1 & a1=$!
+ablate BipedalWalker-v3 bipedalwalker > "$PPA_RUNS/logs/ablate-bipedalwalker.log" 2>&1 & a2=$!
+ok=0
+wait $a1 || ok=1
+wait $a2 || ok=1
+[ $ok = 0 ] || { echo "backlog: an ablation failed (see $PPA_RUNS/logs/ablate-*.log)" >&2; exit 1; }
+python -m core.bench.ablations_doc && echo "backlog: docs/ablations.md regenerated"

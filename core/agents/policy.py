@@ -33,9 +33,6 @@ module's output itself.
 from __future__ import annotations
 
 import dataclasses
-import json
-import warnings
-import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -45,25 +42,22 @@ import torch
 from torch import nn
 
 from core.agents.envs import make_lean_vec_env, make_vec_env, resolve_env_id
-from core.agents.gym_compat import GymAlias, load_pickle
+from core.agents.gym_compat import load_pickle
 from core.agents.numpy_mlp import NumpyMLP, compile_mlp
+from core.agents.sb3_files import (  # noqa: F401 - ALGOS .. sb3_files re-exported
+    ALGOS,
+    CONTRIB,
+    RECURRENT,
+    SUPPORTED,
+    find_files,
+    load_sb3,
+    sb3_algo_of_zip,
+    sb3_files,
+    wrappers_from_zoo,
+)
 from core.agents.transforms import BOUNDED, PostHead
 from core.errors import PolicyError
 from core.types import WrapperSpec
-
-ALGOS = ("ppo", "a2c", "dqn", "sac", "td3")
-#: sb3-contrib's (``pip install sb3-contrib``): algo name -> class name
-CONTRIB = {"qrdqn": "QRDQN", "tqc": "TQC", "trpo": "TRPO", "maskableppo": "MaskablePPO",
-           "ars": "ARS", "crossq": "CrossQ"}
-SUPPORTED = ("PPO, A2C, DQN, SAC, TD3 and sb3-contrib's QR-DQN, TQC, TRPO, MaskablePPO, ARS, "
-             "CrossQ")
-RECURRENT = ("RecurrentPPO is not supported: its LSTM state makes the action depend on the past "
-             "observations, not on the observation alone, so no f_enc(s) exists; supported: "
-             f"{SUPPORTED}")
-# an sb3-contrib zip's policy module -> its algo (TRPO's policy is SB3's own ActorCriticPolicy)
-_CONTRIB_MODULES = {"sb3_contrib.qrdqn.": "qrdqn", "sb3_contrib.tqc.": "tqc",
-                    "sb3_contrib.ars.": "ars", "sb3_contrib.crossq.": "crossq",
-                    "sb3_contrib.common.maskable.": "maskableppo"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -407,142 +401,6 @@ class PolicyAdapter:
 
 # -- loading ---------------------------------------------------------------------------------
 
-def sb3_algo_of_zip(path: Path) -> str:
-    """Which SB3 algorithm saved ``path`` (read from the zip's ``data`` JSON)."""
-    try:
-        with zipfile.ZipFile(path) as zf:
-            data = json.loads(zf.read("data"))
-    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, OSError) as e:
-        raise PolicyError(f"{path} is not a Stable-Baselines3 zip ({e})") from e
-    module = str(data.get("policy_class", {}).get("__module__", ""))
-    for algo in ALGOS:
-        if f".{algo}." in module:
-            return algo
-    for prefix, algo in _CONTRIB_MODULES.items():
-        if module.startswith(prefix):
-            return algo
-    if module.startswith("sb3_contrib.common.recurrent."):
-        raise PolicyError(f"{path}: {RECURRENT}")
-    if module.endswith("common.policies"):  # ActorCriticPolicy: PPO, A2C or TRPO
-        if "cg_max_steps" in data:
-            return "trpo"
-        return "ppo" if "n_epochs" in data or "clip_range" in data else "a2c"
-    raise PolicyError(f"{path}: cannot tell the SB3 algorithm from policy module {module!r}; "
-                      f"supported: {SUPPORTED}")
-
-
-def _algo_class(algo: str, path: Path):
-    """The SB3 or sb3-contrib class of ``algo``."""
-    if algo not in CONTRIB:
-        import stable_baselines3 as sb3
-
-        return getattr(sb3, algo.upper())
-    try:
-        import sb3_contrib
-    except ImportError as e:
-        raise PolicyError(f"{path} was saved by sb3-contrib's {CONTRIB[algo]}: pip install "
-                          "sb3-contrib (or ppa-viewer[contrib])") from e
-    return getattr(sb3_contrib, CONTRIB[algo])
-
-
-_GymAlias = GymAlias  # the old name
-
-
-def load_sb3(path: Path):
-    """Load an SB3 zip on CPU, tolerating agents saved by older zoo releases."""
-    algo = sb3_algo_of_zip(path)
-    cls = _algo_class(algo, path)
-    custom = {"learning_rate": 0.0, "lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.0,
-              "exploration_schedule": lambda _: 0.0}
-    with GymAlias(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            model = cls.load(path, device="cpu", custom_objects=custom)
-        except Exception as e:
-            raise PolicyError(f"cannot load SB3 {cls.__name__} from {path}: {e}") from e
-    return algo, model
-
-
-def _zoo_yaml_loader():
-    """yaml's safe loader plus the one Python tag rl-zoo writes: ``!!python/object/apply:
-    collections.OrderedDict`` over a list of pairs, built as an OrderedDict (no other tag)."""
-    from collections import OrderedDict
-
-    import yaml
-
-    class ZooLoader(yaml.SafeLoader):
-        pass
-
-    def ordered_dict(loader, node):
-        return OrderedDict(*loader.construct_sequence(node, deep=True))
-
-    ZooLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict",
-                              ordered_dict)
-    return ZooLoader
-
-
-def _zoo_config(cfg_path: Path) -> dict:
-    import yaml
-
-    try:
-        raw = yaml.load(cfg_path.read_text(), Loader=_zoo_yaml_loader())
-    except (yaml.YAMLError, OSError, UnicodeDecodeError, TypeError, ValueError) as e:
-        raise PolicyError(f"cannot read zoo config {cfg_path}: {' '.join(str(e).split())}") from e
-    if isinstance(raw, list):  # OrderedDict dumped as a list of pairs
-        try:
-            raw = dict(raw)
-        except (TypeError, ValueError) as e:
-            raise PolicyError(f"zoo config {cfg_path} is not a mapping ({e})") from e
-    if not isinstance(raw, dict | None):
-        raise PolicyError(f"zoo config {cfg_path} is not a mapping")
-    return dict(raw or {})
-
-
-def _wrappers_from_zoo(cfg: dict, env_id: str) -> WrapperSpec:
-    wrapper = str(cfg.get("env_wrapper", ""))
-    atari = "AtariWrapper" in wrapper or "NoFrameskip" in env_id or env_id.startswith("ALE/")
-    frame_stack = int(cfg.get("frame_stack", 4 if atari else 1) or 1)
-    return WrapperSpec(atari=atari, frame_stack=frame_stack)
-
-
-def _sb3_zip(path: Path) -> Path:
-    """The SB3 zip a file or directory names (a directory: ``model.zip``, else its only zip)."""
-    if not path.is_dir():
-        return path
-    if (path / "model.zip").exists():
-        return path / "model.zip"
-    zips = sorted(path.glob("*.zip"))
-    if not zips:
-        raise PolicyError(f"no SB3 .zip policy in directory {path}")
-    if len(zips) > 1:
-        raise PolicyError(f"several .zip files in {path}: {[z.name for z in zips]}; name one")
-    return zips[0]
-
-
-def sb3_files(path: str | Path) -> list[Path]:
-    """Every file loading the SB3 agent at ``path`` may read, present or not: the zip, its
-    model card, VecNormalize statistics (beside it or in the zoo's ``<stem>/``) and zoo config.
-    :mod:`core.agents.trust` fingerprints exactly these."""
-    zpath = _sb3_zip(Path(path))
-    stem_dir = zpath.with_suffix("")  # zoo: <Env>.zip beside <Env>/
-    return [zpath, zpath.with_name("model_card.json"), zpath.with_name("vecnormalize.pkl"),
-            stem_dir / "vecnormalize.pkl", stem_dir / "config.yml"]
-
-
-def _find_files(path: Path) -> tuple[Path, Path | None, dict, dict]:
-    """Locate ``(zip, vecnormalize, model_card, zoo_config)`` for a file or directory."""
-    zpath, card_path, *vns, cfg_path = sb3_files(path)
-    try:
-        card = json.loads(card_path.read_text()) if card_path.exists() else {}
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise PolicyError(f"cannot read model card {card_path}: {e}") from e
-    if not isinstance(card, dict):
-        raise PolicyError(f"model card {card_path} is not a JSON object")
-    vn = next((cand for cand in vns if cand.exists()), None)
-    cfg = _zoo_config(cfg_path) if cfg_path.exists() else {}
-    return zpath, vn, card, cfg
-
-
 def load_policy(path: str | Path, env_id: str | None = None, head: str | None = None,
                 batchnorm_train: bool | None = None, fallback_env: str | None = None,
                 output_index: int | None = None) -> PolicyAdapter:
@@ -576,7 +434,7 @@ def load_policy(path: str | Path, env_id: str | None = None, head: str | None = 
     if head is not None or batchnorm_train or output_index is not None:
         raise PolicyError(f"--head, --batchnorm-train and --output-index apply to plain torch "
                           f"modules and factories; {path} is a Stable-Baselines3 agent")
-    zpath, vn_path, card, cfg = _find_files(path)
+    zpath, vn_path, card, cfg = find_files(path)
     if not zpath.exists():
         raise PolicyError(f"policy file {zpath} does not exist")
     algo, model = load_sb3(zpath)
@@ -589,7 +447,7 @@ def load_policy(path: str | Path, env_id: str | None = None, head: str | None = 
     if "wrappers" in card:
         wrappers = WrapperSpec.from_dict(card["wrappers"])
     else:
-        wrappers = _wrappers_from_zoo(cfg, trained_env)
+        wrappers = wrappers_from_zoo(cfg, trained_env)
     normalizer = ObsNormalizer.load(vn_path) if vn_path is not None else None
     split = split_sb3(model)
     policy = model.policy

@@ -82,7 +82,7 @@ def module_files(target: str) -> list[Path] | None:
 def policy_files(spec: str) -> list[Path]:
     """Every file loading ``spec`` may read, present or not (a file that appears later is a
     change too): an SB3 agent's zip, model card, VecNormalize statistics and zoo config
-    (:func:`core.agents.policy.sb3_files`), a ``.pt`` file, a factory's source. Empty when
+    (:func:`core.agents.sb3_files.sb3_files`), a ``.pt`` file, a factory's source. Empty when
     ``spec`` names nothing loadable."""
     from core.agents.factory import is_factory_spec
 
@@ -96,7 +96,7 @@ def policy_files(spec: str) -> list[Path]:
         return []
     if path.is_file() and path.suffix in (".pt", ".pth", ".ts", ".jit"):
         return [path]
-    from core.agents.policy import sb3_files
+    from core.agents.sb3_files import sb3_files
     from core.errors import PolicyError
 
     try:

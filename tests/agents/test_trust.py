@@ -145,7 +145,8 @@ def test_a_trusted_policy_refuses_side_files_that_appear_after_collect(tmp_path,
 
 def test_zoo_yaml_is_read_safely_even_when_the_user_names_the_policy(tmp_path):
     """Only the zoo's OrderedDict tag is built; ``os.system`` and the like are refused unrun."""
-    from core.agents.policy import _zoo_config, load_policy
+    from core.agents.policy import load_policy
+    from core.agents.sb3_files import zoo_config as _zoo_config
     from core.errors import PolicyError
 
     mine = tmp_path / "zoo"

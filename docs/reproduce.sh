@@ -11,10 +11,13 @@
 # Only the methods named are evaluated and copied: the other eval JSONs in docs/runs/<slug>
 # stay as they are. A method whose RUN/eval/METHOD.json already is TRAININGS x EPISODES on the
 # run's dataset (and discovery) is not re-run (python -m core.bench.backlog --finished: `ppa
-# evaluate` drops its stored trainings once done). PPA_REUSE_DISCOVERY=1 installs docs/runs/<slug>/discovery (the tables'
-# seed-0 discovery: config and prototypes) into a new run whose dataset has the very sha256
-# the committed evaluations record, instead of refitting it; PPA's trainings 1.. still fit their
-# own discovery seeds (cached in runs/<slug>/discovery_seeds/, so a stopped run resumes).
+# evaluate` drops its stored trainings once done). PPA_REUSE_DISCOVERY=1 installs
+# docs/runs/<slug>/discovery (the tables' seed-0 discovery: config and prototypes) into a new
+# run whose dataset has the very sha256 the committed evaluations record, instead of refitting
+# it; PPA's trainings 1.. still fit their
+# own discovery seeds (cached in runs/<slug>/discovery_seeds/, so a stopped run resumes), and
+# a seed-0 refit, checked to give the very same prototypes, supplies the model files docs/
+# does not keep (h_theta, embedding: ppa quality's measures in h_theta).
 # PPA_NOFILL=1 also evaluates PPA with --fill-missing none (into docs/runs/<slug>/nofill/).
 # PPA_BACKEND=ray runs every PW-Net training and its episodes as a Ray task (docs/ray.md);
 # PPA_ADDRESS=HEAD:6379 (or auto) joins a running cluster. Finished trainings are kept, so a
@@ -36,6 +39,15 @@ docs=docs/runs/$slug
     --steps "$steps" --seed 0 --no-frames --no-progress
 if [ ! -f "$run/discovery/prototypes.json" ] && [ "${PPA_REUSE_DISCOVERY:-0}" = 1 ]; then
   python -m core.bench.tables_check "$run" "$docs" --install-discovery
+fi
+if [ "${PPA_REUSE_DISCOVERY:-0}" = 1 ] && [ ! -f "$run/discovery/embedding.npy" ]; then
+  # docs/ keeps the discovery's summary only: refit seed 0 (deterministic) for its h_theta
+  refit=$run-refit0
+  mkdir -p "$refit" && ln -sfn "../$slug/dataset" "$refit/dataset"
+  [ -f "$refit/discovery/prototypes.json" ] || ppa discover "$refit" --seed 0 --no-progress
+  if python -m core.bench.tables_check "$run" "$docs" --adopt "$refit"; then rm -rf "$refit"
+  else echo "reproduce.sh: WARNING: the refit is not the tables' discovery; no h_theta measures" >&2
+  fi
 fi
 [ -f "$run/discovery/prototypes.json" ] || ppa discover "$run" --seed 0 --no-progress
 for m in "${methods[@]}"; do  # a method already evaluated so on this dataset is kept

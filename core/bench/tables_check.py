@@ -7,6 +7,13 @@ discovery's ``config.json`` and ``prototypes.json``. ::
     python -m core.bench.tables_check RUN TABLES                      # the dataset
     python -m core.bench.tables_check RUN TABLES --discovery          # and the discovery
     python -m core.bench.tables_check RUN TABLES --install-discovery  # copy the tables' discovery in
+    python -m core.bench.tables_check RUN TABLES --adopt REFIT        # and a refit's model files
+
+``--install-discovery`` copies only what ``docs/runs/<slug>/discovery`` keeps (config, history,
+prototypes); ``--adopt REFIT`` then takes the model files (``h_theta.pt``, ``embedding.npy``,
+patches, proxies) from ``REFIT/discovery``, a seed-0 refit on the same dataset, once its
+prototypes and config are the tables' (discovery is deterministic: a refit at another thread
+count gives the same bytes), so that measures in h_theta (``ppa quality``'s (a'), (d')) can be taken.
 
 Exits 1 with one line when the run is not the tables'.
 """
@@ -23,6 +30,8 @@ from pathlib import Path
 from core.errors import PPAError
 
 DISCOVERY_FILES = ("config.json", "history.csv", "prototypes.json")
+#: What ``ppa discover`` writes beside the summary, taken from a matching refit (``--adopt``).
+MODEL_FILES = ("h_theta.pt", "embedding.npy", "patches.npz", "proxies.npz")
 
 
 def tables_dataset(tables: Path) -> set[str]:
@@ -44,7 +53,7 @@ def check_dataset(run: Path, tables: Path) -> str:
 
 
 #: Keys of ``discovery/config.json`` that a refit measures rather than chooses.
-MEASURED = ("wall_time_s",)
+MEASURED = ("wall_time_s", "threads")
 
 
 def _settings(path: Path) -> dict:
@@ -78,10 +87,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--discovery", action="store_true", help="check the discovery too")
     ap.add_argument("--install-discovery", action="store_true",
                     help="copy the tables' discovery summary into the run (dataset checked first)")
+    ap.add_argument("--adopt", type=Path, metavar="REFIT",
+                    help="copy the model files of REFIT/discovery (a seed-0 refit on the same "
+                         "dataset) into the run, once REFIT's discovery is checked to be the tables'")
     args = ap.parse_args(argv)
     try:
         sha = check_dataset(args.run, args.tables)
-        if args.install_discovery:
+        if args.adopt is not None:
+            check_discovery(args.adopt, args.tables)
+            missing = [n for n in MODEL_FILES if not (args.adopt / "discovery" / n).is_file()]
+            if missing:
+                raise PPAError(f"{args.adopt}/discovery lacks {', '.join(missing)}")
+            (args.run / "discovery").mkdir(parents=True, exist_ok=True)
+            for name in MODEL_FILES:
+                tmp = args.run / "discovery" / f".{name}.tmp"
+                shutil.copy(args.adopt / "discovery" / name, tmp)
+                tmp.replace(args.run / "discovery" / name)
+            print(f"adopted {args.adopt}/discovery's model files (the tables' prototypes, refitted)")
+        elif args.install_discovery:
             (args.run / "discovery").mkdir(parents=True, exist_ok=True)
             for name in DISCOVERY_FILES:
                 shutil.copy(args.tables / "discovery" / name, args.run / "discovery" / name)

@@ -57,3 +57,48 @@ def test_an_unreadable_config_is_one_clear_error(run):
     (run / "discovery" / "config.json").write_text("{not json")
     with pytest.raises(PPAError, match="not a readable discovery config"):
         check_discovery(run, DOCS)
+
+
+def _refit(tmp_path, protos_edit=None):
+    r = tmp_path / "refit"
+    (r / "discovery").mkdir(parents=True)
+    for name in ("config.json", "prototypes.json"):
+        shutil.copy(DOCS / "discovery" / name, r / "discovery" / name)
+    _edit(r / "discovery" / "config.json", threads={"torch": 7}, wall_time_s=1.0)  # measured only
+    for name in ("h_theta.pt", "embedding.npy", "patches.npz", "proxies.npz"):
+        (r / "discovery" / name).write_bytes(name.encode())
+    if protos_edit:
+        path = r / "discovery" / "prototypes.json"
+        recs = json.loads(path.read_text())
+        protos_edit(recs)
+        path.write_text(json.dumps(recs))
+    return r
+
+
+@pytest.fixture
+def tables_run(tmp_path, monkeypatch):
+    """A run whose dataset the tables record (its sha256 patched in) and a copy of the tables."""
+    import core.bench.tables_check as tc
+
+    run = tmp_path / "run"
+    (run / "discovery").mkdir(parents=True)
+    monkeypatch.setattr(tc, "check_dataset", lambda r, t: "f" * 64)
+    return run
+
+
+def test_adopt_takes_a_matching_refits_model_files(tables_run, tmp_path):
+    from core.bench.tables_check import main
+
+    refit = _refit(tmp_path)
+    assert main([str(tables_run), str(DOCS), "--adopt", str(refit)]) == 0
+    assert (tables_run / "discovery" / "h_theta.pt").read_bytes() == b"h_theta.pt"
+    assert not list((tables_run / "discovery").glob(".*.tmp"))
+
+
+def test_adopt_refuses_a_refit_with_other_prototypes(tables_run, tmp_path, capsys):
+    from core.bench.tables_check import main
+
+    refit = _refit(tmp_path, protos_edit=lambda recs: recs[0].update(index=recs[0]["index"] + 1))
+    assert main([str(tables_run), str(DOCS), "--adopt", str(refit)]) == 1
+    assert "prototypes.json differs" in capsys.readouterr().err
+    assert not (tables_run / "discovery" / "h_theta.pt").exists()

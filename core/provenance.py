@@ -19,15 +19,25 @@ PACKAGES = ("torch", "numpy", "gymnasium", "stable-baselines3", "scikit-learn", 
             "numba", "viser")
 
 
+#: Tracked paths that hold results and the docs generated from them, not code: a change there
+#: does not make the code that measures a number differ from its commit, so ``dirty`` ignores
+#: it (the background backlog copies finished results into docs/ while later ones are measured).
+#: ``docs/quality.sh`` checks the tree with the same list (a test compares them).
+RESULT_PATHS = ("README.md", "docs/runs", "docs/quality", "docs/ablation", "docs/img",
+                "docs/results.md", "docs/results.csv", "docs/quality.md", "docs/ablations.md")
+
+
 @lru_cache(maxsize=1)
 def code_version() -> dict[str, Any]:
-    """``{"commit", "dirty"}`` of this checkout (``None`` outside a git checkout)."""
+    """``{"commit", "dirty", "dirty_ignores"}`` of this checkout (``None`` outside a git
+    checkout): ``dirty`` when a tracked file outside :data:`RESULT_PATHS` differs from the commit."""
     try:
         commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
                                 text=True, timeout=5, check=True).stdout.strip()
-        status = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+        status = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no",
+                                 "--", ".", *(f":(exclude){p}" for p in RESULT_PATHS)],
                                 capture_output=True, text=True, timeout=5, check=True).stdout
-        return {"commit": commit, "dirty": bool(status.strip())}
+        return {"commit": commit, "dirty": bool(status.strip()), "dirty_ignores": list(RESULT_PATHS)}
     except (OSError, subprocess.SubprocessError):
         return {"commit": None, "dirty": None}
 

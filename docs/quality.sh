@@ -13,7 +13,8 @@
 # renders docs/quality.md.
 #
 # It refuses, before measuring anything:
-#   - a dirty tree (tracked files changed): every JSON records the commit it was measured at.
+#   - a dirty tree (tracked files changed, results and generated docs aside): every JSON
+#     records the commit it was measured at.
 #     QUALITY_ALLOW_DIRTY=1 measures anyway; the JSONs then record "clean_tree": false and
 #     docs/quality.md prints "DIRTY tree" in the line above each table;
 #   - a run that is missing (make it with docs/reproduce.sh ENV);
@@ -27,11 +28,15 @@ runs=${QUALITY_RUNS:-runs}
 docs=${QUALITY_DOCS:-docs}
 [ $# -gt 0 ] || set -- CartPole-v1 Acrobot-v1 LunarLander-v3 BipedalWalker-v3 HumanoidStandup-v5 \
                        ALE/Pong-v5 CarRacing-v3
-if [ -n "$(git status --porcelain --untracked-files=no)" ]; then
+# results and the docs made from them are not code (core.provenance.RESULT_PATHS, the same list)
+results=(README.md docs/runs docs/quality docs/ablation docs/img docs/results.md docs/results.csv
+         docs/quality.md docs/ablations.md)
+code=(-- . "${results[@]/#/:(exclude)}")
+if [ -n "$(git status --porcelain --untracked-files=no "${code[@]}")" ]; then
   if [ "${QUALITY_ALLOW_DIRTY:-0}" = 1 ]; then
     echo "docs/quality.sh: WARNING: the tree is dirty; every JSON records clean_tree false" >&2
   else
-    git status --short --untracked-files=no >&2
+    git status --short --untracked-files=no "${code[@]}" >&2
     echo "docs/quality.sh: the tree is dirty (above): commit first, or QUALITY_ALLOW_DIRTY=1" >&2
     exit 1
   fi

@@ -346,7 +346,8 @@ def readme_summary(runs: Path) -> str:
     """The README's one-paragraph summary of the tables, every number from ``runs``.
 
     Per env: PPA's reward relative to the black box's (``gap``), and where random prototypes
-    fall more than one SE below PPA.
+    fall more than one SE below PPA, judged only on envs whose two cells are at the full
+    protocol (the others are named as not yet judged).
     """
     envs = load_envs(runs)
     parts = []
@@ -355,14 +356,20 @@ def readme_summary(runs: Path) -> str:
         if p is not None and b is not None:
             g = gap(p, b)
             parts.append(f"{e.name} {g:+.1f} %" + (" (no variation)" if p.constant and b.constant else ""))
-    lose = [e.name for e in envs if e.m("random") is not None and e.m("ppa") is not None
-            and z(e.m("random"), e.m("ppa")) <= -1]
-    keep = [e.name for e in envs if e.m("random") is not None and e.name not in lose]
+    # an SE verdict only where both cells are at the full protocol (2 trainings: one d.o.f.)
+    judged = [e for e in envs if e.m("random") is not None and e.m("ppa") is not None
+              and e.m("random").full and e.m("ppa").full]
+    short = [e.name for e in envs if e.m("random") is not None and e not in judged]
+    lose = [e.name for e in judged if z(e.m("random"), e.m("ppa")) <= -1]
+    keep = [e.name for e in judged if e.name not in lose]
     text = ("In short, PPA's reward against the black box's: " + ", ".join(parts) + ". "
-            f"Random prototypes score within one SE of PPA or above it on {len(keep)} of "
-            f"{len(keep) + len(lose)} envs" + (f" and more than one SE below it on {', '.join(lose)}" if lose else "")
+            f"Random prototypes score within one SE of PPA or above it on {len(keep)} of the "
+            f"{len(judged)} envs at {FULL_PROTOCOL[0]} × {FULL_PROTOCOL[1]}"
+            + (f" and more than one SE below it on {', '.join(lose)}" if lose else "")
             + ": reward alone cannot tell good prototypes from random ones (docs/quality.md "
-            "measures explanation quality).")
+            "measures explanation quality)."
+            + (" Not yet judged (fewer trainings, "
+               f"marked † in the tables): {', '.join(short)}." if short else ""))
     return f"{README_BEGIN}\n{text}\n{README_END}"
 
 

@@ -162,3 +162,20 @@ def test_command_writes_every_file(tmp_path, capsys, monkeypatch):
     assert main(["--runs", str(tmp_path), "--out", str(tmp_path / "no.md"), "--readme", "",
                  "--csv", ""]) == 1
     assert "no <env>/eval" in capsys.readouterr().err and not (tmp_path / "no.md").exists()
+
+
+def test_readme_summary_draws_no_se_verdict_from_short_cells():
+    """Issue #25: an env whose PPA or random cell has fewer than 5 x 30 is named 'not yet
+    judged', never counted among the envs where random is within or below one SE."""
+    from core.bench.results_doc import load_envs
+
+    text = readme_summary(DOCS / "runs")
+    envs = load_envs(DOCS / "runs")
+    short = [e.name for e in envs if e.m("random") and not (e.m("random").full and e.m("ppa").full)]
+    below = re.search(r"more than one SE below it on ([^:]+):", text)
+    for name in (below.group(1).split(", ") if below else []):
+        assert name not in short, f"{name} is judged from fewer than 5 x 30"
+    if short:
+        assert "Not yet judged" in text and all(n in text.split("Not yet judged")[1] for n in short)
+    n_judged = int(re.search(r"of the (\d+) envs at 5 × 30", text).group(1))
+    assert n_judged == len([e for e in envs if e.m("random")]) - len(short)

@@ -16,9 +16,11 @@
 #
 # Two lanes run side by side, one CPU thread each (the machine has two cores); an env is locked
 # (runs/tables/locks/<slug>.lock) so two backlogs never work on one run, and a lane waits while
-# a docs/reproduce.sh started by hand works on that env. Once every env is done it measures
-# quality on the same runs (docs/quality.sh: refuses a dirty tree) and regenerates
-# docs/results.md, docs/results.csv and the README's summary.
+# a docs/reproduce.sh started by hand works on that env. Each env's quality is measured on the
+# same run as soon as its evaluations are done (docs/quality.sh ENV: it refuses a tree whose
+# code differs from the commit, and copies the JSON into docs/quality/); once every env is done
+# the refused ones are measured again, and docs/results.md, docs/results.csv and the README's
+# summary are regenerated.
 #
 # Then the ablations (issue #30): docs/ablate.sh on runs/tables/LunarLander-v3 and
 # runs/tables/BipedalWalker-v3 side by side (the same runs, split and fill rule as the tables),
@@ -43,12 +45,15 @@ methods() {  # VIPER needs the observations, which the pixel envs' datasets do n
   esac
 }
 
-one_env() {
+one_env() {  # the env's evaluations, then its quality (a refusal, e.g. a dirty tree, is retried at the end)
   local env_id=$1 slug=${1//\//-}
   while pgrep -f "docs/reproduce.sh $env_id " >/dev/null; do sleep 60; done
   # shellcheck disable=SC2046
   flock "$PPA_RUNS/locks/$slug.lock" env PPA_REUSE_DISCOVERY=1 \
-      bash docs/reproduce.sh "$env_id" "$(steps "$env_id")" 5 30 $(methods "$env_id")
+      bash docs/reproduce.sh "$env_id" "$(steps "$env_id")" 5 30 $(methods "$env_id") || return 1
+  [ "${BACKLOG_QUALITY:-1}" = 1 ] || return 0
+  flock "$PPA_RUNS/locks/$slug.lock" env QUALITY_RUNS="$PPA_RUNS" bash docs/quality.sh "$env_id" \
+      || echo "backlog: quality of $env_id refused or failed (above); retried at the end"
 }
 
 lane() {
@@ -77,8 +82,13 @@ if [ $ok != 0 ]; then
   echo "backlog: an env failed (above); quality and the docs wait for it" >&2
   exit 1
 fi
-if [ "${BACKLOG_QUALITY:-1}" = 1 ]; then
-  QUALITY_RUNS=$PPA_RUNS bash docs/quality.sh || exit 1
+if [ "${BACKLOG_QUALITY:-1}" = 1 ]; then  # the envs whose docs/quality JSON is not yet the issue's
+  again=()
+  for env_id in $lane1 $lane2; do
+    python -c "import sys; from pathlib import Path; from core.bench.backlog import quality_gaps
+sys.exit(1 if quality_gaps(Path('docs'), sys.argv[1]) else 0)" "${env_id//\//-}" || again+=("$env_id")
+  done
+  [ ${#again[@]} = 0 ] || QUALITY_RUNS=$PPA_RUNS bash docs/quality.sh "${again[@]}" || exit 1
 fi
 python -m core.bench.results_doc && echo "backlog: docs/results.md, docs/results.csv and README regenerated"
 [ "${BACKLOG_ABLATE:-1}" = 1 ] || exit 0

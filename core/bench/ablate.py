@@ -86,9 +86,19 @@ DiscoverFn = Callable[[Any, Any], Prototypes]
 
 def ppa_discover(task: Any, dcfg: Any) -> Prototypes:
     """The default discovery: :func:`core.pwnet.sources.ppa.discover` (PPA fitted on the
-    split's training rows, grounded prototypes as dataset rows)."""
-    from core.pwnet.sources.ppa import discover
+    split's training rows, grounded prototypes as dataset rows).
 
+    A point whose configuration is the run's own discovery config (every parameter at the
+    run's value: each sweep's default point, nine of the paper's grid) takes seed ``s`` from
+    :func:`core.pwnet.sources.ppa.for_seed` instead: ``RUN/discovery`` for its seed and the
+    cache ``ppa evaluate`` fills in ``RUN/discovery_seeds/`` for the others. Discovery is
+    deterministic, so the prototypes are the same as a refit's; the nine default points then
+    share five discoveries with each other and with the tables' PPA evaluation.
+    """
+    from core.pwnet.sources.ppa import discover, for_seed, is_run_config
+
+    if is_run_config(task, dcfg):
+        return for_seed(task, int(dcfg.seed))[0]
     return discover(task, dcfg)
 
 
@@ -199,6 +209,23 @@ def _part_settings(cfg: AblateConfig, value: Any, t: int, device: str) -> dict[s
             str(cfg.policy), "inputs_sha256": inputs_fingerprint(Path(cfg.run), "ablate")}
 
 
+def shared_part(cfg: AblateConfig, dcfg: Any, settings: dict[str, Any]) -> Path:
+    """Where training ``settings["training"]`` of a point is kept for every sweep that reaches
+    the same discovery config: ``RUN/ablate/shared/<sha256>/training=<t>.json``.
+
+    Each sweep's default value is one setting (the grid's nine default points), so a training
+    one sweep finished is taken by the others: the key is the point's discovery config (seed
+    aside: training t always discovers with seed t) and its part settings without the swept
+    parameter's name and value.
+    """
+    import hashlib
+
+    key = {"discovery": {**dcfg.to_dict(), "seed": None, "device": None},
+           **{k: v for k, v in settings.items() if k not in ("param", "value")}}
+    sha = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
+    return Path(cfg.run) / "ablate" / "shared" / sha / f"training={settings['training']}.json"
+
+
 def compute_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_discover,
                   device: str = "cpu") -> dict[str, Any]:
     """Per training ``t``: discover with ``param = value`` and seed ``cfg.seed + t``, then
@@ -240,11 +267,16 @@ def compute_point(cfg: AblateConfig, value: Any, discover: DiscoverFn = ppa_disc
     for t in range(cfg.trainings):
         settings = _part_settings(cfg, value, t, device)
         path = parts / f"training={t}.json"
+        shared = shared_part(cfg, dcfg, settings)
+        shared_settings = {k: v for k, v in settings.items() if k not in ("param", "value")}
         rec = read_part(path, settings)
         if rec is None:
-            rec = evaluate_factory(task, adapter, make, t + 1, cfg.episodes, cfg.seed,
-                                   cfg.episode_seed, False, parallel=cfg.parallel_episodes,
-                                   only=[t])["trainings"][0]
+            rec = read_part(shared, shared_settings)  # another sweep's point of this setting
+            if rec is None:
+                rec = evaluate_factory(task, adapter, make, t + 1, cfg.episodes, cfg.seed,
+                                       cfg.episode_seed, False, parallel=cfg.parallel_episodes,
+                                       only=[t])["trainings"][0]
+                atomic_write_json(shared, {"settings": shared_settings, "record": rec})
             atomic_write_json(path, {"settings": settings, "record": rec})
         runs.append(rec)
     protos = [Prototypes(np.asarray(r["discovered"]["indices"], np.int64),

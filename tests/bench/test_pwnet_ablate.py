@@ -183,6 +183,12 @@ def test_a_point_of_the_old_protocol_is_recomputed(cp_run):
     del old["settings"]["discovery_seeds"]
     path.write_text(json.dumps(old))
     CALLS.clear()
+    # the point is not taken; its training, stored under the protocol's settings, is
+    assert ablate(cfg, discover=fake_discover)["computed"] == [2] and CALLS == []
+    path.write_text(json.dumps(old))
+    import shutil
+
+    shutil.rmtree(cp_run / "ablate" / "shared")
     assert ablate(cfg, discover=fake_discover)["computed"] == [2] and CALLS == [2]
 
 
@@ -258,3 +264,46 @@ def test_one_training_has_no_stability_and_the_csv_still_reads(cp_run):
     assert "NaN" not in point_path(cfg, 2).read_text()
     [row] = read_sweeps(cp_run)["m"]
     assert np.isnan(row["stability_overlap"]) and row["distinct_sets"] == 1
+
+
+def test_default_points_share_the_runs_discovery_seeds(cp_run):
+    """A point at the run's own discovery config takes seed s from RUN/discovery (s = 0) or
+    the RUN/discovery_seeds cache (fitted once, then read), with the very prototypes a fresh
+    fit gives; any other value fits afresh and caches nothing."""
+    import dataclasses
+
+    from core.discovery.run import read_discovery_config
+    from core.pwnet.sources.ppa import discover
+    from core.pwnet.task import load_task
+    from ppa_viewer.cli import main
+
+    assert main(["discover", str(cp_run), "--epochs", "1", "--no-progress"]) == 0
+    task = load_task(cp_run)
+    base = read_discovery_config(cp_run)
+    for seed in (0, 1):
+        dcfg = dataclasses.replace(base, seed=seed, device="cpu")
+        got = ppa_discover(task, dcfg)
+        fresh = discover(task, dcfg)
+        np.testing.assert_array_equal(got.indices, fresh.indices)
+        np.testing.assert_array_equal(got.labels, fresh.labels)
+    assert [p.name for p in (cp_run / "discovery_seeds").iterdir()] == ["seed=1.json"]
+    other = dataclasses.replace(base, seed=2, gamma=0.5)
+    ppa_discover(task, other)
+    assert not (cp_run / "discovery_seeds" / "seed=2.json").exists()
+
+
+def test_one_setting_reached_by_two_sweeps_is_computed_once(cp_run):
+    """m = 3 and gamma = 0.99 are both the default setting: the second sweep takes the first's
+    training from RUN/ablate/shared/ and discovers nothing; a non-default value still does."""
+    from core.discovery import DiscoveryConfig
+
+    d = DiscoveryConfig()
+    CALLS.clear()
+    a = ablate(_cfg(cp_run, (str(d.m),)), discover=fake_discover)["points"][0]
+    assert CALLS == [d.m]
+    b = ablate(_cfg(cp_run, (repr(d.gamma),), param="gamma"), discover=fake_discover)["points"][0]
+    assert CALLS == [d.m]  # nothing discovered again
+    assert b["reward"] == a["reward"] and b["settings"]["param"] == "gamma"
+    assert b["trainings"][0]["returns"] == a["trainings"][0]["returns"]
+    ablate(_cfg(cp_run, ("0.5",), param="gamma"), discover=fake_discover)
+    assert CALLS == [d.m, d.m]  # gamma = 0.5 is a setting of its own

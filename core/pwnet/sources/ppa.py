@@ -146,6 +146,21 @@ def _seed_key(task: Task, config: Any) -> dict[str, Any]:
                                 if manifest.exists() else None)}
 
 
+def is_run_config(task: Task, config: Any) -> bool:
+    """Whether discovery config ``config`` is the run's own (``RUN/discovery/config.json``,
+    with the run's K) but for the seed and device: what :func:`for_seed` refits and caches."""
+    import dataclasses
+
+    from core.discovery.run import read_discovery_config
+
+    if not (task.run_dir / "discovery" / "config.json").exists():
+        return False
+    base = dataclasses.replace(read_discovery_config(task.run_dir),
+                               prototypes_per_class=task.prototypes_per_class)
+    same = {"seed": 0, "device": "cpu"}
+    return dataclasses.replace(config, **same) == dataclasses.replace(base, **same)
+
+
 def for_seed(task: Task, seed: int) -> tuple[Prototypes, dict[str, Any]]:
     """The run's discovery with discovery seed ``seed``: its prototypes and where they came from.
 

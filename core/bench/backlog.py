@@ -4,6 +4,7 @@
 
     python -m core.bench.backlog [--docs docs] [--runs runs/tables] [--json]
     python -m core.bench.backlog --finished RUN METHOD TRAININGS EPISODES
+    python -m core.bench.backlog --harvest   # copy finished cells into docs/runs, regenerate
 
 For every env of ``docs/runs`` and every method the tables hold at the full protocol (5
 trainings x 30 episodes), one line: the committed cell's protocol (``docs/runs/<slug>/eval``),
@@ -19,6 +20,11 @@ Nothing is run or written; the exit status is 0 when nothing is left, else 1.
 already that evaluation (exit 0) or must it run (exit 1)? ``ppa evaluate`` deletes its stored
 trainings once it writes the JSON, so without this a resumed backlog would redo every method it
 had finished.
+
+``--harvest`` copies every evaluation the runs finished at 5 x 30 on the tables' dataset
+(``RUNS/<slug>/eval/<method>.json``) into ``docs/runs/<slug>/eval/`` (temp file, then rename)
+and regenerates ``docs/results.md``, ``docs/results.csv`` and the README's summary: what a
+session commits of a backlog still running.
 """
 
 from __future__ import annotations
@@ -100,6 +106,33 @@ def finished(run: Path, method: str, trainings: int, episodes: int) -> bool:
     return True
 
 
+def harvest(docs: Path, runs: Path) -> list[Path]:
+    """Copy each finished 5 x 30 evaluation of ``runs`` whose dataset is the tables' into
+    ``docs/runs/<slug>/eval/``; the files written (one that is already there is skipped)."""
+    from core.io import atomic_write_text
+
+    out = []
+    for env in sorted(p for p in (docs / "runs").iterdir() if (p / "eval").is_dir()):
+        run = runs / env.name
+        want = {t["prototype_set"]["dataset"]["sha256"]
+                for f in sorted((env / "eval").glob("*.json"))
+                for t in (_read(f) or {}).get("trainings", []) if t.get("prototype_set")}
+        for m in methods_for(env.name):
+            src, dst = run / "eval" / f"{m}.json", env / "eval" / f"{m}.json"
+            if not finished(run, m, *FULL_PROTOCOL):
+                continue
+            shas = {t["prototype_set"]["dataset"]["sha256"]
+                    for t in (_read(src) or {}).get("trainings", []) if t.get("prototype_set")}
+            if want and not shas <= want:
+                continue  # another dataset than the tables': not theirs to replace
+            text = src.read_text()
+            if dst.exists() and dst.read_text() == text:
+                continue
+            atomic_write_text(dst, text)
+            out.append(dst)
+    return out
+
+
 def quality_gaps(docs: Path, slug: str) -> list[str]:
     """What ``docs/quality/<slug>.json`` lacks of the issue's "must show" (empty: nothing)."""
     q = _read(docs / "quality" / f"{slug}.json")
@@ -133,7 +166,8 @@ def report(docs: Path, runs: Path) -> dict[str, Any]:
         for m in methods_for(slug):
             c = committed(env, m)
             cells[m] = {"committed": None if c is None else f"{c[0]} × {c[1]}",
-                        "full": c == FULL_PROTOCOL, "stored": stored(run, m)}
+                        "full": c == FULL_PROTOCOL, "stored": stored(run, m),
+                        "finished_in_run": finished(run, m, *FULL_PROTOCOL)}
         out[slug] = {"run": str(run), "run_exists": run.is_dir(), "cells": cells,
                      "discovery_seeds": seeds_cached(run) if run.is_dir() else 0,
                      "quality_gaps": quality_gaps(docs, slug)}
@@ -149,7 +183,9 @@ def render(rep: dict[str, Any]) -> str:
         for m, c in e["cells"].items():
             need = SEEDS_NEEDED.get(m)
             seeds = f", needs seeds 0..{need - 1}" if need and not c["full"] else ""
-            state = "done" if c["full"] else f"{c['stored']}/5 trainings stored at 30 episodes{seeds}"
+            state = ("done" if c["full"] else
+                     "finished in the run: --harvest copies it" if c.get("finished_in_run") else
+                     f"{c['stored']}/5 trainings stored at 30 episodes{seeds}")
             left += not c["full"]
             lines.append(f"  {m:<11} committed {c['committed'] or '-':<7} {state}")
         gaps = e["quality_gaps"]
@@ -167,6 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print the report as JSON")
     ap.add_argument("--finished", nargs=4, metavar=("RUN", "METHOD", "TRAININGS", "EPISODES"),
                     help="exit 0 when RUN/eval/METHOD.json is already that evaluation, else 1")
+    ap.add_argument("--harvest", action="store_true",
+                    help="copy the runs' finished 5 x 30 evaluations into DOCS/runs and "
+                         "regenerate docs/results.md, docs/results.csv and the README summary")
     args = ap.parse_args(argv)
     if args.finished:
         run, method, t, e = args.finished
@@ -181,6 +220,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args.docs}/runs is not a folder (expected the tables' stored results)",
               file=sys.stderr)
         return 2
+    if args.harvest:
+        from core.bench import results_doc
+
+        for path in harvest(args.docs, args.runs):
+            print(f"harvested {path}")
+        return results_doc.main([])
     rep = report(args.docs, args.runs)
     print(json.dumps(rep, indent=2) if args.json else render(rep))
     done = all(c["full"] for e in rep.values() for c in e["cells"].values()) and not any(

@@ -52,7 +52,7 @@ def test_a_short_cell_and_its_stored_trainings(docs, tmp_path):
     (parts / "training=3.json").write_text("{broken")
     assert stored(tmp_path / "runs" / "Acrobot-v1", "ppa") == 2
     cell = report(docs, tmp_path / "runs")["Acrobot-v1"]["cells"]["ppa"]
-    assert cell == {"committed": "2 × 10", "full": False, "stored": 2}
+    assert cell == {"committed": "2 × 10", "full": False, "stored": 2, "finished_in_run": False}
     assert main(["--docs", str(docs), "--runs", str(tmp_path / "runs")]) == 1
 
 
@@ -125,3 +125,19 @@ def test_finished_on_the_command_line(run, capsys):
     assert main(["--finished", str(run), "random", "5", "10"]) == 1
     assert main(["--finished", str(run), "random", "five", "30"]) == 2
     assert "must be integers" in capsys.readouterr().err
+
+
+def test_harvest_copies_finished_cells_of_the_tables_dataset(run, tmp_path):
+    from core.bench.backlog import harvest, report
+
+    docs = tmp_path / "docs"
+    env = docs / "runs" / "run"  # the run fixture's folder name is its slug here
+    sha = json.loads((run / "eval" / "random.json").read_text())["trainings"][0]["prototype_set"]
+    _eval(env / "eval" / "random.json", 2, 10, "ee" * 32)
+    assert harvest(docs, run.parent) == []  # the tables were made from another dataset
+    _eval(env / "eval" / "random.json", 2, 10, sha["dataset"]["sha256"])
+    got = harvest(docs, run.parent)
+    assert got == [env / "eval" / "ppa.json", env / "eval" / "random.json"]
+    assert (env / "eval" / "random.json").read_text() == (run / "eval" / "random.json").read_text()
+    assert harvest(docs, run.parent) == []  # already there
+    assert report(docs, run.parent)["run"]["cells"]["random"]["full"]

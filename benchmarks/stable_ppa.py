@@ -10,6 +10,11 @@ radius) and raw-z prototype-only agreement on the held-out states:
 * ``heuristic``: deterministic (stability 1 by construction), for its agreement.
 
     python -m benchmarks.stable_ppa RUN --groups 3
+    python -m benchmarks.stable_ppa RUN --groups 3 --design 3x3 5x3 3x2 3x1   # S x candidates
+
+``--design`` also measures other vote designs on the same cached seeds (``SxC``: groups of S
+seeds, C candidates per prototype), under ``"designs"``; the shipped one is
+``ppa_stable.GROUP x ppa_stable.CANDIDATES``. A design needs ``groups * S`` seeds.
 """
 
 from __future__ import annotations
@@ -33,7 +38,18 @@ def main() -> None:
     ap.add_argument("run")
     ap.add_argument("--groups", type=int, default=3, help="consensus sets G to compare")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--design", nargs="*", default=[], metavar="SxC",
+                    help="other vote designs to measure: S seeds per group x C candidates")
     args = ap.parse_args()
+    designs = []
+    for d in args.design:
+        try:
+            s_, c_ = (int(x) for x in d.lower().split("x"))
+        except ValueError:
+            ap.error(f"--design {d!r}: expected SxC, e.g. 3x2")
+        if s_ < 1 or c_ < 1:
+            ap.error(f"--design {d!r}: S and C must be >= 1")
+        designs.append((s_, c_))
 
     from core.bench.quality import prototype_agreement, stability
     from core.pwnet.prototypes import select_prototypes
@@ -63,6 +79,14 @@ def main() -> None:
            "ppa-stable": {**stability([first_per_class(p) for p in stables], ds.latents),
                           "agreement_z": float(np.mean([agreement(p) for p in stables]))},
            "heuristic": {"agreement_z": agreement(heur)}}
+    out["designs"] = {}
+    for s_, c_ in designs:
+        sets = [ppa_stable.consensus(task, range(g * s_, (g + 1) * s_), c_)
+                for g in range(args.groups)]
+        out["designs"][f"{s_}x{c_}"] = {
+            "seeds_per_group": s_, "candidates_per_prototype": c_,
+            **stability([first_per_class(p) for p in sets], ds.latents),
+            "agreement_z": float(np.mean([agreement(p) for p in sets]))}
     print(json.dumps(out, indent=2))
 
 

@@ -88,8 +88,9 @@ def vote(Z: np.ndarray, cand: np.ndarray, seed_points: np.ndarray, K: int) -> tu
     return [int(cand[k]) for k in pick], [int(votes[k]) for k in pick]
 
 
-def consensus(task: Task, seeds: list[int] | range) -> Prototypes:
-    """The voted prototypes of discovery seeds ``seeds`` (see the module docstring)."""
+def consensus(task: Task, seeds: list[int] | range, candidates_per: int = CANDIDATES) -> Prototypes:
+    """The voted prototypes of discovery seeds ``seeds`` (see the module docstring), among
+    ``candidates_per * K`` candidates per class (``benchmarks/stable_ppa.py`` sweeps it)."""
     from core.bench.prototype_trust import cloud_radius
     from core.pwnet.sources.ppa import for_seed
 
@@ -107,7 +108,7 @@ def consensus(task: Task, seeds: list[int] | range) -> Prototypes:
                           if cl == c])  # [S*K, d]
         if len(pts) == 0:
             continue
-        picked, v = vote(Z, candidates(Z, rows, CANDIDATES * K), pts, K)
+        picked, v = vote(Z, candidates(Z, rows, candidates_per * K), pts, K)
         idx += picked
         lab += [c] * len(picked)
         name = str(ds.class_names[c])
@@ -115,7 +116,7 @@ def consensus(task: Task, seeds: list[int] | range) -> Prototypes:
         votes[name] = v
     return Prototypes(np.asarray(idx, np.int64), np.asarray(lab, np.int64), "ppa-stable",
                       meta={"discovery_seeds": [int(s) for s in seeds], "seed_spread": spread,
-                            "votes": votes, "candidates_per_prototype": CANDIDATES})
+                            "votes": votes, "candidates_per_prototype": candidates_per})
 
 
 def select(task: Task, per_class: int = 1, seed: int = 0,

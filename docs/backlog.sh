@@ -33,7 +33,7 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 export PPA_RUNS=${PPA_RUNS:-runs/tables}
 export MUJOCO_GL=${MUJOCO_GL:-egl}
-lane1=${BACKLOG_LANE1:-CarRacing-v3 ALE/Pong-v5 CartPole-v1}  # ~11 core-hours each, measured
+lane1=${BACKLOG_LANE1:-CarRacing-v3 ALE/Pong-v5 CartPole-v1}  # ~11 core-hours each lane, estimated from measured times
 lane2=${BACKLOG_LANE2:-HumanoidStandup-v5 BipedalWalker-v3 Acrobot-v1 LunarLander-v3}
 mkdir -p "$PPA_RUNS/locks" "$PPA_RUNS/logs"
 

@@ -416,6 +416,7 @@ def quality(cfg: Any) -> dict[str, Any]:
     check_arguments(cfg)
     set_threads(cfg.threads)
     t_start = time.time()
+    prov = provenance()  # the code as it was when measuring began (a later commit is not it)
     run = Path(cfg.run)
     task, adapter = load_task_with_policy(run, cfg.holdout, cfg.policy, cfg.prototypes_per_class,
                                           fill_missing=cfg.fill_missing)
@@ -449,7 +450,6 @@ def quality(cfg: Any) -> dict[str, Any]:
         one = headline(entry)
         entry["random_percentile"] = {m: percentile_among([one[m]], v)[0]
                                       for m, v in rand["values"].items()}
-    prov = provenance()
     dirty = prov["code"].get("dirty")
     out = {"schema": "ppa-quality", "schema_version": 2, "env_id": ds.env_id, "run": str(run),
            "held_out_states": int(len(rows)), "n_classes": int(task.n_classes),

@@ -5,7 +5,8 @@ re-run) and lays them out as the paper does: one row per method (Our method = PW
 prototypes, PW-Net = heuristic prototypes, VIPER, PW-Net*, k-means, random, Black-Box), one
 column per env. Table 1 holds CarRacing, BipedalWalker and HumanoidStandup, Table 2 Pong,
 LunarLander and Acrobot; any other env (CartPole, ...) joins Table 2. A missing result is
-"-"; VIPER on a pixel env is "N/A". The best mean per column is bold. Writes Markdown and a
+"-"; VIPER on a pixel env is "N/A". The best mean per column is bold (among its 5 x 30 cells
+where it has any: a † cell is not ranked against them). Writes Markdown and a
 long-format CSV (one row per run and method, with fidelity and the seeds' counts).
 """
 
@@ -158,8 +159,13 @@ def build_tables(results: list[dict[str, Any]], decimals: int = 2,
             continue
         best = {}
         for e in cols:
-            vals = [_cell(by.get((e, m)), _family(e), m, decimals)[1] for m in methods]
-            vals = [v for v in vals if v is not None]
+            # the best of the full-protocol cells where a column has any: a mean over fewer
+            # runs is not ranked against them
+            cand = [(_cell(by.get((e, m)), _family(e), m, decimals)[1],
+                     by.get((e, m)) is not None and _protocol(by[(e, m)]) == FULL_PROTOCOL)
+                    for m in methods]
+            full = [v for v, f in cand if v is not None and f]
+            vals = full or [v for v, _ in cand if v is not None]
             best[e] = max(vals) if vals else None
         head = [f"{PRETTY.get(_family(e), e)} (Reward)" for e in cols]
         md.write(f"**Table {n_table}.** Reward (standard env return), mean ± SE over trainings.\n\n")

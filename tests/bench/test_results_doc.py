@@ -179,3 +179,22 @@ def test_readme_summary_draws_no_se_verdict_from_short_cells():
         assert "Not yet judged" in text and all(n in text.split("Not yet judged")[1] for n in short)
     n_judged = int(re.search(r"of the (\d+) envs at 5 × 30", text).group(1))
     assert n_judged == len([e for e in envs if e.m("random")]) - len(short)
+
+
+def test_a_short_cell_is_not_bold_against_full_ones():
+    """The column's best is ranked among its 5 x 30 cells; a higher mean over 2 x 10 is not."""
+    from core.bench.table import build_tables
+
+    def res(method, mean, trainings, episodes):
+        return {"env_id": "CartPole-v1", "method": method, "created_utc": "",
+                "reward": {"mean": mean, "se": 1.0},
+                "fidelity": {"metric": "agreement", "mean": 1.0, "se": 0.0},
+                "trainings": [{"returns": [mean + i] * episodes, "discovery_seed": i}
+                              for i in range(trainings)]}
+
+    md, _ = build_tables([res("blackbox", 10.0, 5, 30), res("ppa", 9.0, 5, 30),
+                          res("heuristic", 12.0, 2, 10)])
+    assert "| Black-Box | **10.00 ± 1.00** |" in md
+    assert "| PW-Net | 12.00 ± 1.00 † |" in md
+    md, _ = build_tables([res("blackbox", 10.0, 2, 10), res("heuristic", 12.0, 2, 10)])
+    assert "| PW-Net | **12.00 ± 1.00 †** |" in md  # no full cell: the best of what there is

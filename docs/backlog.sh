@@ -49,7 +49,9 @@ one_env() {  # the env's evaluations, then its quality (a refusal, e.g. a dirty 
   local env_id=$1 slug=${1//\//-}
   while pgrep -f "docs/reproduce.sh $env_id " >/dev/null; do sleep 60; done
   # shellcheck disable=SC2046
-  flock "$PPA_RUNS/locks/$slug.lock" env PPA_REUSE_DISCOVERY=1 \
+  local nofill=0  # HumanoidStandup's table also shows PPA without the missing-class fill
+  [ "$env_id" = HumanoidStandup-v5 ] && nofill=1
+  flock "$PPA_RUNS/locks/$slug.lock" env PPA_REUSE_DISCOVERY=1 PPA_NOFILL=$nofill \
       bash docs/reproduce.sh "$env_id" "$(steps "$env_id")" 5 30 $(methods "$env_id") || return 1
   [ "${BACKLOG_QUALITY:-1}" = 1 ] || return 0
   flock "$PPA_RUNS/locks/$slug.lock" env QUALITY_RUNS="$PPA_RUNS" bash docs/quality.sh "$env_id" \

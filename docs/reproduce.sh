@@ -60,8 +60,10 @@ done
 if [ "${PPA_NOFILL:-0}" = 1 ]; then  # PPA also without the missing-class fill (HumanoidStandup)
   nofill=$run-nofill
   mkdir -p "$nofill" && ln -sfn "../$slug/dataset" "$nofill/dataset" && ln -sfn "../$slug/discovery" "$nofill/discovery"
-  ppa evaluate "$nofill" --method ppa --fill-missing none --trainings "$trainings" \
-      --episodes "$episodes" --no-progress "${backend[@]}"
+  mkdir -p "$run/discovery_seeds" && ln -sfn "../$slug/discovery_seeds" "$nofill/discovery_seeds"  # the same seeds
+  python -m core.bench.backlog --finished "$nofill" ppa "$trainings" "$episodes" ||
+    ppa evaluate "$nofill" --method ppa --fill-missing none --trainings "$trainings" \
+        --episodes "$episodes" --no-progress "${backend[@]}"
 fi
 mkdir -p "$docs/discovery" "$docs/eval"
 cp "$run/dataset/manifest.json" "$docs/dataset_manifest.json"

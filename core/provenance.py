@@ -21,10 +21,12 @@ PACKAGES = ("torch", "numpy", "gymnasium", "stable-baselines3", "scikit-learn", 
 
 #: Tracked paths that hold results and the docs generated from them, not code: a change there
 #: does not make the code that measures a number differ from its commit, so ``dirty`` ignores
-#: it (the background backlog copies finished results into docs/ while later ones are measured).
+#: it (the background backlog copies finished results into docs/ while later ones are measured;
+#: the browser tests rewrite their committed screenshots).
 #: ``docs/quality.sh`` checks the tree with the same list (a test compares them).
 RESULT_PATHS = ("README.md", "docs/runs", "docs/quality", "docs/ablation", "docs/img",
-                "docs/results.md", "docs/results.csv", "docs/quality.md", "docs/ablations.md")
+                "docs/results.md", "docs/results.csv", "docs/quality.md", "docs/ablations.md",
+                "tests/viewer/screenshots")
 
 
 @lru_cache(maxsize=1)

@@ -30,7 +30,7 @@ docs=${QUALITY_DOCS:-docs}
                        ALE/Pong-v5 CarRacing-v3
 # results and the docs made from them are not code (core.provenance.RESULT_PATHS, the same list)
 results=(README.md docs/runs docs/quality docs/ablation docs/img docs/results.md docs/results.csv
-         docs/quality.md docs/ablations.md)
+         docs/quality.md docs/ablations.md tests/viewer/screenshots)
 code=(-- . "${results[@]/#/:(exclude)}")
 if [ -n "$(git status --porcelain --untracked-files=no "${code[@]}")" ]; then
   if [ "${QUALITY_ALLOW_DIRTY:-0}" = 1 ]; then

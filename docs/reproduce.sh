@@ -9,9 +9,10 @@
 # `ppa table` builds the tables (nothing in docs/ is re-run).
 #
 # Only the methods named are evaluated and copied: the other eval JSONs in docs/runs/<slug>
-# stay as they are. A method whose RUN/eval/METHOD.json already is TRAININGS x EPISODES on the
-# run's dataset (and discovery) is not re-run (python -m core.bench.backlog --finished: `ppa
-# evaluate` drops its stored trainings once done). PPA_REUSE_DISCOVERY=1 installs
+# stay as they are. A method whose RUN/eval/METHOD.json, or the tables' docs/runs/<slug>/eval/
+# METHOD.json, already is TRAININGS x EPISODES on the run's dataset (and discovery) is not
+# re-run (python -m core.bench.backlog --finished: `ppa evaluate` drops its stored trainings
+# once done). PPA_REUSE_DISCOVERY=1 installs
 # docs/runs/<slug>/discovery (the tables' seed-0 discovery: config and prototypes) into a new
 # run whose dataset has the very sha256 the committed evaluations record, instead of refitting
 # it; PPA's trainings 1.. still fit their
@@ -54,6 +55,10 @@ for m in "${methods[@]}"; do  # a method already evaluated so on this dataset is
   if python -m core.bench.backlog --finished "$run" "$m" "$trainings" "$episodes"; then
     echo "$run/eval/$m.json: already $trainings x $episodes on this dataset, kept"; continue
   fi
+  if python -m core.bench.backlog --finished "$run" "$m" "$trainings" "$episodes" --or-tables "$docs"; then
+    echo "$docs/eval/$m.json: the tables have it at $trainings x $episodes on this dataset, kept"
+    continue
+  fi
   ppa evaluate "$run" --method "$m" --trainings "$trainings" --episodes "$episodes" --no-progress \
       "${backend[@]}"
 done
@@ -68,6 +73,6 @@ fi
 mkdir -p "$docs/discovery" "$docs/eval"
 cp "$run/dataset/manifest.json" "$docs/dataset_manifest.json"
 cp "$run"/discovery/{config.json,history.csv,prototypes.json} "$docs/discovery/"
-for m in "${methods[@]}"; do cp "$run/eval/$m.json" "$docs/eval/"; done
+for m in "${methods[@]}"; do [ ! -f "$run/eval/$m.json" ] || cp "$run/eval/$m.json" "$docs/eval/"; done
 [ "${PPA_NOFILL:-0}" = 1 ] && rm -rf "$docs/nofill"
 if [ -f "$run-nofill/eval/ppa.json" ]; then mkdir -p "$docs/nofill" && cp "$run-nofill/eval/ppa.json" "$docs/nofill/"; fi

@@ -83,12 +83,14 @@ def seeds_cached(run: Path) -> int:
     return own + len(list((run / "discovery_seeds").glob("seed=*.json")))
 
 
-def finished(run: Path, method: str, trainings: int, episodes: int) -> bool:
-    """``RUN/eval/<method>.json`` holds ``trainings`` x ``episodes`` on the run's present dataset
-    (and, for ppa and ppa-stable, its present discovery config): nothing to re-run."""
+def finished(run: Path, method: str, trainings: int, episodes: int,
+             result: Path | None = None) -> bool:
+    """``RUN/eval/<method>.json`` (or ``result``, e.g. the tables' committed cell) holds
+    ``trainings`` x ``episodes`` on the run's present dataset (and, for ppa and ppa-stable, its
+    present discovery config): nothing to re-run."""
     from core.data.dataset import dataset_sha256
 
-    doc = _read(run / "eval" / f"{method}.json")
+    doc = _read(result if result is not None else run / "eval" / f"{method}.json")
     if doc is None or doc.get("method") != method or not doc.get("trainings"):
         return False
     tr = doc["trainings"]
@@ -203,6 +205,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print the report as JSON")
     ap.add_argument("--finished", nargs=4, metavar=("RUN", "METHOD", "TRAININGS", "EPISODES"),
                     help="exit 0 when RUN/eval/METHOD.json is already that evaluation, else 1")
+    ap.add_argument("--or-tables", type=Path, metavar="TABLES",
+                    help="with --finished: also exit 0 when TABLES/eval/METHOD.json (docs/runs/"
+                         "<slug>) is that evaluation on the run's dataset")
     ap.add_argument("--harvest", action="store_true",
                     help="copy the runs' finished 5 x 30 evaluations into DOCS/runs and "
                          "regenerate docs/results.md, docs/results.csv and the README summary")
@@ -215,7 +220,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --finished TRAININGS and EPISODES must be integers, got {t!r} {e!r}",
                   file=sys.stderr)
             return 2
-        return 0 if finished(Path(run), method, t_n, e_n) else 1
+        done = finished(Path(run), method, t_n, e_n) or (
+            args.or_tables is not None and finished(Path(run), method, t_n, e_n,
+                                                    args.or_tables / "eval" / f"{method}.json"))
+        return 0 if done else 1
     if not (args.docs / "runs").is_dir():
         print(f"error: {args.docs}/runs is not a folder (expected the tables' stored results)",
               file=sys.stderr)

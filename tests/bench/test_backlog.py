@@ -141,3 +141,18 @@ def test_harvest_copies_finished_cells_of_the_tables_dataset(run, tmp_path):
     assert (env / "eval" / "random.json").read_text() == (run / "eval" / "random.json").read_text()
     assert harvest(docs, run.parent) == []  # already there
     assert report(docs, run.parent)["run"]["cells"]["random"]["full"]
+
+
+def test_finished_in_the_tables(run, tmp_path):
+    """--or-tables: a committed cell at the protocol on the run's dataset counts as done."""
+    import shutil
+
+    tables = tmp_path / "tables"
+    (tables / "eval").mkdir(parents=True)
+    shutil.copy(run / "eval" / "random.json", tables / "eval" / "random.json")
+    (run / "eval" / "random.json").unlink()
+    assert main(["--finished", str(run), "random", "5", "30"]) == 1
+    assert main(["--finished", str(run), "random", "5", "30", "--or-tables", str(tables)]) == 0
+    assert main(["--finished", str(run), "random", "5", "10", "--or-tables", str(tables)]) == 1
+    next((run / "dataset").iterdir()).write_bytes(b"another dataset")
+    assert main(["--finished", str(run), "random", "5", "30", "--or-tables", str(tables)]) == 1

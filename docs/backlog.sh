@@ -45,6 +45,11 @@ methods() {  # VIPER needs the observations, which the pixel envs' datasets do n
   esac
 }
 
+quality_done() {  # docs/quality/<slug>.json has none of the gaps python -m core.bench.backlog names
+  python -c "import sys; from pathlib import Path; from core.bench.backlog import quality_gaps
+sys.exit(1 if quality_gaps(Path('docs'), sys.argv[1]) else 0)" "$1"
+}
+
 one_env() {  # the env's evaluations, then its quality (a refusal, e.g. a dirty tree, is retried at the end)
   local env_id=$1 slug=${1//\//-}
   while pgrep -f "docs/reproduce.sh $env_id " >/dev/null; do sleep 60; done
@@ -54,6 +59,7 @@ one_env() {  # the env's evaluations, then its quality (a refusal, e.g. a dirty 
   flock "$PPA_RUNS/locks/$slug.lock" env PPA_REUSE_DISCOVERY=1 PPA_NOFILL=$nofill \
       bash docs/reproduce.sh "$env_id" "$(steps "$env_id")" 5 30 $(methods "$env_id") || return 1
   [ "${BACKLOG_QUALITY:-1}" = 1 ] || return 0
+  quality_done "$slug" && { echo "docs/quality/$slug.json: already what #25 asks, kept"; return 0; }
   flock "$PPA_RUNS/locks/$slug.lock" env QUALITY_RUNS="$PPA_RUNS" bash docs/quality.sh "$env_id" \
       || echo "backlog: quality of $env_id refused or failed (above); retried at the end"
 }
@@ -87,8 +93,7 @@ fi
 if [ "${BACKLOG_QUALITY:-1}" = 1 ]; then  # the envs whose docs/quality JSON is not yet the issue's
   again=()
   for env_id in $lane1 $lane2; do
-    python -c "import sys; from pathlib import Path; from core.bench.backlog import quality_gaps
-sys.exit(1 if quality_gaps(Path('docs'), sys.argv[1]) else 0)" "${env_id//\//-}" || again+=("$env_id")
+    quality_done "${env_id//\//-}" || again+=("$env_id")
   done
   [ ${#again[@]} = 0 ] || QUALITY_RUNS=$PPA_RUNS bash docs/quality.sh "${again[@]}" || exit 1
 fi

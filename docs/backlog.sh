@@ -23,9 +23,10 @@
 # summary are regenerated.
 #
 # Then the ablations (issue #30): docs/ablate.sh on runs/tables/LunarLander-v3 and
-# runs/tables/BipedalWalker-v3 side by side (the same runs, split and fill rule as the tables),
-# each point copied to docs/ablation/<env>/<param>/ as it is stored, and docs/ablations.md
-# regenerated when both are done.
+# runs/tables/BipedalWalker-v3 side by side (the same runs, split and fill rule as the tables);
+# once an env's nine sweeps are done its points are copied to docs/ablation/<env>/<param>/, and
+# docs/ablations.md is regenerated when both are. A session may copy the points stored so far
+# (RUN/ablate/<param>/<param>=<value>.json) at any time: a sweep resumes from them.
 #
 # BACKLOG_LANE1 / BACKLOG_LANE2 (space-separated env ids) change the lanes; BACKLOG_QUALITY=0
 # skips the quality step, BACKLOG_ABLATE=0 the ablations.
@@ -53,9 +54,9 @@ sys.exit(1 if quality_gaps(Path('docs'), sys.argv[1]) else 0)" "$1"
 one_env() {  # the env's evaluations, then its quality (a refusal, e.g. a dirty tree, is retried at the end)
   local env_id=$1 slug=${1//\//-}
   while pgrep -f "docs/reproduce.sh $env_id " >/dev/null; do sleep 60; done
-  # shellcheck disable=SC2046
   local nofill=0  # HumanoidStandup's table also shows PPA without the missing-class fill
   [ "$env_id" = HumanoidStandup-v5 ] && nofill=1
+  # shellcheck disable=SC2046
   flock "$PPA_RUNS/locks/$slug.lock" env PPA_REUSE_DISCOVERY=1 PPA_NOFILL=$nofill \
       bash docs/reproduce.sh "$env_id" "$(steps "$env_id")" 5 30 $(methods "$env_id") || return 1
   [ "${BACKLOG_QUALITY:-1}" = 1 ] || return 0
@@ -104,6 +105,7 @@ ablate() {  # one env's nine sweeps; its points copied into docs/ablation/<short
   local slug=$1 short=$2 run=$PPA_RUNS/$1
   flock "$PPA_RUNS/locks/$slug.lock" bash docs/ablate.sh "$run" || return 1
   for d in "$run"/ablate/*/; do
+    [ "$(basename "$d")" != shared ] || continue  # trainings kept by setting, not points
     mkdir -p "docs/ablation/$short/$(basename "$d")"
     cp "$d"/*=*.json "docs/ablation/$short/$(basename "$d")/"
   done

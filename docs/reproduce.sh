@@ -52,11 +52,8 @@ if [ "${PPA_REUSE_DISCOVERY:-0}" = 1 ] && [ ! -f "$run/discovery/embedding.npy" 
 fi
 [ -f "$run/discovery/prototypes.json" ] || ppa discover "$run" --seed 0 --no-progress
 for m in "${methods[@]}"; do  # a method already evaluated so on this dataset is kept
-  if python -m core.bench.backlog --finished "$run" "$m" "$trainings" "$episodes"; then
-    echo "$run/eval/$m.json: already $trainings x $episodes on this dataset, kept"; continue
-  fi
   if python -m core.bench.backlog --finished "$run" "$m" "$trainings" "$episodes" --or-tables "$docs"; then
-    echo "$docs/eval/$m.json: the tables have it at $trainings x $episodes on this dataset, kept"
+    echo "$m: already $trainings x $episodes on this dataset (the run's or the tables'), kept"
     continue
   fi
   ppa evaluate "$run" --method "$m" --trainings "$trainings" --episodes "$episodes" --no-progress \

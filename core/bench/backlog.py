@@ -83,24 +83,35 @@ def seeds_cached(run: Path) -> int:
     return own + len(list((run / "discovery_seeds").glob("seed=*.json")))
 
 
-def finished(run: Path, method: str, trainings: int, episodes: int,
-             result: Path | None = None) -> bool:
-    """``RUN/eval/<method>.json`` (or ``result``, e.g. the tables' committed cell) holds
-    ``trainings`` x ``episodes`` on the run's present dataset (and, for ppa and ppa-stable, its
-    present discovery config): nothing to re-run."""
+def dataset_shas(doc: dict[str, Any] | None) -> set[str]:
+    """The dataset sha256s a result's trainings record (``prototype_set.dataset.sha256``)."""
+    return {t["prototype_set"]["dataset"]["sha256"] for t in (doc or {}).get("trainings", [])
+            if t.get("prototype_set")}
+
+
+def run_sha(run: Path) -> str | None:
+    """The sha256 of the run's dataset, ``None`` without a readable one."""
     from core.data.dataset import dataset_sha256
 
+    try:
+        return dataset_sha256(run / "dataset")
+    except (OSError, ValueError):
+        return None
+
+
+def finished(run: Path, method: str, trainings: int, episodes: int,
+             result: Path | None = None, sha: str | None = None) -> bool:
+    """``RUN/eval/<method>.json`` (or ``result``, e.g. the tables' committed cell) holds
+    ``trainings`` x ``episodes`` on the run's present dataset (sha256 ``sha``, hashed here when
+    not given; and, for ppa and ppa-stable, its present discovery config): nothing to re-run."""
     doc = _read(result if result is not None else run / "eval" / f"{method}.json")
     if doc is None or doc.get("method") != method or not doc.get("trainings"):
         return False
     tr = doc["trainings"]
     if len(tr) != trainings or any(len(t.get("returns", [])) != episodes for t in tr):
         return False
-    try:
-        sha = dataset_sha256(run / "dataset")
-    except (OSError, ValueError):
-        return False
-    if any((t.get("prototype_set") or {}).get("dataset", {}).get("sha256", sha) != sha for t in tr):
+    sha = sha or run_sha(run)
+    if sha is None or not dataset_shas(doc) <= {sha}:
         return False
     if method in ("ppa", "ppa-stable"):
         disc = _read(run / "discovery" / "config.json") or {}
@@ -111,21 +122,18 @@ def finished(run: Path, method: str, trainings: int, episodes: int,
 def harvest(docs: Path, runs: Path) -> list[Path]:
     """Copy each finished 5 x 30 evaluation of ``runs`` whose dataset is the tables' into
     ``docs/runs/<slug>/eval/``; the files written (one that is already there is skipped)."""
+    from core.bench.tables_check import tables_dataset
     from core.io import atomic_write_text
 
     out = []
     for env in sorted(p for p in (docs / "runs").iterdir() if (p / "eval").is_dir()):
         run = runs / env.name
-        want = {t["prototype_set"]["dataset"]["sha256"]
-                for f in sorted((env / "eval").glob("*.json"))
-                for t in (_read(f) or {}).get("trainings", []) if t.get("prototype_set")}
+        want, sha = tables_dataset(env), run_sha(run)
         for m in methods_for(env.name):
             src, dst = run / "eval" / f"{m}.json", env / "eval" / f"{m}.json"
-            if not finished(run, m, *FULL_PROTOCOL):
+            if not finished(run, m, *FULL_PROTOCOL, sha=sha):
                 continue
-            shas = {t["prototype_set"]["dataset"]["sha256"]
-                    for t in (_read(src) or {}).get("trainings", []) if t.get("prototype_set")}
-            if want and not shas <= want:
+            if want and not dataset_shas(_read(src)) <= want:
                 continue  # another dataset than the tables': not theirs to replace
             text = src.read_text()
             if dst.exists() and dst.read_text() == text:
@@ -141,9 +149,7 @@ def quality_gaps(docs: Path, slug: str) -> list[str]:
     if q is None:
         return ["no quality JSON"]
     gaps = []
-    ppa = _read(docs / "runs" / slug / "eval" / "ppa.json") or {}
-    want = {t["prototype_set"]["dataset"]["sha256"] for t in ppa.get("trainings", [])
-            if t.get("prototype_set")}
+    want = dataset_shas(_read(docs / "runs" / slug / "eval" / "ppa.json"))
     have = (q.get("dataset") or {}).get("sha256")
     if not have or {have} != want:
         gaps.append("not the tables' dataset")
@@ -164,12 +170,14 @@ def report(docs: Path, runs: Path) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for env in sorted(p for p in (docs / "runs").iterdir() if (p / "eval").is_dir()):
         slug, run = env.name, runs / env.name
+        sha = run_sha(run)  # hashed once per env, not per method
         cells = {}
         for m in methods_for(slug):
             c = committed(env, m)
             cells[m] = {"committed": None if c is None else f"{c[0]} × {c[1]}",
                         "full": c == FULL_PROTOCOL, "stored": stored(run, m),
-                        "finished_in_run": finished(run, m, *FULL_PROTOCOL)}
+                        "finished_in_run": sha is not None and finished(run, m, *FULL_PROTOCOL,
+                                                                        sha=sha)}
         out[slug] = {"run": str(run), "run_exists": run.is_dir(), "cells": cells,
                      "discovery_seeds": seeds_cached(run) if run.is_dir() else 0,
                      "quality_gaps": quality_gaps(docs, slug)}
@@ -220,9 +228,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --finished TRAININGS and EPISODES must be integers, got {t!r} {e!r}",
                   file=sys.stderr)
             return 2
-        done = finished(Path(run), method, t_n, e_n) or (
+        sha = run_sha(Path(run))  # once, for both places a finished result may be
+        done = sha is not None and (finished(Path(run), method, t_n, e_n, sha=sha) or (
             args.or_tables is not None and finished(Path(run), method, t_n, e_n,
-                                                    args.or_tables / "eval" / f"{method}.json"))
+                                                    args.or_tables / "eval" / f"{method}.json",
+                                                    sha=sha)))
         return 0 if done else 1
     if not (args.docs / "runs").is_dir():
         print(f"error: {args.docs}/runs is not a folder (expected the tables' stored results)",

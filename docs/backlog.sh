@@ -38,12 +38,13 @@ lane1=${BACKLOG_LANE1:-CarRacing-v3 ALE/Pong-v5 CartPole-v1}  # ~11 core-hours e
 lane2=${BACKLOG_LANE2:-HumanoidStandup-v5 BipedalWalker-v3 Acrobot-v1 LunarLander-v3}
 mkdir -p "$PPA_RUNS/locks" "$PPA_RUNS/logs"
 
-steps() { [ "$1" = CarRacing-v3 ] && echo 10000 || echo 20000; }
-methods() {  # VIPER needs the observations, which the pixel envs' datasets do not keep
-  case $1 in
-    CarRacing-v3|ALE/Pong-v5) echo blackbox ppa ppa-stable heuristic kmeans learned random ;;
-    *) echo blackbox ppa ppa-stable heuristic kmeans learned random viper ;;
-  esac
+steps() {  # the tables' dataset size, read where it is recorded
+  python -c "import json, sys; print(json.load(open(sys.argv[1]))['n_steps'])" \
+      "docs/runs/${1//\//-}/dataset_manifest.json"
+}
+methods() {  # core.bench.backlog.methods_for: every method, VIPER not on the pixel envs
+  python -c "import sys; from core.bench.backlog import methods_for; print(*methods_for(sys.argv[1]))" \
+      "${1//\//-}"
 }
 
 quality_done() {  # docs/quality/<slug>.json has none of the gaps python -m core.bench.backlog names

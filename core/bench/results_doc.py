@@ -24,6 +24,7 @@ What the template sees (all read-only):
 ``quality[slug]``     ``docs/quality/<env>.json`` (``ppa quality``), if present
 ``extra[slug][name]`` further stored results, ``docs/runs/<env>/<name>/*.json`` (e.g. ``nofill``)
 ``facts(slug)``       what changed since the previous tables (:func:`facts`)
+``stable_goal``       the stable PPA against its goal, per env (:mod:`core.bench.stable_goal`)
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from core.bench.stable_goal import goal_row, goal_table
 from core.bench.table import (
     FULL_PROTOCOL,
     PRETTY,
@@ -316,6 +318,8 @@ def render(runs: Path, template: Path, previous: Path | None = None,
             extra.setdefault(e.slug, {})[sub.name] = {r["method"]: _cell(r) for r in found
                                                       if r.get("schema") == "ppa-eval"}
     md, _ = build_tables(load_results([Path(runs) / e.slug for e in envs]))
+    goal = goal_table([goal_row(e.name, qual.get(e.slug), e.m("ppa-stable"), e.m("blackbox"),
+                                e.m("ppa").raw if e.m("ppa") else None) for e in envs])
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(Path(template).parent)),
                              undefined=jinja2.StrictUndefined, keep_trailing_newline=True,
                              trim_blocks=True, lstrip_blocks=True, autoescape=False)
@@ -331,7 +335,7 @@ def render(runs: Path, template: Path, previous: Path | None = None,
                           cell=lambda s, m: by[s].m(m) if s in by else None, pm=pm, num=num,
                           gap=gap, z=z, verdict=verdict, abs=abs, len=len, sorted=sorted,
                           prev=lambda s, m: prev_cells.get(s, {}).get(m), prev_runs=prev_runs,
-                          quality=qual, extra=extra, full=FULL_PROTOCOL,
+                          quality=qual, extra=extra, full=FULL_PROTOCOL, stable_goal=goal,
                           facts=lambda s: facts(by[s], prev_runs.get(s), prev_cells.get(s, {})))
     except jinja2.TemplateError as e:
         where = f"{template}:{getattr(e, 'lineno', '?')}"

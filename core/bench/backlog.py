@@ -12,7 +12,9 @@ and what the env's run (``RUNS/<slug>``) has finished towards 5 x 30 (stored tra
 ``RUN/eval/<method>.parts/`` at 30 episodes, and discovery seeds in ``RUN/discovery_seeds/``:
 PPA needs seeds 0..4, ppa-stable 0..14). Then, per env, whether ``docs/quality/<slug>.json``
 is the one the issue asks for: the same dataset sha256 as ``eval/ppa.json``, a clean commit,
-at least 100 random draws, stability over at least 5 seeds, a ppa-stable source.
+at least 100 random draws, stability over at least 5 seeds, a ppa-stable source of the
+present vote design (:func:`core.pwnet.sources.ppa_stable.design`; a ppa-stable evaluation
+of another design is not finished either).
 
 Nothing is run or written; the exit status is 0 when nothing is left, else 1.
 
@@ -89,6 +91,13 @@ def dataset_shas(doc: dict[str, Any] | None) -> set[str]:
             if t.get("prototype_set")}
 
 
+def _present_design(doc: dict[str, Any] | None) -> bool:
+    """Every training of a ppa-stable result has the present vote design."""
+    from core.pwnet.sources.ppa_stable import design, designs_of
+
+    return designs_of(doc) == {design()}
+
+
 def run_sha(run: Path) -> str | None:
     """The sha256 of the run's dataset, ``None`` without a readable one."""
     from core.data.dataset import dataset_sha256
@@ -113,6 +122,8 @@ def finished(run: Path, method: str, trainings: int, episodes: int,
     sha = sha or run_sha(run)
     if sha is None or not dataset_shas(doc) <= {sha}:
         return False
+    if method == "ppa-stable" and not _present_design(doc):
+        return False  # another vote design's result: rerun with the present one
     if method in ("ppa", "ppa-stable"):
         disc = _read(run / "discovery" / "config.json") or {}
         return doc.get("discovery") == disc.get("config")
@@ -160,8 +171,14 @@ def quality_gaps(docs: Path, slug: str) -> list[str]:
     seeds = ((q.get("sources") or {}).get("ppa") or {}).get("stability", {}).get("seeds", 0)
     if int(seeds) < MIN_STABILITY_SEEDS:
         gaps.append(f"ppa stability over {seeds} seeds (< {MIN_STABILITY_SEEDS})")
-    if "ppa-stable" not in (q.get("sources") or {}):
+    from core.pwnet.sources.ppa_stable import design
+
+    stable = (q.get("sources") or {}).get("ppa-stable")
+    if stable is None:
         gaps.append("no ppa-stable source")
+    elif stable.get("stability", {}).get("design") != design():
+        gaps.append(f"ppa-stable of design {stable.get('stability', {}).get('design', 'unrecorded')}"
+                    f" (now {design()})")
     return gaps
 
 

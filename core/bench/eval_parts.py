@@ -11,8 +11,8 @@ evaluation is rerun in full, as before.
 
 A stored training is reused only when the evaluation settings that shape it (not
 ``--trainings``: training ``t``'s seeds do not depend on it) and the run's inputs
-(the dataset manifest; for ``ppa`` the discovery's config and prototypes, by sha256) are the
-same.
+(the dataset manifest; for ``ppa`` the discovery's config and prototypes, by sha256; for
+``ppa-stable`` also its vote design) are the same.
 """
 
 from __future__ import annotations
@@ -55,6 +55,10 @@ def inputs_fingerprint(run: Path, method: str) -> str:
         p = Path(run) / name
         h.update(name.encode())
         h.update(p.read_bytes() if p.exists() else b"<absent>")
+    if method == "ppa-stable":  # a training of another vote design is another training
+        from core.pwnet.sources.ppa_stable import design
+
+        h.update(f"design={design()}".encode())
     return h.hexdigest()
 
 

@@ -366,6 +366,7 @@ def stability_sets(task: Any, source: str, cfg: Any,
         sets = [select_prototypes(source, task, None, s, pwnet_cfg, fill="none") for s in seeds]
         if source == "ppa-stable":  # seed s is the group of discovery seeds s*S .. s*S+S-1
             meta["discovery_seed_groups"] = [p.meta["discovery_seeds"] for p in sets]
+            meta["design"] = sets[0].meta["design"]
         return [_first_of_class(p) for p in sets], meta
     base = read_discovery_config(task.run_dir)
     if cfg.stability_epochs is None or cfg.stability_epochs == base.epochs:
@@ -556,7 +557,9 @@ def _table_v2(result: dict[str, Any]) -> str:
     if groups:
         notes.append(f"- ppa-stable's seeds are seed groups: {len(groups)} disjoint groups of "
                      f"{len(groups[0])} discovery seeds ({groups[0][0]}..{groups[-1][-1]}), each "
-                     "voting for one set (core/pwnet/sources/ppa_stable.py).")
+                     "voting for one set (core/pwnet/sources/ppa_stable.py"
+                     + (f", design {d}" if (d := result["sources"]["ppa-stable"]["stability"]
+                                            .get("design")) else "") + ").")
     return "\n".join(lines + notes)
 
 

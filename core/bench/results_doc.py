@@ -25,6 +25,7 @@ What the template sees (all read-only):
 ``extra[slug][name]`` further stored results, ``docs/runs/<env>/<name>/*.json`` (e.g. ``nofill``)
 ``facts(slug)``       what changed since the previous tables (:func:`facts`)
 ``stable_goal``       the stable PPA against its goal, per env (:mod:`core.bench.stable_goal`)
+``stable_design``     its vote design, ``"3 × 2"`` (:func:`core.pwnet.sources.ppa_stable.design`)
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ from core.bench.table import (
 )
 from core.errors import PPAError
 from core.io import atomic_write_text
+from core.pwnet.sources.ppa_stable import design
 
 
 @dataclass
@@ -336,6 +338,7 @@ def render(runs: Path, template: Path, previous: Path | None = None,
                           gap=gap, z=z, verdict=verdict, abs=abs, len=len, sorted=sorted,
                           prev=lambda s, m: prev_cells.get(s, {}).get(m), prev_runs=prev_runs,
                           quality=qual, extra=extra, full=FULL_PROTOCOL, stable_goal=goal,
+                          stable_design=design().replace("x", " × "),
                           facts=lambda s: facts(by[s], prev_runs.get(s), prev_cells.get(s, {})))
     except jinja2.TemplateError as e:
         where = f"{template}:{getattr(e, 'lineno', '?')}"

@@ -11,8 +11,9 @@ The goal (issue #25, item 4) has three parts, each judged per env:
   episodes (``docs/runs/<env>/eval/{ppa-stable,blackbox}.json``).
 
 and the whole goal is "stable on at least ``ENVS_GOAL`` of the seven envs". A quality JSON counts
-only if it is the issue's: the tables' dataset sha256, a clean tree, a ppa-stable source
-(:func:`counts`); an env without one is *not measured*, never a pass or a fail.
+only if it is the issue's: the tables' dataset sha256, a clean tree, a ppa-stable source of
+the present vote design (:func:`counts`; a reward cell likewise); an env without one is *not
+measured*, never a pass or a fail.
 Every number here is read from the stored JSONs; nothing is typed in.
 """
 
@@ -59,11 +60,15 @@ class GoalRow:
 
 def counts(quality: dict[str, Any] | None, ppa_eval: dict[str, Any] | None) -> bool:
     """Whether ``quality`` is the issue's measurement of the stable PPA on the tables' run:
-    a ppa-stable source, a clean tree, and the dataset sha256 the eval's trainings record."""
+    a ppa-stable source of the present design, a clean tree, and the dataset sha256 the eval's
+    trainings record."""
     from core.bench.backlog import dataset_shas
+    from core.pwnet.sources.ppa_stable import design
 
     if not quality or "ppa-stable" not in (quality.get("sources") or {}):
         return False
+    if quality["sources"]["ppa-stable"].get("stability", {}).get("design") != design():
+        return False  # another vote design's measurement
     sha = (quality.get("dataset") or {}).get("sha256")
     return quality.get("clean_tree") is True and bool(sha) and {sha} == dataset_shas(ppa_eval)
 
@@ -80,8 +85,10 @@ def goal_row(env: str, quality: dict[str, Any] | None, stable: Any, blackbox: An
         ag = src["ppa-stable"].get("agreement")
         ah = (src.get("heuristic") or {}).get("agreement")
     from core.bench.results_doc import z  # the tables' own SE of the difference
+    from core.pwnet.sources.ppa_stable import design, designs_of
 
-    full = stable is not None and blackbox is not None and stable.full and blackbox.full
+    full = (stable is not None and blackbox is not None and stable.full and blackbox.full
+            and designs_of(stable.raw) == {design()})
     rz = z(stable, blackbox) if full else None
     return GoalRow(env, ov, zd, ag, ah, rz)
 

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from core.bench.backlog import main, methods_for, quality_gaps, report, stored
+from core.bench.backlog import finished, main, methods_for, quality_gaps, report, stored
+from core.pwnet.sources.ppa_stable import design
 
 SHA = "ab" * 32
 
@@ -21,7 +22,8 @@ def _eval(path: Path, trainings: int, episodes: int, sha: str = SHA) -> None:
 
 def _quality(path: Path, **over) -> None:
     doc = {"dataset": {"sha256": SHA}, "clean_tree": True, "random_draws": {"draws": 100},
-           "sources": {"ppa": {"stability": {"seeds": 5}}, "ppa-stable": {}}}
+           "sources": {"ppa": {"stability": {"seeds": 5}},
+                       "ppa-stable": {"stability": {"design": design()}}}}
     doc.update(over)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(doc))
@@ -70,8 +72,13 @@ def test_pixel_envs_need_no_viper():
     ({"dataset": {"sha256": "cd" * 32}}, "not the tables' dataset"),
     ({"clean_tree": False}, "not from a clean tree"),
     ({"random_draws": {"draws": 1}}, "fewer than 100 random draws"),
-    ({"sources": {"ppa": {"stability": {"seeds": 3}}, "ppa-stable": {}}}, "ppa stability over 3 seeds (< 5)"),
+    ({"sources": {"ppa": {"stability": {"seeds": 3}}, "ppa-stable": {"stability": {"design": design()}}}},
+     "ppa stability over 3 seeds (< 5)"),
     ({"sources": {"ppa": {"stability": {"seeds": 5}}}}, "no ppa-stable source"),
+    ({"sources": {"ppa": {"stability": {"seeds": 5}}, "ppa-stable": {"stability": {"design": "3x9"}}}},
+     f"ppa-stable of design 3x9 (now {design()})"),
+    ({"sources": {"ppa": {"stability": {"seeds": 5}}, "ppa-stable": {}}},
+     f"ppa-stable of design unrecorded (now {design()})"),
 ])
 def test_each_quality_gap_is_named(docs, over, gap):
     _quality(docs / "quality" / "Acrobot-v1.json", **over)
@@ -156,3 +163,25 @@ def test_finished_in_the_tables(run, tmp_path):
     assert main(["--finished", str(run), "random", "5", "10", "--or-tables", str(tables)]) == 1
     next((run / "dataset").iterdir()).write_bytes(b"another dataset")
     assert main(["--finished", str(run), "random", "5", "30", "--or-tables", str(tables)]) == 1
+
+
+@pytest.mark.parametrize("meta, done", [
+    ({"design": design()}, True),
+    ({"design": "3x9"}, False),
+    # recorded before the design was: its seeds and candidate count say it
+    ({"discovery_seeds": [0, 1, 2], "candidates_per_prototype": int(design().split("x")[1])}, True),
+    ({"discovery_seeds": [0, 1, 2], "candidates_per_prototype": 9}, False),
+    ({}, False),
+])
+def test_a_ppa_stable_result_of_another_design_is_not_finished(tmp_path, meta, done):
+    """``ppa evaluate``'s ppa-stable JSON is reused only if its vote design is the present one."""
+    run = tmp_path / "run"
+    (run / "discovery").mkdir(parents=True)
+    (run / "discovery" / "config.json").write_text(json.dumps({"config": {"seed": 0}}))
+    doc = {"method": "ppa-stable", "discovery": {"seed": 0}, "trainings": [
+        {"returns": [1.0] * 30, "prototype_set": {"dataset": {"sha256": SHA},
+                                                  "source_config": {"meta": meta}}}
+        for _ in range(5)]}
+    (run / "eval").mkdir()
+    (run / "eval" / "ppa-stable.json").write_text(json.dumps(doc))
+    assert finished(run, "ppa-stable", 5, 30, sha=SHA) is done

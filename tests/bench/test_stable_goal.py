@@ -10,27 +10,32 @@ import pytest
 
 from core.bench.results_doc import Cell, load_envs
 from core.bench.stable_goal import OVERLAP_GOAL, Z_GOAL, counts, goal_row, goal_table
+from core.pwnet.sources.ppa_stable import design
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCS = ROOT / "docs"
 SHA = "ab" * 32
 
 
-def _eval(sha: str = SHA) -> dict:
-    return {"trainings": [{"prototype_set": {"dataset": {"sha256": sha}}}]}
+def _eval(sha: str = SHA, design_: str | None = None) -> dict:
+    meta = {"design": design_ or design()}
+    return {"trainings": [{"prototype_set": {"dataset": {"sha256": sha},
+                                             "source_config": {"meta": meta}}}]}
 
 
 def _quality(overlap: float = 0.9, zd: float = 0.1, agree: float = 0.5, heur: float = 0.4,
-             clean: bool = True, sha: str = SHA, stable_source: bool = True) -> dict:
+             clean: bool = True, sha: str = SHA, stable_source: bool = True,
+             design_: str | None = None) -> dict:
     src = {"heuristic": {"agreement": heur}}
     if stable_source:
         src["ppa-stable"] = {"agreement": agree,
-                             "stability": {"overlap": overlap, "z_distance": zd}}
+                             "stability": {"overlap": overlap, "z_distance": zd,
+                                           "design": design_ or design()}}
     return {"dataset": {"sha256": sha}, "clean_tree": clean, "sources": src}
 
 
-def _cell(mean: float, se: float, full: bool = True) -> Cell:
-    return Cell("m", mean, se, *((5, 30) if full else (2, 10)))
+def _cell(mean: float, se: float, full: bool = True, design_: str | None = None) -> Cell:
+    return Cell("m", mean, se, *((5, 30) if full else (2, 10)), raw=_eval(design_=design_))
 
 
 @pytest.mark.parametrize("q, ok", [
@@ -38,6 +43,7 @@ def _cell(mean: float, se: float, full: bool = True) -> Cell:
     (_quality(clean=False), False),
     (_quality(sha="cd" * 32), False),
     (_quality(stable_source=False), False),
+    (_quality(design_="9x9"), False),  # another vote design's measurement
     (None, False),
 ])
 def test_counts_only_the_issues_measurement(q, ok):
@@ -68,6 +74,12 @@ def test_reduced_cells_and_unmeasured_quality_are_not_judged():
     row = goal_row("e", _quality(clean=False), _cell(1.0, 1.0, full=False), _cell(1.0, 1.0),
                    _eval())
     assert (row.stable, row.agrees, row.keeps_reward) == (None, None, None)
+
+
+def test_a_reward_cell_of_another_design_is_not_judged():
+    row = goal_row("e", _quality(), _cell(1.0, 1.0, design_="9x9"), _cell(1.0, 1.0), _eval())
+    assert row.keeps_reward is None
+    assert goal_row("e", _quality(), _cell(1.0, 1.0), _cell(1.0, 1.0), _eval()).keeps_reward
 
 
 def test_agreement_tie_counts_as_at_least():

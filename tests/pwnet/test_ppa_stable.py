@@ -68,6 +68,7 @@ def test_vote_matches_its_naive_twin_and_groups_follow_the_seed(run: Path) -> No
         got = ppa_stable.select(task, seed=group)
         seeds = list(range(group * S, (group + 1) * S))
         assert got.meta["discovery_seeds"] == seeds
+        assert got.meta["design"] == ppa_stable.design()
         assert dict(zip(got.labels.tolist(), got.indices.tolist(), strict=True)) == \
             naive_vote(task, seeds)
         assert not np.isin(got.indices, task.held_rows).any()  # training states only
@@ -129,3 +130,18 @@ def test_quality_measures_the_stable_source_over_disjoint_seed_groups(run: Path,
     assert st["discovery_seed_groups"] == [list(range(S)), list(range(S, 2 * S))]
     assert 0 <= st["overlap"] <= 1 and st["pairs"] >= 1
     assert f"2 disjoint groups of {S} discovery seeds (0..{2 * S - 1})" in capsys.readouterr().out
+
+
+def test_the_design_is_recorded_and_keys_stored_trainings(tmp_path, monkeypatch):
+    """A stored ppa-stable training of another vote design is another training (not reused)."""
+    from core.bench.eval_parts import inputs_fingerprint
+
+    (tmp_path / "dataset").mkdir()
+    (tmp_path / "dataset" / "manifest.json").write_text("{}")
+    now = inputs_fingerprint(tmp_path, "ppa-stable")
+    assert ppa_stable.design() == f"{ppa_stable.GROUP}x{ppa_stable.CANDIDATES}"
+    monkeypatch.setattr(ppa_stable, "CANDIDATES", ppa_stable.CANDIDATES + 1)
+    assert inputs_fingerprint(tmp_path, "ppa-stable") != now
+    assert inputs_fingerprint(tmp_path, "ppa") == inputs_fingerprint(tmp_path, "ppa")
+    assert ppa_stable.meta_design({"discovery_seeds": [4, 5, 6], "candidates_per_prototype": 3}) == "3x3"
+    assert ppa_stable.meta_design({}) is None

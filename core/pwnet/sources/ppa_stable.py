@@ -30,6 +30,14 @@ give the same state unless their majorities fall in different cells. Training ``
 ``t*S .. t*S + S - 1`` (disjoint groups), so its ± includes discovery like PPA's; ``ppa
 quality``'s stability compares groups 0..4, i.e. discovery seeds 0..5S-1.
 
+**Design: 3 seeds x 2 candidates** (:func:`design`). 3 x 3 was shipped first; the sweep of
+seeds per vote x candidates per prototype on the tables' CarRacing, HumanoidStandup and
+BipedalWalker runs (``docs/stable_ppa/``, cached seeds, no fit) found 3 x 2 more stable on all
+three (overlap across groups 1.00 / 0.88 / 0.83 against 0.90 / 0.76 / 0.76) at a raw-z
+agreement within 0.02 of 3 x 3's; one candidate (the class centre) loses the agreement. The
+other four envs played no part in the choice (Acrobot's 3 x 3 was measured, its 3 x 2 never;
+Pong, CartPole and LunarLander had no seeds to vote with).
+
 What was tried first (measured in ``docs/stable_ppa/``): the seeds' mean snapped to the
 nearest training state (5 seeds per group). On Acrobot (3,000 steps) its overlap across groups
 was 0.33 (single seeds 0.17) and raw-z agreement 0.35 against the heuristic's 0.90: a mean of
@@ -50,8 +58,32 @@ from core.pwnet.task import Task
 
 #: Discovery seeds per vote (S).
 GROUP = 3
-#: Candidate states per prototype of a class (m = CANDIDATES * K).
-CANDIDATES = 3
+#: Candidate states per prototype of a class (m = CANDIDATES * K). 3 was shipped first; 2 was
+#: chosen from the sweep of ``benchmarks/stable_ppa.py --design`` (see the module docstring).
+CANDIDATES = 2
+
+
+def design() -> str:
+    """The vote's design, ``"SxC"`` (seeds per vote x candidates per prototype): recorded in
+    every prototype set's ``meta`` and every quality JSON, and compared before a stored
+    result is reused, so results of another design are never mixed into a table."""
+    return f"{GROUP}x{CANDIDATES}"
+
+
+def meta_design(meta: dict) -> str | None:
+    """The design a prototype set's ``meta`` records (``"SxC"``; sets made before
+    :func:`design` was recorded give it by their seeds and candidate count; None: neither)."""
+    if "design" in meta:
+        return str(meta["design"])
+    if "discovery_seeds" in meta and "candidates_per_prototype" in meta:
+        return f"{len(meta['discovery_seeds'])}x{int(meta['candidates_per_prototype'])}"
+    return None
+
+
+def designs_of(result: dict | None) -> set[str | None]:
+    """The designs the trainings of a ``ppa evaluate --method ppa-stable`` JSON record."""
+    return {meta_design(((t.get("prototype_set") or {}).get("source_config") or {}).get("meta")
+                        or {}) for t in (result or {}).get("trainings", [])}
 
 
 def candidates(Z: np.ndarray, rows: np.ndarray, m: int) -> np.ndarray:
@@ -116,7 +148,8 @@ def consensus(task: Task, seeds: list[int] | range, candidates_per: int = CANDID
         votes[name] = v
     return Prototypes(np.asarray(idx, np.int64), np.asarray(lab, np.int64), "ppa-stable",
                       meta={"discovery_seeds": [int(s) for s in seeds], "seed_spread": spread,
-                            "votes": votes, "candidates_per_prototype": candidates_per})
+                            "votes": votes, "candidates_per_prototype": candidates_per,
+                            "design": f"{len(list(seeds))}x{candidates_per}"})
 
 
 def select(task: Task, per_class: int = 1, seed: int = 0,

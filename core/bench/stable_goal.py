@@ -113,7 +113,7 @@ def goal_table(rows: list[GoalRow]) -> str:
            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         rz = "–" if r.reward_z is None else (
-            "equal" if r.reward_z == 0 else f"{r.reward_z:+.1f} SE")
+            "equal" if r.reward_z == 0 else f"{r.reward_z:+.2f} SE")
         out.append(f"| {r.env} | {f3(r.overlap)} | {f3(r.z_distance)} | {_mark(r.stable)}{_short(r)} "
                    f"| {f3(r.agreement)} ({f3(r.heuristic_agreement)}) | {_mark(r.agrees)} | {rz} "
                    f"| {_mark(r.keeps_reward)} |")

@@ -23,9 +23,11 @@
 # summary are regenerated.
 #
 # Then the ablations (issue #30): docs/ablate.sh on runs/tables/LunarLander-v3 and
-# runs/tables/BipedalWalker-v3 side by side (the same runs, split and fill rule as the tables);
-# once an env's nine sweeps are done its points are copied to docs/ablation/<env>/<param>/, and
-# docs/ablations.md is regenerated when both are. A session may copy the points stored so far
+# runs/tables/BipedalWalker-v3 (the same runs, split and fill rule as the tables). Each lane goes
+# on to them as soon as its own envs are done, without waiting for the other lane (lane 1:
+# BipedalWalker then LunarLander, lane 2 the other way round); an env whose ablation the other
+# lane holds is skipped, not waited for. Once an env's nine sweeps are done its points are
+# copied to docs/ablation/<env>/<param>/; docs/ablations.md is regenerated when both are. A session may copy the points stored so far
 # (RUN/ablate/<param>/<param>=<value>.json) at any time: a sweep resumes from them.
 #
 # BACKLOG_LANE1 / BACKLOG_LANE2 (space-separated env ids) change the lanes; BACKLOG_QUALITY=0
@@ -34,8 +36,8 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 export PPA_RUNS=${PPA_RUNS:-runs/tables}
 export MUJOCO_GL=${MUJOCO_GL:-egl}
-lane1=${BACKLOG_LANE1:-CarRacing-v3 ALE/Pong-v5 CartPole-v1}  # ~11 core-hours each lane, estimated from measured times
-lane2=${BACKLOG_LANE2:-HumanoidStandup-v5 BipedalWalker-v3 Acrobot-v1 LunarLander-v3}
+lane1=${BACKLOG_LANE1:-CarRacing-v3 ALE/Pong-v5}  # Pong alone is ~5 core-hours
+lane2=${BACKLOG_LANE2:-HumanoidStandup-v5 BipedalWalker-v3 Acrobot-v1 CartPole-v1 LunarLander-v3}
 mkdir -p "$PPA_RUNS/locks" "$PPA_RUNS/logs"
 
 steps() {  # the tables' dataset size, read where it is recorded
@@ -66,10 +68,38 @@ one_env() {  # the env's evaluations, then its quality (a refusal, e.g. a dirty 
       || echo "backlog: quality of $env_id refused or failed (above); retried at the end"
 }
 
-lane() {
-  local name=$1 status=0
+ablate() {  # one env's nine sweeps; its points copied into docs/ablation/<short>/<param>/
+  local slug=$1 run=$PPA_RUNS/$1 short
+  short=$(echo "${slug%-v*}" | tr '[:upper:]' '[:lower:]')
+  bash docs/ablate.sh "$run" || return 1
+  for d in "$run"/ablate/*/; do
+    [ "$(basename "$d")" != shared ] || continue  # trainings kept by setting, not points
+    mkdir -p "docs/ablation/$short/$(basename "$d")"
+    cp "$d"/*=*.json "docs/ablation/$short/$(basename "$d")/"
+  done
+}
+
+ablations() {  # a lane's ablations, each env under its lock; one the other lane holds is skipped
+  local name=$1 status=0 rc
   shift
-  for env_id in "$@"; do
+  for slug in "$@"; do
+    [ -d "$PPA_RUNS/$slug/discovery" ] || { echo "$(date -u +%FT%TZ) $name: no run $PPA_RUNS/$slug to ablate"; status=1; continue; }
+    echo "$(date -u +%FT%TZ) $name: ablations of $slug"
+    flock -n -E 75 "$PPA_RUNS/locks/$slug.lock" bash -c "$(declare -f ablate); ablate $slug" \
+        >> "$PPA_RUNS/logs/ablate-$slug.log" 2>&1
+    rc=$?
+    case $rc in
+      0) echo "$(date -u +%FT%TZ) $name: ablations of $slug done"; touch "$PPA_RUNS/logs/ablate-$slug.done" ;;
+      75) echo "$(date -u +%FT%TZ) $name: $slug is locked by the other lane, skipped" ;;
+      *) echo "$(date -u +%FT%TZ) $name: ablations of $slug FAILED (see $PPA_RUNS/logs/ablate-$slug.log)"; status=1 ;;
+    esac
+  done
+  return $status
+}
+
+lane() {  # NAME "ENV..." "ABLATION_SLUG...": the envs' tables, then (BACKLOG_ABLATE=1) ablations
+  local name=$1 envs=$2 abl=$3 status=0
+  for env_id in $envs; do
     echo "$(date -u +%FT%TZ) $name: $env_id"
     if one_env "$env_id" > "$PPA_RUNS/logs/${env_id//\//-}.log" 2>&1; then
       echo "$(date -u +%FT%TZ) $name: $env_id done"
@@ -78,18 +108,20 @@ lane() {
       status=1
     fi
   done
+  if [ "${BACKLOG_ABLATE:-1}" = 1 ]; then
+    # shellcheck disable=SC2086
+    ablations "$name" $abl || status=1
+  fi
   return $status
 }
 
-# shellcheck disable=SC2086
-lane lane1 $lane1 & p1=$!
-# shellcheck disable=SC2086
-lane lane2 $lane2 & p2=$!
+lane lane1 "$lane1" "BipedalWalker-v3 LunarLander-v3" & p1=$!
+lane lane2 "$lane2" "LunarLander-v3 BipedalWalker-v3" & p2=$!
 ok=0
 wait $p1 || ok=1
 wait $p2 || ok=1
 if [ $ok != 0 ]; then
-  echo "backlog: an env failed (above); quality and the docs wait for it" >&2
+  echo "backlog: an env or an ablation failed (above); quality and the docs wait for it" >&2
   exit 1
 fi
 if [ "${BACKLOG_QUALITY:-1}" = 1 ]; then  # the envs whose docs/quality JSON is not yet the issue's
@@ -101,20 +133,7 @@ if [ "${BACKLOG_QUALITY:-1}" = 1 ]; then  # the envs whose docs/quality JSON is 
 fi
 python -m core.bench.results_doc && echo "backlog: docs/results.md, docs/results.csv and README regenerated"
 [ "${BACKLOG_ABLATE:-1}" = 1 ] || exit 0
-
-ablate() {  # one env's nine sweeps; its points copied into docs/ablation/<short>/<param>/
-  local slug=$1 short=$2 run=$PPA_RUNS/$1
-  flock "$PPA_RUNS/locks/$slug.lock" bash docs/ablate.sh "$run" || return 1
-  for d in "$run"/ablate/*/; do
-    [ "$(basename "$d")" != shared ] || continue  # trainings kept by setting, not points
-    mkdir -p "docs/ablation/$short/$(basename "$d")"
-    cp "$d"/*=*.json "docs/ablation/$short/$(basename "$d")/"
-  done
-}
-ablate LunarLander-v3 lunarlander > "$PPA_RUNS/logs/ablate-lunarlander.log" 2>&1 & a1=$!
-ablate BipedalWalker-v3 bipedalwalker > "$PPA_RUNS/logs/ablate-bipedalwalker.log" 2>&1 & a2=$!
-ok=0
-wait $a1 || ok=1
-wait $a2 || ok=1
-[ $ok = 0 ] || { echo "backlog: an ablation failed (see $PPA_RUNS/logs/ablate-*.log)" >&2; exit 1; }
+for slug in BipedalWalker-v3 LunarLander-v3; do
+  [ -f "$PPA_RUNS/logs/ablate-$slug.done" ] || { echo "backlog: $slug's ablations are not done" >&2; exit 1; }
+done
 python -m core.bench.ablations_doc && echo "backlog: docs/ablations.md regenerated"

@@ -26,7 +26,10 @@
 # runs/tables/BipedalWalker-v3 (the same runs, split and fill rule as the tables). Each lane goes
 # on to them as soon as its own envs are done, without waiting for the other lane (lane 1:
 # BipedalWalker then LunarLander, lane 2 the other way round); an env whose ablation the other
-# lane holds is skipped, not waited for. Once an env's nine sweeps are done its points are
+# lane holds is skipped, not waited for. Before its ablations a lane gives the other a head start:
+# it fits the discovery seeds 14 .. 1 of the other lane's runs (python -m core.bench.backlog
+# --fit-seeds, into the RUN/discovery_seeds/ cache the other lane's ppa evaluate reads upwards),
+# so Pong's 14 seeds do not all wait in Pong's own lane. Once an env's nine sweeps are done its points are
 # copied to docs/ablation/<env>/<param>/; docs/ablations.md is regenerated when both are. A session may copy the points stored so far
 # (RUN/ablate/<param>/<param>=<value>.json) at any time: a sweep resumes from them.
 #
@@ -97,8 +100,21 @@ ablations() {  # a lane's ablations, each env under its lock; one the other lane
   return $status
 }
 
-lane() {  # NAME "ENV..." "ABLATION_SLUG...": the envs' tables, then (BACKLOG_ABLATE=1) ablations
-  local name=$1 envs=$2 abl=$3 status=0
+head_start() {  # the other lane's runs: fit and cache their discovery seeds 14 .. 1 (highest first)
+  local name=$1 run
+  shift
+  for env_id in "$@"; do
+    run=$PPA_RUNS/${env_id//\//-}
+    [ -f "$run/discovery/config.json" ] || continue  # not made yet: its own lane fits them
+    echo "$(date -u +%FT%TZ) $name: discovery seeds of $run (head start for the other lane)"
+    python -m core.bench.backlog --fit-seeds "$run" 15 >> "$PPA_RUNS/logs/seeds-${env_id//\//-}.log" 2>&1 \
+      || echo "$(date -u +%FT%TZ) $name: seeds of $run FAILED (see $PPA_RUNS/logs/seeds-${env_id//\//-}.log)"
+  done
+}
+
+lane() {  # NAME "ENV..." "ABLATION_SLUG..." "OTHER_ENV...": the envs' tables, a head start on the
+  # other lane's discovery seeds, then (BACKLOG_ABLATE=1) ablations
+  local name=$1 envs=$2 abl=$3 other=$4 status=0
   for env_id in $envs; do
     echo "$(date -u +%FT%TZ) $name: $env_id"
     if one_env "$env_id" > "$PPA_RUNS/logs/${env_id//\//-}.log" 2>&1; then
@@ -108,6 +124,8 @@ lane() {  # NAME "ENV..." "ABLATION_SLUG...": the envs' tables, then (BACKLOG_AB
       status=1
     fi
   done
+  # shellcheck disable=SC2086
+  head_start "$name" $other
   if [ "${BACKLOG_ABLATE:-1}" = 1 ]; then
     # shellcheck disable=SC2086
     ablations "$name" $abl || status=1
@@ -115,8 +133,8 @@ lane() {  # NAME "ENV..." "ABLATION_SLUG...": the envs' tables, then (BACKLOG_AB
   return $status
 }
 
-lane lane1 "$lane1" "BipedalWalker-v3 LunarLander-v3" & p1=$!
-lane lane2 "$lane2" "LunarLander-v3 BipedalWalker-v3" & p2=$!
+lane lane1 "$lane1" "BipedalWalker-v3 LunarLander-v3" "$lane2" & p1=$!
+lane lane2 "$lane2" "LunarLander-v3 BipedalWalker-v3" "$lane1" & p2=$!
 ok=0
 wait $p1 || ok=1
 wait $p2 || ok=1

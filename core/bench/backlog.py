@@ -5,6 +5,7 @@
     python -m core.bench.backlog [--docs docs] [--runs runs/tables] [--json]
     python -m core.bench.backlog --finished RUN METHOD TRAININGS EPISODES
     python -m core.bench.backlog --harvest   # copy finished cells into docs/runs, regenerate
+    python -m core.bench.backlog --fit-seeds RUN 15   # cache RUN's discovery seeds 14 .. 1
 
 For every env of ``docs/runs`` and every method the tables hold at the full protocol (5
 trainings x 30 episodes), one line: the committed cell's protocol (``docs/runs/<slug>/eval``),
@@ -222,6 +223,27 @@ def render(rep: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def fit_seeds(run: Path, n: int) -> list[int]:
+    """Fit and cache discovery seeds ``n-1 .. 1`` of ``run`` (:func:`core.pwnet.sources.ppa.
+    for_seed`, the very cache ``ppa evaluate`` and ``ppa quality`` read), highest first, so a
+    ``ppa evaluate`` working upwards on the same run meets this in the middle; the seeds fitted
+    here (those already cached are skipped)."""
+    import time
+
+    from core.pwnet.sources.ppa import for_seed
+    from core.pwnet.task import load_task
+
+    task = load_task(run)
+    fitted = []
+    for s in range(n - 1, 0, -1):
+        t0 = time.perf_counter()
+        _, where = for_seed(task, s)
+        if where["discovery_from"] == "fitted":
+            fitted.append(s)
+            print(f"{run}: discovery seed {s} fitted in {time.perf_counter() - t0:.0f} s", flush=True)
+    return fitted
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m core.bench.backlog", description=__doc__.splitlines()[0])
     ap.add_argument("--docs", type=Path, default=Path("docs"), help="holds runs/ and quality/")
@@ -236,7 +258,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--harvest", action="store_true",
                     help="copy the runs' finished 5 x 30 evaluations into DOCS/runs and "
                          "regenerate docs/results.md, docs/results.csv and the README summary")
+    ap.add_argument("--fit-seeds", nargs=2, metavar=("RUN", "N"),
+                    help="fit and cache discovery seeds N-1 .. 1 of RUN (the cache ppa evaluate "
+                         "and ppa quality read), highest first: another lane's head start")
     args = ap.parse_args(argv)
+    if args.fit_seeds:
+        run, n = Path(args.fit_seeds[0]), args.fit_seeds[1]
+        if not n.isdigit() or int(n) < 1 or not (run / "discovery" / "config.json").exists():
+            print(f"error: --fit-seeds needs a run with a discovery ({run}/discovery/config.json)"
+                  f" and a positive seed count N, got {run} {n!r}", file=sys.stderr)
+            return 2
+        fit_seeds(run, int(n))
+        return 0
     if args.finished:
         run, method, t, e = args.finished
         try:

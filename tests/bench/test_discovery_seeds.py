@@ -92,3 +92,34 @@ def test_an_unknown_rule_is_one_line(run: Path, capsys) -> None:
     assert main(["evaluate", str(run), "--method", "ppa", "--discovery-seeds", "each"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown --discovery-seeds 'each'" in err[0]
+
+
+@pytest.mark.slow
+def test_fit_seeds_fills_the_cache_evaluate_reads(run: Path, capsys) -> None:
+    """``backlog --fit-seeds RUN 3`` caches seeds 2 and 1 (highest first), each PPA's own with
+    that seed, and ``ppa evaluate`` then takes them from the cache instead of fitting."""
+    from core.bench.backlog import main as backlog
+
+    assert backlog(["--fit-seeds", str(run), "3"]) == 0
+    out = capsys.readouterr().out
+    assert out.index("seed 2 fitted") < out.index("seed 1 fitted")
+    for s in (1, 2):
+        doc = json.loads((run / "discovery_seeds" / f"seed={s}.json").read_text())
+        assert sorted((int(p["class"]), int(p["index"])) for p in doc["prototypes"]
+                      if int(p["index"]) >= 0) == _naive_seed(run, s)
+    assert backlog(["--fit-seeds", str(run), "3"]) == 0  # all cached: nothing fitted
+    assert "fitted" not in capsys.readouterr().out
+    assert main(["evaluate", str(run), "--method", "ppa", *EVAL]) == 0
+    tr = json.loads((run / "eval" / "ppa.json").read_text())["trainings"]
+    assert [t["discovery_from"] for t in tr] == ["RUN/discovery", "cache", "cache"]
+
+
+@pytest.mark.parametrize("args", [["RUN", "x"], ["RUN", "0"], ["NOPE", "3"]])
+def test_fit_seeds_refuses_bad_arguments(run: Path, tmp_path: Path, capsys, args) -> None:
+    from core.bench.backlog import main as backlog
+
+    where = {"RUN": str(run), "NOPE": str(tmp_path / "nope")}[args[0]]
+    assert backlog(["--fit-seeds", where, args[1]]) == 2
+    assert capsys.readouterr().err == (
+        f"error: --fit-seeds needs a run with a discovery ({where}/discovery/config.json) and a "
+        f"positive seed count N, got {where} {args[1]!r}\n")

@@ -135,3 +135,16 @@ def goal_table(rows: list[GoalRow]) -> str:
                 f"{sum(bool(r.keeps_reward) for r in rows if r.keeps_reward is not None)} of "
                 f"{sum(r.keeps_reward is not None for r in rows)} at 5 × 30.")
     return "\n".join(out) + "\n\n" + verdict
+
+
+def goal_summary(rows: list[GoalRow]) -> str:
+    """One sentence for the README: on how many envs the stable PPA is stable, of those
+    measured, against the goal."""
+    from core.pwnet.sources.ppa_stable import design
+
+    measured = [r for r in rows if r.stable is not None]
+    stable = [r.env for r in measured if r.stable]
+    return (f"The stable PPA (a {design().replace('x', ' × ')} vote over discovery seeds, beyond "
+            f"the paper) grounds the same states across its seed groups on {len(stable)} of the "
+            f"{len(measured)} envs measured so far (goal: {ENVS_GOAL} of {len(rows)}; "
+            "docs/results.md, \"The stable PPA against its goal\").")

@@ -39,7 +39,7 @@ def test_results_md_regenerates_byte_for_byte():
 
 def test_readme_summary_is_the_generated_one():
     readme = (ROOT / "README.md").read_text()
-    assert readme_summary(DOCS / "runs") in readme
+    assert readme_summary(DOCS / "runs", DOCS / "quality") in readme
 
 
 def _steps(text: str) -> tuple[float, float]:
@@ -158,7 +158,7 @@ def test_command_writes_every_file(tmp_path, capsys, monkeypatch):
                  "--out", str(out), "--readme", str(readme), "--csv", str(tmp_path / "r.csv")]) == 0
     assert out.read_text() == (DOCS / "results.md").read_text()
     assert (tmp_path / "r.csv").read_text() == (DOCS / "results.csv").read_text()
-    assert readme_summary(DOCS / "runs") in readme.read_text()
+    assert readme_summary(DOCS / "runs", DOCS / "quality") in readme.read_text()
     assert main(["--runs", str(tmp_path), "--out", str(tmp_path / "no.md"), "--readme", "",
                  "--csv", ""]) == 1
     assert "no <env>/eval" in capsys.readouterr().err and not (tmp_path / "no.md").exists()

@@ -115,3 +115,14 @@ def test_committed_rows_read_the_committed_jsons():
             st["stability"]["overlap"], st["stability"]["z_distance"], st["agreement"])
         assert q["dataset"]["sha256"] == e.m("ppa").raw["trainings"][0]["prototype_set"][
             "dataset"]["sha256"]
+
+
+def test_goal_summary_counts_the_measured_envs():
+    from core.bench.stable_goal import goal_summary
+
+    rows = [goal_row("a", _quality(), None, None, _eval()),
+            goal_row("b", _quality(0.1, 0.9), None, None, _eval()),
+            goal_row("c", None, None, None, _eval())]
+    text = goal_summary(rows)
+    assert "on 1 of the 2 envs measured so far (goal: 5 of 3;" in text
+    assert f"a {design().replace('x', ' × ')} vote" in text

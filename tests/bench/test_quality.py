@@ -512,8 +512,10 @@ def test_quality_doc_mixes_old_and_new_json(tmp_path):
     from core.bench.quality import quality_table
     from core.bench.quality_doc import HEAD, HEAD_V2, OLD_PROTOCOL, build
 
-    old = json.loads((Path(__file__).resolve().parents[2] / "docs" / "quality" /
+    # an earlier-protocol JSON: one random draw, no band of draws (docs/quality/ has none left)
+    new = json.loads((Path(__file__).resolve().parents[2] / "docs" / "quality" /
                       "CartPole-v1.json").read_text())
+    old = {k: v for k, v in new.items() if k != "random_draws"}
     (tmp_path / "CartPole-v1.json").write_text(json.dumps(old))
     assert build(tmp_path) == "\n".join([HEAD, "## CartPole-v1", "", quality_table(old), ""])
     (tmp_path / "Fake-v0.json").write_text(json.dumps(_v2()))

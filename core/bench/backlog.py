@@ -172,14 +172,12 @@ def quality_gaps(docs: Path, slug: str) -> list[str]:
     seeds = ((q.get("sources") or {}).get("ppa") or {}).get("stability", {}).get("seeds", 0)
     if int(seeds) < MIN_STABILITY_SEEDS:
         gaps.append(f"ppa stability over {seeds} seeds (< {MIN_STABILITY_SEEDS})")
-    from core.pwnet.sources.ppa_stable import design
+    from core.pwnet.sources.ppa_stable import design, quality_design
 
-    stable = (q.get("sources") or {}).get("ppa-stable")
-    if stable is None:
+    if "ppa-stable" not in (q.get("sources") or {}):
         gaps.append("no ppa-stable source")
-    elif stable.get("stability", {}).get("design") != design():
-        gaps.append(f"ppa-stable of design {stable.get('stability', {}).get('design', 'unrecorded')}"
-                    f" (now {design()})")
+    elif quality_design(q) != design():
+        gaps.append(f"ppa-stable of design {quality_design(q) or 'unrecorded'} (now {design()})")
     return gaps
 
 

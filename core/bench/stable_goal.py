@@ -63,11 +63,11 @@ def counts(quality: dict[str, Any] | None, ppa_eval: dict[str, Any] | None) -> b
     a ppa-stable source of the present design, a clean tree, and the dataset sha256 the eval's
     trainings record."""
     from core.bench.backlog import dataset_shas
-    from core.pwnet.sources.ppa_stable import design
+    from core.pwnet.sources.ppa_stable import design, quality_design
 
     if not quality or "ppa-stable" not in (quality.get("sources") or {}):
         return False
-    if quality["sources"]["ppa-stable"].get("stability", {}).get("design") != design():
+    if quality_design(quality) != design():
         return False  # another vote design's measurement
     sha = (quality.get("dataset") or {}).get("sha256")
     return quality.get("clean_tree") is True and bool(sha) and {sha} == dataset_shas(ppa_eval)

@@ -63,11 +63,20 @@ GROUP = 3
 CANDIDATES = 2
 
 
-def design() -> str:
-    """The vote's design, ``"SxC"`` (seeds per vote x candidates per prototype): recorded in
-    every prototype set's ``meta`` and every quality JSON, and compared before a stored
-    result is reused, so results of another design are never mixed into a table."""
-    return f"{GROUP}x{CANDIDATES}"
+def design(seeds: int | None = None, candidates_per: int | None = None) -> str:
+    """The vote's design, ``"SxC"`` (seeds per vote x candidates per prototype; default: the
+    shipped one): recorded in every prototype set's ``meta`` and every quality JSON, and
+    compared before a stored result is reused, so results of another design are never mixed
+    into a table."""
+    s = GROUP if seeds is None else seeds  # read at call time, not at definition
+    c = CANDIDATES if candidates_per is None else candidates_per
+    return f"{int(s)}x{int(c)}"
+
+
+def quality_design(quality: dict | None) -> str | None:
+    """The design a ``ppa quality`` JSON measured ppa-stable at (None: not recorded)."""
+    src = ((quality or {}).get("sources") or {}).get("ppa-stable") or {}
+    return (src.get("stability") or {}).get("design")
 
 
 def meta_design(meta: dict) -> str | None:
@@ -76,7 +85,7 @@ def meta_design(meta: dict) -> str | None:
     if "design" in meta:
         return str(meta["design"])
     if "discovery_seeds" in meta and "candidates_per_prototype" in meta:
-        return f"{len(meta['discovery_seeds'])}x{int(meta['candidates_per_prototype'])}"
+        return design(len(meta["discovery_seeds"]), meta["candidates_per_prototype"])
     return None
 
 
@@ -149,7 +158,7 @@ def consensus(task: Task, seeds: list[int] | range, candidates_per: int = CANDID
     return Prototypes(np.asarray(idx, np.int64), np.asarray(lab, np.int64), "ppa-stable",
                       meta={"discovery_seeds": [int(s) for s in seeds], "seed_spread": spread,
                             "votes": votes, "candidates_per_prototype": candidates_per,
-                            "design": f"{len(list(seeds))}x{candidates_per}"})
+                            "design": design(len(list(seeds)), candidates_per)})
 
 
 def select(task: Task, per_class: int = 1, seed: int = 0,
